@@ -126,7 +126,8 @@ class Motion:
                 raise MotionError(f"{name} has non-finite values (first at frame {bad})")
         if self.contact is not None:
             if self.contact.ndim != 2 or self.contact.shape[0] != T:
-                raise MotionError(f"contact has shape {tuple(self.contact.shape)}, expected ({T}, C)")
+                shape = tuple(self.contact.shape)
+                raise MotionError(f"contact has shape {shape}, expected ({T}, C)")
             if not np.all(np.isfinite(self.contact)):
                 raise MotionError("contact has non-finite values")
         for name in ("root_quat", "body_quat_w", "object_quat"):
