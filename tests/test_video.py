@@ -5,7 +5,6 @@ Takes about 3 s on 2 cores.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -20,44 +19,17 @@ from skills.video import (
     iter_frames,
     probe_video,
 )
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def shared_data() -> Path:
-    root = Path(os.environ.get("STUDIO_SHARED_DATA", REPO.parent / "shared" / "data"))
-    if not (root / "video").is_dir():
-        reason = (f"shared data not found at {root}: set STUDIO_SHARED_DATA to the folder "
-                  "holding video/dancer_600x600_20fps.mp4")
-        if os.environ.get("STUDIO_REQUIRE_ALL") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    return root
+from tests.media import dancer_path, write_video
 
 
 @pytest.fixture(scope="module")
 def dancer() -> Path:
-    return shared_data() / "video" / "dancer_600x600_20fps.mp4"
+    return dancer_path()
 
 
 @pytest.fixture(scope="module")
 def dancer_store(dancer, tmp_path_factory) -> FrameStore:
     return FrameStore.build(dancer, tmp_path_factory.mktemp("frames"))
-
-
-def write_video(path: Path, n: int, fps: float = 10.0, size=(64, 48), fourcc="MJPG") -> Path:
-    """A synthetic clip whose frames all differ (a moving square and the frame number)."""
-    w, h = size
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-    assert writer.isOpened(), f"cannot write {path}"
-    for i in range(n):
-        frame = np.full((h, w, 3), 40, np.uint8)
-        x = (i * 3) % max(1, w - 10)
-        frame[5:15, x:x + 10] = (0, 200, 255)
-        cv2.putText(frame, str(i), (2, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
-        writer.write(frame)
-    writer.release()
-    return path
 
 
 # ---------------------------------------------------------------- probing
