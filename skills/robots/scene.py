@@ -1,0 +1,94 @@
+"""Scenes: a robot on a floor, optionally with one free object (ball or box).
+
+The robot MJCF has no floor (it is a model of the robot only); the training environment, the
+viewer and the evaluation all simulate it in a scene built here with MuJoCo's MjSpec.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from skills.robots.base import Robot, RobotError
+
+OBJECT_BODY = "object"
+OBJECT_JOINT = "object_free"
+OBJECT_GEOM = "object_geom"
+FLOOR_GEOM = "floor"
+
+
+def restitution_solref(restitution: float, stiffness: float = 20000.0) -> list[float]:
+    """MuJoCo contact solref in direct form (-stiffness, -damping) for a restitution coefficient.
+
+    A contact acts as a spring-damper on the penetration; a bounce of a damped oscillator keeps
+    exp(-zeta pi / sqrt(1 - zeta^2)) of its speed, so zeta = -ln e / sqrt(pi^2 + ln^2 e) and
+    damping = 2 zeta sqrt(stiffness). The stiffness gives ~20 ms contacts (4 steps at 5 ms);
+    the time-constant form is unstable (gains energy) at small damping ratios.
+    """
+    e = float(np.clip(restitution, 1e-3, 0.99))
+    zeta = -math.log(e) / math.sqrt(math.pi**2 + math.log(e) ** 2)
+    return [-stiffness, -2.0 * zeta * math.sqrt(stiffness)]
+
+
+def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
+                     object_pos: tuple[float, float, float] | None = None) -> mujoco.MjSpec:
+    """The robot plus a floor plane (z = 0) and, if given, an object with a free joint.
+
+    ``object`` uses the skill layout: {"kind": "none"} | {"kind": "ball", "radius", "mass",
+    "restitution"} | {"kind": "box", "size": [sx, sy, sz] (full lengths), "mass", "restitution"}.
+    """
+    spec = mujoco.MjSpec.from_string(robot.mjcf_xml)
+    spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
+    tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                           builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
+                           rgb1=[0.2, 0.3, 0.4], rgb2=[0.1, 0.2, 0.3])
+    mat = spec.add_material(name="grid")
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
+    mat.texrepeat = [8, 8]
+    spec.worldbody.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE,
+                            size=[0, 0, 0.05], material="grid", contype=1, conaffinity=1,
+                            condim=3, friction=[1.0, 0.02, 0.01])
+    spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], castshadow=False)
+    kind = (object or {}).get("kind", "none")
+    if kind == "none":
+        return spec
+    mass = float(object.get("mass", 0.6))
+    if not (math.isfinite(mass) and mass > 0):
+        raise RobotError(f"object mass must be positive, got {mass}")
+    solref = restitution_solref(float(object.get("restitution", 0.6)))
+    if kind == "ball":
+        radius = float(object.get("radius", 0.12))
+        if not (math.isfinite(radius) and radius > 0):
+            raise RobotError(f"ball radius must be positive, got {radius}")
+        gtype, size, half_h = mujoco.mjtGeom.mjGEOM_SPHERE, [radius, 0, 0], radius
+    elif kind == "box":
+        full = [float(x) for x in object.get("size", [0.2, 0.2, 0.2])]
+        if len(full) != 3 or not all(math.isfinite(x) and x > 0 for x in full):
+            raise RobotError(f"box size must be 3 positive lengths, got {full}")
+        gtype, size, half_h = mujoco.mjtGeom.mjGEOM_BOX, [x / 2 for x in full], full[2] / 2
+    else:
+        raise RobotError(f"unknown object kind {kind!r} (expected none, ball or box)")
+    pos = list(object_pos) if object_pos is not None else [0.6, 0.0, half_h]
+    body = spec.worldbody.add_body(name=OBJECT_BODY, pos=pos)
+    body.add_freejoint(name=OBJECT_JOINT)
+    body.add_geom(name=OBJECT_GEOM, type=gtype, size=size, mass=mass, solref=solref,
+                  condim=6 if kind == "ball" else 3, friction=[0.8, 0.01, 0.001],
+                  contype=1, conaffinity=1, priority=1, rgba=[0.9, 0.45, 0.1, 1])
+    return spec
+
+
+def build_scene_xml(robot: Robot, object: dict[str, Any] | None = None,
+                    object_pos: tuple[float, float, float] | None = None) -> str:
+    """The scene of ``build_scene_spec`` as MJCF text."""
+    spec = build_scene_spec(robot, object, object_pos)
+    spec.compile()
+    return spec.to_xml()
+
+
+def build_scene_model(robot: Robot, object: dict[str, Any] | None = None,
+                      object_pos: tuple[float, float, float] | None = None) -> mujoco.MjModel:
+    """The compiled scene."""
+    return build_scene_spec(robot, object, object_pos).compile()
