@@ -13,7 +13,9 @@ a track a retargeter can use:
    follows from the person's size in the image and an assumed field of view; sideways travel
    hardly depends on that assumption. When the camera followed the person, horizontal travel
    is kept in place;
-3. gaps where no person was found are filled by linear interpolation (ends held);
+3. gaps where no person was found are filled by linear interpolation (ends held); bridged
+   frames are not ``detected`` and carry half the interpolated confidence (none in gaps
+   longer than ``max_gap_s``);
 4. a zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``) with a cut-off parameter;
 5. the world frame: camera axes rotated to z up, then the floor plane fitted to the lowest
    foot landmark of each stance frame (iteratively dropping swing and jump frames), rotated
@@ -260,6 +262,22 @@ def gap_lengths(valid: np.ndarray) -> list[int]:
     return runs
 
 
+def _short_gap_mask(valid: np.ndarray, max_len: int) -> np.ndarray:
+    """True on invalid frames that lie in a gap of at most ``max_len`` frames."""
+    out = np.zeros(valid.shape[0], bool)
+    t = 0
+    while t < valid.shape[0]:
+        if valid[t]:
+            t += 1
+            continue
+        end = t
+        while end < valid.shape[0] and not valid[end]:
+            end += 1
+        out[t:end] = (end - t) <= max_len
+        t = end
+    return out
+
+
 def lowpass(x: np.ndarray, fps: float, cutoff_hz: float, order: int = 4) -> np.ndarray:
     """Zero-phase Butterworth low-pass along time; identity when the cut-off is >= Nyquist."""
     if cutoff_hz >= 0.5 * fps * 0.999 or x.shape[0] < 3:
@@ -343,7 +361,10 @@ def clean_track(lm: Landmarks, config: PoseConfig | None = None) -> PoseResult:
     root = root - offset
     lowest_r = lowest_r - offset
 
-    confidence = np.where(valid[:, None], np.clip(vis, 0.0, 1.0), 0.0)
+    # Bridged frames keep half the interpolated confidence in short gaps, none in long ones.
+    bridged = np.clip(fill_gaps(vis, valid), 0.0, 1.0) * 0.5 * _short_gap_mask(
+        valid, int(round(config.max_gap_s * lm.fps)))[:, None]
+    confidence = np.where(valid[:, None], np.clip(vis, 0.0, 1.0), bridged)
     track = KeypointTrack(fps=float(lm.fps), names=list(BLAZEPOSE_NAMES),
                           positions=pts.astype(np.float32),
                           confidence=confidence.astype(np.float32),

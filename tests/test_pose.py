@@ -112,10 +112,14 @@ def test_gaps_are_filled_and_flagged(landmarks):
     track, quality = clean_track(lm)
     assert np.all(np.isfinite(track.positions))
     assert not track.detected[30:36].any() and track.detected[:30].all()
-    assert np.all(track.confidence[30:36] == 0)
+    assert np.all(track.confidence[30:36] <= 0.5 * 1.0 + 1e-6)
+    assert track.confidence[30:36].mean() > 0.2  # a short gap: still usable, less trusted
     assert quality["longest_gap_frames"] == 6 and quality["gaps"] == 1
     step = np.linalg.norm(np.diff(track.positions[28:39], axis=0), axis=-1).max()
     assert step < 0.2  # bridged smoothly, no jump
+    lm.detected[40:60] = False  # a 1 s gap is longer than max_gap_s: no confidence there
+    track, quality = clean_track(lm)
+    assert np.all(track.confidence[40:60] == 0) and quality["long_gap"]
 
 
 def test_fails_when_no_person_in_most_frames(landmarks):
