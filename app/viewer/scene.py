@@ -192,7 +192,8 @@ class MotionPlayer:
     """Body poses of a reference motion for every frame, computed once with MuJoCo."""
 
     def __init__(self, model: mujoco.MjModel, root_pos: np.ndarray, root_quat: np.ndarray,
-                 joint_pos: np.ndarray, joint_names: Sequence[str]) -> None:
+                 joint_pos: np.ndarray, joint_names: Sequence[str], fps: float = 30.0) -> None:
+        self.fps = float(fps)
         kin = Kinematics(model)
         adr = kin.joint_adr(joint_names)
         T = int(joint_pos.shape[0])
@@ -206,7 +207,7 @@ class MotionPlayer:
     @classmethod
     def from_motion(cls, model: mujoco.MjModel, motion) -> MotionPlayer:
         return cls(model, motion.root_pos, motion.root_quat, motion.joint_pos,
-                   motion.joint_names)
+                   motion.joint_names, fps=motion.fps)
 
     def show(self, robot: RobotScene, frame: int) -> None:
         t = int(np.clip(frame, 0, self.num_frames - 1))

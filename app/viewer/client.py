@@ -1,0 +1,234 @@
+"""One browser tab: its own GUI, scene and view state (motion, frame, marks, goal, selection).
+
+The tab owns a robot in its own scene (``client.scene``), so two tabs can scrub different
+motions at once. Everything it stores goes through the service layer (``app.viewer.data`` and
+``app/services``); everything it shows is refreshed from the studio's snapshot.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.errors import ApiError
+from app.viewer import data
+from app.viewer.scene import MotionPlayer, RobotScene
+
+log = logging.getLogger(__name__)
+
+SKELETON_OFFSET = np.array([0.0, 1.2, 0.0])  # the human skeleton stands beside the robot
+VIDEO_WIDTH = 320
+
+
+def error_text(exc: BaseException) -> tuple[str, str]:
+    """(title, body) of a notification for an exception, with the server's own message."""
+    if isinstance(exc, ApiError):
+        return exc.title, exc.detail
+    if isinstance(exc, ValueError | KeyError | LookupError):
+        return "Refused", str(exc).strip("'\"")
+    return "Error", f"{type(exc).__name__}: {exc}"
+
+
+class ClientView:
+    """The studio as one tab sees it."""
+
+    def __init__(self, studio: Any, client: viser.ClientHandle) -> None:
+        from app.viewer.panels import (
+            DemosPanel,
+            GoalPanel,
+            LibraryPanel,
+            MarkPanel,
+            ReplayPanel,
+            ScrubPanel,
+            TrainPanel,
+        )
+
+        self.studio = studio
+        self.client = client
+        self.client_id = client.client_id
+        self.lock = threading.RLock()
+        self.closed = threading.Event()
+        # view state
+        self.motion = None
+        self.motion_id: int | None = None
+        self.motion_label = ""
+        self.assets = None
+        self.player: MotionPlayer | None = None
+        self.robot: RobotScene | None = None
+        self.demo: dict[str, Any] | None = None
+        self.frames = None  # FrameStore of the demo's video
+        self.track = None  # KeypointTrack of the demo
+        self.frame = 0
+        self.playing = False
+        self.speed = 1.0
+        self.skill_id: int | None = None  # the library skill being edited, if any
+
+        scene = client.scene
+        scene.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
+        scene.set_up_direction("+z")
+        client.camera.position = (3.2, -3.2, 2.0)
+        client.camera.look_at = (0.0, 0.0, 0.9)
+
+        gui = client.gui
+        self.status = gui.add_markdown("**Motion:** none loaded")
+        tabs = gui.add_tab_group()
+        self.tabs = tabs
+        with tabs.add_tab("Demos"):
+            self.demos = DemosPanel(self)
+        with tabs.add_tab("Scrub"):
+            self.scrub = ScrubPanel(self)
+        with tabs.add_tab("Mark"):
+            self.mark = MarkPanel(self)
+        with tabs.add_tab("Goal"):
+            self.goal = GoalPanel(self)
+        with tabs.add_tab("Library"):
+            self.library = LibraryPanel(self)
+        with tabs.add_tab("Train"):
+            self.train = TrainPanel(self)
+        with tabs.add_tab("Replay"):
+            self.replay = ReplayPanel(self)
+        self.panels = [self.demos, self.scrub, self.mark, self.goal, self.library, self.train,
+                       self.replay]
+        self._player_thread = threading.Thread(target=self._play_loop, daemon=True,
+                                               name=f"viewer-play-{self.client_id}")
+        self._player_thread.start()
+
+    # --- errors ------------------------------------------------------------------------------
+
+    def notify(self, title: str, body: str, color: str | None = None) -> None:
+        self.client.add_notification(title, body, auto_close_seconds=8.0, color=color)
+
+    def notify_error(self, exc: BaseException) -> None:
+        title, body = error_text(exc)
+        if not isinstance(exc, ApiError | ValueError | LookupError):
+            log.exception("viewer action failed", exc_info=exc)
+        self.client.add_notification(title, body, auto_close_seconds=15.0, color="red")
+
+    def guard(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """Wrap a GUI callback: errors become notifications carrying the server's message."""
+
+        @functools.wraps(fn)
+        def wrapped(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(*args, **kwargs)
+            except Exception as exc:
+                self.notify_error(exc)
+                return None
+
+        return wrapped
+
+    # --- motion and frames -------------------------------------------------------------------
+
+    def load_motion(self, motion_id: int, label: str = "",
+                    demo: dict[str, Any] | None = None) -> None:
+        """Show a stored motion (and, for a video demo, its frames and skeleton) in this tab."""
+        with self.studio.session() as s:
+            motion = data.load_motion(s, motion_id)
+        assets = self.studio.robot(motion.robot)
+        player = MotionPlayer.from_motion(assets.model, motion)
+        with self.lock:
+            if self.robot is not None and self.assets is not assets:
+                self.robot.remove()
+                self.robot = None
+            if self.robot is None:
+                self.robot = RobotScene(self.client.scene, self.client.atomic, assets.model,
+                                        name="/robot", geoms=assets.geoms)
+            self.assets = assets
+            self.motion, self.motion_id, self.player = motion, motion_id, player
+            self.motion_label = label or f"motion {motion_id}"
+            self.demo = demo
+            self.frames = data.frame_store(self.studio.settings, demo) if demo else None
+            self.track = None
+            if demo is not None:
+                with self.studio.session() as s:
+                    self.track = data.demo_track(s, self.studio.settings, demo)
+            self.frame = 0
+        self.status.content = (f"**Motion:** {self.motion_label} · robot `{motion.robot}` · "
+                               f"{motion.num_frames} frames at {motion.fps:g} fps")
+        for panel in self.panels:
+            hook = getattr(panel, "on_motion", None)
+            if hook is not None:
+                hook()
+        self.set_frame(0)
+
+    def set_frame(self, t: int) -> None:
+        if self.motion is None or self.player is None or self.robot is None:
+            return
+        t = int(np.clip(t, 0, self.motion.num_frames - 1))
+        self.frame = t
+        self.player.show(self.robot, t)
+        for panel in self.panels:
+            hook = getattr(panel, "on_frame", None)
+            if hook is not None:
+                hook(t)
+
+    def video_frame(self, t: int) -> np.ndarray | None:
+        """The demo's video frame at motion frame t (same time), as an RGB array."""
+        if self.frames is None or self.motion is None or self.demo is None:
+            return None
+        import cv2
+
+        vfps = float(self.demo.get("fps") or self.motion.fps)
+        idx = int(round(t / self.motion.fps * vfps))
+        idx = int(np.clip(idx, 0, self.frames.frame_count - 1))
+        jpeg = self.frames.jpeg(idx, width=VIDEO_WIDTH)
+        bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        return bgr[:, :, ::-1].copy()
+
+    def track_frame(self, t: int) -> int | None:
+        if self.track is None or self.motion is None:
+            return None
+        idx = int(round(t / self.motion.fps * self.track.fps))
+        return int(np.clip(idx, 0, self.track.num_frames - 1))
+
+    # --- playback ----------------------------------------------------------------------------
+
+    def _play_loop(self) -> None:
+        next_t = time.monotonic()
+        while not self.closed.is_set():
+            motion = self.motion
+            if not self.playing or motion is None:
+                time.sleep(0.05)
+                next_t = time.monotonic()
+                continue
+            period = 1.0 / (motion.fps * max(self.speed, 1e-3))
+            next_t += period
+            try:
+                with self.lock:
+                    nxt = self.frame + 1
+                    if nxt >= motion.num_frames:
+                        nxt = 0
+                    self.set_frame(nxt)
+            except Exception:
+                log.exception("playback failed")
+                self.playing = False
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+
+    # --- studio pushes -----------------------------------------------------------------------
+
+    def on_snapshot(self, snap: Any) -> None:
+        for panel in self.panels:
+            hook = getattr(panel, "on_snapshot", None)
+            if hook is not None:
+                hook(snap)
+
+    def on_tick(self) -> None:
+        for panel in self.panels:
+            hook = getattr(panel, "on_tick", None)
+            if hook is not None:
+                hook()
+
+    def close(self) -> None:
+        self.closed.set()
+        self.playing = False

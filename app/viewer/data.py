@@ -1,0 +1,115 @@
+"""The viewer's reads and writes, all through the service layer (app/services/*).
+
+Plain dicts come back, so that panels never hold ORM rows across threads. Service errors
+(app.errors.ApiError) pass through: the panels show their detail as a notification.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.services import checkpoints as ck_service
+from app.services import demos as demos_service
+from app.services import jobs as jobs_service
+from app.services import motions as motions_service
+from app.services import skills as skills_service
+from skills.keypoints import KeypointTrack
+from skills.motion import Motion
+from storage.blobs import BlobStore
+
+JOB_LIST_LIMIT = 30
+
+
+def list_skills(session: Session) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    cursor = None
+    while True:
+        page = skills_service.list_skills(session, limit=200, cursor=cursor)
+        out.extend(page["items"])
+        cursor = page["next"]
+        if not cursor:
+            return out
+
+
+def list_jobs(session: Session) -> list[dict[str, Any]]:
+    rows, _ = jobs_service.list_jobs(session, JOB_LIST_LIMIT, None)
+    return [jobs_service.job_dict(session, j) for j in rows]
+
+
+def list_motions(session: Session) -> list[dict[str, Any]]:
+    rows, _ = motions_service.list_motions(session, 200, None)
+    return [motions_service.motion_to_dict(r) for r in rows]
+
+
+def list_demos(session: Session) -> list[dict[str, Any]]:
+    rows, _ = demos_service.list_demos(session, 200, None)
+    return [demos_service.demo_to_dict(r) for r in rows]
+
+
+def list_checkpoints(session: Session, job_id: int) -> list[dict[str, Any]]:
+    rows, _ = ck_service.list_checkpoints(session, job_id)
+    return [ck_service.checkpoint_to_dict(r) for r in rows]
+
+
+def blob_path(settings: Any, sha: str) -> Path:
+    return BlobStore(settings.blob_dir).path(sha)
+
+
+def frame_store(settings: Any, demo: dict[str, Any]) -> Any:
+    """The demo's decoded video frames (built on upload), or None for a motion demo."""
+    from skills.video import FrameStore
+
+    if demo.get("kind") != "video":
+        return None
+    return FrameStore(demos_service.frames_dir(Path(settings.frames_dir), demo["id"]))
+
+
+def demo_track(session: Session, settings: Any, demo: dict[str, Any]) -> KeypointTrack | None:
+    """The keypoint track the reconstruct job stored next to the demo's motion, if any."""
+    motion_id = demo.get("motion_id")
+    if not motion_id:
+        return None
+    motion = motions_service.get_motion(session, motion_id)
+    if motion.job_id is None:
+        return None
+    rows, _ = ck_service.list_artifacts(session, job_id=motion.job_id, kind="keypoints")
+    if not rows:
+        return None
+    return KeypointTrack.load(blob_path(settings, rows[0].blob_sha))
+
+
+def load_motion(session: Session, motion_id: int) -> Motion:
+    _row, motion = skills_service.load_motion(session, motion_id)
+    return motion
+
+
+def motion_bytes(motion: Motion) -> io.BytesIO:
+    return io.BytesIO(motion.to_bytes())
+
+
+def robot_names() -> list[str]:
+    """Robots that can be used on this machine (the G1 only when its MJCF is present)."""
+    from skills.robots import list_robots
+
+    return [r["name"] for r in list_robots() if r.get("available")]
+
+
+def create_demo(session: Session, settings: Any, path: Path, *, name: str, robot: str,
+                fmt: str | None, fps: float | None) -> dict[str, Any]:
+    """Store an uploaded file as a demo, exactly as POST /demos does."""
+    from app.services.uploads import store_demo_file
+
+    return store_demo_file(session, settings, path, filename=path.name, name=name, robot=robot,
+                           fps=fps, fmt=fmt)
+
+
+def run_rollout(session: Session, settings: Any, checkpoint_id: int, skill_id: int,
+                target: list[float]) -> dict[str, Any]:
+    """One simulated episode of a checkpoint on a skill, as POST /checkpoints/{id}/rollouts."""
+    from app.services import rollouts as rollouts_service
+
+    return rollouts_service.run_rollout(session, checkpoint_id, skill_id, target)

@@ -1,0 +1,192 @@
+"""Mark: the contact frame, the interaction window and the interaction link.
+
+The scene shows the link's path over the window, the nominal contact point, the velocity
+direction (arrow) and the link's orientation axis, all read off the motion with MuJoCo by
+``skills.kinematics.link_trajectory`` and ``skills.skill.nominal_interaction``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from skills.goals import InteractionWindow
+
+PATH_COLOR = (255, 170, 0)
+VEL_COLOR = (220, 40, 40)
+AXIS_COLOR = (40, 90, 230)
+ARROW_LEN = 0.35
+
+
+class MarkPanel:
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        gui = view.client.gui
+        g = view.guard
+        self._syncing = False
+        self.link = gui.add_dropdown("Link", options=("(load a motion)",), disabled=True)
+        self.contact = gui.add_number("Contact frame", initial_value=0, min=0, step=1)
+        self.set_here = gui.add_button("Set contact to current frame")
+        self.window = gui.add_multi_slider("Window", min=0, max=1, step=1,
+                                           initial_value=(0, 1))
+        self.first = gui.add_number("Window start", initial_value=0, min=0, step=1)
+        self.last = gui.add_number("Window end", initial_value=1, min=0, step=1)
+        self.info = gui.add_markdown("")
+        self.set_here.on_click(g(self._set_here))
+        for h in (self.link, self.contact):
+            h.on_update(g(self._changed))
+        self.window.on_update(g(self._window_slider))
+        self.first.on_update(g(self._window_numbers))
+        self.last.on_update(g(self._window_numbers))
+        self.interaction: InteractionWindow | None = None
+        self.path: np.ndarray | None = None  # [T, 3] link positions over the whole motion
+        self.nominal = None
+        self._nodes: list[Any] = []
+
+    # --- state -------------------------------------------------------------------------------
+
+    def on_motion(self) -> None:
+        v = self.view
+        links = list(v.assets.robot.interaction_links)
+        T = v.motion.num_frames
+        self._syncing = True
+        try:
+            self.link.options = tuple(links) if links else ("(no interaction links)",)
+            self.link.disabled = not links
+            if links:
+                self.link.value = links[0]
+            mid = T // 2
+            first, last = max(0, mid - 5), min(T - 1, mid + 5)
+            self.window.max = T - 1
+            self.contact.max = self.first.max = self.last.max = T - 1
+            self.window.value = (first, last)
+            self.first.value, self.last.value, self.contact.value = first, last, mid
+        finally:
+            self._syncing = False
+        self.path = None
+        self._update()
+
+    def load(self, interaction: dict[str, Any]) -> None:
+        """Show a stored skill's marks."""
+        self._syncing = True
+        try:
+            if interaction["link"] in self.link.options:
+                self.link.value = interaction["link"]
+            first, last = interaction["window"]
+            self.window.value = (int(first), int(last))
+            self.first.value, self.last.value = int(first), int(last)
+            self.contact.value = int(interaction["contact_frame"])
+        finally:
+            self._syncing = False
+        self.path = None
+        self._update()
+
+    def _set_here(self, _e: Any) -> None:
+        v = self.view
+        t = v.frame
+        self._syncing = True
+        try:
+            first, last = self.window.value
+            if t < first or t > last:  # grow the window to hold the new contact frame
+                first, last = min(first, t), max(last, t)
+                self.window.value = (first, last)
+                self.first.value, self.last.value = first, last
+            self.contact.value = t
+        finally:
+            self._syncing = False
+        self._update()
+
+    def _window_slider(self, _e: Any) -> None:
+        if self._syncing:
+            return
+        first, last = (int(x) for x in self.window.value)
+        self._syncing = True
+        try:
+            self.first.value, self.last.value = first, last
+        finally:
+            self._syncing = False
+        self._update()
+
+    def _window_numbers(self, _e: Any) -> None:
+        if self._syncing:
+            return
+        first, last = int(self.first.value), int(self.last.value)
+        self._syncing = True
+        try:
+            self.window.value = (min(first, last), max(first, last))
+        finally:
+            self._syncing = False
+        self._update()
+
+    def _changed(self, _e: Any) -> None:
+        if self._syncing:
+            return
+        if _e is not None and _e.target is self.link:
+            self.path = None
+        self._update()
+
+    def interaction_dict(self) -> dict[str, Any] | None:
+        return None if self.interaction is None else self.interaction.to_dict()
+
+    def _update(self) -> None:
+        """Validate the marks (errors shown in the panel) and redraw the overlays."""
+        from skills.kinematics import link_trajectory
+        from skills.skill import nominal_interaction
+
+        v = self.view
+        if v.motion is None or self.link.disabled:
+            return
+        try:
+            first, last = (int(x) for x in self.window.value)
+            self.interaction = InteractionWindow(link=str(self.link.value),
+                                                 contact_frame=int(self.contact.value),
+                                                 window=(first, last))
+            if self.path is None:
+                pos, _rot, _vel = link_trajectory(v.assets.robot, v.motion, self.interaction.link)
+                self.path = np.asarray(pos, dtype=np.float64)
+            self.nominal = nominal_interaction(v.assets.robot, v.motion, self.interaction)
+        except ValueError as exc:
+            self.interaction = None
+            self.nominal = None
+            self.info.content = f"**Not valid:** {exc}"
+            self._clear()
+            v.goal.on_nominal()
+            return
+        n = self.nominal
+        self.info.content = (
+            f"Contact at frame **{n.frame}** (t = {n.time_s:.2f} s), window "
+            f"[{first}, {last}] · link `{self.interaction.link}` · speed {n.speed:.2f} m/s · "
+            f"contact point ({n.position[0]:.2f}, {n.position[1]:.2f}, {n.position[2]:.2f})")
+        self._draw()
+        v.goal.on_nominal()
+
+    # --- scene -------------------------------------------------------------------------------
+
+    def _clear(self) -> None:
+        for node in self._nodes:
+            node.remove()
+        self._nodes = []
+
+    def _draw(self) -> None:
+        v = self.view
+        scene = v.client.scene
+        n = self.nominal
+        first, last = self.interaction.window
+        pts = self.path[first:last + 1]
+        with v.client.atomic():
+            self._clear()
+            if len(pts) >= 2:
+                seg = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+                self._nodes.append(scene.add_line_segments("/mark/path", seg, PATH_COLOR,
+                                                           thickness=0.012))
+            self._nodes.append(scene.add_icosphere("/mark/contact", radius=0.035,
+                                                   color=(255, 220, 0), position=n.position))
+            arrows = np.stack([
+                [n.position, n.position + ARROW_LEN * n.direction],
+                [n.position, n.position + 0.6 * ARROW_LEN * n.axis],
+            ]).astype(np.float32)
+            self._nodes.append(scene.add_arrows("/mark/arrows", arrows,
+                                                np.array([VEL_COLOR, AXIS_COLOR], np.uint8),
+                                                shaft_radius=0.008, head_radius=0.02,
+                                                head_length=0.05))

@@ -1,0 +1,261 @@
+"""Replay: a job's checkpoints; pick one, a skill and a target; roll out and watch it.
+
+The rollout is the same simulated episode as POST /checkpoints/{id}/rollouts (run in a
+background thread, never on viser's event loop); the robot replays it next to a translucent
+reference ghost playing the skill's motion, with the target and the link's path. An
+evaluation is an ``evaluate`` job whose result table is shown when it finishes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from app.services import jobs as jobs_service
+from app.viewer import data
+from app.viewer.scene import MotionPlayer, RobotScene
+
+NONE = "(none)"
+
+
+class ReplayPanel:
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        gui = view.client.gui
+        g = view.guard
+        self.job = gui.add_dropdown("Training job", options=(NONE,))
+        self.checkpoint = gui.add_dropdown("Checkpoint", options=(NONE,))
+        self.skill = gui.add_dropdown("Replay skill", options=(NONE,))
+        self.target = gui.add_vector3("Target (m)", initial_value=(0.0, 0.0, 1.0), step=0.01)
+        self.sample = gui.add_button("Sample target")
+        self.run = gui.add_button("Run rollout")
+        self.play = gui.add_button("Play rollout again")
+        self.outcome = gui.add_markdown("")
+        self.evaluate = gui.add_button("Evaluate checkpoint")
+        self.episodes = gui.add_number("Episodes", initial_value=8, min=1, max=1000, step=1)
+        self.eval_md = gui.add_markdown("")
+        self.job.on_update(g(lambda _e: self._fill_checkpoints()))
+        self.skill.on_update(g(lambda _e: self._skill_changed()))
+        self.target.on_update(g(lambda _e: self._target_typed()))
+        self.sample.on_click(g(self._sample))
+        self.run.on_click(g(self._run))
+        self.play.on_click(g(lambda _e: self._start_playback()))
+        self.evaluate.on_click(g(self._evaluate))
+        self._jobs: dict[str, dict[str, Any]] = {}
+        self._cks: dict[str, dict[str, Any]] = {}
+        self._skills: dict[str, dict[str, Any]] = {}
+        self._eval_job: int | None = None
+        self._gizmo = None
+        self._nodes: list[Any] = []
+        self._robot: RobotScene | None = None
+        self._ghost: RobotScene | None = None
+        self._rollout: dict[str, Any] | None = None
+        self._syncing = False
+        self._rng = np.random.default_rng(1)
+        self.last_rollout: dict[str, Any] | None = None
+
+    # --- lists -------------------------------------------------------------------------------
+
+    def on_snapshot(self, snap: Any) -> None:
+        cur_job, cur_skill = self.job.value, self.skill.value
+        self._jobs = {f"#{j['id']} {j['status']}": j for j in snap.jobs if j["kind"] == "train"}
+        self.job.options = tuple(self._jobs) or (NONE,)
+        for lbl, j in self._jobs.items():
+            if cur_job.split(" ")[0] == f"#{j['id']}":
+                self.job.value = lbl
+        self._skills = {f"#{d['id']} {d['name']}": d for d in snap.skills}
+        self.skill.options = tuple(self._skills) or (NONE,)
+        if cur_skill in self._skills:
+            self.skill.value = cur_skill
+        self._fill_checkpoints()
+        self._show_evaluation(snap)
+
+    def _fill_checkpoints(self) -> None:
+        j = self._jobs.get(self.job.value)
+        cks = self.view.studio.snapshot.checkpoints.get(j["id"], []) if j else []
+        cur = self.checkpoint.value
+        self._cks = {f"#{c['id']} iteration {c['iteration']}": c for c in cks}
+        self.checkpoint.options = tuple(self._cks) or (NONE,)
+        if cur in self._cks:
+            self.checkpoint.value = cur
+
+    def _need(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        ck = self._cks.get(self.checkpoint.value)
+        if ck is None:
+            raise ValueError("choose a training job and one of its checkpoints first")
+        sk = self._skills.get(self.skill.value)
+        if sk is None:
+            raise ValueError("choose the skill to replay")
+        return ck, sk
+
+    # --- target ------------------------------------------------------------------------------
+
+    def _skill_changed(self) -> None:
+        sk = self._skills.get(self.skill.value)
+        if sk and sk.get("nominal"):
+            self._set_target(np.asarray(sk["nominal"]["position"], dtype=np.float64))
+
+    def _set_target(self, pos: np.ndarray) -> None:
+        v = self.view
+        self._syncing = True
+        try:
+            self.target.value = tuple(float(x) for x in np.round(pos, 3))
+        finally:
+            self._syncing = False
+        if self._gizmo is None:
+            self._gizmo = v.client.scene.add_transform_controls(
+                "/replay/target_gizmo", scale=0.2, disable_rotations=True, position=pos)
+            self._gizmo.on_update(v.guard(self._gizmo_moved))
+        else:
+            self._gizmo.position = pos
+
+    def _gizmo_moved(self, _h: Any) -> None:
+        self._syncing = True
+        try:
+            self.target.value = tuple(float(x) for x in np.round(self._gizmo.position, 3))
+        finally:
+            self._syncing = False
+
+    def _target_typed(self) -> None:
+        if not self._syncing and self._gizmo is not None:
+            self._gizmo.position = np.asarray(self.target.value, dtype=np.float64)
+
+    def _sample(self, _e: Any) -> None:
+        from skills.skill import Skill
+
+        sk = self._skills.get(self.skill.value)
+        if sk is None:
+            raise ValueError("choose the skill to replay")
+        targets = Skill.from_dict(sk).sample_goals(1, self._rng)
+        self._set_target(targets.position[0])
+
+    # --- rollout -----------------------------------------------------------------------------
+
+    def _run(self, _e: Any) -> None:
+        ck, sk = self._need()
+        target = [float(x) for x in self.target.value]
+        self.outcome.content = f"Rolling out checkpoint #{ck['id']} on {sk['name']}..."
+        threading.Thread(target=self.view.guard(self._rollout_thread),
+                         args=(ck["id"], sk, target), daemon=True).start()
+
+    def _rollout_thread(self, checkpoint_id: int, skill: dict[str, Any], target: list[float]
+                        ) -> None:
+        v = self.view
+        with v.studio.session() as s:
+            rollout = data.run_rollout(s, v.studio.settings, checkpoint_id, skill["id"], target)
+        self._rollout = rollout
+        self.last_rollout = rollout
+        out = rollout.get("outcome") or {}
+        parts = [f"**{'success' if out.get('success') else 'miss'}**"]
+        for key, name in (("contact_error_m", "contact error"), ("min_distance_m", "closest"),
+                          ("contact_time_s", "contact at")):
+            if out.get(key) is not None:
+                unit = " s" if key.endswith("_s") else " m"
+                parts.append(f"{name} {float(out[key]):.3f}{unit}")
+        if out.get("fell"):
+            parts.append("fell")
+        self.outcome.content = (f"Rollout of checkpoint #{checkpoint_id} on "
+                                f"{skill['name']}: " + " · ".join(parts))
+        self._start_playback(skill)
+
+    def _start_playback(self, skill: dict[str, Any] | None = None) -> None:
+        r = self._rollout
+        if r is None:
+            raise ValueError("run a rollout first")
+        v = self.view
+        skill = skill or self._skills.get(self.skill.value)
+        assets = v.studio.robot(r.get("robot") or skill["robot"])
+        player = MotionPlayer(assets.model, np.asarray(r["root_pos"]), np.asarray(r["root_quat"]),
+                              np.asarray(r["joint_pos"]), r["joint_names"],
+                              fps=float(r.get("fps") or 50.0))
+        ghost_player = None
+        if skill is not None:
+            with v.studio.session() as s:
+                motion = data.load_motion(s, skill["motion_id"])
+            ghost_player = MotionPlayer.from_motion(assets.model, motion)
+        scene = v.client.scene
+        v.playing = False
+        with v.client.atomic():
+            for node in self._nodes:
+                node.remove()
+            self._nodes = []
+            if self._robot is not None:
+                self._robot.remove()
+            if self._ghost is not None:
+                self._ghost.remove()
+            if v.robot is not None:
+                v.robot.visible = False
+            self._robot = RobotScene(scene, v.client.atomic, assets.model, name="/replay/robot",
+                                     geoms=assets.geoms)
+            self._ghost = RobotScene(scene, v.client.atomic, assets.model, name="/replay/ghost",
+                                     geoms=assets.geoms, color=(120, 200, 255), opacity=0.3)
+            tgt = np.asarray(r.get("target") or self.target.value, dtype=np.float64)
+            self._nodes.append(scene.add_icosphere("/replay/target", radius=0.04,
+                                                   color=(230, 30, 30), position=tgt))
+            path = np.asarray(r.get("link_path") or [], dtype=np.float32)
+            if path.ndim == 2 and len(path) >= 2:
+                seg = np.stack([path[:-1], path[1:]], axis=1)
+                self._nodes.append(scene.add_line_segments("/replay/link_path", seg,
+                                                           (255, 140, 0), thickness=0.01))
+        fps = float(r.get("fps") or 50.0)
+        threading.Thread(target=v.guard(self._play), args=(player, ghost_player, fps),
+                         daemon=True).start()
+
+    def _play(self, player: MotionPlayer, ghost: MotionPlayer | None, fps: float) -> None:
+        for t in range(player.num_frames):
+            if self.view.closed.is_set():
+                return
+            player.show(self._robot, t)
+            if ghost is not None:
+                ghost.show(self._ghost, int(round(t / fps * ghost.fps)))
+            time.sleep(1.0 / fps)
+
+    # --- evaluation --------------------------------------------------------------------------
+
+    def _evaluate(self, _e: Any) -> None:
+        ck, sk = self._need()
+        v = self.view
+        config = {"checkpoint_id": ck["id"], "episodes": int(self.episodes.value)}
+        with v.studio.session() as s:
+            job = jobs_service.create_job(s, v.studio.kinds(), "evaluate", [sk["id"]], config,
+                                          v.studio.max_attempts)
+            out = jobs_service.job_dict(s, job)
+        self._eval_job = out["id"]
+        v.studio.refresh()
+        v.notify("Evaluation queued", f"job #{out['id']}: checkpoint #{ck['id']}",
+                 color="green")
+
+    def _show_evaluation(self, snap: Any) -> None:
+        if self._eval_job is None:
+            return
+        job = next((j for j in snap.jobs if j["id"] == self._eval_job), None)
+        if job is None:
+            return
+        if job["status"] != "succeeded":
+            self.eval_md.content = (f"Evaluation job #{job['id']}: {job['status']}, "
+                                    f"{100 * float(job['progress'] or 0):.0f}%"
+                                    + (f" · {job['error']}" if job.get("error") else ""))
+            return
+        self.eval_md.content = evaluation_table(job.get("result") or {})
+
+
+def evaluation_table(result: dict[str, Any]) -> str:
+    """A markdown table of an evaluation report: one row per skill."""
+    rows = result.get("skills") or result.get("per_skill") or []
+    if isinstance(rows, dict):
+        rows = [{"skill": k, **v} for k, v in rows.items()]
+    if not rows:
+        keys = [k for k, v in result.items() if isinstance(v, int | float)]
+        lines = ["| metric | value |", "|---|---|"]
+        lines += [f"| {k} | {float(result[k]):.3f} |" for k in keys]
+        return "\n".join(lines)
+    keys = [k for k, v in rows[0].items() if isinstance(v, int | float) and k != "skill_id"]
+    lines = ["| skill | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for r in rows:
+        name = r.get("name") or r.get("skill") or r.get("skill_id")
+        lines.append(f"| {name} | " + " | ".join(f"{float(r.get(k, np.nan)):.3f}" for k in keys)
+                     + " |")
+    return "\n".join(lines)

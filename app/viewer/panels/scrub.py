@@ -1,0 +1,126 @@
+"""Scrub: timeline, play/pause, frame step and speed; video frame, skeleton and robot in step."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+CONF_LOW = (230, 60, 50)  # keypoints the pose model was unsure of are red ...
+CONF_HIGH = (40, 200, 80)  # ... sure ones green
+
+
+def _pose_connections() -> list[tuple[int, int]]:
+    """BlazePose's skeleton edges, from MediaPipe itself."""
+    import mediapipe as mp
+
+    return sorted((int(a), int(b)) for a, b in mp.solutions.pose.POSE_CONNECTIONS)
+
+
+def confidence_colors(conf: np.ndarray) -> np.ndarray:
+    """[K] confidence in 0..1 -> [K, 3] uint8 colours from red (0) to green (1)."""
+    c = np.clip(np.asarray(conf, dtype=np.float64), 0.0, 1.0)[:, None]
+    return (np.asarray(CONF_LOW) * (1 - c) + np.asarray(CONF_HIGH) * c).astype(np.uint8)
+
+
+class ScrubPanel:
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        gui = view.client.gui
+        g = view.guard
+        self._syncing = False
+        self.timeline = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0,
+                                       disabled=True)
+        self.timeline.on_update(g(self._timeline))
+        buttons = gui.add_button_group("Playback", options=("Play", "Pause", "Step -1",
+                                                            "Step +1"))
+        buttons.on_click(g(self._button))
+        self.speed = gui.add_slider("Speed", min=0.1, max=2.0, step=0.1, initial_value=1.0)
+        self.speed.on_update(g(lambda _e: setattr(view, "speed", float(self.speed.value))))
+        self.info = gui.add_markdown("Load a demo or a skill to scrub its motion.")
+        self.image = gui.add_image(np.zeros((16, 16, 3), np.uint8), label="Video frame",
+                                   format="jpeg", visible=False)
+        self._edges: list[tuple[int, int]] | None = None
+        self._skeleton = None
+        self._joints = None
+
+    def _timeline(self, _event: Any) -> None:
+        if not self._syncing:
+            self.view.set_frame(int(self.timeline.value))
+
+    def _button(self, event: Any) -> None:
+        v = self.view
+        value = event.target.value
+        if value == "Play":
+            v.playing = v.motion is not None
+        elif value == "Pause":
+            v.playing = False
+        elif value == "Step -1":
+            v.playing = False
+            v.set_frame(v.frame - 1)
+        elif value == "Step +1":
+            v.playing = False
+            v.set_frame(v.frame + 1)
+
+    def on_motion(self) -> None:
+        v = self.view
+        self._syncing = True
+        try:
+            self.timeline.max = max(1, v.motion.num_frames - 1)
+            self.timeline.value = 0
+            self.timeline.disabled = False
+        finally:
+            self._syncing = False
+        self.image.visible = v.frames is not None
+        for handle in (self._skeleton, self._joints):
+            if handle is not None:
+                handle.remove()
+        self._skeleton = self._joints = None
+
+    def on_frame(self, t: int) -> None:
+        v = self.view
+        self._syncing = True
+        try:
+            self.timeline.value = t
+        finally:
+            self._syncing = False
+        text = f"Frame **{t}** / {v.motion.num_frames - 1} · t = {t / v.motion.fps:.2f} s"
+        k = v.track_frame(t)
+        if k is not None:
+            conf = v.track.confidence[k]
+            detected = bool(v.track.detected[k])
+            text += (f" · tracking: {'person found' if detected else 'no person'}, "
+                     f"mean confidence {float(np.mean(conf)):.2f}")
+            self._draw_skeleton(k)
+        self.info.content = text
+        img = v.video_frame(t)
+        if img is not None:
+            self.image.image = img
+
+    def _draw_skeleton(self, k: int) -> None:
+        v = self.view
+        if self._edges is None:
+            self._edges = _pose_connections()
+        pos = np.asarray(v.track.positions[k], dtype=np.float64) + SKELETON_OFFSET
+        if not np.all(np.isfinite(pos)):
+            pos = np.nan_to_num(pos)
+        colors = confidence_colors(v.track.confidence[k])
+        edges = [(a, b) for a, b in self._edges if a < len(pos) and b < len(pos)]
+        seg = np.stack([pos[[a, b]] for a, b in edges]).astype(np.float32)
+        seg_col = np.stack([colors[[a, b]] for a, b in edges])
+        scene = v.client.scene
+        with v.client.atomic():
+            if self._skeleton is None:
+                self._skeleton = scene.add_line_segments("/skeleton/bones", seg, seg_col,
+                                                         thickness=0.015)
+                self._joints = scene.add_point_cloud("/skeleton/joints", pos.astype(np.float32),
+                                                     colors, point_size=0.04,
+                                                     point_shape="circle")
+            else:
+                self._skeleton.points = seg
+                self._skeleton.colors = seg_col
+                self._joints.points = pos.astype(np.float32)
+                self._joints.colors = colors
+
+
+SKELETON_OFFSET = np.array([0.0, 1.2, 0.0])

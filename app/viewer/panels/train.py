@@ -1,0 +1,207 @@
+"""Train: choose skills and a preset, launch; the job list with progress; live plots; cancel.
+
+A launch is ``app.services.jobs.create_job`` (the same validation as POST /jobs); progress and
+metrics are read back from the service layer by the studio's poller, so jobs started through
+the REST API show up here too.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from app.services import jobs as jobs_service
+
+# quick: a CPU preview in a minute or two (residual actions learn fast); full: the paper's run
+PRESETS: dict[str, dict[str, Any]] = {
+    "quick CPU preview": {"iterations": 3, "num_envs": 8, "action_mode": "residual",
+                          "checkpoint_interval": 1},
+    "full": {"iterations": 3000, "num_envs": 64, "action_mode": "default",
+             "checkpoint_interval": 100},
+}
+NONE = "(none)"
+PLOT_GROUPS = (("Rewards", ("rew",)), ("Success rate", ("success",)),
+               ("Target error", ("error",)))
+
+
+def job_label(j: dict[str, Any]) -> str:
+    return f"#{j['id']} {j['kind']} · {j['status']}"
+
+
+def metric_groups(keys: list[str]) -> dict[str, list[str]]:
+    """Split metric names into the plot panels (reward terms, success, target error)."""
+    groups: dict[str, list[str]] = {}
+    for title, needles in PLOT_GROUPS:
+        ks = [k for k in keys if any(n in k.lower() for n in needles)]
+        if ks:
+            groups[title] = ks
+    return groups
+
+
+class TrainPanel:
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        gui = view.client.gui
+        g = view.guard
+        self.skills_folder = gui.add_folder("Skills to train")
+        self._checks: dict[int, Any] = {}
+        with self.skills_folder:
+            self._empty = gui.add_markdown("No skills yet: create one in the Library.")
+        self.preset = gui.add_dropdown("Preset", options=tuple(PRESETS))
+        self.launch = gui.add_button("Launch training")
+        self.launch.on_click(g(self._launch))
+        self.jobs_md = gui.add_markdown("No jobs yet.")
+        self.job = gui.add_dropdown("Job", options=(NONE,))
+        self.job.on_update(g(lambda _e: self._select_job()))
+        self.progress = gui.add_progress_bar(0.0, animated=False)
+        self.job_info = gui.add_markdown("")
+        self.cancel = gui.add_button("Cancel job", color="red")
+        self.cancel.on_click(g(self._cancel))
+        self.plots_folder = gui.add_folder("Live plots")
+        self._plots: dict[str, Any] = {}
+        self._plot_keys: dict[str, list[str]] = {}
+        self._jobs: dict[str, dict[str, Any]] = {}
+        self._metrics_job: int | None = None
+        self._metrics: list[dict[str, Any]] = []
+
+    # --- skills and launch -------------------------------------------------------------------
+
+    def _sync_skill_checks(self, skills: list[dict[str, Any]]) -> None:
+        gui = self.view.client.gui
+        ids = {d["id"] for d in skills}
+        for sid in list(self._checks):
+            if sid not in ids:
+                self._checks.pop(sid).remove()
+        with self.skills_folder:
+            for d in skills:
+                if d["id"] not in self._checks:
+                    self._checks[d["id"]] = gui.add_checkbox(f"#{d['id']} {d['name']}",
+                                                             initial_value=False)
+        self._empty.visible = not skills
+
+    def selected_skills(self) -> list[int]:
+        return [sid for sid, box in self._checks.items() if box.value]
+
+    def _launch(self, _e: Any) -> None:
+        v = self.view
+        ids = self.selected_skills()
+        if not ids:
+            raise ValueError("tick at least one skill to train")
+        skills = {d["id"]: d for d in v.studio.snapshot.skills}
+        robots = {skills[i]["robot"] for i in ids if i in skills}
+        if len(robots) > 1:
+            raise ValueError(f"the chosen skills are for different robots: {sorted(robots)}")
+        config = dict(PRESETS[self.preset.value])
+        if robots:
+            config["robot"] = robots.pop()
+        with v.studio.session() as s:
+            job = jobs_service.create_job(s, v.studio.kinds(), "train", ids, config,
+                                          v.studio.max_attempts)
+            out = jobs_service.job_dict(s, job)
+        v.studio.refresh()
+        self.job.value = job_label(out)
+        v.notify("Training queued", f"job #{out['id']} ({self.preset.value}) on skills {ids}",
+                 color="green")
+
+    # --- jobs --------------------------------------------------------------------------------
+
+    def on_snapshot(self, snap: Any) -> None:
+        self._sync_skill_checks(snap.skills)
+        jobs = snap.jobs
+        current = self._jobs.get(self.job.value)
+        self._jobs = {job_label(j): j for j in jobs}
+        self.job.options = tuple(self._jobs) or (NONE,)
+        if current is not None:
+            for lbl, j in self._jobs.items():
+                if j["id"] == current["id"]:
+                    self.job.value = lbl
+        if not jobs:
+            self.jobs_md.content = "No jobs yet."
+        else:
+            lines = ["| job | kind | status | progress | skills | checkpoints |",
+                     "|---|---|---|---|---|---|"]
+            for j in jobs[:12]:
+                n_ck = len(snap.checkpoints.get(j["id"], []))
+                lines.append(f"| #{j['id']} | {j['kind']} | {j['status']} | "
+                             f"{100 * float(j['progress'] or 0):.0f}% | {j['skill_ids']} | "
+                             f"{n_ck} |")
+            self.jobs_md.content = "\n".join(lines)
+        self._select_job()
+
+    def selected_job(self) -> dict[str, Any] | None:
+        return self._jobs.get(self.job.value)
+
+    def _select_job(self) -> None:
+        j = self.selected_job()
+        if j is None:
+            self.job_info.content = ""
+            self.progress.value = 0.0
+            return
+        self.progress.value = 100.0 * float(j["progress"] or 0.0)
+        n_ck = len(self.view.studio.snapshot.checkpoints.get(j["id"], []))
+        text = (f"Job **#{j['id']}** ({j['kind']}) is **{j['status']}**, "
+                f"{100 * float(j['progress'] or 0):.0f}% · attempts {j['attempts']} · "
+                f"{n_ck} checkpoint(s)")
+        if j.get("message"):
+            text += f" · {j['message']}"
+        if j.get("error"):
+            text += f"\n\n**Error:** {j['error']}"
+        self.job_info.content = text
+
+    def _cancel(self, _e: Any) -> None:
+        j = self.selected_job()
+        if j is None:
+            raise ValueError("choose a job first")
+        with self.view.studio.session() as s:
+            jobs_service.cancel_job(s, j["id"])
+        self.view.studio.refresh()
+        self.view.notify("Cancel requested", f"job #{j['id']}")
+
+    # --- live plots --------------------------------------------------------------------------
+
+    def on_tick(self) -> None:
+        j = self.selected_job()
+        if j is None:
+            return
+        if self._metrics_job != j["id"]:
+            self._metrics_job, self._metrics = j["id"], []
+            self._clear_plots()
+        after = self._metrics[-1]["iteration"] if self._metrics else None
+        with self.view.studio.session() as s:
+            new = jobs_service.list_metrics(s, j["id"], after=after)
+        if not new and self._plots:
+            return
+        self._metrics.extend(new)
+        self._draw_plots()
+
+    def _clear_plots(self) -> None:
+        for h in self._plots.values():
+            h.remove()
+        self._plots, self._plot_keys = {}, {}
+
+    def _draw_plots(self) -> None:
+        if not self._metrics:
+            return
+        import viser.uplot as uplot
+
+        keys = sorted({k for m in self._metrics for k in m["values"]})
+        x = np.array([m["iteration"] for m in self._metrics], dtype=np.float64)
+        gui = self.view.client.gui
+        palette = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b",
+                   "#e377c2", "#17becf"]
+        for title, ks in metric_groups(keys).items():
+            ys = tuple(np.array([float(m["values"].get(k, np.nan)) for m in self._metrics])
+                       for k in ks)
+            data = (x, *ys)
+            if title in self._plots and self._plot_keys.get(title) == ks:
+                self._plots[title].data = data
+                continue
+            if title in self._plots:
+                self._plots[title].remove()
+            series = (uplot.Series(label="iteration"),
+                      *(uplot.Series(label=k, stroke=palette[i % len(palette)], width=2)
+                        for i, k in enumerate(ks)))
+            with self.plots_folder:
+                self._plots[title] = gui.add_uplot(data, series, title=title, aspect=1.6)
+            self._plot_keys[title] = ks

@@ -1,0 +1,113 @@
+"""The studio in a real browser: open a motion, scrub, mark, shape the goal, build the library.
+
+Each step asserts what the page shows and what the server stored, and saves a screenshot under
+test-output/<test name>/.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.browser import browser, shots, wait_until  # noqa: F401  (pytest fixtures)
+from tests.viewer_env import add_motion, make_env, swing_motion
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture
+def env(tmp_path, monkeypatch):
+    yield from make_env(tmp_path, monkeypatch)
+
+
+def only_view(env):
+    views = wait_until(lambda: list(env.studio.views.values()), 20, "the tab to connect")
+    return views[-1]
+
+
+def stored_skills(env):
+    from app.viewer import data
+
+    with env.db.session() as s:
+        return data.list_skills(s)
+
+
+def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
+    motion_id = add_motion(env, swing_motion(), "arm swing")
+    env.studio.refresh()
+    page = browser.open(env.url)
+    view = only_view(env)
+
+    # open the motion from the Demos panel
+    page.select("Motion", f"#{motion_id} arm swing (humanoid)")
+    page.click("Open motion")
+    page.wait_text(r"Motion: .*arm swing.*60 frames at 30 fps", 30)
+    assert view.motion_id == motion_id
+    page.screenshot(shots, "motion-open")
+
+    # scrub: the timeline moves the robot; the pose is MuJoCo's at that frame
+    page.tab("Scrub")
+    page.set_number("Frame", 30)
+    wait_until(lambda: view.frame == 30, 10, "frame 30")
+    page.wait_text(r"Frame 30 / 59", 10)
+    hand = view.assets.model.body("right_hand").id if _has_body(view, "right_hand") else 1
+    assert np.allclose(view.robot.frames[hand].position, view.player.xpos[30, hand])
+    page.click("Step +1")
+    wait_until(lambda: view.frame == 31, 10, "step to 31")
+    page.screenshot(shots, "scrub")
+
+    # mark: contact at the current frame, a window, the right hand
+    page.tab("Mark")
+    page.select("Link", "right_hand")
+    page.set_number("Window start", 25)
+    page.set_number("Window end", 40)
+    page.click("Set contact to current frame")
+    page.wait_text(r"Contact at frame 31 .*window \[25, 40\] · link right_hand", 15)
+    nominal = view.mark.nominal
+    assert nominal is not None and nominal.frame == 31 and nominal.speed > 0.1
+    page.screenshot(shots, "mark")
+
+    # goal: per-axis std and the cone; the info line follows
+    page.tab("Goal")
+    page.set_number("Std x (m)", 0.2)
+    page.set_number("Cone (deg)", 30)
+    page.wait_text(r"cone 30 deg", 15)
+    page.wait_text(r"workspace coverage by the library: \d+\.\d%", 5)
+    assert view.goal.region.offset_std[0] == pytest.approx(0.2)
+    page.screenshot(shots, "goal")
+
+    # library: create, see it stored with these marks and goal
+    page.tab("Library")
+    page.set_text("Skill name", "arm strike")
+    page.click("Create skill")
+    page.wait_text(r"Skill created", 15)
+    skills = wait_until(lambda: stored_skills(env), 10, "the skill to be stored")
+    (sk,) = skills
+    assert sk["name"] == "arm strike" and sk["motion_id"] == motion_id
+    assert sk["interaction"] == {"link": "right_hand", "contact_frame": 31, "window": [25, 40]}
+    assert sk["goal"]["offset_std"][0] == pytest.approx(0.2)
+    assert sk["goal"]["cone_deg"] == pytest.approx(30)
+    page.wait_text(r"1\tarm strike\thumanoid\tright_hand\t\[25, 40\]\tok", 10)
+
+    # a duplicate name is refused with the server's message
+    page.click("Create skill")
+    page.wait_text(r"a skill named 'arm strike' already exists", 15)
+    assert len(stored_skills(env)) == 1
+
+    # rename, then delete
+    page.select("Skill", "#1 arm strike")
+    page.set_text("Skill name", "forehand")
+    page.click("Rename skill")
+    wait_until(lambda: stored_skills(env)[0]["name"] == "forehand", 10, "rename stored")
+    page.wait_text(r"1\tforehand\thumanoid", 10)
+    page.screenshot(shots, "library")
+    page.select("Skill", "#1 forehand")
+    page.click("Delete skill")
+    wait_until(lambda: stored_skills(env) == [], 10, "delete stored")
+    page.wait_text(r"The library is empty", 10)
+
+
+def _has_body(view, name):
+    import mujoco
+
+    return mujoco.mj_name2id(view.assets.model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
