@@ -1,0 +1,228 @@
+"""Evaluation of a goal-conditioned policy on a skill library, and single rollouts for replay.
+
+For each skill, targets are drawn from its goal region (SR) and from the region twice as wide
+(GSR, the generalised success rate of the paper); one episode is run per target in the real
+environment (``skills.env.task.TaskEnv``) with the explicit-goal interface, starting a little
+before the interaction window. A target counts as hit when the interaction link came within
+``tolerance_m`` of it inside the window and the robot did not fall. Reported per skill and
+overall: SR, GSR, target position error at contact (mean, p90), fall rate, imitation error
+(mean body position error against the reference), and every target's outcome.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from skills.goals import GoalTargets
+from skills.skill import Skill
+
+Policy = Callable[[Any], torch.Tensor]
+
+
+@dataclass
+class EvalConfig:
+    """What an evaluation runs."""
+
+    episodes: int = 32  # targets per skill and region
+    tolerance_m: float = 0.1
+    widen: float = 2.0  # GSR: the goal region this many times as wide
+    lead_s: float = 1.0  # episodes start this long before the window (or at frame 0)
+    num_envs: int = 32
+    seed: int = 0
+    randomize: bool = False  # keep the training randomisation (pushes etc.) during evaluation
+
+
+def _start_step(env: Any, k: int, lead_s: float) -> int:
+    lo = float(env.win_lo0[k])
+    return max(0, int(math.floor((lo - lead_s) / env.step_dt)))
+
+
+def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: float,
+                cancelled: Callable[[], bool] | None = None,
+                record: bool = False) -> list[dict[str, Any]]:
+    """One episode per target of skill index ``k``; returns each episode's outcome.
+
+    With ``record`` the first env's frames (root pose, joints, link) are kept for replay.
+    """
+    n_envs = env.num_envs
+    out: list[dict[str, Any]] = []
+    start = _start_step(env, k, lead_s)
+    length = int(env.ref.length[k])
+    max_steps = length - start + 5
+    for lo in range(0, len(targets), n_envs):
+        hi = min(len(targets), lo + n_envs)
+        m = hi - lo
+        ids = torch.arange(m, device=env.device)
+        env.set_goals(ids, k, torch.as_tensor(targets.position[lo:hi]),
+                      torch.as_tensor(targets.direction[lo:hi]),
+                      time_offset=torch.as_tensor(targets.time_offset[lo:hi]),
+                      target_axis=torch.as_tensor(targets.axis[lo:hi]), start_step=start)
+        # envs beyond this batch run too (the env is vectorised) but are not recorded
+        env.pop_completed()
+        obs = env._observations()
+        env.obs = obs
+        done = torch.zeros(m, dtype=torch.bool)
+        result: dict[str, torch.Tensor] = {}
+        imit_sum = torch.zeros(m)
+        imit_n = torch.zeros(m)
+        frames: list[dict[str, Any]] = []
+        for _ in range(max_steps):
+            if cancelled is not None and cancelled():
+                raise InterruptedError("cancelled")
+            with torch.inference_mode():
+                actions = policy(obs)
+            obs, _, _, _ = env.step(actions)
+            rel = getattr(env, "_rel_ref", None)
+            if rel is not None:
+                err = torch.linalg.norm(env.body_pos[:m] - rel[0][:m], dim=-1).mean(-1).cpu()
+                imit_sum += torch.where(done, 0.0, err)
+                imit_n += (~done).float()
+            if record:
+                frames.append(_frame(env))
+            comp = env.pop_completed()
+            if comp is not None:
+                for j in range(len(comp["env"])):
+                    e = int(comp["env"][j])
+                    if e < m and not done[e]:
+                        done[e] = True
+                        result[e] = {key: comp[key][j] for key in comp}
+            if bool(done.all()):
+                break
+        for e in range(m):
+            r = result.get(e)
+            if r is None:  # did not finish within the motion (should not happen): a miss
+                out.append({"target": targets.position[lo + e].tolist(), "error_m": None,
+                            "min_dist_m": None, "success": False, "fallen": False,
+                            "finished": False})
+                continue
+            err = float(r["target_error"])
+            out.append({
+                "target": targets.position[lo + e].tolist(),
+                "direction": targets.direction[lo + e].tolist(),
+                "time_offset_s": float(targets.time_offset[lo + e]),
+                "error_m": err if math.isfinite(err) else None,
+                "min_dist_m": float(r["min_dist"]) if math.isfinite(float(r["min_dist"]))
+                else None,
+                "fallen": bool(r["fallen"]),
+                "imitation_error_m": float(imit_sum[e] / max(1.0, float(imit_n[e]))),
+                "finished": True,
+            })
+            if record and e == 0:
+                out[-1]["frames"] = frames
+    return out
+
+
+def _frame(env: Any) -> dict[str, Any]:
+    """The first env's state for replay: root pose, joint angles, link position."""
+    b = env.backend
+    root_pos, root_quat = b.root_pose() if hasattr(b, "root_pose") else (None, None)
+    link_pos, _, _ = env.link_state()
+    frame = {"joint_pos": env.joint_pos[0].tolist(), "link_pos": link_pos[0].tolist(),
+             "t": float(env.step_idx[0]) * env.step_dt}
+    if root_pos is not None:
+        frame["root_pos"] = np.asarray(root_pos[0]).tolist()
+        frame["root_quat"] = np.asarray(root_quat[0]).tolist()
+    else:
+        root = env.robot.root_body
+        i = env.bodies.index(root) if root in env.bodies else 0
+        frame["root_pos"] = env.body_pos[0, i].tolist()
+        frame["root_quat"] = env.body_quat[0, i].tolist()
+    return frame
+
+
+def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
+    hits = [o.get("min_dist_m") is not None and o["min_dist_m"] < tol and not o["fallen"]
+            for o in outcomes]
+    for o, h in zip(outcomes, hits, strict=True):
+        o["success"] = bool(h)
+    errs = np.array([o["error_m"] for o in outcomes if o.get("error_m") is not None])
+    imit = np.array([o["imitation_error_m"] for o in outcomes if "imitation_error_m" in o])
+    n = max(1, len(outcomes))
+    return {
+        "episodes": len(outcomes),
+        "success_rate": float(np.sum(hits)) / n,
+        "target_error_mean_m": float(errs.mean()) if errs.size else None,
+        "target_error_p90_m": float(np.percentile(errs, 90)) if errs.size else None,
+        "fall_rate": float(np.mean([o["fallen"] for o in outcomes])) if outcomes else 0.0,
+        "imitation_error_m": float(imit.mean()) if imit.size else None,
+    }
+
+
+def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
+             progress: Callable[[float, str], None] | None = None,
+             cancelled: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """SR/GSR, errors and per-target outcomes for each skill of ``env`` (same order)."""
+    rng = np.random.default_rng(cfg.seed)
+    per_skill = []
+    all_goal: list[dict[str, Any]] = []
+    all_wide: list[dict[str, Any]] = []
+    total = 2 * len(skills)
+    for k, skill in enumerate(skills):
+        res: dict[str, Any] = {"skill_id": skill.id, "name": skill.name,
+                               "link": skill.interaction.link}
+        for r, (label, widen) in enumerate((("goal", 1.0), ("wide", cfg.widen))):
+            targets = skill.sample_goals(cfg.episodes, rng, widen=widen)
+            outcomes = run_targets(env, policy, k, targets, cfg.lead_s, cancelled)
+            summary = _summary(outcomes, cfg.tolerance_m)
+            if label == "goal":
+                res.update(summary)
+                res["sr"] = summary["success_rate"]
+                res["outcomes"] = outcomes
+                all_goal += outcomes
+            else:
+                res["gsr"] = summary["success_rate"]
+                res["wide"] = {**summary, "outcomes": outcomes}
+                all_wide += outcomes
+            if progress is not None:
+                progress((2 * k + r + 1) / total, f"{skill.name}: {label} targets done")
+        per_skill.append(res)
+    overall = _summary(all_goal, cfg.tolerance_m)
+    wide = _summary(all_wide, cfg.tolerance_m)
+    return {
+        "tolerance_m": cfg.tolerance_m, "episodes_per_skill": cfg.episodes, "widen": cfg.widen,
+        "sr": overall["success_rate"], "gsr": wide["success_rate"],
+        "target_error_mean_m": overall["target_error_mean_m"],
+        "target_error_p90_m": overall["target_error_p90_m"],
+        "fall_rate": overall["fall_rate"], "imitation_error_m": overall["imitation_error_m"],
+        "skills": per_skill,
+    }
+
+
+def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
+            target: dict[str, Any] | None, lead_s: float = 1.0,
+            tolerance_m: float = 0.1) -> dict[str, Any]:
+    """One episode for one explicit target, recorded frame by frame for replay.
+
+    ``target``: {"position": [3]} (required if given), optional "direction", "time_offset_s";
+    None means the nominal interaction.
+    """
+    nom = skill.nominal
+    if nom is None:
+        raise ValueError(f"skill {skill.name!r} has no nominal interaction")
+    target = target or {}
+    pos = np.asarray(target.get("position", nom.position), dtype=np.float64).reshape(1, 3)
+    direction = np.asarray(target.get("direction", nom.direction), dtype=np.float64)
+    direction = (direction / max(np.linalg.norm(direction), 1e-9)).reshape(1, 3)
+    dt = np.array([float(target.get("time_offset_s", 0.0))])
+    targets = GoalTargets(position=pos, direction=direction, axis=nom.axis.reshape(1, 3),
+                          time_offset=dt)
+    out = run_targets(env, policy, skill_index, targets, lead_s, record=True)[0]
+    _summary([out], tolerance_m)
+    frames = out.pop("frames", [])
+    return {
+        "skill_id": skill.id, "skill": skill.name, "link": skill.interaction.link,
+        "fps": 1.0 / env.step_dt, "target": {"position": pos[0].tolist(),
+                                            "direction": direction[0].tolist(),
+                                            "time_offset_s": float(dt[0])},
+        "contact_time_s": float(nom.time_s + dt[0]),
+        "outcome": {k: out.get(k) for k in ("success", "error_m", "min_dist_m", "fallen",
+                                            "imitation_error_m", "finished")},
+        "joint_names": list(env.robot.joint_names),
+        "frames": frames,
+    }
