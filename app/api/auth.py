@@ -1,0 +1,65 @@
+"""Bearer-token auth with roles: admin > coach; worker is separate (DESIGN.md, "REST API").
+
+- admin: everything, including the worker protocol;
+- coach: everything but the worker protocol;
+- worker: the worker protocol plus the read-only GETs a job needs.
+No token, an unknown token or a revoked token is 401; a valid token with the wrong role 403.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from app.api.deps import get_state
+from app.errors import Forbidden, Unauthorized
+from app.services import tokens
+
+_bearer = HTTPBearer(auto_error=False, description="a studio API token")
+
+
+@dataclass(frozen=True)
+class Principal:
+    token_id: int
+    role: str
+    name: str
+
+    @property
+    def is_admin(self) -> bool:
+        return self.role == "admin"
+
+
+def authenticate(request: Request,
+                 creds: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> Principal:
+    if creds is None or creds.scheme.lower() != "bearer" or not creds.credentials:
+        raise Unauthorized("missing bearer token (Authorization: Bearer <token>)")
+    secret = creds.credentials
+    if len(secret) > 200:
+        raise Unauthorized("invalid token")
+    with get_state(request).db.session() as session:
+        row = tokens.lookup(session, secret)
+        if row is None:
+            raise Unauthorized("invalid or revoked token")
+        return Principal(token_id=row.id, role=row.role, name=row.name)
+
+
+def require_role(*roles: str) -> Callable[..., Principal]:
+    """A dependency admitting admin and any of ``roles`` ("coach", "worker")."""
+    allowed = {"admin", *roles}
+
+    def dependency(principal: Principal = Depends(authenticate)) -> Principal:
+        if principal.role not in allowed:
+            need = " or ".join(sorted(allowed - {"admin"})) or "admin"
+            raise Forbidden(f"this needs a {need} token; yours is a {principal.role} token")
+        return principal
+
+    return dependency
+
+
+require_admin = require_role()
+require_coach = require_role("coach")
+require_worker = require_role("worker")
+require_reader = require_role("coach", "worker")

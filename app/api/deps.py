@@ -1,0 +1,39 @@
+"""Per-request access to the app's shared state: settings, database session, blob store."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from fastapi import Request
+from sqlalchemy.orm import Session
+
+from app.db import Database
+from app.settings import Settings
+from storage.blobs import BlobStore
+
+if TYPE_CHECKING:
+    from app.api.notify import Notifier
+
+
+@dataclass
+class AppState:
+    """What create_app() builds once and every route shares."""
+
+    settings: Settings
+    db: Database
+    blobs: BlobStore
+    job_kinds: dict[str, Any]
+    notifier: Notifier  # fired when a job is enqueued (wakes long-polling claims)
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def get_state(request: Request) -> AppState:
+    return request.app.state.studio
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A session committed when the route returns normally, rolled back on error."""
+    with get_state(request).db.session() as session:
+        yield session

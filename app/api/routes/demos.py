@@ -1,0 +1,173 @@
+"""Demos: upload (video or motion file), list, read, frames, original file, reconstruct."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import FileResponse, Response
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from app.api.auth import Principal, require_coach, require_reader
+from app.api.deps import get_session, get_state
+from app.api.schemas import Cursor, IdPath, JsonDict, Limit
+from app.api.upload import receive_upload
+from app.errors import Conflict, NotFound, Unprocessable
+from app.services import demos, jobs, motions
+from storage.models import Demo
+
+router = APIRouter(tags=["demos"])
+NAME_MAX = 200
+
+
+@router.post("/demos", status_code=201)
+async def upload_demo(request: Request, who: Principal = Depends(require_coach)) -> Response:
+    """multipart: ``file``, ``name``, ``robot``, ``fps``, ``format`` (g1_csv | ballplay_pt |
+    npz for a motion file; absent for a video)."""
+    state = get_state(request)
+    upload = await receive_upload(request, state.blobs, state.settings.max_upload_bytes)
+    frames_tmp: Path | None = None
+    try:
+        f = upload.fields
+        unknown = sorted(set(f) - {"name", "robot", "fps", "format"})
+        if unknown:
+            raise Unprocessable(f"unknown form fields: {', '.join(unknown)}")
+        name = (f.get("name") or upload.filename or "demo").strip()[:NAME_MAX] or "demo"
+        robot = (f.get("robot") or "").strip() or None
+        if robot is not None and len(robot) > 100:
+            raise Unprocessable("robot name is too long")
+        fps = demos.parse_fps(f.get("fps"))
+        fmt = (f.get("format") or "").strip() or None
+        assert upload.writer is not None
+        tmp_path = upload.writer.tmp_path
+        if fmt is not None:
+            imported = await run_in_threadpool(demos.import_motion, tmp_path, fmt, robot, fps)
+            info: dict[str, Any] = {}
+        else:
+            info, frames_tmp = await run_in_threadpool(
+                demos.probe_and_cache_frames, tmp_path, state.settings.frames_dir,
+                state.settings.max_video_s)
+            imported = None
+
+        def store() -> dict[str, Any]:
+            with state.db.session() as s:
+                sha, size = upload.writer.commit()
+                if imported is not None:
+                    m = imported.motion
+                    row = Demo(name=name, kind="motion", status="ready", format=fmt,
+                               robot=m.robot, filename=upload.filename, blob_sha=sha,
+                               blob_size=size, fps=float(m.fps), frame_count=m.num_frames,
+                               duration_s=m.duration_s, meta={"import_report": imported.report})
+                    s.add(row)
+                    s.flush()
+                    motions.add_motion(s, state.blobs, m, name=name, demo_id=row.id,
+                                       report=imported.report)
+                else:
+                    row = Demo(name=name, kind="video", status="ready", robot=robot,
+                               filename=upload.filename, blob_sha=sha, blob_size=size,
+                               fps=info["fps"], frame_count=info["frame_count"],
+                               width=info["width"], height=info["height"],
+                               duration_s=info["duration_s"], codec=info["codec"], meta={})
+                    s.add(row)
+                    s.flush()
+                    assert frames_tmp is not None
+                    frames_tmp.replace(demos.frames_dir(state.settings.frames_dir, row.id))
+                s.flush()
+                return demos.demo_to_dict(row)
+
+        out = await run_in_threadpool(store)
+        frames_tmp = None
+    finally:
+        upload.abort()
+        if frames_tmp is not None:
+            shutil.rmtree(frames_tmp, ignore_errors=True)
+    return Response(json.dumps(out), status_code=201, media_type="application/json")
+
+
+@router.get("/demos")
+def list_demos(session: Session = Depends(get_session), limit: Limit = 50, cursor: Cursor = None,
+               kind: str | None = Query(None, pattern="^(video|motion)$"),
+               _: Principal = Depends(require_reader)) -> dict[str, Any]:
+    rows, nxt = demos.list_demos(session, limit, cursor, kind)
+    return {"items": [demos.demo_to_dict(r) for r in rows], "next": nxt}
+
+
+@router.get("/demos/{demo_id}")
+def get_demo(demo_id: IdPath, session: Session = Depends(get_session),
+             _: Principal = Depends(require_reader)) -> dict[str, Any]:
+    return demos.demo_to_dict(demos.get_demo(session, demo_id))
+
+
+@router.delete("/demos/{demo_id}", status_code=204)
+def delete_demo(demo_id: IdPath, request: Request, session: Session = Depends(get_session),
+                _: Principal = Depends(require_coach)) -> Response:
+    demos.delete_demo(session, demo_id, get_state(request).settings.frames_dir)
+    _frame_store.cache_clear()
+    return Response(status_code=204)
+
+
+@router.get("/demos/{demo_id}/file")
+def demo_file(demo_id: IdPath, request: Request, session: Session = Depends(get_session),
+              _: Principal = Depends(require_reader)) -> FileResponse:
+    row = demos.get_demo(session, demo_id)
+    path = get_state(request).blobs.path(row.blob_sha)
+    if not path.is_file():
+        raise NotFound(f"the file of demo {demo_id} is missing from the blob store")
+    return FileResponse(path, media_type="application/octet-stream",
+                        filename=row.filename or f"demo-{demo_id}")
+
+
+@lru_cache(maxsize=32)
+def _frame_store(path: str, sha: str):  # type: ignore[no-untyped-def]
+    from skills.video import FrameStore
+
+    return FrameStore(Path(path))
+
+
+@router.get("/demos/{demo_id}/frames/{index}")
+def demo_frame(demo_id: IdPath, index: int, request: Request,
+               width: int | None = Query(None, ge=1, le=8192),
+               session: Session = Depends(get_session),
+               _: Principal = Depends(require_reader)) -> Response:
+    row = demos.get_demo(session, demo_id)
+    if row.kind != "video":
+        raise Conflict(f"demo {demo_id} is a motion file, it has no video frames")
+    if not 0 <= index < (row.frame_count or 0):
+        raise NotFound(f"frame {index} is out of range (0..{(row.frame_count or 0) - 1})")
+    folder = demos.frames_dir(get_state(request).settings.frames_dir, demo_id)
+    try:
+        store = _frame_store(str(folder), row.blob_sha)
+        data = store.jpeg(index, width)
+    except FileNotFoundError as exc:
+        raise NotFound(f"the frame cache of demo {demo_id} is missing") from exc
+    except IndexError as exc:
+        raise NotFound(str(exc)) from exc
+    return Response(data, media_type="image/jpeg",
+                    headers={"Cache-Control": "private, max-age=3600"})
+
+
+@router.post("/demos/{demo_id}/reconstruct", status_code=202)
+def reconstruct(demo_id: IdPath, body: JsonDict, request: Request,
+                session: Session = Depends(get_session),
+                who: Principal = Depends(require_coach)) -> dict[str, Any]:
+    """Start a ``reconstruct`` job (video -> keypoints -> motion) for a video demo."""
+    state = get_state(request)
+    row = demos.get_demo(session, demo_id)
+    if row.kind != "video":
+        raise Conflict(f"demo {demo_id} is a motion file; only videos are reconstructed")
+    if "demo_id" in body and body["demo_id"] != demo_id:
+        raise Unprocessable("demo_id in the body differs from the path")
+    config = {**body, "demo_id": demo_id}
+    job = jobs.create_job(session, state.job_kinds, "reconstruct", [], config,
+                          state.settings.max_attempts, who.token_id)
+    out = jobs.job_dict(session, job)
+    session.commit()
+    state.notifier.notify()
+    return out
+
+

@@ -1,0 +1,112 @@
+"""Jobs: create (202), list, read, cancel, metrics and server-sent events."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Any
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import StreamingResponse
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from app.api.auth import Principal, require_coach, require_reader
+from app.api.deps import get_session, get_state
+from app.api.schemas import MAX_ID, Cursor, IdPath, JobCreate, JobOut, JobPage, Limit, MetricsPage
+from app.services import jobs
+
+router = APIRouter(tags=["jobs"])
+SSE_POLL_S = 0.5
+SSE_KEEPALIVE_S = 15.0
+
+
+@router.post("/jobs", status_code=202, response_model=JobOut)
+def create_job(body: JobCreate, request: Request, session: Session = Depends(get_session),
+               who: Principal = Depends(require_coach)) -> dict[str, Any]:
+    state = get_state(request)
+    job = jobs.create_job(session, state.job_kinds, body.kind, body.skill_ids, body.config,
+                          body.max_attempts or state.settings.max_attempts, who.token_id)
+    out = jobs.job_dict(session, job)
+    session.commit()
+    state.notifier.notify()
+    return out
+
+
+@router.get("/jobs", response_model=JobPage)
+def list_jobs(session: Session = Depends(get_session), limit: Limit = 50, cursor: Cursor = None,
+              status: str | None = Query(None, max_length=16),
+              kind: str | None = Query(None, max_length=64),
+              _: Principal = Depends(require_reader)) -> dict[str, Any]:
+    rows, nxt = jobs.list_jobs(session, limit, cursor, status, kind)
+    return {"items": [jobs.job_dict(session, j) for j in rows], "next": nxt}
+
+
+@router.get("/jobs/{job_id}", response_model=JobOut)
+def get_job(job_id: IdPath, session: Session = Depends(get_session),
+            _: Principal = Depends(require_reader)) -> dict[str, Any]:
+    return jobs.job_dict(session, jobs.get_job(session, job_id))
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut)
+def cancel_job(job_id: IdPath, session: Session = Depends(get_session),
+               _: Principal = Depends(require_coach)) -> dict[str, Any]:
+    return jobs.job_dict(session, jobs.cancel_job(session, job_id))
+
+
+@router.get("/jobs/{job_id}/metrics", response_model=MetricsPage)
+def get_metrics(job_id: IdPath, session: Session = Depends(get_session),
+                after: int | None = Query(None, ge=-1, le=MAX_ID),
+                limit: int = Query(1000, ge=1, le=10_000),
+                _: Principal = Depends(require_reader)) -> dict[str, Any]:
+    return {"items": jobs.list_metrics(session, job_id, after, limit)}
+
+
+def _sse(event: str, data: Any) -> bytes:
+    return f"event: {event}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n".encode()
+
+
+@router.get("/jobs/{job_id}/events")
+async def job_events(job_id: IdPath, request: Request,
+                     _: Principal = Depends(require_reader)) -> StreamingResponse:
+    """Server-sent events: ``status`` on every change, ``metrics`` as they arrive; the
+    stream ends after the job reaches a final state."""
+    state = get_state(request)
+
+    def snapshot(after: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        with state.db.session() as s:
+            job = jobs.get_job(s, job_id)
+            return jobs.job_dict(s, job), jobs.list_metrics(s, job_id, after)
+
+    first = await run_in_threadpool(snapshot, -1)  # 404 before the stream starts
+
+    async def stream() -> AsyncIterator[bytes]:
+        last_status: tuple[Any, ...] | None = None
+        last_iter, idle = -1, 0.0
+        data = first
+        while True:
+            job, metrics = data
+            key = (job["status"], job["progress"], job["attempts"], job["message"])
+            if key != last_status:
+                last_status = key
+                yield _sse("status", job)
+                idle = 0.0
+            if metrics:
+                last_iter = metrics[-1]["iteration"]
+                yield _sse("metrics", metrics)
+                idle = 0.0
+            if job["status"] in ("succeeded", "failed", "cancelled"):
+                yield _sse("end", {"status": job["status"]})
+                return
+            if await request.is_disconnected():
+                return
+            await asyncio.sleep(SSE_POLL_S)
+            idle += SSE_POLL_S
+            if idle >= SSE_KEEPALIVE_S:
+                idle = 0.0
+                yield b": keep-alive\n\n"
+            data = await run_in_threadpool(snapshot, last_iter)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})

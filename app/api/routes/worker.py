@@ -1,0 +1,183 @@
+"""The worker protocol (worker and admin tokens): register, claim, heartbeat, metrics,
+artifact upload, latest checkpoint, finish. Workers reach the server only through these."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from typing import Any
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import Response
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from app.api.auth import Principal, require_worker
+from app.api.deps import get_session, get_state
+from app.api.schemas import (
+    MAX_ID,
+    ClaimIn,
+    ClaimOut,
+    FinishIn,
+    HeartbeatIn,
+    HeartbeatOut,
+    IdPath,
+    JobOut,
+    MetricsIn,
+    WorkerOut,
+    WorkerRegister,
+    check_json,
+)
+from app.api.upload import receive_upload
+from app.errors import Unprocessable
+from app.services import checkpoints, demos, jobs, motions, workers
+from storage import queue
+
+router = APIRouter(prefix="/worker", tags=["worker protocol"])
+ARTIFACT_KIND = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+CLAIM_POLL_S = 1.0  # re-check the database this often (jobs enqueued by other servers)
+
+
+@router.post("/register", status_code=201, response_model=WorkerOut)
+def register(body: WorkerRegister, request: Request, session: Session = Depends(get_session),
+             who: Principal = Depends(require_worker)) -> dict[str, Any]:
+    row = workers.register(session, body.name, body.hostname, body.kinds, who.token_id)
+    return {"id": row.id, "name": row.name, "lease_s": get_state(request).settings.lease_s}
+
+
+@router.post("/claim", response_model=ClaimOut)
+async def claim(body: ClaimIn, request: Request,
+                who: Principal = Depends(require_worker)) -> dict[str, Any]:
+    """Claim the oldest queued job of ``kinds``; waits up to ``wait_s`` (long poll)."""
+    state = get_state(request)
+    lease_s = state.settings.lease_s
+
+    def try_claim() -> dict[str, Any] | None:
+        with state.db.session() as s:
+            workers.get_worker(s, body.worker_id, who.token_id, who.is_admin)
+        with state.db.session(immediate=True) as s:
+            job = queue.claim(s, body.worker_id, body.kinds, lease_s)
+            return jobs.job_dict(s, job) if job else None
+
+    deadline = time.monotonic() + body.wait_s
+    while True:
+        job = await run_in_threadpool(try_claim)
+        remaining = deadline - time.monotonic()
+        if job is not None or remaining <= 0 or await request.is_disconnected():
+            return {"job": job, "lease_s": lease_s}
+        await state.notifier.wait(min(remaining, CLAIM_POLL_S))
+
+
+@router.post("/jobs/{job_id}/heartbeat", response_model=HeartbeatOut)
+def heartbeat(job_id: IdPath, body: HeartbeatIn, request: Request,
+              session: Session = Depends(get_session),
+              who: Principal = Depends(require_worker)) -> dict[str, Any]:
+    lease_s = get_state(request).settings.lease_s
+    workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
+    job = workers.heartbeat(session, job_id, body.worker_id, lease_s, body.progress, body.message)
+    return {"cancel": bool(job.cancel_requested), "lease_s": lease_s}
+
+
+@router.post("/jobs/{job_id}/metrics")
+def post_metrics(job_id: IdPath, body: MetricsIn, session: Session = Depends(get_session),
+                 who: Principal = Depends(require_worker)) -> dict[str, int]:
+    workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
+    workers.owned_job(session, job_id, body.worker_id)
+    n = jobs.add_metrics(session, job_id, [(m.iteration, m.values) for m in body.items])
+    return {"stored": n}
+
+
+@router.get("/jobs/{job_id}/latest-checkpoint")
+def latest_checkpoint(job_id: IdPath, session: Session = Depends(get_session),
+                      _: Principal = Depends(require_worker)) -> dict[str, Any] | None:
+    jobs.get_job(session, job_id)
+    row = checkpoints.latest_checkpoint(session, job_id)
+    return checkpoints.checkpoint_to_dict(row) if row else None
+
+
+@router.post("/jobs/{job_id}/finish", response_model=JobOut)
+def finish(job_id: IdPath, body: FinishIn, session: Session = Depends(get_session),
+           who: Principal = Depends(require_worker)) -> dict[str, Any]:
+    workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
+    job = workers.finish(session, job_id, body.worker_id, body.status, body.result, body.error)
+    return jobs.job_dict(session, job)
+
+
+def _parse_meta(text: str | None) -> dict[str, Any]:
+    if not text:
+        return {}
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise Unprocessable(f"meta is not valid JSON: {exc.msg}") from exc
+    if not isinstance(meta, dict):
+        raise Unprocessable("meta must be a JSON object")
+    try:
+        check_json(meta)
+    except ValueError as exc:
+        raise Unprocessable(f"meta: {exc}") from exc
+    return meta
+
+
+def _int_field(fields: dict[str, str], name: str, upper: int = MAX_ID) -> int:
+    raw = fields.get(name, "")
+    if not raw.strip().isdigit() or not 1 <= int(raw) <= upper:
+        raise Unprocessable(f"form field {name!r} must be a positive integer")
+    return int(raw)
+
+
+@router.post("/jobs/{job_id}/artifacts", status_code=201)
+async def upload_artifact(job_id: IdPath, request: Request,
+                          who: Principal = Depends(require_worker)) -> Response:
+    """multipart: ``file``, ``worker_id``, ``kind`` (checkpoint | motion | other),
+    ``name``, ``meta`` (JSON object). Checkpoints need meta.iteration; motions are validated
+    as .npz Motion files and meta.demo_id links them to their demo."""
+    state = get_state(request)
+    upload = await receive_upload(request, state.blobs, state.settings.max_upload_bytes)
+    try:
+        fields = upload.fields
+        worker_id = _int_field(fields, "worker_id")
+        kind = fields.get("kind", "")
+        if not ARTIFACT_KIND.match(kind):
+            raise Unprocessable("form field 'kind' must match [a-z][a-z0-9_]{0,31}")
+        name = (fields.get("name") or upload.filename or kind)[:200]
+        meta = _parse_meta(fields.get("meta"))
+        if kind == "checkpoint":
+            it = meta.get("iteration")
+            if not isinstance(it, int) or isinstance(it, bool) or not 0 <= it <= MAX_ID:
+                raise Unprocessable("a checkpoint needs meta.iteration (a non-negative integer)")
+        motion_data = None
+        if kind == "motion":
+            assert upload.writer is not None
+            motion_data = await run_in_threadpool(motions.load_motion_file,
+                                                  upload.writer.tmp_path)
+
+        def store() -> dict[str, Any]:
+            with state.db.session() as s:
+                workers.get_worker(s, worker_id, who.token_id, who.is_admin)
+                workers.owned_job(s, job_id, worker_id)
+                demo_id = meta.get("demo_id") if kind == "motion" else None
+                if demo_id is not None:
+                    if not isinstance(demo_id, int) or not 1 <= demo_id <= MAX_ID:
+                        raise Unprocessable("meta.demo_id must be a demo id")
+                    demos.get_demo(s, demo_id)
+                assert upload.writer is not None
+                sha, size = upload.writer.commit()
+                if kind == "checkpoint":
+                    row = checkpoints.add_checkpoint(s, job_id, meta["iteration"], sha, size,
+                                                     name, meta)
+                    return {"kind": kind, **checkpoints.checkpoint_to_dict(row)}
+                if kind == "motion":
+                    report = meta.get("report") if isinstance(meta.get("report"), dict) else {}
+                    row = motions.add_motion(s, state.blobs, motion_data, name=name,
+                                             demo_id=demo_id, job_id=job_id, report=report,
+                                             sha_size=(sha, size))
+                    return {"kind": kind, **motions.motion_to_dict(row)}
+                row = checkpoints.add_artifact(s, job_id, kind, name, sha, size, meta)
+                return {**checkpoints.artifact_to_dict(row)}
+
+        out = await run_in_threadpool(store)
+    finally:
+        upload.abort()  # no-op after commit
+    return Response(json.dumps(out), status_code=201, media_type="application/json")

@@ -1,0 +1,280 @@
+"""The ``studio`` command: serve, worker, token, import, train, evaluate (DESIGN.md, "CLI")."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+TOKEN_ENV = "STUDIO_TOKEN"
+Command = Callable[[argparse.Namespace], int]
+
+
+def _write_secret(path: Path, secret: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secret + "\n")
+    os.chmod(path, 0o600)
+
+
+def ensure_token_file(db, path: Path, role: str, name: str) -> str:  # type: ignore[no-untyped-def]
+    """The token kept in ``path`` (0600); created (and stored hashed) when absent or dead."""
+    from app.services import tokens
+
+    if path.is_file():
+        secret = path.read_text().strip()
+        with db.session() as s:
+            row = tokens.lookup(s, secret)
+            if row is not None and row.role == role:
+                return secret
+    with db.session() as s:
+        _, secret = tokens.create_token(s, role, name)
+    _write_secret(path, secret)
+    return secret
+
+
+# --- serve ---------------------------------------------------------------------------------
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.db import Database
+    from app.main import create_app
+    from app.settings import get_settings
+    from storage.migrate import upgrade
+
+    settings = get_settings()
+    host = args.host or settings.host
+    port = settings.port if args.port is None else args.port
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    db = Database(settings.db_url)
+    upgrade(db.engine)
+    admin_path = settings.data_dir / "admin-token"
+    ensure_token_file(db, admin_path, "admin", "admin (studio serve)")
+    worker_secret = None
+    if args.workers > 0:
+        worker_secret = ensure_token_file(db, settings.data_dir / "worker-token", "worker",
+                                          "local worker (studio serve)")
+    db.dispose()
+    app = create_app(settings, migrate=False)
+    config = uvicorn.Config(app, host=host, port=port, log_level=args.log_level,
+                            timeout_graceful_shutdown=5)
+    server = uvicorn.Server(config)
+    url = f"http://{host}:{port}"
+    procs: list[subprocess.Popen] = []
+
+    def start_side_processes() -> None:
+        while not server.started and not server.should_exit:
+            time.sleep(0.05)
+        if server.should_exit:
+            return
+        print(f"TaskNPoint Studio API on {url}/api/v1 (docs at {url}/docs)", flush=True)
+        print(f"admin token in {admin_path.resolve()}", flush=True)
+        for i in range(args.workers):
+            env = {**os.environ, TOKEN_ENV: worker_secret or ""}
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "app.cli", "worker", "--server", url,
+                 "--name", f"local-{i}"], env=env))
+        if args.workers:
+            print(f"{args.workers} local worker(s) started", flush=True)
+        if not args.no_viewer:
+            start_viewer(settings, host, server)
+
+    def on_exit_signal(signum: int, _frame: object) -> None:
+        # uvicorn restores this handler and re-raises the signal after its shutdown; exiting
+        # through SystemExit runs the cleanup below (stop the local workers)
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_exit_signal)
+    threading.Thread(target=start_side_processes, daemon=True).start()
+    try:
+        server.run()
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return 0
+
+
+def start_viewer(settings, host: str, server) -> None:  # type: ignore[no-untyped-def]
+    """Start the viser studio on settings.viewer_port when app/viewer provides it."""
+    try:
+        from app.viewer.app import start_viewer as viewer_start  # type: ignore[attr-defined]
+    except ImportError:
+        print("viewer: not installed in this build", flush=True)
+        return
+    from app.db import database_for
+
+    try:
+        viewer_start(host, settings.viewer_port, database_for(settings).sessionmaker, settings)
+        print(f"viewer on http://{host}:{settings.viewer_port}", flush=True)
+    except Exception as exc:  # the API keeps serving without the viewer
+        logging.getLogger("studio").exception("viewer failed to start: %s", exc)
+
+
+# --- worker --------------------------------------------------------------------------------
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    from app.settings import get_settings
+    from worker.loop import Worker, WorkerConfig
+
+    token = args.token or os.environ.get(TOKEN_ENV)
+    if not token:
+        print("studio worker: a worker token is needed (--token or STUDIO_TOKEN)",
+              file=sys.stderr)
+        return 2
+    cfg = WorkerConfig(server=args.server, token=token,
+                       kinds=[k for k in (args.kinds or "").split(",") if k] or None,
+                       concurrency=args.concurrency,
+                       extra_modules=get_settings().extra_modules,
+                       claim_wait_s=args.claim_wait, max_jobs=args.max_jobs)
+    if args.name:
+        cfg.name = args.name
+    if args.workdir:
+        cfg.workdir = Path(args.workdir)
+    try:
+        w = Worker(cfg)
+    except ValueError as exc:
+        print(f"studio worker: {exc}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum: int, _frame: object) -> None:
+        w.stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    from worker.context import ServerError
+
+    try:
+        w.run()
+    except ServerError as exc:
+        print(f"studio worker: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+# --- token ---------------------------------------------------------------------------------
+
+def _database():  # type: ignore[no-untyped-def]
+    from app.db import Database
+    from app.settings import get_settings
+    from storage.migrate import upgrade
+
+    settings = get_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    db = Database(settings.db_url)
+    upgrade(db.engine)
+    return db
+
+
+def cmd_token_create(args: argparse.Namespace) -> int:
+    from app.errors import ApiError
+    from app.services import tokens
+
+    db = _database()
+    try:
+        with db.session() as s:
+            row, secret = tokens.create_token(s, args.role, args.name)
+            token_id = row.id
+    except ApiError as exc:
+        print(f"studio token create: {exc.detail}", file=sys.stderr)
+        return 2
+    print(secret)
+    print(f"(token {token_id}, role {args.role}; shown once, the database keeps only a hash)",
+          file=sys.stderr)
+    return 0
+
+
+def cmd_token_list(args: argparse.Namespace) -> int:
+    from app.services import tokens
+
+    db = _database()
+    with db.session() as s:
+        for row in tokens.list_tokens(s):
+            d = tokens.token_to_dict(row)
+            state = f"revoked {d['revoked_at']}" if d["revoked_at"] else "active"
+            print(f"{d['id']:>4}  {d['role']:<7} {d['prefix']}...  {state:<30} {d['name']}")
+    return 0
+
+
+def cmd_token_revoke(args: argparse.Namespace) -> int:
+    from app.errors import ApiError
+    from app.services import tokens
+
+    db = _database()
+    try:
+        with db.session() as s:
+            tokens.revoke(s, args.id)
+    except ApiError as exc:
+        print(f"studio token revoke: {exc.detail}", file=sys.stderr)
+        return 1
+    print(f"token {args.id} revoked")
+    return 0
+
+
+# --- parser --------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="studio", description="TaskNPoint Studio")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="run the API (+ local workers and the viewer)",
+                       description="Serve the studio: API on 127.0.0.1:8000, SQLite and blobs "
+                       "in STUDIO_DATA_DIR (default ./studio-data), one local worker.")
+    s.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    s.add_argument("--port", type=int, default=None, help="API port (default 8000)")
+    s.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    s.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
+    s.add_argument("--log-level", default="info",
+                   choices=["critical", "error", "warning", "info", "debug"])
+    s.set_defaults(func=cmd_serve)
+
+    w = sub.add_parser("worker", help="run a worker that claims jobs from a server",
+                       description="Claim jobs over HTTP and run each in a child process.")
+    w.add_argument("--server", default="http://127.0.0.1:8000", help="server base URL")
+    w.add_argument("--token", default=None, help=f"worker token (default ${TOKEN_ENV})")
+    w.add_argument("--kinds", default=None, help="comma-separated job kinds (default: all)")
+    w.add_argument("--concurrency", type=int, default=1, help="jobs run at once (default 1)")
+    w.add_argument("--name", default=None, help="worker name (default host-pid)")
+    w.add_argument("--workdir", default=None, help="scratch directory for jobs")
+    w.add_argument("--claim-wait", type=float, default=5.0, help="long-poll seconds")
+    w.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
+    w.set_defaults(func=cmd_worker)
+
+    t = sub.add_parser("token", help="manage API tokens (direct database access)")
+    tsub = t.add_subparsers(dest="token_command", required=True)
+    tc = tsub.add_parser("create", help="create a token and print it once")
+    tc.add_argument("--role", required=True, choices=["coach", "worker", "admin"])
+    tc.add_argument("--name", default=None)
+    tc.set_defaults(func=cmd_token_create)
+    tl = tsub.add_parser("list", help="list tokens (never their secrets)")
+    tl.set_defaults(func=cmd_token_list)
+    tr = tsub.add_parser("revoke", help="revoke a token by id")
+    tr.add_argument("id", type=int)
+    tr.set_defaults(func=cmd_token_revoke)
+
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    for noisy in ("alembic", "httpx"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Server-side job kinds, discovered by module (interfaces: "Job kinds").
+
+Every module in this package with ``KIND: str`` and ``Config`` (a pydantic v2 model,
+extra="forbid", finite bounded numbers) is a job kind; POST /jobs validates ``config`` with
+it. An optional ``check(session, skill_ids, config)`` does cross-checks against the database.
+Extra modules (test-only kinds) come from STUDIO_EXTRA_JOB_MODULES, comma-separated.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import pkgutil
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+from sqlalchemy.orm import Session
+
+from app.errors import Unprocessable
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class JobKind:
+    kind: str
+    config_model: type[BaseModel]
+    module: ModuleType
+
+    def validate(self, session: Session, skill_ids: list[int], config: dict[str, Any]
+                 ) -> dict[str, Any]:
+        """The normalised config (defaults filled in); Unprocessable naming the bad field."""
+        try:
+            model = self.config_model.model_validate(config)
+        except ValidationError as exc:
+            raise Unprocessable(f"invalid config for job kind {self.kind!r}: "
+                                f"{format_validation(exc)}", errors=clean_errors(exc)) from exc
+        normalised = model.model_dump(mode="json")
+        check = getattr(self.module, "check", None)
+        if check is not None:
+            check(session, skill_ids, normalised)
+        return normalised
+
+
+def clean_errors(exc: ValidationError) -> list[dict[str, Any]]:
+    return [{"loc": [str(p) for p in e.get("loc", ())], "msg": e.get("msg", ""),
+             "type": e.get("type", "")} for e in exc.errors()]
+
+
+def format_validation(exc: ValidationError) -> str:
+    parts = []
+    for e in exc.errors()[:5]:
+        loc = ".".join(str(p) for p in e.get("loc", ())) or "(root)"
+        parts.append(f"{loc}: {e.get('msg', '')}")
+    return "; ".join(parts)
+
+
+def _modules(extra: list[str]) -> list[ModuleType]:
+    mods = []
+    for info in pkgutil.iter_modules(__path__):
+        mods.append(importlib.import_module(f"{__name__}.{info.name}"))
+    for name in extra:
+        mods.append(importlib.import_module(name))
+    return mods
+
+
+def discover(extra: list[str] | None = None) -> dict[str, JobKind]:
+    """All job kinds: this package's modules plus ``extra`` module names."""
+    kinds: dict[str, JobKind] = {}
+    for mod in _modules(extra or []):
+        kind, config = getattr(mod, "KIND", None), getattr(mod, "Config", None)
+        if not isinstance(kind, str) or config is None:
+            continue
+        if not (isinstance(config, type) and issubclass(config, BaseModel)):
+            raise TypeError(f"{mod.__name__}.Config must be a pydantic model")
+        if kind in kinds:
+            raise ValueError(f"job kind {kind!r} defined twice ({mod.__name__})")
+        kinds[kind] = JobKind(kind, config, mod)
+    return kinds

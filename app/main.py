@@ -1,0 +1,155 @@
+"""create_app(): the FastAPI application with auto-discovered routers and problem+json errors."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib
+import logging
+import pkgutil
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import DataError, IntegrityError, OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+
+from app.api.deps import AppState
+from app.api.notify import Notifier
+from app.db import Database
+from app.errors import ApiError
+from app.jobkinds import discover as discover_job_kinds
+from app.settings import Settings, get_settings
+from storage import queue
+from storage.blobs import BlobStore
+from storage.migrate import upgrade
+
+log = logging.getLogger("studio")
+PROBLEM = "application/problem+json"
+API_PREFIX = "/api/v1"
+VERSION = "0.1.0"
+
+
+def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
+    body = {"type": "about:blank", "title": title, "status": status, "detail": detail, **extra}
+    headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+def _validation_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
+    return [{"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")),
+             "type": str(e.get("type", ""))} for e in exc.errors()]
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ApiError)
+    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+        return problem(exc.status, exc.title, exc.detail, **exc.extra)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        titles = {404: "Not Found", 405: "Method Not Allowed"}
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        resp = problem(exc.status_code, titles.get(exc.status_code, "Error"), detail)
+        if exc.headers:
+            resp.headers.update(exc.headers)
+        return resp
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = _validation_errors(exc)
+        if errors and all(e["type"] == "json_invalid" for e in errors):
+            return problem(400, "Bad Request", "malformed JSON body", errors=errors)
+        parts = [f"{'.'.join(e['loc'])}: {e['msg']}" for e in errors[:5]]
+        return problem(422, "Unprocessable Entity", "; ".join(parts), errors=errors)
+
+    @app.exception_handler(IntegrityError)
+    async def _integrity(_: Request, exc: IntegrityError) -> JSONResponse:
+        log.info("integrity error: %s", exc.orig)
+        return problem(409, "Conflict", "the change conflicts with stored data "
+                       "(duplicate name or a reference in use)")
+
+    @app.exception_handler(DataError)
+    async def _data(_: Request, exc: DataError) -> JSONResponse:
+        log.info("data error: %s", exc.orig)
+        return problem(422, "Unprocessable Entity", "a value cannot be stored (out of range "
+                       "or invalid characters)")
+
+    @app.exception_handler(OperationalError)
+    async def _operational(_: Request, exc: OperationalError) -> JSONResponse:
+        log.error("database unavailable: %s", exc.orig)
+        return problem(503, "Service Unavailable", "the database is unavailable or busy; retry")
+
+    @app.exception_handler(ClientDisconnect)
+    async def _disconnect(_: Request, exc: ClientDisconnect) -> JSONResponse:
+        return problem(400, "Bad Request", "the client disconnected before the body was sent")
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return problem(500, "Internal Server Error",
+                       f"unexpected {type(exc).__name__}; the server log has the traceback")
+
+
+def include_routers(app: FastAPI) -> list[str]:
+    """Include every app/api/routes/<module>.py that has a module-level ``router``."""
+    from app.api import routes
+
+    names = []
+    for info in sorted(pkgutil.iter_modules(routes.__path__), key=lambda i: i.name):
+        mod = importlib.import_module(f"{routes.__name__}.{info.name}")
+        router = getattr(mod, "router", None)
+        if router is not None:
+            app.include_router(router, prefix=API_PREFIX)
+            names.append(info.name)
+    return names
+
+
+async def _reaper(state: AppState) -> None:
+    """Requeue jobs whose lease expired even when no worker is claiming."""
+    while True:
+        await asyncio.sleep(state.settings.reap_interval_s)
+        try:
+            def reap() -> list[int]:
+                with state.db.session(immediate=True) as s:
+                    return queue.reap_expired(s)
+            ids = await asyncio.to_thread(reap)
+            if ids:
+                log.warning("requeued/failed jobs with expired leases: %s", ids)
+                state.notifier.notify()
+        except Exception:  # keep reaping after a transient database error
+            log.exception("lease reaper failed")
+
+
+def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAPI:
+    """The studio API. Applies the migrations (unless ``migrate=False``) before serving."""
+    settings = settings or get_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    db = Database(settings.db_url)
+    if migrate:
+        upgrade(db.engine)
+    state = AppState(settings=settings, db=db, blobs=BlobStore(settings.blob_dir),
+                     job_kinds=discover_job_kinds(settings.extra_modules), notifier=Notifier())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        state.notifier.bind(asyncio.get_running_loop())
+        task = asyncio.create_task(_reaper(state))
+        try:
+            yield
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            db.dispose()
+
+    app = FastAPI(title="TaskNPoint Studio", version=VERSION, lifespan=lifespan,
+                  docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json")
+    app.state.studio = state
+    install_error_handlers(app)
+    include_routers(app)
+    return app

@@ -1,0 +1,129 @@
+"""Demos: uploaded videos (probed, frames cached) and motion files (imported as Motions).
+
+Every check runs on the upload's temporary file before anything is committed, so a refused
+upload leaves no blob, no row and no frame cache.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.errors import NotFound, Unprocessable
+from skills.motion import Motion as MotionData
+from skills.motion import MotionError
+from storage.models import Demo
+
+from .pagination import page
+
+MOTION_FORMATS = ("g1_csv", "ballplay_pt", "npz")
+
+
+def iso(t: Any) -> str | None:
+    return t.isoformat() + "Z" if t is not None else None
+
+
+@dataclass
+class ImportedMotion:
+    motion: MotionData
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+def parse_fps(raw: str | None) -> float | None:
+    if raw is None or raw.strip() == "":
+        return None
+    try:
+        fps = float(raw)
+    except ValueError as exc:
+        raise Unprocessable(f"fps must be a number, got {raw[:40]!r}") from exc
+    if not math.isfinite(fps) or not 0 < fps <= 1000:
+        raise Unprocessable("fps must be a finite number in (0, 1000]")
+    return fps
+
+
+def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None) -> ImportedMotion:
+    """Read a motion file of format ``fmt`` (skills.importers); Unprocessable on bad input."""
+    if fmt not in MOTION_FORMATS:
+        raise Unprocessable(f"unknown format {fmt!r}; use one of {', '.join(MOTION_FORMATS)} "
+                            "(or no format for a video)")
+    try:
+        from skills.importers import import_motion_file
+    except ImportError:
+        import_motion_file = None
+    try:
+        if import_motion_file is not None:
+            if not robot:
+                raise Unprocessable(f"format {fmt} needs the form field 'robot'")
+            res = import_motion_file(path, fmt, robot, fps)
+            return ImportedMotion(res.motion, dict(res.report or {}))
+        if fmt != "npz":
+            raise Unprocessable(f"format {fmt} needs skills.importers, not in this build")
+        motion = MotionData.load(path)
+    except MotionError as exc:
+        raise Unprocessable(f"invalid {fmt} motion file: {exc}") from exc
+    if robot and motion.robot != robot:
+        raise Unprocessable(f"the motion is for robot {motion.robot!r}, not {robot!r}")
+    return ImportedMotion(motion, {})
+
+
+def probe_and_cache_frames(path: Path, frames_root: Path, max_video_s: float
+                           ) -> tuple[dict[str, Any], Path]:
+    """Probe the video (VideoError -> 422) and build its frame cache in a fresh folder."""
+    from skills.video import FrameStore, VideoError, probe_video
+
+    try:
+        info = probe_video(path, max_video_s)
+    except VideoError as exc:
+        raise Unprocessable(str(exc)) from exc
+    tmp_dir = frames_root / f"tmp-{uuid.uuid4().hex}"
+    try:
+        FrameStore.build(path, tmp_dir)
+    except VideoError as exc:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise Unprocessable(str(exc)) from exc
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    return info.to_dict(), tmp_dir
+
+
+def get_demo(session: Session, demo_id: int) -> Demo:
+    row = session.get(Demo, demo_id)
+    if row is None:
+        raise NotFound(f"demo {demo_id} not found")
+    return row
+
+
+def list_demos(session: Session, limit: int, cursor: str | None, kind: str | None = None
+               ) -> tuple[list[Demo], str | None]:
+    stmt = select(Demo)
+    if kind:
+        stmt = stmt.where(Demo.kind == kind)
+    return page(session, stmt, Demo.id, limit, cursor)
+
+
+def frames_dir(frames_root: Path, demo_id: int) -> Path:
+    return frames_root / str(demo_id)
+
+
+def delete_demo(session: Session, demo_id: int, frames_root: Path) -> None:
+    row = get_demo(session, demo_id)
+    session.delete(row)
+    session.flush()
+    shutil.rmtree(frames_dir(frames_root, demo_id), ignore_errors=True)
+
+
+def demo_to_dict(row: Demo) -> dict[str, Any]:
+    return {"id": row.id, "name": row.name, "kind": row.kind, "status": row.status,
+            "format": row.format, "robot": row.robot, "filename": row.filename,
+            "fps": row.fps, "frame_count": row.frame_count, "width": row.width,
+            "height": row.height, "duration_s": row.duration_s, "codec": row.codec,
+            "motion_id": row.motion_id, "size": row.blob_size, "sha256": row.blob_sha,
+            "error": row.error, "meta": row.meta, "created_at": iso(row.created_at)}

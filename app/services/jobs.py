@@ -1,0 +1,107 @@
+"""Jobs: create (validated by their job kind), read, list, cancel, metrics."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.errors import Conflict, NotFound, Unprocessable
+from app.jobkinds import JobKind
+from storage import queue
+from storage.models import FINAL_STATES, Job, JobMetric, Worker
+
+from .pagination import page
+
+
+def iso(t: Any) -> str | None:
+    return t.isoformat() + "Z" if t is not None else None
+
+
+def get_job(session: Session, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound(f"job {job_id} not found")
+    return job
+
+
+def job_to_dict(job: Job, worker_name: str | None = None) -> dict[str, Any]:
+    return {
+        "id": job.id, "kind": job.kind, "status": job.status, "progress": job.progress,
+        "message": job.message, "attempts": job.attempts, "max_attempts": job.max_attempts,
+        "error": job.error, "result": job.result, "config": job.config,
+        "skill_ids": job.skill_ids, "cancel_requested": job.cancel_requested,
+        "created_at": iso(job.created_at), "started_at": iso(job.started_at),
+        "finished_at": iso(job.finished_at), "worker": worker_name if worker_name is not None
+        else job.worker_id, "history": job.history,
+    }
+
+
+def job_dict(session: Session, job: Job) -> dict[str, Any]:
+    name = None
+    if job.worker_id is not None:
+        w = session.get(Worker, job.worker_id)
+        name = w.name if w else None
+    return job_to_dict(job, name)
+
+
+def create_job(session: Session, kinds: dict[str, JobKind], kind: str, skill_ids: list[int],
+               config: dict[str, Any], max_attempts: int, created_by: int | None = None) -> Job:
+    """Validate ``config`` with the kind's Config model and enqueue the job."""
+    jk = kinds.get(kind)
+    if jk is None:
+        known = ", ".join(sorted(kinds)) or "none installed"
+        raise Unprocessable(f"unknown job kind {kind!r} (known: {known})")
+    normalised = jk.validate(session, list(skill_ids), config)
+    return queue.enqueue(session, kind, normalised, skill_ids, max_attempts, created_by)
+
+
+def list_jobs(session: Session, limit: int, cursor: str | None, status: str | None = None,
+              kind: str | None = None) -> tuple[list[Job], str | None]:
+    stmt = select(Job)
+    if status:
+        stmt = stmt.where(Job.status == status)
+    if kind:
+        stmt = stmt.where(Job.kind == kind)
+    return page(session, stmt, Job.id, limit, cursor)
+
+
+def cancel_job(session: Session, job_id: int) -> Job:
+    try:
+        return queue.cancel(session, job_id)
+    except queue.JobNotFound as exc:
+        raise NotFound(str(exc)) from exc
+    except queue.JobConflict as exc:
+        raise Conflict(str(exc)) from exc
+
+
+def is_final(job: Job) -> bool:
+    return job.status in FINAL_STATES
+
+
+def list_metrics(session: Session, job_id: int, after: int | None = None,
+                 limit: int = 1000) -> list[dict[str, Any]]:
+    get_job(session, job_id)
+    stmt = select(JobMetric).where(JobMetric.job_id == job_id)
+    if after is not None:
+        stmt = stmt.where(JobMetric.iteration > after)
+    rows = session.execute(stmt.order_by(JobMetric.iteration).limit(limit)).scalars()
+    return [{"iteration": r.iteration, "values": r.values} for r in rows]
+
+
+def add_metrics(session: Session, job_id: int, items: list[tuple[int, dict[str, float]]]) -> int:
+    """Store (iteration, values) rows; a repeated iteration (after a resume) replaces the old."""
+    for iteration, values in items:
+        for k, v in values.items():
+            if not isinstance(v, int | float) or not math.isfinite(v):
+                raise Unprocessable(f"metric {k!r} at iteration {iteration} is not finite")
+        existing = session.execute(select(JobMetric).where(
+            JobMetric.job_id == job_id, JobMetric.iteration == iteration)).scalar_one_or_none()
+        if existing is not None:
+            existing.values = dict(values)
+        else:
+            session.add(JobMetric(job_id=job_id, iteration=iteration, values=dict(values)))
+    session.flush()
+    return len(items)

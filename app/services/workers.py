@@ -1,0 +1,63 @@
+"""Worker registration and the worker side of the queue (claim/heartbeat/finish)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.errors import Conflict, Forbidden, NotFound, Unprocessable
+from storage import queue
+from storage.models import Job, Worker, utcnow
+
+
+def register(session: Session, name: str, hostname: str | None, kinds: list[str],
+             token_id: int | None) -> Worker:
+    row = Worker(name=name, hostname=hostname, kinds=list(kinds), token_id=token_id,
+                 last_seen_at=utcnow())
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get_worker(session: Session, worker_id: int, token_id: int, is_admin: bool) -> Worker:
+    """The worker row, which must have been registered with the caller's token."""
+    row = session.get(Worker, worker_id)
+    if row is None:
+        raise NotFound(f"worker {worker_id} is not registered")
+    if row.token_id != token_id and not is_admin:
+        raise Forbidden(f"worker {worker_id} was registered with another token")
+    return row
+
+
+def owned_job(session: Session, job_id: int, worker_id: int) -> Job:
+    try:
+        return queue.require_owned(session, job_id, worker_id)
+    except queue.JobNotFound as exc:
+        raise NotFound(str(exc)) from exc
+    except queue.JobConflict as exc:
+        raise Conflict(str(exc)) from exc
+
+
+def heartbeat(session: Session, job_id: int, worker_id: int, lease_s: float,
+              progress: float | None, message: str | None) -> Job:
+    try:
+        return queue.heartbeat(session, job_id, worker_id, lease_s, progress, message)
+    except queue.JobNotFound as exc:
+        raise NotFound(str(exc)) from exc
+    except queue.JobConflict as exc:
+        raise Conflict(str(exc)) from exc
+    except ValueError as exc:
+        raise Unprocessable(str(exc)) from exc
+
+
+def finish(session: Session, job_id: int, worker_id: int, status: str,
+           result: dict[str, Any] | None, error: str | None) -> Job:
+    try:
+        return queue.finish(session, job_id, worker_id, status, result, error)
+    except queue.JobNotFound as exc:
+        raise NotFound(str(exc)) from exc
+    except queue.JobConflict as exc:
+        raise Conflict(str(exc)) from exc
+    except ValueError as exc:
+        raise Unprocessable(str(exc)) from exc

@@ -1,0 +1,175 @@
+"""The job queue: enqueue, claim with a lease, heartbeat, finish, cancel, requeue on expiry.
+
+Claiming is the one place two processes can race. On PostgreSQL the claim selects the oldest
+queued row ``FOR UPDATE SKIP LOCKED``; on SQLite the whole claim runs in one
+``BEGIN IMMEDIATE`` transaction (pass a session from ``Database.session(immediate=True)``),
+which takes the database's write lock before reading. Either way a job goes to one worker.
+
+A running job holds a lease (``lease_expires_at``) that its worker renews by heartbeat. When
+a lease expires (the worker died or lost its network) the job returns to the queue with the
+attempt recorded in ``history``, until ``max_attempts`` is reached: then it fails with the
+reason. Cancelling a running job sets ``cancel_requested``; the worker sees it in its next
+heartbeat answer, stops the job and reports ``cancelled``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from storage.models import FINAL_STATES, Job, Worker, utcnow
+
+
+class JobNotFound(LookupError):
+    """No job with that id."""
+
+
+class JobConflict(Exception):
+    """The job's state does not allow the operation (e.g. cancelling a finished job)."""
+
+
+def _iso(t: datetime | None) -> str | None:
+    return t.isoformat() + "Z" if t else None
+
+
+def enqueue(session: Session, kind: str, config: dict[str, Any], skill_ids: Sequence[int] = (),
+            max_attempts: int = 3, created_by: int | None = None) -> Job:
+    job = Job(kind=kind, status="queued", config=dict(config), skill_ids=list(skill_ids),
+              max_attempts=max_attempts, created_by=created_by, history=[])
+    session.add(job)
+    session.flush()
+    return job
+
+
+def _lock(session: Session, job_id: int) -> Job:
+    stmt = select(Job).where(Job.id == job_id).with_for_update()
+    job = session.execute(stmt).scalar_one_or_none()
+    if job is None:
+        raise JobNotFound(f"job {job_id} not found")
+    return job
+
+
+def _close_attempt(job: Job, outcome: str, now: datetime, detail: str | None = None) -> None:
+    history = list(job.history or [])
+    if history and history[-1].get("ended_at") is None:
+        entry = dict(history[-1])
+        entry.update(ended_at=_iso(now), outcome=outcome)
+        if detail:
+            entry["detail"] = detail
+        history[-1] = entry
+    job.history = history
+
+
+def reap_expired(session: Session, now: datetime | None = None) -> list[int]:
+    """Requeue (or fail, or cancel) running jobs whose lease has expired; returns their ids."""
+    now = now or utcnow()
+    rows = session.execute(
+        select(Job).where(Job.status == "running", Job.lease_expires_at < now)
+        .order_by(Job.id).with_for_update(skip_locked=True)).scalars().all()
+    for job in rows:
+        worker = job.worker_id
+        reason = f"lease expired on attempt {job.attempts} (worker {worker} stopped heartbeating)"
+        _close_attempt(job, "lease expired", now, reason)
+        job.worker_id = None
+        job.lease_expires_at = None
+        if job.cancel_requested:
+            job.status, job.finished_at = "cancelled", now
+            job.error = "cancelled (the worker stopped before acknowledging)"
+        elif job.attempts >= job.max_attempts:
+            job.status, job.finished_at = "failed", now
+            job.error = f"{reason}; gave up after {job.attempts} of {job.max_attempts} attempts"
+        else:
+            job.status = "queued"
+            job.error = reason
+            job.progress = 0.0
+    session.flush()
+    return [j.id for j in rows]
+
+
+def claim(session: Session, worker_id: int, kinds: Sequence[str] | None,
+          lease_s: float) -> Job | None:
+    """Give the oldest queued job of the given kinds to the worker, or None."""
+    now = utcnow()
+    reap_expired(session, now)
+    stmt = select(Job).where(Job.status == "queued")
+    if kinds:
+        stmt = stmt.where(Job.kind.in_(list(kinds)))
+    stmt = stmt.order_by(Job.id).limit(1).with_for_update(skip_locked=True)
+    job = session.execute(stmt).scalar_one_or_none()
+    if job is None:
+        return None
+    job.status = "running"
+    job.attempts = (job.attempts or 0) + 1
+    job.worker_id = worker_id
+    job.lease_expires_at = now + timedelta(seconds=lease_s)
+    job.started_at = job.started_at or now
+    job.history = [*(job.history or []), {"attempt": job.attempts, "worker": worker_id,
+                                          "started_at": _iso(now), "ended_at": None}]
+    session.flush()
+    return job
+
+
+def require_owned(session: Session, job_id: int, worker_id: int) -> Job:
+    job = _lock(session, job_id)
+    if job.status != "running" or job.worker_id != worker_id:
+        raise JobConflict(f"job {job_id} is not running on worker {worker_id} "
+                          f"(status {job.status}); drop it")
+    return job
+
+
+def heartbeat(session: Session, job_id: int, worker_id: int, lease_s: float,
+              progress: float | None = None, message: str | None = None) -> Job:
+    """Renew the lease (and record progress); the returned job tells about cancellation."""
+    job = require_owned(session, job_id, worker_id)
+    now = utcnow()
+    job.lease_expires_at = now + timedelta(seconds=lease_s)
+    if progress is not None:
+        if not math.isfinite(progress) or not 0.0 <= progress <= 1.0:
+            raise ValueError("progress must be a number in [0, 1]")
+        job.progress = float(progress)
+    if message is not None:
+        job.message = message[:2000]
+    session.execute(update(Worker).where(Worker.id == worker_id).values(last_seen_at=now))
+    session.flush()
+    return job
+
+
+def finish(session: Session, job_id: int, worker_id: int, status: str,
+           result: dict[str, Any] | None = None, error: str | None = None) -> Job:
+    """Record the outcome reported by the worker that holds the job."""
+    if status not in FINAL_STATES:
+        raise ValueError(f"status must be one of {', '.join(FINAL_STATES)}")
+    job = require_owned(session, job_id, worker_id)
+    now = utcnow()
+    if job.cancel_requested and status != "succeeded":
+        status = "cancelled"
+    job.status = status
+    job.finished_at = now
+    job.lease_expires_at = None
+    job.result = result
+    job.error = error if status != "succeeded" else None
+    if status == "succeeded":
+        job.progress = 1.0
+    _close_attempt(job, status, now, error)
+    session.flush()
+    return job
+
+
+def cancel(session: Session, job_id: int) -> Job:
+    """Cancel a queued job at once; ask the worker of a running job to stop it."""
+    job = _lock(session, job_id)
+    if job.status in FINAL_STATES:
+        raise JobConflict(f"job {job_id} is already {job.status}")
+    if job.status == "queued":
+        job.status = "cancelled"
+        job.finished_at = utcnow()
+        job.error = "cancelled before it started"
+    else:
+        job.cancel_requested = True
+    session.flush()
+    return job

@@ -1,0 +1,36 @@
+"""Test-only job kind: sleeps in small steps (progress, metrics, cancel checks), echoes input."""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+KIND = "test_echo"
+
+
+class Config(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    value: Annotated[int, Field(ge=-1_000_000, le=1_000_000)] = 0
+    sleep_s: Annotated[float, Field(ge=0, le=60)] = 0.0
+    steps: Annotated[int, Field(ge=1, le=1000)] = 1
+    fail: str | None = None
+    ignore_cancel: bool = False
+
+
+def run(ctx) -> dict | None:  # type: ignore[no-untyped-def]
+    cfg = Config.model_validate(ctx.config)
+    from worker.context import JobFailed
+
+    for i in range(cfg.steps):
+        if ctx.cancelled() and not cfg.ignore_cancel:
+            return None
+        time.sleep(cfg.sleep_s / cfg.steps)
+        ctx.progress((i + 1) / cfg.steps, f"step {i + 1}/{cfg.steps}")
+        ctx.log_metrics(i, {"step": float(i), "value": float(cfg.value)})
+    if cfg.fail:
+        raise JobFailed(cfg.fail)
+    return {"value": cfg.value, "pid": os.getpid(), "attempt": ctx.attempt,
+            "workdir_exists": ctx.workdir.is_dir()}
