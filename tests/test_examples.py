@@ -129,3 +129,27 @@ def test_nominal_matches_the_link_path_and_refusals(built) -> None:
     with pytest.raises(GoalError) as err:
         build_skill("x", robot, motion, skill.interaction.to_dict(), goal={"cone_deg": 190})
     assert err.value.field == "goal.cone_deg"
+
+
+def test_install_examples_into_an_empty_library(tmp_path) -> None:
+    from app.db import Database
+    from app.services.examples import install_examples
+    from app.services.skills import list_skills, load_motion
+    from storage.blobs import BlobStore
+    from storage.migrate import upgrade
+
+    db = Database(f"sqlite:///{tmp_path / 'studio.db'}")
+    upgrade(db.engine)
+    blobs = BlobStore(tmp_path / "blobs")
+    with db.session() as s:
+        created = install_examples(s, blobs)
+    assert [c["name"] for c in created] == [ex.name for ex in EXAMPLES]
+    with db.session() as s:
+        assert install_examples(s, blobs) == []  # not empty any more: nothing added
+        items = list_skills(s, limit=10)["items"]
+        assert {i["name"] for i in items} == {ex.name for ex in EXAMPLES}
+        for item in items:
+            _, motion = load_motion(s, item["motion_id"], blobs)
+            assert motion.robot == item["robot"] and item["nominal"]["frame"] == \
+                item["interaction"]["contact_frame"]
+    db.dispose()
