@@ -1,0 +1,243 @@
+"""Physics backend ``mujoco``: N MjData stepped in parallel by MuJoCo's own thread pool.
+
+The task (``skills.env.task``) only sees this small interface: write the state of some envs,
+set PD targets, step ``decimation`` physics steps, read batched state. Stepping uses
+``mujoco.rollout.Rollout`` (a persistent C++ thread pool that releases the GIL); everything the
+task needs (tracked body poses and velocities, interaction-site frames, self-contacts) is read
+from sensors that ``build_model`` adds to the scene, so one call returns all of it as arrays.
+
+MuJoCo computes sensors at the start of a step, so the sensor values of the last substep belong
+to the state one substep (``sim_dt``) before the end of the control interval. The backend
+therefore reports that consistent snapshot (``qpos``/``qvel`` from the same instant) and keeps
+the newest state internally to continue the simulation from.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from skills.robots.base import Robot, RobotError
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_SENS = mujoco.mjtSensor
+_OBJ = mujoco.mjtObj
+
+
+@dataclass
+class SensorLayout:
+    """Column offsets of the sensors added by ``build_model`` (after the model's own ones)."""
+
+    start: int
+    num_bodies: int
+    num_sites: int
+
+    @property
+    def body_block(self) -> int:
+        return self.num_bodies * 13  # pos 3, quat 4, lin vel 3, ang vel 3
+
+    @property
+    def size(self) -> int:
+        return self.body_block + self.num_sites * 10 + 1  # site pos 3, quat 4, lin vel 3; contacts
+
+
+def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: list[str],
+                root_fixed: bool = False, root_pose: tuple[np.ndarray, np.ndarray] | None = None,
+                sim_dt: float = 0.005) -> tuple[mujoco.MjModel, SensorLayout]:
+    """Compile the training model from a scene spec (``skills.robots.scene``, edited in place).
+
+    Adds PD position servos on the robot's joints, frame sensors on the tracked bodies and the
+    interaction sites and a self-contact counter; optionally pins the root.
+    """
+    spec.option.timestep = sim_dt
+    root = spec.body(robot.root_body)
+    if root is None:
+        raise RobotError(f"robot {robot.name!r} has no root body {robot.root_body!r}")
+    if root_fixed:
+        for key in list(spec.keys):  # keyframes hold the free joint's qpos
+            spec.delete(key)
+        for joint in list(root.joints):
+            if joint.type == mujoco.mjtJoint.mjJNT_FREE:
+                spec.delete(joint)
+        if root_pose is not None:
+            root.pos = np.asarray(root_pose[0], dtype=np.float64)
+            root.quat = np.asarray(root_pose[1], dtype=np.float64)
+    # PD servos: one position actuator per joint with the profile's gains and effort limit.
+    for act in list(spec.actuators):
+        spec.delete(act)
+    for i, name in enumerate(robot.joint_names):
+        if spec.joint(name) is None:
+            raise RobotError(f"robot {robot.name!r}: joint {name!r} not in its model")
+        act = spec.add_actuator()
+        act.name = f"studio_pd_{name}"
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_position(kp=float(robot.kp[i]), kv=float(robot.kd[i]))
+        act.ctrllimited = 0
+        act.forcelimited = 1
+        act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+    for name in bodies:
+        if spec.body(name) is None:
+            raise RobotError(f"robot {robot.name!r}: body {name!r} not in its model")
+    for name in sites:
+        if spec.site(name) is None:
+            raise RobotError(f"robot {robot.name!r}: site {name!r} not in its model")
+    kinds = (_SENS.mjSENS_FRAMEPOS, _SENS.mjSENS_FRAMEQUAT, _SENS.mjSENS_FRAMELINVEL,
+             _SENS.mjSENS_FRAMEANGVEL)
+    first = True
+    for name in bodies:
+        for kind in kinds:
+            s = spec.add_sensor()
+            s.type, s.objtype, s.objname = kind, _OBJ.mjOBJ_XBODY, name
+            if first:
+                s.name, first = "studio_sensors_start", False
+    for name in sites:
+        for kind in kinds[:3]:
+            s = spec.add_sensor()
+            s.type, s.objtype, s.objname = kind, _OBJ.mjOBJ_SITE, name
+    s = spec.add_sensor()
+    s.type = _SENS.mjSENS_CONTACT
+    s.objtype, s.objname = _OBJ.mjOBJ_XBODY, robot.root_body
+    s.reftype, s.refname = _OBJ.mjOBJ_XBODY, robot.root_body
+    s.intprm = [1, 0, 1]  # data "found": the number of self-contacts
+    model = spec.compile()
+    start = int(model.sensor_adr[mujoco.mj_name2id(model, _OBJ.mjOBJ_SENSOR,
+                                                    "studio_sensors_start")])
+    layout = SensorLayout(start=start, num_bodies=len(bodies), num_sites=len(sites))
+    assert model.nsensordata == start + layout.size, (model.nsensordata, start, layout.size)
+    return model, layout
+
+
+class MujocoBackend:
+    """N copies of one robot scene, stepped together; state lives in preallocated arrays."""
+
+    def __init__(self, models: list[mujoco.MjModel], variant_of_env: np.ndarray,
+                 layout: SensorLayout, robot: Robot, decimation: int, nthread: int = 0):
+        self.models = models
+        self.model = models[0]
+        self.layout = layout
+        self.robot = robot
+        self.num_envs = int(len(variant_of_env))
+        self.decimation = int(decimation)
+        m = self.model
+        nthread = nthread or (os.cpu_count() or 1)
+        self.nthread = max(1, min(nthread, self.num_envs))
+        self._pool = rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._scratch = mujoco.MjData(m)
+        self.variant_of_env = np.asarray(variant_of_env, dtype=np.int64)
+        self._env_models = [models[v] for v in self.variant_of_env]
+        self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
+        n = self.num_envs
+        self.state = np.zeros((n, self.nstate))
+        self._out_state = np.zeros((n, self.decimation, self.nstate))
+        self._out_sens = np.zeros((n, self.decimation, m.nsensordata))
+        self._ctrl = np.zeros((n, self.decimation, m.nu))
+        self.obs_state = np.zeros((n, self.nstate))  # snapshot matching ``sensors``
+        self.sensors = np.zeros((n, m.nsensordata))
+        # state layout (mjSTATE_FULLPHYSICS: time, qpos, qvel, act, warmstart, ...)
+        self._qpos0 = 1
+        self._qvel0 = 1 + m.nq
+        jids = [mujoco.mj_name2id(m, _OBJ.mjOBJ_JOINT, j) for j in robot.joint_names]
+        self.joint_qadr = np.array([m.jnt_qposadr[j] for j in jids])
+        self.joint_dadr = np.array([m.jnt_dofadr[j] for j in jids])
+        self.joint_range = np.array([m.jnt_range[j] for j in jids])
+        self.joint_limited = np.array([bool(m.jnt_limited[j]) for j in jids])
+        root_id = mujoco.mj_name2id(m, _OBJ.mjOBJ_BODY, robot.root_body)
+        jnt = m.body_jntadr[root_id]
+        self.floating = bool(jnt >= 0 and m.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE)
+        self.root_qadr = int(m.jnt_qposadr[jnt]) if self.floating else -1
+        self.root_dadr = int(m.jnt_dofadr[jnt]) if self.floating else -1
+        mujoco.mj_getState(m, self._scratch, self.state[0], STATE_SPEC)
+        self.state[:] = self.state[0]
+        self.obs_state[:] = self.state
+
+    # --- state access (views into the snapshot the sensors belong to) ---------------------------
+
+    def joint_pos(self) -> np.ndarray:
+        return self.obs_state[:, self._qpos0 + self.joint_qadr]
+
+    def joint_vel(self) -> np.ndarray:
+        return self.obs_state[:, self._qvel0 + self.joint_dadr]
+
+    def body_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Tracked bodies: world pos [N,B,3], quat wxyz [N,B,4], lin vel [N,B,3], ang vel."""
+        lay = self.layout
+        blk = self.sensors[:, lay.start:lay.start + lay.body_block].reshape(self.num_envs,
+                                                                           lay.num_bodies, 13)
+        return blk[..., 0:3], blk[..., 3:7], blk[..., 7:10], blk[..., 10:13]
+
+    def site_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Interaction sites: world pos [N,S,3], quat [N,S,4], lin vel [N,S,3]."""
+        lay = self.layout
+        a = lay.start + lay.body_block
+        blk = self.sensors[:, a:a + lay.num_sites * 10].reshape(self.num_envs, lay.num_sites, 10)
+        return blk[..., 0:3], blk[..., 3:7], blk[..., 7:10]
+
+    def self_contacts(self) -> np.ndarray:
+        return self.sensors[:, self.layout.start + self.layout.size - 1]
+
+    # --- writing state ------------------------------------------------------------------------
+
+    def set_state(self, env_ids: np.ndarray, joint_pos: np.ndarray, joint_vel: np.ndarray,
+                  root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None,
+                  root_lin_vel: np.ndarray | None = None,
+                  root_ang_vel_local: np.ndarray | None = None) -> None:
+        """Reset the given envs to a state (zero warm start), then refresh their sensors."""
+        if len(env_ids) == 0:
+            return
+        st = self.state
+        st[env_ids, 1:] = 0.0
+        st[env_ids, self._qpos0:self._qpos0 + self.model.nq] = self.model.qpos0
+        st[np.ix_(env_ids, self._qpos0 + self.joint_qadr)] = joint_pos
+        st[np.ix_(env_ids, self._qvel0 + self.joint_dadr)] = joint_vel
+        if self.floating and root_pos is not None:
+            q, d = self._qpos0 + self.root_qadr, self._qvel0 + self.root_dadr
+            st[env_ids, q:q + 3] = root_pos
+            st[env_ids, q + 3:q + 7] = root_quat
+            st[env_ids, d:d + 3] = root_lin_vel
+            st[env_ids, d + 3:d + 6] = root_ang_vel_local
+        self.forward(env_ids)
+
+    def add_root_velocity(self, env_ids: np.ndarray, lin_vel: np.ndarray) -> None:
+        """A push: add a world-frame linear velocity to the base of some envs."""
+        if self.floating and len(env_ids):
+            d = self._qvel0 + self.root_dadr
+            self.state[env_ids, d:d + 3] += lin_vel
+
+    def forward(self, env_ids: np.ndarray) -> None:
+        """Recompute sensors for a few envs (after a reset); not on the per-step path."""
+        d = self._scratch
+        for i in env_ids:
+            m = self._env_models[i]
+            mujoco.mj_setState(m, d, self.state[i], STATE_SPEC)
+            mujoco.mj_forward(m, d)
+            self.sensors[i] = d.sensordata
+            self.obs_state[i] = self.state[i]
+
+    def set_variant(self, env_ids: np.ndarray, variants: np.ndarray) -> None:
+        self.variant_of_env[env_ids] = variants
+        for i, v in zip(env_ids, variants, strict=True):
+            self._env_models[i] = self.models[v]
+
+    # --- stepping -----------------------------------------------------------------------------
+
+    def step(self, targets: np.ndarray) -> None:
+        """Hold the joint-position targets [N,J] for ``decimation`` physics steps in all envs."""
+        self._ctrl[:] = targets[:, None, :]
+        self._pool.rollout(self._env_models, self._datas, self.state, self._ctrl,
+                           nstep=self.decimation, state=self._out_state,
+                           sensordata=self._out_sens, skip_checks=True)
+        np.copyto(self.state, self._out_state[:, -1])
+        np.copyto(self.sensors, self._out_sens[:, -1])
+        if self.decimation > 1:
+            np.copyto(self.obs_state, self._out_state[:, -2])
+        else:
+            np.copyto(self.obs_state, self.state)  # decimation 1: sensors lag one step
+
+    def close(self) -> None:
+        self._pool.close()

@@ -1,0 +1,79 @@
+"""Reward terms: small pure functions on batched tensors (mjlab style), one value per env.
+
+Imitation terms are exp(-mean squared error / std^2) so that a zero error gives exactly 1.
+Target terms use the same form and are multiplied by the in-window mask, so they are exactly 0
+outside the interaction window. Penalties are non-negative magnitudes; their weights are negative.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from skills.env.math import angle_between, mat_angle
+
+
+def anchor_pos(robot_anchor_pos: torch.Tensor, ref_anchor_pos: torch.Tensor,
+               std: float) -> torch.Tensor:
+    err = torch.sum((robot_anchor_pos - ref_anchor_pos) ** 2, dim=-1)
+    return torch.exp(-err / std**2)
+
+
+def anchor_ori(robot_anchor_rot: torch.Tensor, ref_anchor_rot: torch.Tensor,
+               std: float) -> torch.Tensor:
+    """Rotation matrices [N,3,3]."""
+    err = mat_angle(robot_anchor_rot, ref_anchor_rot) ** 2
+    return torch.exp(-err / std**2)
+
+
+def body_pos(robot_body_pos: torch.Tensor, ref_body_pos: torch.Tensor, std: float) -> torch.Tensor:
+    """[N,B,3] positions (the reference already re-expressed around the robot's anchor)."""
+    err = torch.sum((robot_body_pos - ref_body_pos) ** 2, dim=-1).mean(dim=-1)
+    return torch.exp(-err / std**2)
+
+
+def body_ori(robot_body_rot: torch.Tensor, ref_body_rot: torch.Tensor,
+             std: float) -> torch.Tensor:
+    """Rotation matrices [N,B,3,3]."""
+    err = (mat_angle(robot_body_rot, ref_body_rot) ** 2).mean(dim=-1)
+    return torch.exp(-err / std**2)
+
+
+def body_vel(robot_vel: torch.Tensor, ref_vel: torch.Tensor, std: float) -> torch.Tensor:
+    """Linear or angular body velocities [N,B,3]."""
+    err = torch.sum((robot_vel - ref_vel) ** 2, dim=-1).mean(dim=-1)
+    return torch.exp(-err / std**2)
+
+
+def action_rate(action: torch.Tensor, prev_action: torch.Tensor) -> torch.Tensor:
+    return torch.sum((action - prev_action) ** 2, dim=-1)
+
+
+def joint_limits(joint_pos: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor) -> torch.Tensor:
+    """Sum of how far the joints are past their soft limits (rad)."""
+    below = (lower - joint_pos).clamp(min=0.0)
+    above = (joint_pos - upper).clamp(min=0.0)
+    return torch.sum(below + above, dim=-1)
+
+
+def self_collision(num_contacts: torch.Tensor) -> torch.Tensor:
+    """1 where the robot touches itself (MuJoCo contact sensor count > 0)."""
+    return (num_contacts > 0.5).float()
+
+
+def target_pos(link_pos: torch.Tensor, target: torch.Tensor, in_window: torch.Tensor,
+               std: float) -> torch.Tensor:
+    err = torch.sum((link_pos - target) ** 2, dim=-1)
+    return torch.exp(-err / std**2) * in_window.float()
+
+
+def target_direction(link_vel: torch.Tensor, target_dir: torch.Tensor, in_window: torch.Tensor,
+                     std: float) -> torch.Tensor:
+    """Alignment of the link's velocity direction with the target direction."""
+    ang = angle_between(link_vel, target_dir)
+    return torch.exp(-(ang**2) / std**2) * in_window.float()
+
+
+def target_axis(link_axis: torch.Tensor, target_axis: torch.Tensor, in_window: torch.Tensor,
+                std: float) -> torch.Tensor:
+    ang = angle_between(link_axis, target_axis)
+    return torch.exp(-(ang**2) / std**2) * in_window.float()

@@ -1,0 +1,749 @@
+"""The goal-conditioned imitation task, written once in torch against ``MujocoBackend``.
+
+One policy for a whole skill library: each env follows one skill's reference motion (started at
+a failure-biased random frame, RSI), and is rewarded for imitating it and, only while the
+reference phase is inside the skill's interaction window, for bringing the interaction link to
+a target sampled from the skill's goal region at the (jittered) contact time. When a motion
+ends the reference holds its last frame briefly, then a new skill and goal are drawn and the
+reference is re-anchored to the robot's current position and heading (chained motions).
+
+The class satisfies rsl-rl-lib's ``VecEnv`` (observation groups ``actor`` and ``critic``).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from skills.env import rewards as R
+from skills.env.backend import MujocoBackend, build_model
+from skills.env.config import EnvConfig
+from skills.env.math import (
+    mat_6d,
+    quat_apply_inverse,
+    quat_to_mat,
+    relative_yaw,
+    yaw_mat,
+    yaw_quat,
+)
+from skills.motion import Motion, MotionError
+from skills.robots.base import Robot, RobotError
+from skills.skill import LINK_AXIS, Skill
+
+REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel",
+                "body_ang_vel", "action_rate", "joint_limit", "self_collision", "target_pos",
+                "target_dir", "target_axis")
+
+
+@dataclass
+class Reference:
+    """All skills' reference motions resampled to the policy rate and stacked along time."""
+
+    offset: torch.Tensor  # [K] first row of each skill
+    length: torch.Tensor  # [K] rows of each skill
+    joint_pos: torch.Tensor  # [T, J]
+    joint_vel: torch.Tensor
+    root_pos: torch.Tensor  # [T, 3]
+    root_quat: torch.Tensor  # [T, 4]
+    root_lin_vel: torch.Tensor
+    root_ang_vel: torch.Tensor
+    body_pos: torch.Tensor  # [T, B, 3]
+    body_quat: torch.Tensor  # [T, B, 4]
+    body_rot: torch.Tensor  # [T, B, 3, 3]
+    body_lin_vel: torch.Tensor
+    body_ang_vel: torch.Tensor
+
+
+def _interp(arr: np.ndarray, f: np.ndarray) -> np.ndarray:
+    i0 = np.floor(f).astype(int)
+    i1 = np.minimum(i0 + 1, arr.shape[0] - 1)
+    w = (f - i0).reshape(-1, *([1] * (arr.ndim - 1)))
+    return arr[i0] * (1 - w) + arr[i1] * w
+
+
+def _interp_quat(q: np.ndarray, f: np.ndarray) -> np.ndarray:
+    i0 = np.floor(f).astype(int)
+    i1 = np.minimum(i0 + 1, q.shape[0] - 1)
+    a, b = q[i0], q[i1]
+    sign = np.sign(np.sum(a * b, axis=-1, keepdims=True))
+    sign[sign == 0] = 1
+    w = (f - i0).reshape(-1, *([1] * (q.ndim - 1)))
+    out = a * (1 - w) + b * sign * w
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
+                       device: str) -> Reference:
+    """Linear (positions) / normalised-lerp (quaternions) resampling to the policy rate."""
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in (
+        "joint_pos", "joint_vel", "root_pos", "root_quat", "root_lin_vel", "root_ang_vel",
+        "body_pos", "body_quat", "body_lin_vel", "body_ang_vel")}
+    offsets, lengths, start = [], [], 0
+    for motion in motions:
+        idx = [motion.body_index(b) for b in bodies]
+        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
+        f = np.arange(n) * step_dt * motion.fps
+        f = np.minimum(f, motion.num_frames - 1)
+        parts["joint_pos"].append(_interp(motion.joint_pos, f))
+        parts["joint_vel"].append(_interp(motion.joint_vel, f))
+        parts["root_pos"].append(_interp(motion.root_pos, f))
+        parts["root_quat"].append(_interp_quat(motion.root_quat, f))
+        parts["root_lin_vel"].append(_interp(motion.root_lin_vel, f))
+        parts["root_ang_vel"].append(_interp(motion.root_ang_vel, f))
+        parts["body_pos"].append(_interp(motion.body_pos_w[:, idx], f))
+        parts["body_quat"].append(_interp_quat(motion.body_quat_w[:, idx], f))
+        parts["body_lin_vel"].append(_interp(motion.body_lin_vel_w[:, idx], f))
+        parts["body_ang_vel"].append(_interp(motion.body_ang_vel_w[:, idx], f))
+        offsets.append(start)
+        lengths.append(n)
+        start += n
+
+    def cat(k: str) -> torch.Tensor:
+        return torch.as_tensor(np.concatenate(parts[k]), dtype=torch.float32, device=device)
+
+    arrays = {k: cat(k) for k in parts}
+    return Reference(offset=torch.tensor(offsets, device=device),
+                     length=torch.tensor(lengths, device=device),
+                     body_rot=quat_to_mat(arrays["body_quat"]), **arrays)
+
+
+class TaskEnv(VecEnv):
+    """The vectorised TaskNPoint environment (one robot, a library of skills)."""
+
+    def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
+                 cfg: EnvConfig | None = None):
+        from skills.robots.scene import build_scene_spec  # robots engineer's scene builder
+
+        self.cfg = cfg = cfg or EnvConfig()
+        if not skills:
+            raise ValueError("a training environment needs at least one skill")
+        if len(skills) != len(motions):
+            raise ValueError("one motion per skill is required")
+        for skill, motion in zip(skills, motions, strict=True):
+            if skill.robot != robot.name or motion.robot != robot.name:
+                raise RobotError(f"skill {skill.name!r} is for robot {skill.robot!r} "
+                                 f"(motion: {motion.robot!r}), not {robot.name!r}")
+            if skill.nominal is None:
+                raise ValueError(f"skill {skill.name!r} has no nominal interaction")
+            if list(motion.joint_names) != list(robot.joint_names):
+                raise MotionError(f"motion of skill {skill.name!r} has other joints than "
+                                  f"robot {robot.name!r}")
+        self.robot, self.skills, self.motions = robot, skills, motions
+        self.device = torch.device(cfg.device)
+        dev = self.device
+        self.num_envs = n = int(cfg.num_envs)
+        self.num_skills = len(skills)
+        self.num_actions = robot.num_joints
+        self.step_dt = cfg.step_dt
+        self.max_episode_length = int(round(cfg.terminations.episode_s / self.step_dt))
+        self.fixed = cfg.root == "fixed"
+        self.rng = np.random.default_rng(cfg.seed)
+        self.gen = torch.Generator(device=dev).manual_seed(cfg.seed)
+
+        bodies = list(robot.body_names)
+        if robot.anchor_body not in bodies:
+            bodies.append(robot.anchor_body)
+        self.bodies = bodies
+        self.anchor = bodies.index(robot.anchor_body)
+        links = sorted({s.interaction.link for s in skills})
+        self.sites = [robot.interaction_links[lk] for lk in links]
+        self.skill_site = torch.tensor([links.index(s.interaction.link) for s in skills],
+                                       device=dev)
+
+        # reference (resampled to the policy rate) and per-skill window/target data
+        self.ref = resample_reference(motions, bodies, self.step_dt, cfg.device)
+        fps = [m.fps for m in motions]
+        self.win_lo0 = torch.tensor([s.interaction.window[0] / f for s, f in zip(skills, fps,
+                                                                                 strict=True)],
+                                    device=dev)
+        self.win_hi0 = torch.tensor([s.interaction.window[1] / f for s, f in zip(skills, fps,
+                                                                                 strict=True)],
+                                    device=dev)
+        self.t_contact0 = torch.tensor([s.nominal.time_s for s in skills], device=dev)
+        self.reward_scale = torch.tensor([s.reward_scale for s in skills], device=dev)
+
+        # physics: K randomised model variants shared by the N envs
+        root_pose = None
+        if self.fixed:
+            m0 = motions[0]
+            root_pose = (np.array([0.0, 0.0, float(m0.root_pos[0, 2])]),
+                         yaw_free(m0.root_quat[0]))
+            self.pin_pos = torch.as_tensor(root_pose[0], dtype=torch.float32, device=dev)
+            self.pin_quat = torch.as_tensor(root_pose[1], dtype=torch.float32, device=dev)
+        spec = build_scene_spec(robot)
+        base_model, layout = build_model(robot, spec, bodies, self.sites, root_fixed=self.fixed,
+                                         root_pose=root_pose, sim_dt=cfg.sim_dt)
+        models = self._variants(base_model)
+        variant = self.rng.integers(0, len(models), size=n)
+        self.backend = MujocoBackend(models, variant, layout, robot, cfg.decimation,
+                                     nthread=cfg.nthread)
+        b = self.backend
+        self._ee_body = self._end_effector_bodies(base_model)
+        self.local_axis = self._link_local_axes(base_model)
+
+        J = robot.num_joints
+        self.default_joint_pos = torch.as_tensor(robot.default_joint_pos, dtype=torch.float32,
+                                                 device=dev)
+        self.action_scale = cfg.action_scale * torch.as_tensor(robot.action_scale,
+                                                               dtype=torch.float32, device=dev)
+        rng_ = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
+        mid, half = rng_.mean(-1), 0.5 * (rng_[:, 1] - rng_[:, 0])
+        lim = torch.as_tensor(b.joint_limited, device=dev)
+        soft = cfg.rewards.soft_joint_limit
+        self.soft_lower = torch.where(lim, mid - soft * half, torch.full_like(mid, -1e9))
+        self.soft_upper = torch.where(lim, mid + soft * half, torch.full_like(mid, 1e9))
+
+        # per-env buffers
+        f32 = dict(dtype=torch.float32, device=dev)
+        self.skill = torch.zeros(n, dtype=torch.long, device=dev)
+        self.step_idx = torch.zeros(n, dtype=torch.long, device=dev)
+        self.pause = torch.zeros(n, dtype=torch.long, device=dev)
+        self.align_pos = torch.zeros(n, 3, **f32)
+        self.align_rot = torch.eye(3, **f32).repeat(n, 1, 1)  # heading-only rotations
+        self.target_pos = torch.zeros(n, 3, **f32)
+        self.target_dir = torch.zeros(n, 3, **f32)
+        self.target_axis = torch.zeros(n, 3, **f32)
+        self.t_contact = torch.zeros(n, **f32)
+        self.win_lo = torch.zeros(n, **f32)
+        self.win_hi = torch.zeros(n, **f32)
+        self.explicit_goal = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.hold = torch.zeros(n, dtype=torch.bool, device=dev)  # explicit goal, motion done
+        self.action = torch.zeros(n, J, **f32)
+        self.prev_action = torch.zeros(n, J, **f32)
+        self.encoder_bias = torch.zeros(n, J, **f32)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
+        self.push_timer = torch.zeros(n, **f32)
+        # outcome of the current motion
+        self.min_dist = torch.full((n,), float("inf"), **f32)
+        self.contact_dist = torch.full((n,), float("nan"), **f32)
+        self.contact_seen = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.fallen = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.completed: list[dict[str, torch.Tensor]] = []
+        # adaptive RSI: failure-rate estimate per start bin, per skill
+        bin_steps = max(1, int(round(cfg.commands.bin_s / self.step_dt)))
+        self.bin_steps = bin_steps
+        nb = [(int(length) + bin_steps - 1) // bin_steps for length in self.ref.length]
+        self.bin_offset = torch.tensor(np.concatenate([[0], np.cumsum(nb)[:-1]]), device=dev)
+        self.num_bins = torch.tensor(nb, device=dev)
+        self.bin_fail = torch.zeros(int(sum(nb)), **f32)
+        self.episode_sums = torch.zeros(len(REWARD_TERMS), n, **f32)
+        self.reward_weights = torch.tensor(
+            [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
+        self.term_values: dict[str, torch.Tensor] = {}
+        self._extras_log: dict[str, float] = {}
+
+        self._read_state()
+        self.reset_all()
+
+    # --- construction helpers ------------------------------------------------------------------
+
+    def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
+        """Model copies with randomised anchor centre of mass and foot friction."""
+        rc = self.cfg.randomization
+        k = max(1, min(int(rc.model_variants), self.num_envs))
+        if rc.com_offset <= 0 and rc.foot_friction[0] == rc.foot_friction[1] == 1.0:
+            return [base]
+        anchor_id = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, self.robot.anchor_body)
+        foot_bodies = {int(base.site_bodyid[mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_SITE, s)])
+                       for s in self.robot.foot_sites}
+        foot_geoms = [g for g in range(base.ngeom) if int(base.geom_bodyid[g]) in foot_bodies
+                      and base.geom_contype[g] | base.geom_conaffinity[g]]
+        out = []
+        for _ in range(k):
+            m = copy.copy(base)
+            m.body_ipos[anchor_id] += self.rng.uniform(-rc.com_offset, rc.com_offset, 3)
+            scale = self.rng.uniform(*rc.foot_friction)
+            for g in foot_geoms:
+                m.geom_friction[g, 0] = base.geom_friction[g, 0] * scale
+            out.append(m)
+        return out
+
+    def _end_effector_bodies(self, model: mujoco.MjModel) -> torch.Tensor:
+        """Tracked bodies that carry a foot site or an interaction site (termination check)."""
+        names = [*self.robot.foot_sites, *self.robot.interaction_links.values()]
+        idx = set()
+        for s in names:
+            sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s)
+            if sid < 0:
+                continue
+            body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.site_bodyid[sid]))
+            if body in self.bodies:
+                idx.add(self.bodies.index(body))
+        return torch.tensor(sorted(idx), dtype=torch.long, device=self.device)
+
+    def _link_local_axes(self, model: mujoco.MjModel) -> torch.Tensor:
+        """The site-frame axis that ``skills.skill`` calls the link's orientation axis."""
+        axes = torch.zeros(len(self.sites), 3, device=self.device)
+        axes[:, LINK_AXIS] = 1.0
+        return axes
+
+    # --- state -------------------------------------------------------------------------------
+
+    def _t(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(a).to(device=self.device, dtype=torch.float32)
+
+    def _read_state(self) -> None:
+        b = self.backend
+        self.joint_pos = self._t(b.joint_pos())
+        self.joint_vel = self._t(b.joint_vel())
+        bp, bq, bv, bw = b.body_arrays()
+        self.body_pos, self.body_quat = self._t(bp), self._t(bq)
+        self.body_rot = quat_to_mat(self.body_quat)
+        self.body_lin_vel, self.body_ang_vel = self._t(bv), self._t(bw)
+        sp, sq, sv = b.site_arrays()
+        self.site_pos, self.site_vel = self._t(sp), self._t(sv)
+        self.site_rot = quat_to_mat(self._t(sq))
+        self.contacts = self._t(b.self_contacts())
+
+    def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
+        step = self.step_idx if step is None else step
+        last = self.ref.length[self.skill] - 1
+        return self.ref.offset[self.skill] + torch.minimum(step, last)
+
+    def _ref_world(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The reference at the given rows, moved by each env's alignment (re-anchoring)."""
+        a = self.align_rot
+        at = a.transpose(1, 2)
+        return {
+            "body_pos": self.ref.body_pos[rows] @ at + self.align_pos[:, None, :],
+            "body_rot": a[:, None] @ self.ref.body_rot[rows],
+            "body_lin_vel": self.ref.body_lin_vel[rows] @ at,
+            "body_ang_vel": self.ref.body_ang_vel[rows] @ at,
+        }
+
+    # --- goals -------------------------------------------------------------------------------
+
+    def _sample_goals(self, env_ids: torch.Tensor) -> None:
+        """Draw targets from each env's skill goal region (skills.goals), in motion coordinates."""
+        if len(env_ids) == 0:
+            return
+        skills = self.skill[env_ids].cpu().numpy()
+        pos = np.zeros((len(env_ids), 3))
+        dirs = np.zeros((len(env_ids), 3))
+        axes = np.zeros((len(env_ids), 3))
+        dt = np.zeros(len(env_ids))
+        for k in np.unique(skills):
+            sel = np.nonzero(skills == k)[0]
+            g = self.skills[k].sample_goals(len(sel), self.rng)
+            pos[sel], dirs[sel], axes[sel], dt[sel] = g.position, g.direction, g.axis, g.time_offset
+        self._set_goal_tensors(env_ids, self._t(pos), self._t(dirs), self._t(axes), self._t(dt))
+
+    def _set_goal_tensors(self, env_ids: torch.Tensor, pos: torch.Tensor, dirs: torch.Tensor,
+                          axes: torch.Tensor, dt: torch.Tensor) -> None:
+        a = self.align_rot[env_ids]
+        self.target_pos[env_ids] = (a @ pos[:, :, None])[..., 0] + self.align_pos[env_ids]
+        self.target_dir[env_ids] = (a @ dirs[:, :, None])[..., 0]
+        self.target_axis[env_ids] = (a @ axes[:, :, None])[..., 0]
+        k = self.skill[env_ids]
+        self.t_contact[env_ids] = self.t_contact0[k] + dt
+        self.win_lo[env_ids] = self.win_lo0[k] + dt
+        self.win_hi[env_ids] = self.win_hi0[k] + dt
+
+    def set_goals(self, env_ids: torch.Tensor, skill_index: int | torch.Tensor,
+                  target_pos: torch.Tensor, target_dir: torch.Tensor,
+                  time_offset: torch.Tensor | None = None, target_axis: torch.Tensor | None = None,
+                  start_step: int = 0) -> None:
+        """Evaluation/rollouts: restart the given envs on a skill from ``start_step`` with explicit
+        targets (motion coordinates, like ``Skill.nominal``). The goal is kept for that motion
+        (no chaining into random skills); read the outcome from ``completed``/``outcome()``.
+        """
+        env_ids = torch.as_tensor(env_ids, dtype=torch.long, device=self.device)
+        self.skill[env_ids] = torch.as_tensor(skill_index, device=self.device).long()
+        self._reset_envs(env_ids, start_steps=torch.full_like(env_ids, int(start_step)),
+                         sample=False)
+        k = self.skill[env_ids]
+        if target_axis is None:
+            nominal_axes = torch.stack([torch.as_tensor(self.skills[int(i)].nominal.axis,
+                                                        dtype=torch.float32) for i in k.cpu()])
+            target_axis = nominal_axes.to(self.device)
+        if time_offset is None:
+            time_offset = torch.zeros(len(env_ids), device=self.device)
+        self._set_goal_tensors(env_ids, torch.as_tensor(target_pos, dtype=torch.float32,
+                                                        device=self.device),
+                               torch.as_tensor(target_dir, dtype=torch.float32, device=self.device),
+                               torch.as_tensor(target_axis, dtype=torch.float32,
+                                               device=self.device),
+                               torch.as_tensor(time_offset, dtype=torch.float32,
+                                               device=self.device))
+        self.explicit_goal[env_ids] = True
+        self._read_state()
+        self.obs = self._observations()
+
+    # --- resets ------------------------------------------------------------------------------
+
+    def _sample_start_steps(self, skills: torch.Tensor) -> torch.Tensor:
+        """Reference-state initialisation: a start bin biased towards bins that failed."""
+        cc = self.cfg.commands
+        steps = torch.zeros_like(skills)
+        for k in torch.unique(skills).tolist():
+            sel = torch.nonzero(skills == k).squeeze(-1)
+            nb = int(self.num_bins[k])
+            o = int(self.bin_offset[k])
+            fail = self.bin_fail[o:o + nb]
+            if cc.adaptive_sampling and float(fail.sum()) > 0:
+                # a failure is often caused a little earlier: spread each bin's rate backwards
+                spread = fail + 0.5 * torch.cat((fail[1:], fail.new_zeros(1)))
+                p = cc.adaptive_uniform / nb + (1 - cc.adaptive_uniform) * spread / spread.sum()
+            else:
+                p = torch.full((nb,), 1.0 / nb, device=self.device)
+            bins = torch.multinomial(p, len(sel), replacement=True, generator=self.gen)
+            within = torch.randint(0, self.bin_steps, (len(sel),), generator=self.gen,
+                                   device=self.device)
+            last = int(self.ref.length[k]) - 1
+            steps[sel] = torch.clamp(bins * self.bin_steps + within, max=max(last - 1, 0))
+        return steps
+
+    def _record_failures(self, env_ids: torch.Tensor) -> None:
+        a = self.cfg.commands.adaptive_alpha
+        bins = self.bin_offset[self.skill[env_ids]] + torch.minimum(
+            self.step_idx[env_ids] // self.bin_steps, self.num_bins[self.skill[env_ids]] - 1)
+        counts = torch.bincount(bins, minlength=self.bin_fail.numel()).float()
+        self.bin_fail.mul_(1 - a).add_(a * counts)
+
+    def _reset_envs(self, env_ids: torch.Tensor, start_steps: torch.Tensor | None = None,
+                    sample: bool = True) -> None:
+        """RSI: put the envs in the reference state of a (new) skill at a start frame."""
+        if len(env_ids) == 0:
+            return
+        n = len(env_ids)
+        if sample:
+            self.skill[env_ids] = torch.randint(0, self.num_skills, (n,), generator=self.gen,
+                                                device=self.device)
+        k = self.skill[env_ids]
+        steps = self._sample_start_steps(k) if start_steps is None else start_steps
+        self.step_idx[env_ids] = steps
+        self.pause[env_ids] = 0
+        rows = self.ref.offset[k] + steps
+        # alignment: identity for a floating base (the robot starts where the reference is);
+        # a pinned root aligns the reference's first frame with the pinned anchor.
+        self.align_pos[env_ids] = 0.0
+        self.align_rot[env_ids] = torch.eye(3, device=self.device)
+        if self.fixed:
+            self._align_to_pin(env_ids, self.ref.offset[k])
+        rc = self.cfg.randomization
+        self.encoder_bias[env_ids] = (torch.rand(n, self.num_actions, generator=self.gen,
+                                                 device=self.device) * 2 - 1) * rc.encoder_bias
+        jp = self.ref.joint_pos[rows]
+        jv = self.ref.joint_vel[rows]
+        rq = self.ref.root_quat[rows]
+        self.backend.set_state(
+            env_ids.cpu().numpy(), jp.cpu().numpy(), jv.cpu().numpy(),
+            root_pos=self.ref.root_pos[rows].cpu().numpy(), root_quat=rq.cpu().numpy(),
+            root_lin_vel=self.ref.root_lin_vel[rows].cpu().numpy(),
+            root_ang_vel_local=quat_apply_inverse(rq, self.ref.root_ang_vel[rows]).cpu().numpy())
+        self.action[env_ids] = 0.0
+        self.prev_action[env_ids] = 0.0
+        self.episode_length_buf[env_ids] = 0
+        self.push_timer[env_ids] = self._push_interval(n)
+        self.explicit_goal[env_ids] = False
+        self.hold[env_ids] = False
+        self._start_motion_outcome(env_ids)
+        if sample:
+            self._sample_goals(env_ids)
+
+    def _push_interval(self, n: int) -> torch.Tensor:
+        lo, hi = self.cfg.randomization.push_interval_s
+        return lo + (hi - lo) * torch.rand(n, generator=self.gen, device=self.device)
+
+    def _align_to_robot(self, env_ids: torch.Tensor, rows: torch.Tensor) -> None:
+        """Re-anchor: map the reference anchor at ``rows`` onto the robot's anchor (xy, yaw)."""
+        ref_p = self.ref.body_pos[rows, self.anchor]
+        ref_r = self.ref.body_rot[rows, self.anchor]
+        rob_p = self.body_pos[env_ids, self.anchor]
+        rob_r = self.body_rot[env_ids, self.anchor]
+        self._set_alignment(env_ids, yaw_mat(rob_r) @ yaw_mat(ref_r).transpose(1, 2), ref_p, rob_p)
+
+    def _set_alignment(self, env_ids: torch.Tensor, rot: torch.Tensor, ref_p: torch.Tensor,
+                       rob_p: torch.Tensor) -> None:
+        t = rob_p - (rot @ ref_p[:, :, None])[..., 0]
+        t[:, 2] = 0.0
+        self.align_rot[env_ids] = rot
+        self.align_pos[env_ids] = t
+
+    def _align_to_pin(self, env_ids: torch.Tensor, rows: torch.Tensor) -> None:
+        """A pinned root: map the reference root at ``rows`` onto the pin (xy, heading)."""
+        ref_r = yaw_mat(quat_to_mat(self.ref.root_quat[rows]))
+        pin_r = yaw_mat(quat_to_mat(self.pin_quat)).expand_as(ref_r)
+        self._set_alignment(env_ids, pin_r @ ref_r.transpose(1, 2), self.ref.root_pos[rows],
+                            self.pin_pos.expand(len(env_ids), 3))
+
+    def _start_motion_outcome(self, env_ids: torch.Tensor) -> None:
+        self.min_dist[env_ids] = float("inf")
+        self.contact_dist[env_ids] = float("nan")
+        self.contact_seen[env_ids] = False
+        self.fallen[env_ids] = False
+
+    def _finish_motions(self, env_ids: torch.Tensor, fallen: torch.Tensor) -> None:
+        """Record the outcome of the motions that end now (completed or fallen)."""
+        if len(env_ids) == 0:
+            return
+        tol = self.cfg.commands.success_tol
+        dist = torch.where(self.contact_seen[env_ids], self.contact_dist[env_ids],
+                           self.min_dist[env_ids])
+        self.completed.append({
+            "env": env_ids.clone(), "skill": self.skill[env_ids].clone(),
+            "target_error": dist, "min_dist": self.min_dist[env_ids].clone(),
+            "fallen": fallen.clone(),
+            "success": (self.min_dist[env_ids] < tol) & ~fallen,
+            "target": self.target_pos[env_ids].clone(),
+        })
+
+    def pop_completed(self) -> dict[str, torch.Tensor] | None:
+        """The outcomes of all motions finished since the last call, concatenated."""
+        if not self.completed:
+            return None
+        out = {k: torch.cat([c[k] for c in self.completed]) for k in self.completed[0]}
+        self.completed.clear()
+        return out
+
+    def reset_all(self) -> None:
+        self._reset_envs(torch.arange(self.num_envs, device=self.device))
+        self._read_state()
+        self.obs = self._observations()
+
+    # --- VecEnv ------------------------------------------------------------------------------
+
+    def get_observations(self) -> TensorDict:
+        return self.obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        cfg = self.cfg
+        self.prev_action = self.action
+        self.action = actions.to(self.device, torch.float32).clamp(-100.0, 100.0)
+        if cfg.action_mode == "residual":
+            base = self.ref.joint_pos[self._ref_rows(self.step_idx + 1)]
+        else:
+            base = self.default_joint_pos
+        targets = base + self.action_scale * self.action - self.encoder_bias
+        self._push()
+        self.backend.step(targets.cpu().numpy())
+        self.episode_length_buf += 1
+        paused = self.pause > 0
+        self.pause = torch.where(paused, self.pause - 1, self.pause)
+        self.step_idx = torch.where(paused, self.step_idx, self.step_idx + 1)
+        self._read_state()
+
+        ref = self._ref_world(self._ref_rows())
+        rew = self._rewards(ref)
+        t = self.step_idx.float() * self.step_dt
+        self._track_outcome(t)
+        terminated = self._terminations(ref)
+        time_out = self.episode_length_buf >= self.max_episode_length
+        length = self.ref.length[self.skill]
+        active = (self.step_idx <= length - 1) & ~self.hold
+        motion_end = (self.step_idx >= length - 1) & ~paused & active
+        if not cfg.commands.chain:
+            time_out = time_out | (motion_end & ~self.explicit_goal)
+        dones = terminated | time_out
+
+        # outcomes: motions that finished (reached their end), fell or timed out
+        ended = torch.nonzero((motion_end | terminated | time_out) & active).squeeze(-1)
+        self._finish_motions(ended, terminated[ended])
+        self.hold |= motion_end & self.explicit_goal
+        reset_ids = torch.nonzero(dones).squeeze(-1)
+        if len(reset_ids):
+            fail_ids = torch.nonzero(terminated).squeeze(-1)
+            if len(fail_ids):
+                self._record_failures(fail_ids)
+            self._log_episodes(reset_ids)
+            self._reset_envs(reset_ids)
+        if cfg.commands.chain:
+            self._chain(motion_end & ~dones & ~self.explicit_goal)
+        if len(reset_ids):
+            self.backend_refresh(reset_ids)
+        self.obs = self._observations()
+        extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
+        self._extras_log = {}
+        return self.obs, rew, dones, extras
+
+    def backend_refresh(self, env_ids: torch.Tensor) -> None:
+        """Tensors of freshly reset envs (their sensors were recomputed by the backend)."""
+        self._read_state()
+
+    def _chain(self, mask: torch.Tensor) -> None:
+        """A motion ended: pause the reference, then start a new skill re-anchored to the robot."""
+        start_pause = torch.nonzero(mask).squeeze(-1)
+        if len(start_pause):
+            self.pause[start_pause] = int(round(self.cfg.commands.chain_pause_s / self.step_dt))
+            self.step_idx[start_pause] = self.ref.length[self.skill[start_pause]] - 1 + 1
+        # envs whose pause is over (step past the end, pause counted down) get a new motion
+        due = (self.pause == 0) & (self.step_idx >= self.ref.length[self.skill])
+        ids = torch.nonzero(due & ~self.explicit_goal).squeeze(-1)
+        if len(ids):
+            n = len(ids)
+            self.skill[ids] = torch.randint(0, self.num_skills, (n,), generator=self.gen,
+                                            device=self.device)
+            self.step_idx[ids] = 0
+            self._align_to_robot(ids, self.ref.offset[self.skill[ids]])
+            self._start_motion_outcome(ids)
+            self._sample_goals(ids)
+
+    def _push(self) -> None:
+        if self.fixed or self.cfg.randomization.push_vel <= 0:
+            return
+        self.push_timer -= self.step_dt
+        ids = torch.nonzero(self.push_timer <= 0).squeeze(-1)
+        if len(ids):
+            v = self.cfg.randomization.push_vel
+            dv = (torch.rand(len(ids), 3, generator=self.gen, device=self.device) * 2 - 1) * v
+            dv[:, 2] = 0.0
+            self.backend.add_root_velocity(ids.cpu().numpy(), dv.cpu().numpy())
+            self.push_timer[ids] = self._push_interval(len(ids))
+
+    # --- rewards, terminations, outcomes -----------------------------------------------------
+
+    def in_window(self, t: torch.Tensor | None = None) -> torch.Tensor:
+        t = self.step_idx.float() * self.step_dt if t is None else t
+        return (t >= self.win_lo) & (t <= self.win_hi) & (self.pause == 0)
+
+    def link_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Each env's interaction link: position, velocity, orientation axis (world)."""
+        ar = torch.arange(self.num_envs, device=self.device)
+        s = self.skill_site[self.skill]
+        axis = self.site_rot[ar, s, :, LINK_AXIS]
+        return self.site_pos[ar, s], self.site_vel[ar, s], axis
+
+    def _relative_ref(self, ref: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reference bodies re-expressed around the robot's anchor (xy, heading), as in
+        BeyondMimic: body tracking does not punish a drift the anchor terms already see."""
+        ra_p = ref["body_pos"][:, self.anchor]
+        a_p = self.body_pos[:, self.anchor]
+        dq = relative_yaw(self.body_rot[:, self.anchor], ref["body_rot"][:, self.anchor])
+        centre = torch.cat((a_p[:, :2], ra_p[:, 2:]), dim=-1)[:, None, :]
+        pos = (ref["body_pos"] - ra_p[:, None, :]) @ dq.transpose(1, 2) + centre
+        rot = dq[:, None] @ ref["body_rot"]
+        return pos, rot
+
+    def _rewards(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
+        rc = self.cfg.rewards
+        a = self.anchor
+        rel_pos, rel_rot = self._relative_ref(ref)
+        self._rel_ref = (rel_pos, rel_rot)
+        link_pos, link_vel, link_axis = self.link_state()
+        win = self.in_window()
+        scale = self.reward_scale[self.skill]
+        terms = {
+            "anchor_pos": R.anchor_pos(self.body_pos[:, a], ref["body_pos"][:, a],
+                                       rc.anchor_pos_std),
+            "anchor_ori": R.anchor_ori(self.body_rot[:, a], ref["body_rot"][:, a],
+                                       rc.anchor_ori_std),
+            "body_pos": R.body_pos(self.body_pos, rel_pos, rc.body_pos_std),
+            "body_ori": R.body_ori(self.body_rot, rel_rot, rc.body_ori_std),
+            "body_lin_vel": R.body_vel(self.body_lin_vel, ref["body_lin_vel"],
+                                       rc.body_lin_vel_std),
+            "body_ang_vel": R.body_vel(self.body_ang_vel, ref["body_ang_vel"],
+                                       rc.body_ang_vel_std),
+            "action_rate": R.action_rate(self.action, self.prev_action),
+            "joint_limit": R.joint_limits(self.joint_pos, self.soft_lower, self.soft_upper),
+            "self_collision": R.self_collision(self.contacts),
+            "target_pos": scale * R.target_pos(link_pos, self.target_pos, win,
+                                               rc.target_pos_std),
+            "target_dir": scale * R.target_direction(link_vel, self.target_dir, win,
+                                                     rc.target_dir_std),
+            "target_axis": scale * R.target_axis(link_axis, self.target_axis, win,
+                                                 rc.target_axis_std),
+        }
+        stacked = torch.stack([terms[k] for k in REWARD_TERMS]) * self.reward_weights[:, None]
+        self.episode_sums += stacked
+        self.term_values = terms
+        return stacked.sum(dim=0)
+
+    def _track_outcome(self, t: torch.Tensor) -> None:
+        link_pos, _, _ = self.link_state()
+        dist = torch.sqrt(torch.sum((link_pos - self.target_pos) ** 2, dim=-1))
+        win = self.in_window(t)
+        self.min_dist = torch.where(win, torch.minimum(self.min_dist, dist), self.min_dist)
+        at_contact = (t >= self.t_contact) & ~self.contact_seen & (self.pause == 0)
+        self.contact_dist = torch.where(at_contact, dist, self.contact_dist)
+        self.contact_seen |= at_contact
+
+    def _terminations(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
+        tc = self.cfg.terminations
+        rel_pos, _ = self._rel_ref
+        ee = self._ee_body
+        bad = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        if len(ee):
+            dz = torch.abs(self.body_pos[:, ee, 2] - rel_pos[:, ee, 2])
+            bad |= torch.any(dz > tc.end_effector_height, dim=-1)
+        if not self.fixed:
+            a = self.anchor
+            bad |= torch.abs(self.body_pos[:, a, 2] - ref["body_pos"][:, a, 2]) > tc.anchor_height
+            # projected gravity z = -R[2, 2]
+            gz_diff = self.body_rot[:, a, 2, 2] - ref["body_rot"][:, a, 2, 2]
+            bad |= torch.abs(gz_diff) > tc.anchor_ori
+        self.fallen |= bad
+        return bad
+
+    def _log_episodes(self, env_ids: torch.Tensor) -> None:
+        means = self.episode_sums[:, env_ids].mean(dim=1) / self.cfg.terminations.episode_s
+        for name, value in zip(REWARD_TERMS, means.tolist(), strict=True):
+            self._extras_log[f"Episode_Reward/{name}"] = value
+        self.episode_sums[:, env_ids] = 0.0
+
+    # --- observations ------------------------------------------------------------------------
+
+    def _observations(self) -> TensorDict:
+        n, a = self.num_envs, self.anchor
+        a_p, r_a = self.body_pos[:, a], self.body_rot[:, a]
+        nxt_rows = self._ref_rows(self.step_idx + 1)
+        rows = self._ref_rows()
+        ref_a_p = (self.align_rot @ self.ref.body_pos[rows, a][:, :, None])[..., 0] + self.align_pos
+        ref_a_r = self.align_rot @ self.ref.body_rot[rows, a]
+        t = self.step_idx.float() * self.step_dt
+        ttc = (self.t_contact - t).clamp(-self.cfg.commands.time_to_contact_clip,
+                                         self.cfg.commands.time_to_contact_clip)
+        onehot = torch.nn.functional.one_hot(self.skill, self.num_skills).float()
+        # world vectors into the anchor frame in one matmul: v_local = v @ R
+        vecs = torch.stack((self.body_ang_vel[:, a], ref_a_p - a_p, self.target_pos - a_p,
+                            self.target_dir, self.target_axis, self.body_lin_vel[:, a]), dim=1)
+        local = (vecs @ r_a).reshape(n, 18)
+        actor = torch.cat((
+            self.joint_pos + self.encoder_bias - self.default_joint_pos,
+            self.joint_vel,
+            local[:, 0:3],
+            -r_a[:, 2, :],  # projected gravity R^T (0, 0, -1)
+            self.action,
+            self.ref.joint_pos[nxt_rows], self.ref.joint_vel[nxt_rows],
+            local[:, 3:6],
+            mat_6d(r_a.transpose(1, 2) @ ref_a_r),
+            onehot,
+            local[:, 6:15],
+            ttc[:, None],
+            self.in_window(t).float()[:, None],
+        ), dim=-1)
+        body_rel = ((self.body_pos - a_p[:, None, :]) @ r_a).reshape(n, -1)
+        body_ori = mat_6d(r_a.transpose(1, 2)[:, None] @ self.body_rot).reshape(n, -1)
+        critic = torch.cat((actor, body_rel, body_ori, local[:, 15:18]), dim=-1)
+        return TensorDict({"actor": actor, "critic": critic}, batch_size=[n],
+                          device=self.device)
+
+    def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
+        """Names and sizes of the observation blocks, in order (stored in checkpoints)."""
+        J, K, B = self.num_actions, self.num_skills, len(self.bodies)
+        actor = [("joint_pos_rel", J), ("joint_vel", J), ("base_ang_vel", 3),
+                 ("projected_gravity", 3), ("prev_action", J), ("ref_joint_pos_next", J),
+                 ("ref_joint_vel_next", J), ("ref_anchor_pos_rel", 3), ("ref_anchor_ori_6d", 6),
+                 ("skill_onehot", K), ("target_pos_anchor", 3), ("target_dir_anchor", 3),
+                 ("target_axis_anchor", 3), ("time_to_contact", 1), ("in_window", 1)]
+        critic = [*actor, ("body_pos_anchor", 3 * B), ("body_ori_6d", 6 * B),
+                  ("base_lin_vel", 3)]
+        return {"actor": actor, "critic": critic}
+
+    def close(self) -> None:
+        self.backend.close()
+
+
+def yaw_free(q: np.ndarray) -> np.ndarray:
+    """The heading of a (w,x,y,z) quaternion as a quaternion (roll and pitch removed)."""
+    return yaw_quat(torch.as_tensor(np.asarray(q, dtype=np.float64))).numpy()
+
+
+def link_axis_world(quat: torch.Tensor) -> torch.Tensor:
+    """The orientation axis of an interaction site frame (column LINK_AXIS of its rotation)."""
+    return quat_to_mat(quat)[..., :, LINK_AXIS]

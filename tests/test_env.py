@@ -1,0 +1,262 @@
+"""The training environment: reward terms on hand-built states, reset/step, goals, chaining.
+
+Real MuJoCo on the bundled example skills (humanoid kick, humanoid_racket forehand); about 20 s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from skills.env import rewards as R
+from skills.env.config import EnvConfig, RandomizationConfig
+from skills.env.math import mat_angle, quat_to_mat, relative_yaw, yaw_mat, yaw_quat
+from skills.env.task import REWARD_TERMS, TaskEnv
+from skills.examples.library import get_example
+from skills.robots import get_robot
+
+NO_RANDOM = RandomizationConfig(push_vel=0.0, com_offset=0.0, encoder_bias=0.0,
+                                foot_friction=(1.0, 1.0))
+
+
+@pytest.fixture(scope="module")
+def kick():
+    ex = get_example("example-kick")
+    motion = ex.motion()
+    return get_robot(ex.robot), ex.skill(motion), motion
+
+
+@pytest.fixture(scope="module")
+def forehand():
+    ex = get_example("example-forehand")
+    motion = ex.motion()
+    return get_robot(ex.robot), ex.skill(motion), motion
+
+
+def _unit_quats(n: int, seed: int = 0) -> torch.Tensor:
+    q = torch.randn(n, 4, generator=torch.Generator().manual_seed(seed))
+    return q / q.norm(dim=-1, keepdim=True)
+
+
+# --- reward terms on hand-built states ---------------------------------------------------------
+
+
+def test_imitation_terms_are_one_at_zero_error_and_decay_as_specified():
+    p = torch.randn(5, 3)
+    assert torch.allclose(R.anchor_pos(p, p, 0.3), torch.ones(5))
+    off = p + torch.tensor([0.3, 0.0, 0.0])
+    assert torch.allclose(R.anchor_pos(off, p, 0.3), torch.full((5,), math.exp(-1.0)))
+    rot = quat_to_mat(_unit_quats(5))
+    assert torch.allclose(R.anchor_ori(rot, rot, 0.4), torch.ones(5), atol=1e-3)
+    # a rotation of 0.4 rad about z gives exp(-1)
+    c, s = math.cos(0.4), math.sin(0.4)
+    rz = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    assert torch.allclose(R.anchor_ori(rot @ rz, rot, 0.4), torch.full((5,), math.exp(-1.0)),
+                          atol=1e-4)
+    bp = torch.randn(4, 7, 3)
+    assert torch.allclose(R.body_pos(bp, bp, 0.3), torch.ones(4))
+    # one body of 7 off by 0.3 m: mean squared error 0.09/7
+    moved = bp.clone()
+    moved[:, 2, 1] += 0.3
+    assert torch.allclose(R.body_pos(moved, bp, 0.3), torch.full((4,), math.exp(-1 / 7)))
+    br = quat_to_mat(_unit_quats(28)).reshape(4, 7, 3, 3)
+    assert torch.allclose(R.body_ori(br, br, 0.4), torch.ones(4), atol=1e-3)
+    v = torch.randn(4, 7, 3)
+    assert torch.allclose(R.body_vel(v, v, 1.0), torch.ones(4))
+    assert torch.allclose(R.body_vel(v + torch.tensor([0, 0, 3.14]), v, 3.14),
+                          torch.full((4,), math.exp(-1.0)))
+
+
+def test_penalties_have_known_values():
+    a = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
+    assert torch.allclose(R.action_rate(a, torch.zeros(2, 2)), torch.tensor([5.0, 0.0]))
+    q = torch.tensor([[0.5, -2.0], [0.0, 0.0]])
+    lo, hi = torch.tensor([-1.0, -1.0]), torch.tensor([0.25, 1.0])
+    assert torch.allclose(R.joint_limits(q, lo, hi), torch.tensor([0.25 + 1.0, 0.0]))
+    assert torch.equal(R.self_collision(torch.tensor([0.0, 1.0, 3.0])),
+                       torch.tensor([0.0, 1.0, 1.0]))
+
+
+def test_target_terms_are_zero_outside_the_window_and_one_on_target():
+    link = torch.tensor([[0.5, 0.0, 1.0], [0.5, 0.0, 1.0], [0.6, 0.0, 1.0]])
+    target = torch.tensor([[0.5, 0.0, 1.0], [0.5, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    win = torch.tensor([True, False, True])
+    out = R.target_pos(link, target, win, 0.1)
+    assert torch.allclose(out, torch.tensor([1.0, 0.0, math.exp(-1.0)]))
+    vel = torch.tensor([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
+    d = torch.tensor([[1.0, 0.0, 0.0]]).expand(3, 3)
+    out = R.target_direction(vel, d, win, 0.5)
+    assert torch.allclose(out, torch.tensor([1.0, 0.0, math.exp(-(math.pi / 2) ** 2 / 0.25)]))
+    out = R.target_axis(d, d, win, 0.5)
+    assert torch.allclose(out, torch.tensor([1.0, 0.0, 1.0]))
+
+
+def test_rotation_helpers_match_mujoco():
+    import mujoco
+
+    q = _unit_quats(20, seed=3).double()
+    q = q / q.norm(dim=-1, keepdim=True)
+    m = quat_to_mat(q)
+    for i in range(20):
+        ref = np.zeros(9)
+        mujoco.mju_quat2Mat(ref, q[i].numpy())
+        assert np.allclose(ref.reshape(3, 3), m[i].numpy(), atol=1e-12)
+    assert torch.allclose(yaw_mat(m), quat_to_mat(yaw_quat(q)), atol=1e-9)
+    q2 = _unit_quats(20, seed=4).double()
+    q2 = q2 / q2.norm(dim=-1, keepdim=True)
+    m2 = quat_to_mat(q2)
+    assert torch.allclose(relative_yaw(m, m2), yaw_mat(m) @ yaw_mat(m2).transpose(1, 2),
+                          atol=1e-9)
+    assert torch.allclose(mat_angle(m, m), torch.zeros(20, dtype=torch.float64), atol=1e-6)
+
+
+# --- the environment ----------------------------------------------------------------------------
+
+
+def test_reset_puts_the_robot_on_its_reference_and_step_runs(kick):
+    robot, skill, motion = kick
+    env = TaskEnv(robot, [skill], [motion],
+                  EnvConfig(num_envs=8, seed=3, randomization=NO_RANDOM, nthread=2))
+    try:
+        obs = env.get_observations()
+        layout = env.observation_layout()
+        assert obs["actor"].shape == (8, sum(n for _, n in layout["actor"]))
+        assert obs["critic"].shape == (8, sum(n for _, n in layout["critic"]))
+        # right after RSI the robot is exactly in the reference state: imitation error ~ 0
+        ref = env._ref_world(env._ref_rows())
+        rel_pos, _ = env._relative_ref(ref)
+        assert torch.allclose(env.body_pos, ref["body_pos"], atol=1e-4)
+        assert torch.allclose(env.body_pos, rel_pos, atol=1e-4)
+        assert torch.all(env.step_idx < env.ref.length[0])
+        steps0 = env.step_idx.clone()
+        zero = torch.zeros(8, env.num_actions)
+        obs, rew, dones, extras = env.step(zero)
+        assert rew.shape == (8,) and torch.all(torch.isfinite(rew))
+        assert set(env.term_values) == set(REWARD_TERMS)
+        alive = ~dones
+        assert torch.equal(env.step_idx[alive], steps0[alive] + 1)
+        # imitation rewards stay close to 1 one step after a reference start
+        assert float(env.term_values["body_pos"][alive].min()) > 0.9
+        for _ in range(20):
+            obs, rew, dones, extras = env.step(zero)
+            assert torch.all(torch.isfinite(obs["critic"]))
+        assert "time_outs" in extras
+    finally:
+        env.close()
+
+
+def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(forehand):
+    robot, skill, motion = forehand
+    cfg = EnvConfig(num_envs=4, root="fixed", action_mode="residual", seed=0,
+                    randomization=NO_RANDOM, nthread=2)
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    try:
+        nominal = torch.as_tensor(skill.nominal.position, dtype=torch.float32)
+        far = nominal + torch.tensor([0.0, 0.0, 2.0])
+        targets = torch.stack([nominal, nominal, far, far])
+        dirs = torch.as_tensor(skill.nominal.direction, dtype=torch.float32).expand(4, 3)
+        env.set_goals(torch.arange(4), 0, targets, dirs)
+        zero = torch.zeros(4, env.num_actions)
+        seen_in, seen_out = False, False
+        length = int(env.ref.length[0])
+        for _ in range(length + 2):
+            env.step(zero)
+            tp = env.term_values["target_pos"]
+            win = env.in_window()
+            if bool(win.any()):
+                seen_in = True
+                assert float(tp[:2].min()) > 0.0
+            if bool((~win).any()):
+                seen_out = True
+                assert torch.all(tp[~win] == 0.0)
+        assert seen_in and seen_out
+        done = env.pop_completed()
+        assert done is not None
+        first = {}
+        for e, s, err in zip(done["env"].tolist(), done["success"].tolist(),
+                             done["min_dist"].tolist(), strict=True):
+            first.setdefault(e, (s, err))
+        assert set(first) == {0, 1, 2, 3}
+        # the residual policy at zero action replays the demonstration: the nominal target is
+        # passed inside the window (PD lag delays it a little), the far one is not reached
+        assert first[0][0] and first[0][1] < 0.1
+        assert not first[2][0] and first[2][1] > 1.5
+        # a pinned root: the pelvis does not move
+        root = env.bodies.index(robot.root_body)
+        assert torch.allclose(env.body_pos[:, root], env.pin_pos.expand(4, 3), atol=1e-6)
+    finally:
+        env.close()
+
+
+def test_chained_motion_reanchors_to_the_robot(kick):
+    robot, skill, motion = kick
+    cfg = EnvConfig(num_envs=2, seed=1, randomization=NO_RANDOM, nthread=1)
+    cfg.terminations.episode_s = 100.0
+    cfg.terminations.anchor_height = cfg.terminations.end_effector_height = 100.0
+    cfg.terminations.anchor_ori = 100.0
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    try:
+        length = int(env.ref.length[0])
+        env.step_idx[:] = length - 3
+        zero = torch.zeros(2, env.num_actions)
+        pause = int(round(cfg.commands.chain_pause_s / env.step_dt))
+        restarted = False
+        for _ in range(3 + pause + 2):
+            _, _, dones, _ = env.step(zero)
+            assert not bool(dones.any())
+            if bool((env.step_idx < 5).all()):
+                restarted = True
+                break
+        assert restarted, "the reference did not restart after the pause"
+        # re-anchored: the new reference starts at the robot's anchor (x, y) and heading
+        ref = env._ref_world(env.ref.offset[env.skill])
+        a = env.anchor
+        assert torch.allclose(ref["body_pos"][:, a, :2], env.body_pos[:, a, :2], atol=0.05)
+        rel = relative_yaw(env.body_rot[:, a], ref["body_rot"][:, a])
+        assert torch.allclose(rel, torch.eye(3).expand(2, 3, 3), atol=0.05)
+    finally:
+        env.close()
+
+
+def test_adaptive_sampling_prefers_frames_that_failed(kick):
+    robot, skill, motion = kick
+    env = TaskEnv(robot, [skill], [motion],
+                  EnvConfig(num_envs=2, seed=2, randomization=NO_RANDOM, nthread=1))
+    try:
+        nb = int(env.num_bins[0])
+        env.bin_fail.zero_()
+        env.bin_fail[nb // 2] = 1.0
+        steps = env._sample_start_steps(torch.zeros(4000, dtype=torch.long))
+        bins = steps // env.bin_steps
+        share = float((bins == nb // 2).float().mean())
+        assert share > 0.5  # uniform would give 1/nb
+        assert float((bins != nb // 2).float().mean()) > 0.05  # the uniform share remains
+    finally:
+        env.close()
+
+
+def test_randomisation_makes_distinct_models_and_biases(kick):
+    robot, skill, motion = kick
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=8, seed=5, nthread=1))
+    try:
+        models = env.backend.models
+        assert len(models) == 8
+        aid = env.backend.model.body(robot.anchor_body).id
+        ipos = np.stack([m.body_ipos[aid] for m in models])
+        assert np.ptp(ipos, axis=0).max() > 1e-3
+        assert float(env.encoder_bias.abs().max()) > 0
+        assert float(env.encoder_bias.abs().max()) <= env.cfg.randomization.encoder_bias
+    finally:
+        env.close()
+
+
+def test_refuses_mismatched_skills(kick, forehand):
+    robot, skill, motion = kick
+    _, f_skill, f_motion = forehand
+    with pytest.raises(ValueError, match="robot"):
+        TaskEnv(robot, [f_skill], [f_motion], EnvConfig(num_envs=2))
+    with pytest.raises(ValueError, match="at least one skill"):
+        TaskEnv(robot, [], [], EnvConfig(num_envs=2))
