@@ -83,7 +83,19 @@ class ViserPage:
         self._shot = 0
 
     def wait_connected(self, timeout_s: float = 60.0) -> None:
-        self.page.get_by_text("Connected", exact=True).first.wait_for(timeout=timeout_s * 1000)
+        """Wait until the server has sent the GUI (its first control is on the page)."""
+        self.page.locator("button, [role=tab]").first.wait_for(timeout=timeout_s * 1000)
+        self.dismiss_webgl_warning()
+
+    def dismiss_webgl_warning(self) -> None:
+        """Close viser's 'software WebGL' notice (headless chromium has no GPU)."""
+        note = self.page.locator(".mantine-Notification-root",
+                                 has_text="Software WebGL rendering detected")
+        try:
+            note.first.wait_for(timeout=1500)
+            note.first.locator("button").first.click()
+        except Exception:  # not shown (a GPU, or another viser version): nothing to close
+            pass
 
     def screenshot(self, out: Path, name: str) -> Path:
         self._shot += 1

@@ -79,3 +79,95 @@ def add_motion(env: StudioEnv, motion: Any, name: str) -> int:
     with env.db.session() as s:
         row = motions_service.add_motion(s, BlobStore(env.settings.blob_dir), motion, name=name)
         return int(row.id)
+
+
+# --- a real `studio serve` with its viewer, API and local worker ------------------------------
+
+
+@dataclass
+class ServedStudio:
+    api: str  # http://127.0.0.1:<port>/api/v1
+    viewer: str  # http://127.0.0.1:<viewer port>
+    data_dir: Path
+    admin_token: str
+    proc: Any
+    log_path: Path
+
+    def client(self, timeout: float = 60.0):
+        import httpx
+
+        return httpx.Client(base_url=self.api + "/", timeout=timeout,
+                            headers={"Authorization": f"Bearer {self.admin_token}"})
+
+    def log_tail(self, n: int = 4000) -> str:
+        return self.log_path.read_text(errors="replace")[-n:]
+
+    def stop(self) -> None:
+        import signal
+        import subprocess
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+def serve_studio(data_dir: Path, workers: int = 1, timeout: float = 120.0,
+                 env: dict[str, str] | None = None) -> ServedStudio:
+    """Start `studio serve` (API + viewer + local workers) on free ports; wait until both answer."""
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    from tests.helpers import ROOT, base_env
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    port, vport = free_port(), free_port()
+    full_env = base_env({"STUDIO_DATA_DIR": str(data_dir), "STUDIO_VIEWER_PORT": str(vport),
+                         "STUDIO_LEASE_S": "20", **(env or {})})
+    full_env.pop("STUDIO_DATABASE_URL", None)
+    log_path = data_dir / "serve.log"
+    with open(log_path, "ab") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers",
+             str(workers), "--log-level", "warning"],
+            env=full_env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    served = ServedStudio(f"http://127.0.0.1:{port}/api/v1", f"http://127.0.0.1:{vport}",
+                          data_dir, "", proc, log_path)
+    deadline = time.monotonic() + timeout
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"studio serve exited with {proc.returncode}:\n"
+                               f"{served.log_tail()}")
+        try:
+            ok = httpx.get(served.api + "/health", timeout=2).status_code == 200
+            ok = ok and httpx.get(served.viewer, timeout=2).status_code == 200
+        except httpx.HTTPError:
+            ok = False
+        if ok and (data_dir / "admin-token").exists():
+            break
+        if time.monotonic() > deadline:
+            served.stop()
+            raise RuntimeError(f"studio serve did not come up:\n{served.log_tail()}")
+        time.sleep(0.3)
+    served.admin_token = (data_dir / "admin-token").read_text().strip()
+    return served
+
+
+def install_examples(served: ServedStudio) -> list[dict[str, Any]]:
+    """The bundled example library, stored into the served studio's database."""
+    from app.db import Database
+    from app.services.examples import install_examples as install
+    from storage.blobs import BlobStore
+
+    db = Database(f"sqlite:///{(served.data_dir / 'studio.db').resolve()}")
+    try:
+        with db.session() as s:
+            return install(s, BlobStore(served.data_dir / "blobs"))
+    finally:
+        db.dispose()
