@@ -60,6 +60,7 @@ KEYPOINT_MAP = {
     "left_ankle": "left_ankle_roll_link", "right_ankle": "right_ankle_roll_link",
     "left_heel": "left_heel", "right_heel": "right_heel",
     "left_foot_index": "left_toe", "right_foot_index": "right_toe",
+    "left_hand_tip": "left_hand_tip", "right_hand_tip": "right_hand_tip",
     "nose": "nose",
 }
 
@@ -130,6 +131,8 @@ def build_g1(path: Path | None = None) -> Robot:
         foot = spec.body(f"{side}_ankle_roll_link")
         foot.add_site(name=f"{side}_heel", pos=[-0.05, 0, -0.03], size=[0.01, 0, 0])
         foot.add_site(name=f"{side}_toe", pos=[0.13, 0, -0.03], size=[0.01, 0, 0])
+        spec.body(f"{side}_wrist_yaw_link").add_site(name=f"{side}_hand_tip", pos=[0.18, 0, 0],
+                                                     size=[0.01, 0, 0])
     torso = spec.body("torso_link")
     torso.add_site(name="head", pos=[0.0, 0, 0.43], size=[0.02, 0, 0])
     torso.add_site(name="nose", pos=[0.06, 0, 0.42], size=[0.01, 0, 0])

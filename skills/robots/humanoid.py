@@ -73,12 +73,13 @@ IMITATION_BODIES = [
 KEYPOINT_MAP = {
     "left_shoulder": "left_upper_arm", "right_shoulder": "right_upper_arm",
     "left_elbow": "left_forearm", "right_elbow": "right_forearm",
-    "left_wrist": "left_hand", "right_wrist": "right_hand",
+    "left_wrist": "left_wrist", "right_wrist": "right_wrist",
     "left_hip": "left_thigh", "right_hip": "right_thigh",
     "left_knee": "left_shin", "right_knee": "right_shin",
-    "left_ankle": "left_foot", "right_ankle": "right_foot",
+    "left_ankle": "left_ankle", "right_ankle": "right_ankle",
     "left_heel": "left_heel", "right_heel": "right_heel",
     "left_foot_index": "left_toe", "right_foot_index": "right_toe",
+    "left_hand_tip": "left_hand_tip", "right_hand_tip": "right_hand_tip",
     "nose": "nose",
 }
 
@@ -152,6 +153,7 @@ def _body_xml(cfg: HumanoidConfig, actuators: str = "") -> str:
                   pos="{_f(0.035 * H, 0, -0.0195 * H)}" size="{_f(0.076 * H, 0.03 * H, 0.0195 * H)}"
                   mass="{m['foot']:.5g}"/>
             <site name="{side}_foot" pos="{_f(0.035 * H, 0, -0.039 * H)}" size="0.02"/>
+            <site name="{side}_ankle" pos="0 0 0" size="0.01"/>
             <site name="{side}_heel" pos="{_f(-0.035 * H, 0, -0.03 * H)}" size="0.01"/>
             <site name="{side}_toe" pos="{_f(0.105 * H, 0, -0.03 * H)}" size="0.01"/>
           </body>
@@ -186,7 +188,9 @@ def _body_xml(cfg: HumanoidConfig, actuators: str = "") -> str:
               {j['wrist_pitch']}{j['wrist_roll']}
               <geom name="{side}_hand_geom" type="box" pos="{_f(0, 0, -0.05 * H)}"
                     size="{_f(0.025 * H, 0.012 * H, 0.045 * H)}" mass="{m['hand']:.5g}"/>
-              <site name="{side}_hand" pos="{_f(0, 0, -0.05 * H)}" size="0.02"/>{racket}
+              <site name="{side}_hand" pos="{_f(0, 0, -0.05 * H)}" size="0.02"/>
+              <site name="{side}_wrist" pos="0 0 0" size="0.01"/>
+              <site name="{side}_hand_tip" pos="{_f(0, 0, -0.095 * H)}" size="0.01"/>{racket}
             </body>
           </body>
         </body>""")

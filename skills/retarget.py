@@ -1,0 +1,394 @@
+"""Retargeting: human 3D keypoints onto a robot, by inverse kinematics with mink.
+
+Per frame, position tasks pull robot points (pelvis/hips, knees, feet, shoulders, elbows,
+wrists, hands, head) to the uniformly scaled keypoints, frame tasks align the pelvis and
+torso orientations with the hip and shoulder lines, and a posture task regularises towards the
+default pose. Joint limits (mink.ConfigurationLimit) are hard constraints; each frame
+warm-starts from the last and may move at most the joint velocity limit (mink.VelocityLimit).
+Feet are kept on and above the floor: heel/toe targets never go below the robot's sole, and a
+frame whose feet still dip below z = 0 is lifted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import mink
+import mujoco
+import numpy as np
+
+from skills.keypoints import KeypointError, KeypointTrack
+from skills.kinematics import motion_from_qpos, robot_model
+from skills.motion import Motion, MotionError
+from skills.robots.base import Robot
+
+# keypoint -> task cost (position). Keypoints the robot does not map are ignored.
+DEFAULT_COSTS = {
+    "left_hip": 6.0, "right_hip": 6.0, "left_knee": 3.0, "right_knee": 3.0,
+    "left_ankle": 5.0, "right_ankle": 5.0, "left_heel": 2.0, "right_heel": 2.0,
+    "left_foot_index": 2.0, "right_foot_index": 2.0,
+    "left_shoulder": 3.0, "right_shoulder": 3.0, "left_elbow": 3.0, "right_elbow": 3.0,
+    "left_wrist": 4.0, "right_wrist": 4.0, "left_hand": 5.0, "right_hand": 5.0, "nose": 1.0,
+    "left_hand_tip": 2.0, "right_hand_tip": 2.0,
+}
+# segments used to estimate the human-to-robot scale
+SCALE_SEGMENTS = [
+    ("left_hip", "left_knee"), ("right_hip", "right_knee"), ("left_knee", "left_ankle"),
+    ("right_knee", "right_ankle"), ("left_shoulder", "left_elbow"),
+    ("right_shoulder", "right_elbow"), ("left_elbow", "left_wrist"),
+    ("right_elbow", "right_wrist"), ("mid_hip", "mid_shoulder"),
+]
+
+
+@dataclass
+class RetargetConfig:
+    """Tuning of the IK retargeter; the defaults suit 20-60 fps human tracks."""
+
+    costs: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_COSTS))
+    pelvis_orientation_cost: float = 2.0
+    torso_orientation_cost: float = 1.0
+    posture_cost: float = 0.05
+    first_frame_iterations: int = 60
+    iterations: int = 3  # per frame after the first (warm-started)
+    damping: float = 1e-3
+    max_joint_vel: float = 25.0  # rad/s between frames
+    min_confidence: float = 0.3
+    scale: float | None = None  # human -> robot; None: estimated from segment lengths
+    solver: str = "daqp"
+
+
+@dataclass
+class RetargetResult:
+    motion: Motion
+    report: dict[str, Any]
+
+
+@dataclass
+class Solved:
+    """Raw IK output: qpos per frame plus the scaling used and the quality report."""
+
+    qpos: np.ndarray  # [T, nq]
+    scale: float
+    origin: np.ndarray  # [3] the point the human was scaled about (on the floor)
+    report: dict[str, Any]
+
+    def transform(self, points: np.ndarray) -> np.ndarray:
+        """Apply the human -> robot scaling to other world points (e.g. a ball track)."""
+        return self.origin + self.scale * (np.asarray(points) - self.origin)
+
+
+def _virtual_keypoints(track: KeypointTrack) -> tuple[dict[str, np.ndarray],
+                                                     dict[str, np.ndarray]]:
+    """Positions [T,3] and confidences [T] by name, plus mid-hip/shoulder and hand centres."""
+    pos = {n: track.positions[:, i].astype(np.float64) for i, n in enumerate(track.names)}
+    conf = {n: track.confidence[:, i].astype(np.float64) for i, n in enumerate(track.names)}
+    for a, b, mid in (("left_hip", "right_hip", "mid_hip"),
+                      ("left_shoulder", "right_shoulder", "mid_shoulder")):
+        if a in pos and b in pos:
+            pos[mid] = (pos[a] + pos[b]) / 2
+            conf[mid] = np.minimum(conf[a], conf[b])
+    for side in ("left", "right"):
+        parts = [f"{side}_wrist", f"{side}_index", f"{side}_pinky"]
+        if all(p in pos for p in parts):
+            pos[f"{side}_hand"] = sum(pos[p] for p in parts) / 3
+            conf[f"{side}_hand"] = np.minimum.reduce([conf[p] for p in parts])
+    return pos, conf
+
+
+def _frame_kind(model: mujoco.MjModel, name: str) -> str:
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name) >= 0:
+        return "site"
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0:
+        return "body"
+    raise MotionError(f"robot has no body or site {name!r} for retargeting")
+
+
+def _point(data: mujoco.MjData, model: mujoco.MjModel, name: str) -> np.ndarray:
+    sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+    if sid >= 0:
+        return data.site_xpos[sid].copy()
+    return data.xpos[model.body(name).id].copy()
+
+
+def robot_keypoint_map(robot: Robot) -> dict[str, str]:
+    """Keypoint -> robot frame, including the hand centres mapped to the hand links."""
+    kmap = dict(robot.keypoint_map)
+    for side in ("left", "right"):
+        link = robot.interaction_links.get(f"{side}_hand")
+        if link:
+            kmap.setdefault(f"{side}_hand", link)
+    return kmap
+
+
+def default_pose_points(robot: Robot, names: list[str]) -> dict[str, np.ndarray]:
+    """Robot points of keypoints at the default pose (for scale and floor clearances)."""
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    data.qpos[2] = robot.default_root_height
+    for n, v in zip(robot.joint_names, robot.default_joint_pos, strict=True):
+        data.qpos[model.jnt_qposadr[model.joint(n).id]] = v
+    mujoco.mj_kinematics(model, data)
+    kmap = robot_keypoint_map(robot)
+    out = {k: _point(data, model, kmap[k]) for k in names if k in kmap}
+    for a, b, mid in (("left_hip", "right_hip", "mid_hip"),
+                      ("left_shoulder", "right_shoulder", "mid_shoulder")):
+        if a in out and b in out:
+            out[mid] = (out[a] + out[b]) / 2
+    return out
+
+
+def estimate_scale(robot: Robot, pos: dict[str, np.ndarray], good: np.ndarray) -> float:
+    """Robot/human ratio of summed limb and trunk lengths (median over good frames)."""
+    names = sorted({n for seg in SCALE_SEGMENTS for n in seg} - {"mid_hip", "mid_shoulder"}
+                   | {"left_hip", "right_hip", "left_shoulder", "right_shoulder"})
+    ref = default_pose_points(robot, names)
+    human, rob = 0.0, 0.0
+    for a, b in SCALE_SEGMENTS:
+        if a in pos and b in pos and a in ref and b in ref:
+            human += float(np.median(np.linalg.norm(pos[a][good] - pos[b][good], axis=1)))
+            rob += float(np.linalg.norm(ref[a] - ref[b]))
+    if human <= 1e-6:
+        raise KeypointError("cannot estimate the human's size: hips, knees, ankles, shoulders, "
+                            "elbows or wrists are missing")
+    return rob / human
+
+
+def _frame_rotation(y_axis: np.ndarray, up: np.ndarray) -> np.ndarray | None:
+    """Rotation with y along y_axis and z as close as possible to up (x = y cross z)."""
+    y = y_axis / (np.linalg.norm(y_axis) + 1e-12)
+    z = up - np.dot(up, y) * y
+    nz = np.linalg.norm(z)
+    if nz < 1e-6 or not np.isfinite(nz):
+        return None
+    z /= nz
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> list[int]:
+    bodies = {int(model.site_bodyid[model.site(s).id]) for s in robot.foot_sites}
+    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
+            and model.geom_contype[g] | model.geom_conaffinity[g]]
+
+
+def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int]) -> float:
+    """The lowest world z over the given geoms (boxes, capsules, spheres; others by AABB)."""
+    low = np.inf
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    for g in geoms:
+        pos, rot, size = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g]
+        typ = model.geom_type[g]
+        if typ == mujoco.mjtGeom.mjGEOM_BOX:
+            z = (pos + (signs * size) @ rot.T)[:, 2].min()
+        elif typ in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+            half = rot[:, 2] * size[1]
+            z = min(pos[2] + half[2], pos[2] - half[2]) - size[0]
+        elif typ == mujoco.mjtGeom.mjGEOM_SPHERE:
+            z = pos[2] - size[0]
+        else:
+            z = pos[2] - model.geom_rbound[g]
+        low = min(low, float(z))
+    return low
+
+
+def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
+          progress: Callable[[float], None] | None = None,
+          overrides: dict[str, np.ndarray] | None = None) -> Solved:
+    """IK over the whole track; returns the qpos trajectory and the quality report.
+
+    ``overrides`` replaces (virtual) keypoint positions [T,3] on the frames where they are
+    finite, in the track's coordinates: e.g. hands placed on a ball's surface during contact.
+    """
+    cfg = config or RetargetConfig()
+    track.validate()
+    T = track.num_frames
+    if T < 2:
+        raise KeypointError(f"a keypoint track needs at least 2 frames, got {T}")
+    model = robot_model(robot)
+    pos, conf = _virtual_keypoints(track)
+    for k, arr in (overrides or {}).items():
+        if k not in pos or arr.shape != pos[k].shape:
+            raise KeypointError(f"override for {k!r} does not match the track")
+        mask = np.all(np.isfinite(arr), axis=1)
+        pos[k] = np.where(mask[:, None], arr, pos[k])
+    good = np.asarray(track.detected, dtype=bool)
+    if not good.any():
+        raise KeypointError("no frame of the track has a detected person")
+    kmap = robot_keypoint_map(robot)
+    used = [k for k in cfg.costs if k in kmap and k in pos]
+    for needed in ("left_hip", "right_hip"):
+        if needed not in used:
+            raise KeypointError(f"retargeting needs the {needed} keypoint (track has "
+                                f"{len(track.names)} keypoints)")
+    scale = cfg.scale if cfg.scale is not None else estimate_scale(robot, pos, good)
+    first = int(np.argmax(good))
+    origin = np.array([*pos["mid_hip"][first, :2], 0.0])
+    spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
+    ref = default_pose_points(robot, used)
+
+    config_ik = mink.Configuration(model)
+    tasks: dict[str, mink.FrameTask] = {}
+    for k in used:
+        tasks[k] = mink.FrameTask(kmap[k], _frame_kind(model, kmap[k]),
+                                  position_cost=cfg.costs[k], orientation_cost=0.0)
+    pelvis_task = mink.FrameTask(robot.root_body, "body", position_cost=0.0,
+                                 orientation_cost=cfg.pelvis_orientation_cost)
+    torso_task = mink.FrameTask(robot.anchor_body, "body", position_cost=0.0,
+                                orientation_cost=cfg.torso_orientation_cost)
+    posture = mink.PostureTask(model, cost=cfg.posture_cost)
+    q_default = model.qpos0.copy()
+    q_default[2] = robot.default_root_height
+    jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
+    q_default[jq] = robot.default_joint_pos
+    posture.set_target(q_default)
+    conf_limit = mink.ConfigurationLimit(model)
+    vel_limit = mink.VelocityLimit(model, {n: cfg.max_joint_vel for n in robot.joint_names})
+    # rest orientation offsets: robot frame orientation at default pose vs the keypoint frame
+    data0 = mujoco.MjData(model)
+    data0.qpos[:] = q_default
+    mujoco.mj_kinematics(model, data0)
+    rest = {}
+    for body, a, b, up_from in ((robot.root_body, "left_hip", "right_hip", None),
+                                (robot.anchor_body, "left_shoulder", "right_shoulder", "mid_hip")):
+        if a in ref and b in ref:
+            up = np.array([0, 0, 1.0])
+            if up_from == "mid_hip" and "mid_hip" in ref:
+                up = (ref[a] + ref[b]) / 2 - ref["mid_hip"]
+            R_kp = _frame_rotation(ref[a] - ref[b], up)
+            R_body = data0.xmat[model.body(body).id].reshape(3, 3)
+            rest[body] = R_kp.T @ R_body if R_kp is not None else None
+    # keep heel/toe targets above the floor by the robot's own sole clearance
+    floor_min = {k: float(ref[k][2]) for k in used
+                 if k in ("left_heel", "right_heel", "left_foot_index", "right_foot_index")}
+
+    def frame_targets(t: int) -> list:
+        active = []
+        for k, task in tasks.items():
+            c = conf[k][t] if k in conf else 1.0
+            p = spos[k][t]
+            if c < cfg.min_confidence or not np.all(np.isfinite(p)):
+                continue  # untrusted keypoint: no task this frame
+            if k in floor_min:
+                p = np.array([p[0], p[1], max(p[2], floor_min[k])])
+            task.set_target(mink.SE3.from_translation(p))
+            active.append(task)
+        up = np.array([0, 0, 1.0])
+        for body, task, a, b, up_vec in (
+                (robot.root_body, pelvis_task, "left_hip", "right_hip", up),
+                (robot.anchor_body, torso_task, "left_shoulder", "right_shoulder",
+                 spos["mid_shoulder"][t] - spos["mid_hip"][t]
+                 if "mid_shoulder" in spos else None)):
+            if rest.get(body) is None or a not in spos or up_vec is None:
+                continue
+            if min(conf[a][t], conf[b][t]) < cfg.min_confidence:
+                continue
+            R = _frame_rotation(spos[a][t] - spos[b][t], up_vec)
+            if R is None:
+                continue
+            R = R @ rest[body]
+            task.set_target(mink.SE3.from_rotation(mink.SO3.from_matrix(R)))
+            active.append(task)
+        active.append(posture)
+        return active
+
+    # warm start: stand the robot at the first frame's pelvis with the hips' heading
+    q = q_default.copy()
+    q[:2] = spos["mid_hip"][first, :2]
+    q[2] = robot.default_root_height + (spos["mid_hip"][first, 2] - ref["mid_hip"][2])
+    R0 = _frame_rotation(spos["left_hip"][first] - spos["right_hip"][first],
+                         np.array([0, 0, 1.0]))
+    if R0 is not None and rest.get(robot.root_body) is not None:
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, (R0 @ rest[robot.root_body]).reshape(-1))
+        q[3:7] = quat
+    config_ik.update(q)
+    dt = 1.0 / track.fps
+    qpos = np.zeros((T, model.nq))
+    foot_geoms = _foot_geoms(model, robot)
+    lifted = 0
+    for t in range(T):
+        if not good[t] and t > 0:
+            qpos[t] = qpos[t - 1]
+            continue
+        active = frame_targets(t)
+        n_iter = cfg.first_frame_iterations if t == first else cfg.iterations
+        limits = [conf_limit] if t == first else [conf_limit, vel_limit]
+        step = dt if t == first else dt / n_iter
+        for _ in range(n_iter):
+            vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
+                                limits=limits)
+            config_ik.integrate_inplace(vel, step)
+        q_t = config_ik.q.copy()
+        low = lowest_point(model, config_ik.data, foot_geoms) if foot_geoms else 0.0
+        if low < 0.0:
+            q_t[2] -= low
+            config_ik.update(q_t)
+            lifted += 1
+        qpos[t] = q_t
+        if progress is not None and (t % 10 == 0 or t == T - 1):
+            progress((t + 1) / T)
+    if first > 0:
+        qpos[:first] = qpos[first]
+    report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
+                            foot_geoms, good)
+    report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
+                  frames_without_person=int((~good).sum()), fps=float(track.fps))
+    return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
+
+
+def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
+                   conf: dict[str, np.ndarray], used: list[str], kmap: dict[str, str],
+                   min_conf: float, foot_geoms: list[int], good: np.ndarray) -> dict[str, Any]:
+    """Keypoint error after scaling, joint-limit violations, foot penetration and skating."""
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    T = qpos.shape[0]
+    errs = []
+    low = np.zeros(T)
+    foot_xy = np.zeros((T, len(robot.foot_sites), 2))
+    foot_low = np.zeros((T, len(robot.foot_sites)))
+    sole_geoms = {s: [g for g in foot_geoms if model.geom_bodyid[g] ==
+                      model.site_bodyid[model.site(s).id]] for s in robot.foot_sites}
+    for t in range(T):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        if good[t]:
+            for k in used:
+                if conf[k][t] >= min_conf and np.all(np.isfinite(spos[k][t])):
+                    errs.append(np.linalg.norm(_point(data, model, kmap[k]) - spos[k][t]))
+        low[t] = lowest_point(model, data, foot_geoms) if foot_geoms else 0.0
+        for i, s in enumerate(robot.foot_sites):
+            foot_xy[t, i] = data.site_xpos[model.site(s).id][:2]
+            foot_low[t, i] = lowest_point(model, data, sole_geoms[s])
+    jids = [model.joint(n).id for n in robot.joint_names]
+    jq = model.jnt_qposadr[jids]
+    lo, hi = model.jnt_range[jids, 0], model.jnt_range[jids, 1]
+    viol = int(np.sum((qpos[:, jq] < lo - 1e-6) | (qpos[:, jq] > hi + 1e-6)))
+    stance = foot_low < 0.02
+    both = stance[1:] & stance[:-1]
+    slide = np.linalg.norm(foot_xy[1:] - foot_xy[:-1], axis=-1)
+    skating = float(slide[both].mean() * 1000) if both.any() else 0.0
+    errs_a = np.array(errs) if errs else np.zeros(1)
+    return {
+        "mean_keypoint_error_m": float(errs_a.mean()),
+        "max_keypoint_error_m": float(errs_a.max()),
+        "joint_limit_violations": viol,
+        "foot_penetration_max_mm": float(max(0.0, -low.min()) * 1000),
+        "foot_skating_mm_per_frame": skating,
+        "stance_fraction": float(stance.mean()),
+    }
+
+
+def retarget(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
+             progress: Callable[[float], None] | None = None) -> RetargetResult:
+    """Retarget a keypoint track onto ``robot``; the report holds the quality figures."""
+    solved = solve(track, robot, config, progress)
+    q = solved.qpos
+    jq = robot_model(robot).jnt_qposadr[[robot_model(robot).joint(n).id
+                                        for n in robot.joint_names]]
+    motion = motion_from_qpos(robot, track.fps, q[:, :3], q[:, 3:7], q[:, jq],
+                              meta={"source": "retarget", "report": solved.report})
+    return RetargetResult(motion=motion, report=solved.report)

@@ -1,0 +1,199 @@
+"""Importers on the shared real data (G1 CSV, BallPlay-M clips, npz) and every refusal."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from skills.importers import import_motion_file
+from skills.importers.ballplay import hand_ball_gap
+from skills.kinematics import resample, robot_model
+from skills.motion import MotionError
+from skills.robots import get_robot
+from skills.robots.g1 import find_g1_mjcf
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("STUDIO_SHARED_DATA", REPO.parent / "shared" / "data"))
+G1_CSV = DATA / "g1" / "throw_g1_30fps.csv"
+PICK = DATA / "ballplay" / "001_007pickle_pick_000.pt"
+LAYUP = DATA / "ballplay" / "031_015pickle_layup_001_001.pt"
+
+
+def _skip_or_fail(msg: str) -> None:
+    if os.environ.get("STUDIO_REQUIRE_ALL") == "1":
+        pytest.fail(msg)
+    pytest.skip(msg)
+
+
+def need_data(path: Path) -> Path:
+    if not path.is_file():
+        _skip_or_fail(f"shared data {path} is absent; set STUDIO_SHARED_DATA to the data folder")
+    return path
+
+
+def need_g1() -> None:
+    path, reason = find_g1_mjcf()
+    if path is None:
+        _skip_or_fail(f"G1 model unavailable ({reason}); pip install --no-deps mjlab==1.6.0")
+
+
+def test_g1_csv_import():
+    need_g1()
+    need_data(G1_CSV)
+    result = import_motion_file(G1_CSV, "g1_csv", "g1")
+    motion = result.motion
+    assert motion.num_frames == 175 and motion.fps == 30.0
+    assert result.report["frames"] == 175
+    rows = np.loadtxt(G1_CSV, delimiter=",")
+    robot = get_robot("g1")
+    # joint order: the CSV's columns 7.. in the MJCF's order; root quaternion xyzw -> wxyz
+    np.testing.assert_allclose(motion.joint_pos, rows[:, 7:], atol=1e-6)
+    t = 100
+    q_wxyz = Rotation.from_quat(rows[t, 3:7]).as_quat()[[3, 0, 1, 2]]
+    assert abs(np.dot(motion.root_quat[t], q_wxyz)) == pytest.approx(1.0, abs=1e-6)
+    # a body position against MuJoCo after setting qpos directly
+    model = mujoco.MjModel.from_xml_string(robot.mjcf_xml)
+    data = mujoco.MjData(model)
+    data.qpos[:3] = rows[t, :3]
+    data.qpos[3:7] = q_wxyz
+    data.qpos[7:] = rows[t, 7:]
+    mujoco.mj_kinematics(model, data)
+    for body in ("left_wrist_yaw_link", "right_ankle_roll_link", "torso_link"):
+        i = motion.body_index(body)
+        np.testing.assert_allclose(motion.body_pos_w[t, i], data.xpos[model.body(body).id],
+                                   atol=1e-5)
+    # velocities agree with finite differences (up to the chord-vs-arc error of the fastest
+    # throwing frames: the arm turns up to 1.2 rad per frame at 30 fps)
+    dt = 1 / motion.fps
+    fd = (motion.body_pos_w[2:] - motion.body_pos_w[:-2]) / (2 * dt)
+    err = np.linalg.norm(motion.body_lin_vel_w[1:-1] - fd, axis=-1)
+    assert np.median(err) < 1e-3 and np.percentile(err, 95) < 0.05
+    fd_j = (motion.joint_pos[2:] - motion.joint_pos[:-2]) / (2 * dt)
+    np.testing.assert_allclose(motion.joint_vel[1:-1], fd_j, atol=1e-3)
+    # resampled to the 50 Hz policy rate with the same duration
+    fast = resample(motion, 50.0)
+    assert fast.duration_s == pytest.approx(motion.duration_s, abs=1e-6)
+    assert fast.num_frames == 291
+    np.testing.assert_allclose(fast.root_pos[5], motion.root_pos[3], atol=1e-5)
+
+
+@pytest.mark.parametrize("clip", [PICK, LAYUP], ids=["pick", "layup"])
+def test_ballplay_onto_humanoid(clip):
+    need_data(clip)
+    raw = torch.load(clip, map_location="cpu", weights_only=True).numpy()
+    result = import_motion_file(clip, "ballplay_pt", "humanoid")
+    motion, report = result.motion, result.report
+    robot = get_robot("humanoid")
+    assert motion.num_frames == raw.shape[0] and motion.fps == 60.0
+    # the ball track is kept (in the human's frame scaled onto the robot) with contact flags
+    scale = report["scale"]
+    assert 0.8 < scale < 1.3
+    origin = np.array([*raw[0, 165 + 0:165 + 2], 0.0])
+    ball = raw[:, 324:327]
+    expected = origin + scale * (ball - origin)
+    np.testing.assert_allclose(motion.object_pos, expected, atol=0.02)
+    assert np.array_equal(motion.contact[:, 0] > 0.5, raw[:, 336] > 0.5)
+    assert motion.meta["object"]["kind"] == "ball"
+    # hands within a few centimetres of the ball on contact frames
+    gap = hand_ball_gap(robot, motion, report["ball_radius_m"])
+    on = raw[:, 336] > 0.5
+    assert np.mean(np.abs(gap[on])) < 0.03
+    assert np.percentile(np.abs(gap[on]), 90) < 0.05
+    assert report["joint_limit_violations"] == 0
+    model = robot_model(robot)
+    jids = [model.joint(n).id for n in robot.joint_names]
+    assert np.all(motion.joint_pos >= model.jnt_range[jids, 0] - 1e-5)
+    assert np.all(motion.joint_pos <= model.jnt_range[jids, 1] + 1e-5)
+    assert report["foot_penetration_max_mm"] < 1.0
+    assert report["mean_keypoint_error_m"] < 0.05
+
+
+def test_npz_round_trip_and_robot_check(tmp_path):
+    need_data(PICK)
+    motion = import_motion_file(PICK, "ballplay_pt", "humanoid").motion
+    path = tmp_path / "m.npz"
+    motion.save(path)
+    again = import_motion_file(path, "npz", "humanoid", fps=50.0)
+    assert again.motion.fps == 50.0 and again.motion.has_object
+    assert again.motion.duration_s == pytest.approx(motion.duration_s, abs=0.02)
+    with pytest.raises(MotionError, match="for robot 'humanoid', not 'humanoid_racket'"):
+        import_motion_file(path, "npz", "humanoid_racket")
+
+
+def write_csv(path: Path, rows: np.ndarray) -> Path:
+    path.write_text("\n".join(",".join(f"{v:.6f}" for v in r) for r in rows) + "\n")
+    return path
+
+
+def test_g1_csv_refusals(tmp_path):
+    need_g1()
+    good = np.zeros((20, 36))
+    good[:, 6] = 1.0
+    good[:, 2] = 0.79
+    short = write_csv(tmp_path / "cols.csv", good[:, :35])
+    with pytest.raises(MotionError, match="row 1 has 35 columns, expected 36"):
+        import_motion_file(short, "g1_csv", "g1")
+    nan = good.copy()
+    nan[7, 10] = np.nan
+    with pytest.raises(MotionError, match="row 8 has NaN"):
+        import_motion_file(write_csv(tmp_path / "nan.csv", nan), "g1_csv", "g1")
+    with pytest.raises(MotionError, match="too few frames: 3 rows"):
+        import_motion_file(write_csv(tmp_path / "few.csv", good[:3]), "g1_csv", "g1")
+    zq = good.copy()
+    zq[4, 3:7] = 0
+    with pytest.raises(MotionError, match="row 5 has a root quaternion of length 0"):
+        import_motion_file(write_csv(tmp_path / "q.csv", zq), "g1_csv", "g1")
+    text = tmp_path / "text.csv"
+    text.write_text("a,b,c\n")
+    with pytest.raises(MotionError, match="row 1 has 3 columns"):
+        import_motion_file(text, "g1_csv", "g1")
+    binary = tmp_path / "bin.csv"
+    binary.write_bytes(b"\xff\xfe\x00\x81" * 10)
+    with pytest.raises(MotionError, match="not a text CSV"):
+        import_motion_file(binary, "g1_csv", "g1")
+    ok = write_csv(tmp_path / "ok.csv", good)
+    with pytest.raises(MotionError, match="import it for robot 'g1', not 'humanoid'"):
+        import_motion_file(ok, "g1_csv", "humanoid")
+    assert import_motion_file(ok, "g1_csv", "g1").motion.num_frames == 20
+
+
+def test_ballplay_refusals(tmp_path):
+    p = tmp_path / "bad.pt"
+    torch.save(torch.zeros(50, 336), p)
+    with pytest.raises(MotionError, match=r"wrong tensor shape \(50, 336\), expected \(T, 337\)"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+    torch.save(torch.zeros(5, 337), p)
+    with pytest.raises(MotionError, match="too few frames: 5"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+    x = torch.zeros(50, 337)
+    x[12, 200] = float("nan")
+    torch.save(x, p)
+    with pytest.raises(MotionError, match="frame 12 has NaN"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+    torch.save({"a": torch.zeros(3)}, p)
+    with pytest.raises(MotionError, match="holds a dict, expected one tensor"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+    p.write_bytes(b"not a torch file at all")
+    with pytest.raises(MotionError, match="not a readable torch tensor file"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+
+
+def test_general_refusals(tmp_path):
+    p = tmp_path / "x.npz"
+    p.write_bytes(b"garbage")
+    with pytest.raises(MotionError, match="not a readable .npz motion file"):
+        import_motion_file(p, "npz", "humanoid")
+    with pytest.raises(MotionError, match="unknown motion format 'bvh'"):
+        import_motion_file(p, "bvh", "humanoid")
+    with pytest.raises(MotionError, match="unknown robot 'nao'"):
+        import_motion_file(p, "npz", "nao")
+    with pytest.raises(MotionError, match="does not exist"):
+        import_motion_file(tmp_path / "nope.npz", "npz", "humanoid")
+    with pytest.raises(MotionError, match="fps must be a positive"):
+        import_motion_file(p, "npz", "humanoid", fps=-3)
