@@ -1,0 +1,133 @@
+"""The training loop: rsl-rl-lib's OnPolicyRunner/PPO on ``TaskEnv``, one iteration at a time.
+
+rsl-rl's ``learn()`` runs all iterations in one call; the studio needs a hook after every
+iteration (metrics to the server, checkpoints at an interval, cancellation, resume with the
+iteration count carried on), so ``Trainer.iterate`` runs the same rollout/update steps that
+``learn()`` does, one iteration per call, on the runner's own algorithm object.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from skills.env.config import EnvConfig
+from skills.env.task import REWARD_TERMS, TaskEnv
+from skills.motion import Motion
+from skills.robots.base import Robot
+from skills.skill import Skill
+from skills.train.checkpoint import build_checkpoint, load_checkpoint
+from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
+
+
+class Trainer:
+    """Owns the environment and the PPO runner for one training run."""
+
+    def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
+                 env_cfg: EnvConfig, ppo: PPOConfig | None = None, torch_threads: int = 1):
+        from rsl_rl.runners import OnPolicyRunner
+
+        self.ppo = ppo or PPOConfig()
+        self.env_cfg = env_cfg
+        # the physics thread pool uses the cores; torch's own threads would spin against it
+        # (measured: 10x slower rollouts with 2 torch threads on 2 cores)
+        torch.set_num_threads(max(1, int(torch_threads)))
+        torch.manual_seed(env_cfg.seed)
+        self.env = TaskEnv(robot, skills, motions, env_cfg)
+        self.robot, self.skills = robot, skills
+        self.runner = OnPolicyRunner(self.env, runner_cfg(self.ppo, env_cfg.seed), log_dir=None,
+                                     device=env_cfg.device)
+        self.alg = self.runner.alg
+        self.iteration = 0  # iterations completed
+        self._obs = self.env.get_observations()
+        self.alg.train_mode()
+
+    # --- one iteration ------------------------------------------------------------------------
+
+    def iterate(self) -> dict[str, float]:
+        """Collect one rollout and update the policy; returns this iteration's metrics."""
+        env, alg = self.env, self.alg
+        t0 = time.perf_counter()
+        term_sums = torch.zeros(len(REWARD_TERMS))
+        ep_lengths: list[torch.Tensor] = []
+        rew_sum = 0.0
+        steps = self.ppo.num_steps_per_env
+        with torch.inference_mode():
+            obs = self._obs
+            for _ in range(steps):
+                actions = alg.act(obs)
+                lengths = env.episode_length_buf.clone()
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+                term_sums += torch.stack([env.term_values[k].mean() for k in REWARD_TERMS])
+                rew_sum += float(rewards.mean())
+                if bool(dones.any()):
+                    ep_lengths.append(lengths[dones] + 1)
+            collect = time.perf_counter() - t0
+            alg.compute_returns(obs)
+        self._obs = obs
+        losses = alg.update()
+        self.iteration += 1
+        elapsed = time.perf_counter() - t0
+        metrics: dict[str, float] = {
+            f"reward/{k}": float(v) / steps for k, v in zip(REWARD_TERMS, term_sums, strict=True)}
+        metrics["reward/total"] = rew_sum / steps
+        done = env.pop_completed()
+        if done is not None and len(done["success"]):
+            metrics["success_rate"] = float(done["success"].float().mean())
+            err = done["target_error"][torch.isfinite(done["target_error"])]
+            if len(err):
+                metrics["target_error_m"] = float(err.mean())
+            metrics["fall_rate"] = float(done["fallen"].float().mean())
+            metrics["motions_completed"] = float(len(done["success"]))
+        if ep_lengths:
+            metrics["episode_length_s"] = float(torch.cat(ep_lengths).float().mean()) * env.step_dt
+        metrics["env_steps_per_s"] = steps * env.num_envs / max(collect, 1e-9)
+        metrics["iteration_s"] = elapsed
+        metrics["action_std"] = float(alg.get_policy().output_std.detach().mean())
+        metrics["learning_rate"] = float(alg.learning_rate)
+        for k, v in losses.items():
+            metrics[f"loss/{k}"] = float(v)
+        return metrics
+
+    def train(self, iterations: int, on_iteration: Callable[[int, dict], bool] | None = None,
+              ) -> int:
+        """Run until ``iterations`` are completed in total or ``on_iteration`` returns False."""
+        while self.iteration < iterations:
+            metrics = self.iterate()
+            if on_iteration is not None and on_iteration(self.iteration, metrics) is False:
+                break
+        return self.iteration
+
+    # --- checkpoints --------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, Any]:
+        state = self.alg.save()
+        return build_checkpoint(
+            iteration=self.iteration, actor=state["actor_state_dict"],
+            critic=state["critic_state_dict"], optimizer=state["optimizer_state_dict"],
+            env_config=self.env_cfg.to_dict(), ppo_config=ppo_to_dict(self.ppo),
+            robot=self.robot.name, skills=[s.to_dict() for s in self.skills],
+            obs_layout=self.env.observation_layout(), num_actions=self.env.num_actions,
+            obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()})
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        torch.save(self.checkpoint(), path)
+        return path
+
+    def resume(self, path: str | Path) -> int:
+        """Load weights, normalisers and optimiser state; continue the iteration count."""
+        ckpt = load_checkpoint(path)
+        self.alg.load({"actor_state_dict": ckpt["actor_state_dict"],
+                       "critic_state_dict": ckpt["critic_state_dict"],
+                       "optimizer_state_dict": ckpt["optimizer_state_dict"]}, None, True)
+        self.iteration = int(ckpt["iteration"])
+        return self.iteration
+
+    def close(self) -> None:
+        self.env.close()
