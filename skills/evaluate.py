@@ -14,12 +14,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from skills.goals import GoalTargets
+from skills.motion import Motion
 from skills.skill import Skill
 
 Policy = Callable[[Any], torch.Tensor]
@@ -36,6 +38,49 @@ class EvalConfig:
     num_envs: int = 32
     seed: int = 0
     randomize: bool = False  # keep the training randomisation (pushes etc.) during evaluation
+
+
+def actor_obs(obs: Any) -> Any:
+    """The actor group of an observation TensorDict (policies take the actor tensor)."""
+    try:
+        return obs["actor"]
+    except (KeyError, TypeError, IndexError):
+        return obs
+
+
+def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], num_envs: int,
+               randomize: bool = False, seed: int = 0, nthread: int = 0,
+               ) -> tuple[Any, Policy, list[Skill]]:
+    """The trained policy, its skills and an environment built exactly as in training.
+
+    The skill order (and so the skill-id observation) is the checkpoint's; ``motion_of`` gives
+    the Motion of a motion id. Randomisation is switched off unless ``randomize``.
+    """
+    from skills.env.task import TaskEnv
+    from skills.robots import get_robot
+    from skills.train.checkpoint import load_policy
+
+    policy, env_cfg = load_policy(checkpoint_path)
+    meta = getattr(policy, "meta", {})
+    skills = [Skill.from_dict(d) for d in meta.get("skills", [])]
+    if not skills:
+        raise ValueError("the checkpoint lists no skills")
+    motions = []
+    for sk in skills:
+        if sk.motion_id is None:
+            raise ValueError(f"skill {sk.name!r} of the checkpoint has no motion id")
+        motions.append(motion_of(sk.motion_id))
+    env_cfg.num_envs = int(num_envs)
+    env_cfg.seed = int(seed)
+    env_cfg.nthread = int(nthread)
+    if not randomize:
+        rc = env_cfg.randomization
+        rc.push_vel = 0.0
+        rc.com_offset = 0.0
+        rc.encoder_bias = 0.0
+        rc.foot_friction = (1.0, 1.0)
+    env = TaskEnv(get_robot(meta.get("robot") or skills[0].robot), skills, motions, env_cfg)
+    return env, policy, skills
 
 
 def _start_step(env: Any, k: int, lead_s: float) -> int:
@@ -76,7 +121,7 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
             if cancelled is not None and cancelled():
                 raise InterruptedError("cancelled")
             with torch.inference_mode():
-                actions = policy(obs)
+                actions = policy(actor_obs(obs))
             obs, _, _, _ = env.step(actions)
             rel = getattr(env, "_rel_ref", None)
             if rel is not None:
@@ -156,14 +201,18 @@ def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
 
 def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
              progress: Callable[[float, str], None] | None = None,
-             cancelled: Callable[[], bool] | None = None) -> dict[str, Any]:
-    """SR/GSR, errors and per-target outcomes for each skill of ``env`` (same order)."""
+             cancelled: Callable[[], bool] | None = None,
+             indices: list[int] | None = None) -> dict[str, Any]:
+    """SR/GSR, errors and per-target outcomes for the skills of ``env`` (``skills`` in the env's
+    order; ``indices`` picks some of them, default all)."""
     rng = np.random.default_rng(cfg.seed)
     per_skill = []
     all_goal: list[dict[str, Any]] = []
     all_wide: list[dict[str, Any]] = []
-    total = 2 * len(skills)
-    for k, skill in enumerate(skills):
+    chosen = list(range(len(skills))) if indices is None else list(indices)
+    total = 2 * len(chosen)
+    for n_done, k in enumerate(chosen):
+        skill = skills[k]
         res: dict[str, Any] = {"skill_id": skill.id, "name": skill.name,
                                "link": skill.interaction.link}
         for r, (label, widen) in enumerate((("goal", 1.0), ("wide", cfg.widen))):
@@ -180,7 +229,7 @@ def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
                 res["wide"] = {**summary, "outcomes": outcomes}
                 all_wide += outcomes
             if progress is not None:
-                progress((2 * k + r + 1) / total, f"{skill.name}: {label} targets done")
+                progress((2 * n_done + r + 1) / total, f"{skill.name}: {label} targets done")
         per_skill.append(res)
     overall = _summary(all_goal, cfg.tolerance_m)
     wide = _summary(all_wide, cfg.tolerance_m)

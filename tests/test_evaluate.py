@@ -88,3 +88,41 @@ def test_evaluate_scores_hits_and_misses(setup) -> None:
         assert rep["sr"] >= rep["gsr"]
     finally:
         skill.goal = nominal_goal
+
+
+def test_checkpoint_policy_env_evaluate_and_rollout(tmp_path) -> None:
+    """A real (1-iteration) PPO checkpoint: rebuilt from the file alone, evaluated, replayed."""
+    from skills.evaluate import policy_env
+    from skills.train.config import PPOConfig
+    from skills.train.runner import Trainer
+
+    ex = get_example("example-forehand")
+    motion = ex.motion()
+    skill = ex.skill(motion, motion_id=11)
+    skill.id = 5
+    cfg = EnvConfig(num_envs=4, action_mode="residual", nthread=1)
+    ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1,
+                    actor_hidden_dims=[32], critic_hidden_dims=[32])
+    trainer = Trainer(get_robot(ex.robot), [skill], [motion], cfg, ppo)
+    trainer.iterate()
+    path = trainer.save(tmp_path / "policy.pt")
+    trainer.close()
+    asked = []
+
+    def motion_of(motion_id: int):  # type: ignore[no-untyped-def]
+        asked.append(motion_id)
+        return motion
+
+    env, policy, skills = policy_env(path, motion_of, num_envs=3)
+    try:
+        assert asked == [11] and [s.id for s in skills] == [5] and env.num_envs == 3
+        assert env.cfg.randomization.push_vel == 0.0 and env.cfg.action_mode == "residual"
+        rep = evaluate(env, policy, skills, EvalConfig(episodes=3, num_envs=3), indices=[0])
+        s = rep["skills"][0]
+        assert s["skill_id"] == 5 and len(s["outcomes"]) == 3 and len(s["wide"]["outcomes"]) == 3
+        assert 0.0 <= rep["sr"] <= 1.0 and 0.0 <= rep["gsr"] <= 1.0
+        assert rep["target_error_mean_m"] is not None and rep["target_error_mean_m"] >= 0
+        r = rollout(env, policy, 0, skills[0], {"position": skills[0].nominal.position.tolist()})
+        assert r["frames"] and r["outcome"]["finished"]
+    finally:
+        env.close()

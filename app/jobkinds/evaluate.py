@@ -1,0 +1,62 @@
+"""The ``evaluate`` job kind: SR/GSR and target errors of a checkpoint on its skills.
+
+The worker side is worker/handlers/evaluate.py (skills/evaluate.py does the work). ``skill_ids``
+picks skills of the checkpoint's library (empty: all of them); each must be one the checkpoint
+was trained on, since the policy knows skills by their index in that library.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.orm import Session
+
+from app.errors import Unprocessable
+from storage.models import Checkpoint, Skill
+
+KIND = "evaluate"
+
+
+class Config(BaseModel):
+    """What an evaluation runs (per skill: ``episodes`` targets in the goal region and as many
+    in the region ``widen`` times as wide)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    checkpoint_id: int = Field(ge=1, description="the checkpoint to evaluate")
+    episodes: int = Field(32, ge=1, le=1000, description="targets per skill and region")
+    tolerance_m: float = Field(0.1, gt=0.0, le=1.0,
+                               description="a hit: the link this close to the target")
+    widen: float = Field(2.0, ge=1.0, le=10.0, description="GSR region width factor")
+    lead_s: float = Field(1.0, ge=0.0, le=10.0,
+                          description="episodes start this long before the window")
+    num_envs: int = Field(32, ge=1, le=1024)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    randomize: bool = Field(False, description="keep pushes and other randomisation on")
+
+
+def checkpoint_skill_ids(session: Session, checkpoint: Checkpoint) -> list[int] | None:
+    """The skill ids a checkpoint was trained on (its job's skills), if known."""
+    from storage.models import Job
+
+    job = session.get(Job, checkpoint.job_id)
+    if job is None:
+        return None
+    return [int(i) for i in (job.skill_ids or [])]
+
+
+def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> None:
+    """The checkpoint exists, the skills exist and were part of its training."""
+    ckpt = session.get(Checkpoint, config["checkpoint_id"])
+    if ckpt is None:
+        raise Unprocessable(f"checkpoint_id: checkpoint {config['checkpoint_id']} does not exist")
+    for sid in skill_ids:
+        if session.get(Skill, sid) is None:
+            raise Unprocessable(f"skill_ids: skill {sid} does not exist")
+    trained = checkpoint_skill_ids(session, ckpt)
+    if trained:
+        extra = [s for s in skill_ids if s not in trained]
+        if extra:
+            raise Unprocessable(f"skill_ids: checkpoint {ckpt.id} was not trained on skills "
+                                f"{extra} (its skills: {trained})")

@@ -1,0 +1,68 @@
+"""Worker side of the ``evaluate`` job: download the checkpoint and motions, run the episodes.
+
+The report (skills/evaluate.py) is the job's result and is uploaded as a ``report`` artifact
+(evaluation.json). Progress moves per skill and region; cancel stops between episodes.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+KIND = "evaluate"
+
+
+def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
+    from skills.evaluate import EvalConfig, evaluate, policy_env
+    from skills.motion import Motion, MotionError
+    from skills.train.checkpoint import CheckpointError
+    from worker.context import JobFailed
+
+    cfg = ctx.config
+    cid = int(cfg["checkpoint_id"])
+    ctx.progress(0.0, f"downloading checkpoint {cid}")
+    path = ctx.download(f"checkpoints/{cid}/file", ctx.workdir / f"checkpoint_{cid}.pt")
+    cache: dict[int, Motion] = {}
+
+    def motion_of(motion_id: int) -> Motion:
+        if motion_id not in cache:
+            dest = ctx.download(f"motions/{motion_id}/file", ctx.workdir / f"m{motion_id}.npz")
+            cache[motion_id] = Motion.load(dest)
+        return cache[motion_id]
+
+    try:
+        env, policy, skills = policy_env(path, motion_of, num_envs=int(cfg.get("num_envs", 32)),
+                                         randomize=bool(cfg.get("randomize", False)),
+                                         seed=int(cfg.get("seed", 0)))
+    except (CheckpointError, MotionError, ValueError) as exc:
+        raise JobFailed(f"cannot evaluate checkpoint {cid}: {exc}") from exc
+    try:
+        ids = [s.id for s in skills]
+        if ctx.skill_ids:
+            missing = [s for s in ctx.skill_ids if s not in ids]
+            if missing:
+                raise JobFailed(f"checkpoint {cid} was not trained on skills {missing}")
+            indices = [ids.index(s) for s in ctx.skill_ids]
+        else:
+            indices = list(range(len(skills)))
+        ecfg = EvalConfig(episodes=int(cfg.get("episodes", 32)),
+                          tolerance_m=float(cfg.get("tolerance_m", 0.1)),
+                          widen=float(cfg.get("widen", 2.0)), lead_s=float(cfg.get("lead_s", 1.0)),
+                          num_envs=int(cfg.get("num_envs", 32)), seed=int(cfg.get("seed", 0)),
+                          randomize=bool(cfg.get("randomize", False)))
+        try:
+            report = evaluate(env, policy, skills, ecfg, progress=ctx.progress,
+                              cancelled=ctx.cancelled, indices=indices)
+        except InterruptedError:
+            return {"cancelled": True}
+    finally:
+        env.close()
+    report["checkpoint_id"] = cid
+    report["iteration"] = getattr(policy, "meta", {}).get("iteration")
+    out = ctx.workdir / "evaluation.json"
+    out.write_text(json.dumps(report))
+    ctx.upload_artifact(out, "report", "evaluation.json",
+                        meta={"checkpoint_id": cid, "sr": report["sr"], "gsr": report["gsr"],
+                              "target_error_mean_m": report["target_error_mean_m"]})
+    ctx.progress(1.0, f"SR {report['sr']:.2f}, GSR {report['gsr']:.2f}")
+    return report
