@@ -299,21 +299,39 @@ class GoalTargets:
         return int(self.position.shape[0])
 
 
-def sample_truncated_offsets(region: GoalRegion, n: int, rng: np.random.Generator) -> np.ndarray:
-    """n offsets ~ N(mean, Sigma) conditioned on the chi-square ellipsoid (exact, no rejection).
+INVERSE_CDF_BELOW = 0.3  # below this confidence, rejection would waste most draws
 
-    A standard normal z in R^3 is a uniform direction times a radius with |z|^2 ~ chi2(3), the
-    two independent. Conditioning on |z|^2 <= k^2 only truncates the radius, so we draw
-    |z|^2 = F^{-1}(u * confidence) with u ~ U(0, 1), and map z through Sigma^{1/2}.
+
+def sample_truncated_offsets(region: GoalRegion, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n offsets ~ N(mean, Sigma) conditioned on the chi-square ellipsoid (exact, vectorised).
+
+    In whitened coordinates z = Sigma^{-1/2} (x - mean) the ellipsoid is the ball |z|^2 <= k^2.
+    At the usual confidences (>= 0.3) standard normal z are drawn in batches and those outside
+    the ball dropped (expected draws n / confidence; no per-sample inverse CDF). Below that, a
+    standard normal is a uniform direction times an independent radius with |z|^2 ~ chi2(3), so
+    the truncated radius is drawn directly as |z|^2 = F^{-1}(u * confidence), u ~ U(0, 1).
+    Either way z is mapped back through Sigma^{1/2} (eigen-decomposition: a singular Sigma
+    is allowed).
     """
     if n < 0:
         raise GoalError("n", "must be non-negative")
-    dirs = rng.standard_normal((n, DIM))
-    norms = np.linalg.norm(dirs, axis=1, keepdims=True)
-    dirs /= np.where(norms > 0, norms, 1.0)
-    u = rng.random(n)
-    r2 = chi2.ppf(u * region.confidence, DIM)
-    z = dirs * np.sqrt(r2)[:, None]
+    conf = region.confidence
+    if conf >= INVERSE_CDF_BELOW:
+        k2 = region.chi2_radius2
+        parts, have = [], 0
+        while have < n:
+            m = int((n - have) / conf * 1.05) + 16
+            z = rng.standard_normal((m, DIM))
+            z = z[np.einsum("ij,ij->i", z, z) <= k2]
+            parts.append(z)
+            have += len(z)
+        z = np.concatenate(parts)[:n] if parts else np.zeros((0, DIM))
+    else:
+        dirs = rng.standard_normal((n, DIM))
+        norms = np.linalg.norm(dirs, axis=1, keepdims=True)
+        dirs /= np.where(norms > 0, norms, 1.0)
+        r2 = chi2.ppf(rng.random(n) * conf, DIM)
+        z = dirs * np.sqrt(r2)[:, None]
     vec, sd = region.principal()
     return region.offset_mean + (z * sd) @ vec.T
 

@@ -41,7 +41,7 @@ def mahalanobis2(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray
     return np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov), d)
 
 
-@pytest.mark.parametrize("conf", [0.95, 0.5])
+@pytest.mark.parametrize("conf", [0.95, 0.5, 0.2])
 def test_diagonal_offsets_mean_covariance_and_truncation(conf: float) -> None:
     region = GoalRegion(offset_mean=[0.1, -0.05, 0.0], offset_std=[0.1, 0.2, 0.05],
                         confidence=conf)
