@@ -57,6 +57,9 @@ class RetargetConfig:
     min_confidence: float = 0.3
     scale: float | None = None  # human -> robot; None: estimated from segment lengths
     solver: str = "daqp"
+    lock_stance_feet: bool = True  # hold foot targets still while a foot is planted
+    stance_height_m: float = 0.03  # above the foot's lowest height in the track
+    stance_speed_mps: float = 0.3
 
 
 @dataclass
@@ -194,6 +197,45 @@ def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int]) -
     return low
 
 
+def lock_stance(spos: dict[str, np.ndarray], good: np.ndarray, fps: float, height: float,
+                speed: float) -> int:
+    """Hold each planted foot's targets at their mean horizontal position (in place).
+
+    A foot is planted on frames where its ankle keypoint is within ``height`` of its lowest
+    height in the track and moves slower than ``speed``. Returns the number of (frame, foot)
+    stance samples. Removes the jitter and slide of reconstructed feet that would otherwise
+    become robot foot skating.
+    """
+    count = 0
+    for side in ("left", "right"):
+        ankle = spos.get(f"{side}_ankle")
+        if ankle is None:
+            continue
+        ok = good & np.all(np.isfinite(ankle), axis=1)
+        if ok.sum() < 3:
+            continue
+        vel = np.zeros(len(ankle))
+        vel[1:-1] = np.linalg.norm(ankle[2:, :2] - ankle[:-2, :2], axis=1) * fps / 2
+        vel[0], vel[-1] = vel[1], vel[-2]
+        planted = ok & (ankle[:, 2] < np.nanmin(ankle[ok, 2]) + height) & (vel < speed)
+        t = 0
+        while t < len(planted):
+            if not planted[t]:
+                t += 1
+                continue
+            end = t
+            while end + 1 < len(planted) and planted[end + 1]:
+                end += 1
+            if end - t >= 2:
+                for k in (f"{side}_ankle", f"{side}_heel", f"{side}_foot_index"):
+                    if k in spos:
+                        seg = spos[k][t:end + 1]
+                        spos[k][t:end + 1, :2] = np.nanmean(seg[:, :2], axis=0)
+                count += end - t + 1
+            t = end + 1
+    return count
+
+
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
           progress: Callable[[float], None] | None = None,
           overrides: dict[str, np.ndarray] | None = None) -> Solved:
@@ -227,6 +269,10 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     first = int(np.argmax(good))
     origin = np.array([*pos["mid_hip"][first, :2], 0.0])
     spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
+    stance_frames = 0
+    if cfg.lock_stance_feet:
+        stance_frames = lock_stance(spos, good, track.fps, cfg.stance_height_m,
+                                    cfg.stance_speed_mps)
     ref = default_pose_points(robot, used)
 
     config_ik = mink.Configuration(model)
@@ -335,6 +381,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
                             foot_geoms, good)
     report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
+                  human_stance_frames=stance_frames,
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
 
@@ -367,7 +414,7 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     jq = model.jnt_qposadr[jids]
     lo, hi = model.jnt_range[jids, 0], model.jnt_range[jids, 1]
     viol = int(np.sum((qpos[:, jq] < lo - 1e-6) | (qpos[:, jq] > hi + 1e-6)))
-    stance = foot_low < 0.02
+    stance = foot_low < 0.01  # sole within 1 cm of the floor: in contact
     both = stance[1:] & stance[:-1]
     slide = np.linalg.norm(foot_xy[1:] - foot_xy[:-1], axis=-1)
     skating = float(slide[both].mean() * 1000) if both.any() else 0.0
