@@ -23,6 +23,8 @@ from skills.skill import Skill
 from skills.train.checkpoint import build_checkpoint, load_checkpoint
 from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 
+RECENT_OUTCOMES = 512  # success rate / target error are over the last this many motions
+
 
 class Trainer:
     """Owns the environment and the PPO runner for one training run."""
@@ -43,6 +45,7 @@ class Trainer:
                                      device=env_cfg.device)
         self.alg = self.runner.alg
         self.iteration = 0  # iterations completed
+        self._recent: list[dict[str, torch.Tensor]] = []
         self._obs = self.env.get_observations()
         self.alg.train_mode()
 
@@ -78,12 +81,20 @@ class Trainer:
         metrics["reward/total"] = rew_sum / steps
         done = env.pop_completed()
         if done is not None and len(done["success"]):
-            metrics["success_rate"] = float(done["success"].float().mean())
-            err = done["target_error"][torch.isfinite(done["target_error"])]
+            self._recent.append(done)
+            metrics["motions_completed"] = float(len(done["success"]))
+        if self._recent:
+            # outcomes of the most recent motions (this and the last few iterations)
+            while sum(len(d["success"]) for d in self._recent) > 2 * RECENT_OUTCOMES:
+                self._recent.pop(0)
+            succ = torch.cat([d["success"] for d in self._recent])[-RECENT_OUTCOMES:]
+            fell = torch.cat([d["fallen"] for d in self._recent])[-RECENT_OUTCOMES:]
+            err = torch.cat([d["target_error"] for d in self._recent])[-RECENT_OUTCOMES:]
+            metrics["success_rate"] = float(succ.float().mean())
+            metrics["fall_rate"] = float(fell.float().mean())
+            err = err[torch.isfinite(err)]
             if len(err):
                 metrics["target_error_m"] = float(err.mean())
-            metrics["fall_rate"] = float(done["fallen"].float().mean())
-            metrics["motions_completed"] = float(len(done["success"]))
         if ep_lengths:
             metrics["episode_length_s"] = float(torch.cat(ep_lengths).float().mean()) * env.step_dt
         metrics["env_steps_per_s"] = steps * env.num_envs / max(collect, 1e-9)

@@ -1,0 +1,152 @@
+"""The ``train`` job kind: goal-conditioned PPO on a library of skills of one robot.
+
+The worker side is worker/handlers/train.py (skills.train.runner.Trainer). Every number is
+bounded and finite; reward weights are named after skills.env.config.RewardConfig fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+from sqlalchemy.orm import Session
+
+from app.errors import Unprocessable
+from storage.models import Motion, Skill
+
+KIND = "train"
+MAX_SKILLS = 64
+
+_num = dict(allow_inf_nan=False)
+
+
+class PPOSettings(BaseModel):
+    """rsl-rl-lib PPO settings (skills.train.config.PPOConfig)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    num_steps_per_env: int = Field(24, ge=2, le=512)
+    num_learning_epochs: int = Field(5, ge=1, le=50)
+    num_mini_batches: int = Field(4, ge=1, le=256)
+    learning_rate: float = Field(1e-3, gt=0, le=1.0, **_num)
+    schedule: Literal["adaptive", "fixed"] = "adaptive"
+    gamma: float = Field(0.99, ge=0.0, le=1.0, **_num)
+    lam: float = Field(0.95, ge=0.0, le=1.0, **_num)
+    entropy_coef: float = Field(0.005, ge=0.0, le=1.0, **_num)
+    desired_kl: float = Field(0.01, gt=0.0, le=1.0, **_num)
+    max_grad_norm: float = Field(1.0, gt=0.0, le=100.0, **_num)
+    value_loss_coef: float = Field(1.0, ge=0.0, le=100.0, **_num)
+    clip_param: float = Field(0.2, gt=0.0, le=1.0, **_num)
+    init_noise_std: float = Field(1.0, gt=0.0, le=10.0, **_num)
+    actor_hidden_dims: list[int] = Field(default_factory=lambda: [512, 256, 128],
+                                         min_length=1, max_length=6)
+    critic_hidden_dims: list[int] = Field(default_factory=lambda: [512, 256, 128],
+                                          min_length=1, max_length=6)
+
+    @field_validator("actor_hidden_dims", "critic_hidden_dims")
+    @classmethod
+    def _dims(cls, v: list[int]) -> list[int]:
+        if any(d < 1 or d > 4096 for d in v):
+            raise ValueError("hidden layer sizes must be in 1..4096")
+        return v
+
+
+class Randomization(BaseModel):
+    """Ranges of the domain randomisation (0 disables a term)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    push_interval_s: tuple[float, float] = Field((1.0, 3.0))
+    push_vel: float = Field(0.5, ge=0.0, le=5.0, **_num)
+    com_offset: float = Field(0.025, ge=0.0, le=0.2, **_num)
+    encoder_bias: float = Field(0.01, ge=0.0, le=0.2, **_num)
+    foot_friction: tuple[float, float] = Field((0.6, 1.2))
+    model_variants: int = Field(16, ge=1, le=256)
+
+    @field_validator("push_interval_s", "foot_friction")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        import math
+
+        lo, hi = v
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0 or hi < lo or hi > 100:
+            raise ValueError("must be a range [low, high] with 0 < low <= high <= 100")
+        return v
+
+
+def _reward_names() -> set[str]:
+    from skills.env.config import RewardConfig
+
+    return {f.name for f in fields(RewardConfig)}
+
+
+class Config(BaseModel):
+    """What the coach chooses when training a policy for some skills."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    robot: str = Field(min_length=1, max_length=100, description="all skills are for it")
+    num_envs: int = Field(64, ge=1, le=4096)
+    iterations: int = Field(100, ge=1, le=100_000)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    backend: Literal["mujoco"] = "mujoco"
+    device: Literal["cpu", "cuda"] = "cpu"
+    root: Literal["floating", "fixed"] = "floating"
+    action_mode: Literal["default", "residual"] = "default"
+    action_scale: float = Field(1.0, gt=0.0, le=10.0, **_num)
+    episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
+    chain: bool = True
+    checkpoint_interval: int = Field(50, ge=1, le=100_000)
+    nthread: int = Field(0, ge=0, le=256, description="physics threads; 0 = one per core")
+    success_tol: float = Field(0.1, gt=0.0, le=2.0, **_num)
+    ppo: PPOSettings = Field(default_factory=PPOSettings)
+    rewards: dict[str, float] = Field(
+        default_factory=dict, description="overrides of skills.env.config.RewardConfig "
+        "(weights and stds), e.g. {\"target_pos_weight\": 4.0}")
+    randomization: Randomization = Field(default_factory=Randomization)
+
+    @field_validator("rewards")
+    @classmethod
+    def _rewards(cls, v: dict[str, float]) -> dict[str, float]:
+        import math
+
+        known = _reward_names()
+        unknown = sorted(set(v) - known)
+        if unknown:
+            raise ValueError(f"unknown reward settings {unknown} (known: {sorted(known)})")
+        for k, x in v.items():
+            if not math.isfinite(x) or abs(x) > 1000:
+                raise ValueError(f"reward setting {k} must be finite and at most 1000 in size")
+            if (k.endswith("_std") or k == "soft_joint_limit") and x <= 0:
+                raise ValueError(f"reward setting {k} must be positive")
+        return v
+
+
+def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> None:
+    """Skills exist, are of the configured robot and have motions; the robot is available."""
+    if not skill_ids:
+        raise Unprocessable("a train job needs at least one skill (skill_ids)")
+    if len(skill_ids) > MAX_SKILLS:
+        raise Unprocessable(f"at most {MAX_SKILLS} skills per train job")
+    if len(set(skill_ids)) != len(skill_ids):
+        raise Unprocessable("skill_ids has duplicates")
+    from skills.robots import list_robots
+
+    robots = {r["name"]: r for r in list_robots()}
+    robot = robots.get(config["robot"])
+    if robot is None:
+        raise Unprocessable(f"unknown robot {config['robot']!r} (known: {', '.join(robots)})")
+    if not robot["available"]:
+        raise Unprocessable(f"robot {config['robot']!r} is not available: {robot['reason']}")
+    for sid in skill_ids:
+        skill = session.get(Skill, sid)
+        if skill is None:
+            raise Unprocessable(f"skill {sid} does not exist")
+        if skill.robot != config["robot"]:
+            raise Unprocessable(f"skill {sid} ({skill.name!r}) is for robot {skill.robot!r}, "
+                                f"not {config['robot']!r}")
+        if not skill.nominal:
+            raise Unprocessable(f"skill {sid} has no nominal interaction")
+        if session.get(Motion, skill.motion_id) is None:
+            raise Unprocessable(f"skill {sid}: motion {skill.motion_id} does not exist")

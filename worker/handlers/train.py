@@ -1,0 +1,80 @@
+"""Worker side of the ``train`` job: fetch the skills and motions, train, stream metrics.
+
+Every iteration's metrics (each reward term, episode length, success rate, target error,
+env-steps/s, PPO losses) go to the server; checkpoints are uploaded at the configured
+interval and at the end. Cancellation is checked after every iteration. A requeued job
+resumes from its latest checkpoint and continues the iteration count.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+KIND = "train"
+
+
+def _fetch(ctx, skill_ids: list[int]) -> tuple[list, list]:
+    from skills.motion import Motion, MotionError
+    from skills.skill import Skill
+    from worker.context import JobFailed
+
+    skills, motions = [], []
+    for sid in skill_ids:
+        data = ctx.get_json(f"skills/{sid}")
+        try:
+            skill = Skill.from_dict(data)
+        except ValueError as exc:
+            raise JobFailed(f"skill {sid} is not usable: {exc}") from exc
+        if skill.nominal is None:
+            raise JobFailed(f"skill {sid} has no nominal interaction")
+        path = ctx.download(f"motions/{skill.motion_id}/file",
+                            ctx.workdir / f"motion_{skill.motion_id}.npz")
+        try:
+            motions.append(Motion.load(path))
+        except MotionError as exc:
+            raise JobFailed(f"motion {skill.motion_id} of skill {sid}: {exc}") from exc
+        skills.append(skill)
+    return skills, motions
+
+
+def run(ctx) -> dict[str, Any]:
+    from skills.robots import RobotError
+    from skills.train.job import run_training
+    from worker.context import JobFailed
+
+    cfg = ctx.config
+    total = int(cfg["iterations"])
+    skills, motions = _fetch(ctx, list(ctx.skill_ids))
+    resume = None
+    latest = ctx.latest_checkpoint()
+    if latest:
+        resume = ctx.download(f"checkpoints/{latest['id']}/file",
+                              ctx.workdir / f"resume_{latest['id']}.pt")
+
+    def on_iteration(it: int, metrics: dict[str, float]) -> bool:
+        ctx.log_metrics(it, {k: v for k, v in metrics.items() if math.isfinite(v)})
+        sr = metrics.get("success_rate")
+        msg = f"iteration {it}/{total}" + (f", SR {sr:.2f}" if sr is not None else "")
+        ctx.progress(it / total, msg)
+        ctx.flush_progress()  # also fetches the cancel flag
+        return not ctx.cancelled()
+
+    def on_checkpoint(path: Path, it: int, metrics: dict[str, float]) -> None:
+        meta = {"iteration": it, "robot": cfg["robot"], "skill_ids": list(ctx.skill_ids)}
+        for k in ("success_rate", "target_error_m", "reward/total"):
+            if k in metrics and math.isfinite(metrics[k]):
+                meta[k] = metrics[k]
+        ctx.upload_artifact(path, "checkpoint", path.name, meta=meta)
+
+    try:
+        result = run_training(skills, motions, cfg, ctx.workdir, on_iteration, on_checkpoint,
+                              resume_from=resume)
+    except (RobotError, ValueError) as exc:
+        raise JobFailed(str(exc)) from exc
+    final = {k: v for k, v in result.pop("final_metrics").items() if math.isfinite(v)}
+    result["final"] = {k: final[k] for k in ("success_rate", "target_error_m", "reward/total",
+                                             "episode_length_s", "env_steps_per_s")
+                       if k in final}
+    return result
