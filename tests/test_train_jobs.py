@@ -159,3 +159,33 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                                      "config": _config()}), 422)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [987654],
                                      "config": _config()}), 422)
+
+
+@pytest.mark.slow
+def test_cli_train_submits_and_shows_a_progress_bar(sqlite_server, start_worker,
+                                                    forehand_skill, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.helpers import ROOT
+
+    start_worker(sqlite_server, kinds=["train"])
+    cfg = tmp_path / "train.json"
+    cfg.write_text(json.dumps(_config(iterations=2)))
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli_train", "--server", sqlite_server.url,
+         "--token", sqlite_server.admin_token, "--skill", "train-test-forehand",
+         "--config", str(cfg), "--poll", "0.3"],
+        cwd=ROOT, capture_output=True, text=True, timeout=240, env=sqlite_server.env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "[" + "#" * 30 + "] 100.0%" in proc.stderr
+    assert "it 2/2" in proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["status"] == "succeeded" and out["result"]["iterations"] == 2
+    # a skill that does not exist is refused with its name
+    bad = subprocess.run(
+        [sys.executable, "-m", "app.cli_train", "--server", sqlite_server.url,
+         "--token", sqlite_server.admin_token, "--skill", "no-such-skill"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60, env=sqlite_server.env)
+    assert bad.returncode != 0 and "no-such-skill" in bad.stderr
