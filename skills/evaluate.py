@@ -254,10 +254,15 @@ def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
     nom = skill.nominal
     if nom is None:
         raise ValueError(f"skill {skill.name!r} has no nominal interaction")
-    target = target or {}
-    pos = np.asarray(target.get("position", nom.position), dtype=np.float64).reshape(1, 3)
+    target = {k: v for k, v in (target or {}).items() if v is not None}
+    pos = np.asarray(target.get("position", nom.position), dtype=np.float64)
     direction = np.asarray(target.get("direction", nom.direction), dtype=np.float64)
-    direction = (direction / max(np.linalg.norm(direction), 1e-9)).reshape(1, 3)
+    if pos.shape != (3,) or direction.shape != (3,) or not np.all(np.isfinite(pos)) \
+            or not np.all(np.isfinite(direction)) or np.linalg.norm(direction) < 1e-9:
+        raise ValueError("target: position and direction must be 3 finite numbers "
+                         "(direction non-zero)")
+    pos = pos.reshape(1, 3)
+    direction = (direction / np.linalg.norm(direction)).reshape(1, 3)
     dt = np.array([float(target.get("time_offset_s", 0.0))])
     targets = GoalTargets(position=pos, direction=direction, axis=nom.axis.reshape(1, 3),
                           time_offset=dt)

@@ -74,7 +74,10 @@ def run_rollout(db: Any, blobs: BlobStore, checkpoint_id: int, skill_id: int,
                     raise Unprocessable(f"skill_id: checkpoint {checkpoint_id} was not trained "
                                         f"on skill {skill_id} (its skills: {ids})")
                 k = ids.index(skill_id)
-                data = rollout(env, policy, k, skills[k], target, lead_s=lead_s)
+                try:
+                    data = rollout(env, policy, k, skills[k], target, lead_s=lead_s)
+                except ValueError as exc:
+                    raise Unprocessable(str(exc)) from exc
             finally:
                 env.close()
     data["checkpoint_id"] = checkpoint_id
