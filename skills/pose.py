@@ -19,7 +19,9 @@ a track a retargeter can use:
 4. a zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``) with a cut-off parameter;
 5. the world frame: camera axes rotated to z up, then the floor plane fitted to the lowest
    foot landmark of each stance frame (iteratively dropping swing and jump frames), rotated
-   level and moved to z = 0; the first frame's root sits above the origin.
+   level and moved to z = 0; the first frame's root sits above the origin;
+6. planted feet: while a foot is on the floor the body moves over it instead of sliding it
+   (the image-based travel still sets the overall path; see ``plant_feet``).
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ class PoseConfig:
     max_gap_s: float = 0.5  # longer gaps are still bridged but reported
     swap_ratio: float = 0.5  # swap a limb group when swapped labels fit this much better
     max_duration_s: float = 120.0
+    plant_feet: bool = True  # move the root so that feet on the floor do not slide
+    contact_height_m: float = 0.04  # a foot this close to the floor is in contact
+    drift_tau_s: float = 1.0  # how fast the planted root returns to the image estimate
 
 
 @dataclass
@@ -316,6 +321,57 @@ def fit_floor(points: np.ndarray, ridge: float = 0.05, iters: int = 4,
     return normal / np.linalg.norm(normal), float(coef[2]), keep
 
 
+_SIDE_FEET = [[_IDX[f"{s}_heel"], _IDX[f"{s}_foot_index"]] for s in ("left", "right")]
+
+
+def foot_contacts(pts: np.ndarray, contact_height_m: float) -> np.ndarray:
+    """[T, 2] (left, right): that foot's lowest point is within ``contact_height_m`` of z=0."""
+    return np.stack([pts[:, idx, 2].min(axis=1) < contact_height_m for idx in _SIDE_FEET], 1)
+
+
+def foot_skate(pts: np.ndarray, fps: float, contact_height_m: float) -> float:
+    """Mean horizontal step (m per frame) of feet in contact in two consecutive frames."""
+    contact = foot_contacts(pts, contact_height_m)
+    steps = []
+    for side, idx in enumerate(_SIDE_FEET):
+        foot = pts[:, idx, :2].mean(axis=1)
+        both = contact[1:, side] & contact[:-1, side]
+        steps.append(np.linalg.norm(np.diff(foot, axis=0), axis=1)[both])
+    steps = np.concatenate(steps)
+    return float(steps.mean()) if steps.size else 0.0
+
+
+def plant_feet(pts: np.ndarray, fps: float, contact_height_m: float,
+               drift_tau_s: float) -> np.ndarray:
+    """Shift each frame horizontally so that feet in contact stay where they are.
+
+    While a foot is down, the root moves by minus that foot's motion relative to the body
+    (the body walks over its planted foot); in flight it follows the image-based estimate.
+    A complementary filter with time constant ``drift_tau_s`` pulls it back to the estimate,
+    so the overall travel stays the video's.
+    """
+    T = pts.shape[0]
+    contact = foot_contacts(pts, contact_height_m)
+    heights = np.stack([pts[:, idx, 2].min(axis=1) for idx in _SIDE_FEET], 1)
+    root = pts[:, HIPS, :2].mean(axis=1)
+    feet_rel = np.stack([pts[:, idx, :2].mean(axis=1) for idx in _SIDE_FEET], 1) - root[:, None]
+    planted = root.copy()
+    gain = min(1.0, 1.0 / (fps * max(drift_tau_s, 1e-3)))
+    for t in range(1, T):
+        down = contact[t] & contact[t - 1]
+        if down.all():  # both feet down: the lower one carries the weight
+            down = heights[t] == heights[t].min()
+        if down.any():
+            step = -(feet_rel[t, down] - feet_rel[t - 1, down]).mean(axis=0)
+        else:
+            step = root[t] - root[t - 1]
+        planted[t] = planted[t - 1] + step
+        planted[t] += gain * (root[t] - planted[t])
+    out = pts.copy()
+    out[..., :2] += (planted - root)[:, None, :]
+    return out
+
+
 # ---------------------------------------------------------------- the whole cleaning
 
 
@@ -360,6 +416,10 @@ def clean_track(lm: Landmarks, config: PoseConfig | None = None) -> PoseResult:
     pts = pts - offset
     root = root - offset
     lowest_r = lowest_r - offset
+    skate_before = foot_skate(pts, lm.fps, config.contact_height_m)
+    if config.plant_feet and not config.camera_follows:
+        pts = plant_feet(pts, lm.fps, config.contact_height_m, config.drift_tau_s)
+        root = pts[:, HIPS].mean(axis=1)
 
     # Bridged frames keep half the interpolated confidence in short gaps, none in long ones.
     bridged = np.clip(fill_gaps(vis, valid), 0.0, 1.0) * 0.5 * _short_gap_mask(
@@ -382,6 +442,9 @@ def clean_track(lm: Landmarks, config: PoseConfig | None = None) -> PoseResult:
         stance_frames=int(inliers.sum()),
         stance_foot_height_rms_mm=float(1000.0 * np.sqrt(np.mean(stance ** 2))),
         eye_height_m=float(np.median(head[valid])),
+        foot_skate_mm_per_frame=float(1000.0 * foot_skate(pts, lm.fps,
+                                                          config.contact_height_m)),
+        foot_skate_before_planting_mm_per_frame=float(1000.0 * skate_before),
         root_travel_m=float(np.linalg.norm(root[-1, :2] - root[0, :2])),
         root_path_m=float(np.linalg.norm(np.diff(root[:, :2], axis=0), axis=1).sum()),
         fps=float(lm.fps), width=lm.width, height=lm.height, config=asdict(config),

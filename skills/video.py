@@ -78,21 +78,22 @@ def _fourcc(cap: cv2.VideoCapture) -> str:
     return text.strip("\x00 ").lower() or "unknown"
 
 
-def _open(path: Path) -> cv2.VideoCapture:
+def _open(path: Path, name: str | None = None) -> cv2.VideoCapture:
     path = Path(path)
+    name = name or path.name
     if not path.is_file():
-        raise VideoError(f"{path.name}: no such file")
+        raise VideoError(f"{name}: no such file")
     size = path.stat().st_size
     if size == 0:
-        raise VideoError(f"{path.name}: the file is empty (0 bytes)")
+        raise VideoError(f"{name}: the file is empty (0 bytes)")
     image = _sniff_image(path)
     if image is not None:
-        raise VideoError(f"{path.name}: this is a still image ({image}), not a video")
+        raise VideoError(f"{name}: this is a still image ({image}), not a video")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()
         raise VideoError(
-            f"{path.name}: not a video OpenCV can decode, or the file is corrupt or truncated "
+            f"{name}: not a video OpenCV can decode, or the file is corrupt or truncated "
             "(accepted: mp4/H.264, mov, avi, webm)"
         )
     return cap
@@ -118,16 +119,18 @@ def _declared_count(cap: cv2.VideoCapture) -> int | None:
     return int(round(n)) if math.isfinite(n) and n > 0 else None
 
 
-def probe_video(path: Path, max_duration_s: float) -> VideoInfo:
+def probe_video(path: Path, max_duration_s: float, display_name: str | None = None
+                ) -> VideoInfo:
     """Decode the whole video and report what it holds, or raise VideoError saying why not.
 
     Refuses files that are not video, corrupt or truncated files, zero (or one) frames, videos
     longer than ``max_duration_s`` and pictures above 4K. Decoding stops as soon as the video
-    is known to be too long, so an over-long upload costs little.
+    is known to be too long, so an over-long upload costs little. Messages name the file as
+    ``display_name`` (e.g. the uploaded file's name) when given.
     """
     path = Path(path)
-    name = path.name
-    cap = _open(path)
+    name = display_name or path.name
+    cap = _open(path, name)
     try:
         codec = _fourcc(cap)
         fps = _container_fps(cap)

@@ -136,6 +136,18 @@ def test_camera_follows_keeps_root_in_place(landmarks):
     assert quality["root_travel_m"] < 0.05
 
 
+def test_planted_feet_slide_less_and_travel_stays(landmarks):
+    loose, q_loose = clean_track(landmarks, PoseConfig(plant_feet=False))
+    planted, q = clean_track(landmarks)
+    assert q["foot_skate_mm_per_frame"] < 0.7 * q_loose["foot_skate_mm_per_frame"]
+    assert q["foot_skate_before_planting_mm_per_frame"] == pytest.approx(
+        q_loose["foot_skate_mm_per_frame"])
+    root = planted.positions[:, HIPS].mean(axis=1)
+    root_loose = loose.positions[:, HIPS].mean(axis=1)
+    assert np.abs(root[:, :2] - root_loose[:, :2]).max() < 0.3  # the video's path, kept
+    assert np.allclose(planted.positions[..., 2], loose.positions[..., 2])  # heights as they were
+
+
 def test_lowpass_is_zero_phase_and_cuts_high_frequencies():
     fps = 50.0
     t = np.arange(200) / fps

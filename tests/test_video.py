@@ -60,6 +60,13 @@ def test_refuses_text_renamed_mp4(tmp_path):
         probe_video(path, max_duration_s=120)
 
 
+def test_messages_use_the_display_name(tmp_path):
+    path = tmp_path / "up-x81k.mp4"
+    path.write_text("plain text")
+    with pytest.raises(VideoError, match=r"^my dance\.mp4: not a video"):
+        probe_video(path, max_duration_s=120, display_name="my dance.mp4")
+
+
 def test_refuses_zero_length(tmp_path):
     path = tmp_path / "empty.mp4"
     path.write_bytes(b"")
