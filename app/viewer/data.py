@@ -107,9 +107,35 @@ def create_demo(session: Session, settings: Any, path: Path, *, name: str, robot
                            fps=fps, fmt=fmt)
 
 
-def run_rollout(session: Session, settings: Any, checkpoint_id: int, skill_id: int,
+class _Db:
+    """The ``Database``-shaped handle the rollout service expects, over the viewer's sessions."""
+
+    def __init__(self, session_scope: Any) -> None:
+        self.session = session_scope
+
+
+def run_rollout(session_scope: Any, settings: Any, checkpoint_id: int, skill_id: int,
                 target: list[float]) -> dict[str, Any]:
-    """One simulated episode of a checkpoint on a skill, as POST /checkpoints/{id}/rollouts."""
+    """One simulated episode of a checkpoint on a skill, stored for replay, exactly as
+    POST /checkpoints/{id}/rollouts; returned as arrays the replay panel plays."""
     from app.services import rollouts as rollouts_service
 
-    return rollouts_service.run_rollout(session, checkpoint_id, skill_id, target)
+    out = rollouts_service.run_rollout(_Db(session_scope), BlobStore(settings.blob_dir),
+                                       checkpoint_id, skill_id, {"position": list(target)})
+    return replay_arrays(out)
+
+
+def replay_arrays(out: dict[str, Any]) -> dict[str, Any]:
+    """A stored rollout (frame dicts) as per-frame arrays: root pose, joints, link path, time."""
+    frames = out.get("frames") or []
+    if not frames:
+        raise ValueError("the rollout recorded no frames")
+    return {
+        **{k: v for k, v in out.items() if k != "frames"},
+        "root_pos": [f["root_pos"] for f in frames],
+        "root_quat": [f["root_quat"] for f in frames],
+        "joint_pos": [f["joint_pos"] for f in frames],
+        "link_path": [f["link_pos"] for f in frames],
+        "t": [f.get("t", i / float(out.get("fps") or 50.0)) for i, f in enumerate(frames)],
+        "target_position": (out.get("target") or {}).get("position"),
+    }

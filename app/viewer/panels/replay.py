@@ -56,6 +56,7 @@ class ReplayPanel:
         self._syncing = False
         self._rng = np.random.default_rng(1)
         self.last_rollout: dict[str, Any] | None = None
+        self.played_frames = 0
 
     # --- lists -------------------------------------------------------------------------------
 
@@ -144,18 +145,19 @@ class ReplayPanel:
     def _rollout_thread(self, checkpoint_id: int, skill: dict[str, Any], target: list[float]
                         ) -> None:
         v = self.view
-        with v.studio.session() as s:
-            rollout = data.run_rollout(s, v.studio.settings, checkpoint_id, skill["id"], target)
+        rollout = data.run_rollout(v.studio.session, v.studio.settings, checkpoint_id,
+                                   skill["id"], target)
         self._rollout = rollout
         self.last_rollout = rollout
         out = rollout.get("outcome") or {}
         parts = [f"**{'success' if out.get('success') else 'miss'}**"]
-        for key, name in (("contact_error_m", "contact error"), ("min_distance_m", "closest"),
-                          ("contact_time_s", "contact at")):
+        for key, name in (("error_m", "contact error"), ("min_dist_m", "closest approach"),
+                          ("imitation_error_m", "imitation error")):
             if out.get(key) is not None:
-                unit = " s" if key.endswith("_s") else " m"
-                parts.append(f"{name} {float(out[key]):.3f}{unit}")
-        if out.get("fell"):
+                parts.append(f"{name} {float(out[key]):.3f} m")
+        if rollout.get("contact_time_s") is not None:
+            parts.append(f"contact at {float(rollout['contact_time_s']):.2f} s")
+        if out.get("fallen"):
             parts.append("fell")
         self.outcome.content = (f"Rollout of checkpoint #{checkpoint_id} on "
                                 f"{skill['name']}: " + " · ".join(parts))
@@ -192,7 +194,7 @@ class ReplayPanel:
                                      geoms=assets.geoms)
             self._ghost = RobotScene(scene, v.client.atomic, assets.model, name="/replay/ghost",
                                      geoms=assets.geoms, color=(120, 200, 255), opacity=0.3)
-            tgt = np.asarray(r.get("target") or self.target.value, dtype=np.float64)
+            tgt = np.asarray(r.get("target_position") or self.target.value, dtype=np.float64)
             self._nodes.append(scene.add_icosphere("/replay/target", radius=0.04,
                                                    color=(230, 30, 30), position=tgt))
             path = np.asarray(r.get("link_path") or [], dtype=np.float32)
@@ -201,27 +203,34 @@ class ReplayPanel:
                 self._nodes.append(scene.add_line_segments("/replay/link_path", seg,
                                                            (255, 140, 0), thickness=0.01))
         fps = float(r.get("fps") or 50.0)
-        threading.Thread(target=v.guard(self._play), args=(player, ghost_player, fps),
+        times = np.asarray(r.get("t") or np.arange(player.num_frames) / fps, dtype=np.float64)
+        threading.Thread(target=v.guard(self._play), args=(player, ghost_player, fps, times),
                          daemon=True).start()
 
-    def _play(self, player: MotionPlayer, ghost: MotionPlayer | None, fps: float) -> None:
+    def _play(self, player: MotionPlayer, ghost: MotionPlayer | None, fps: float,
+              times: np.ndarray) -> None:
+        """Replay at the policy rate; the ghost shows the reference at the same motion time."""
         for t in range(player.num_frames):
             if self.view.closed.is_set():
                 return
             player.show(self._robot, t)
             if ghost is not None:
-                ghost.show(self._ghost, int(round(t / fps * ghost.fps)))
+                ghost.show(self._ghost, int(round(times[t] * ghost.fps)))
             time.sleep(1.0 / fps)
+        self.played_frames = player.num_frames
 
     # --- evaluation --------------------------------------------------------------------------
 
     def _evaluate(self, _e: Any) -> None:
         ck, sk = self._need()
         v = self.view
-        config = {"checkpoint_id": ck["id"], "episodes": int(self.episodes.value)}
+        from app.services import rollouts as rollouts_service
+
+        body = {"skill_ids": [sk["id"]], "episodes": int(self.episodes.value),
+                "num_envs": min(8, int(self.episodes.value))}
         with v.studio.session() as s:
-            job = jobs_service.create_job(s, v.studio.kinds(), "evaluate", [sk["id"]], config,
-                                          v.studio.max_attempts)
+            job = rollouts_service.evaluate_checkpoint(s, v.studio.kinds(), ck["id"], body,
+                                                       v.studio.max_attempts)
             out = jobs_service.job_dict(s, job)
         self._eval_job = out["id"]
         v.studio.refresh()
@@ -242,20 +251,22 @@ class ReplayPanel:
         self.eval_md.content = evaluation_table(job.get("result") or {})
 
 
+EVAL_COLUMNS = (("sr", "SR"), ("gsr", "GSR"), ("target_error_mean_m", "target error (m)"),
+                ("target_error_p90_m", "p90 error (m)"), ("fall_rate", "falls"),
+                ("imitation_error_m", "imitation error (m)"))
+
+
+def _cell(value: Any) -> str:
+    return "-" if value is None else f"{float(value):.3f}"
+
+
 def evaluation_table(result: dict[str, Any]) -> str:
-    """A markdown table of an evaluation report: one row per skill."""
-    rows = result.get("skills") or result.get("per_skill") or []
-    if isinstance(rows, dict):
-        rows = [{"skill": k, **v} for k, v in rows.items()]
-    if not rows:
-        keys = [k for k, v in result.items() if isinstance(v, int | float)]
-        lines = ["| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {float(result[k]):.3f} |" for k in keys]
-        return "\n".join(lines)
-    keys = [k for k, v in rows[0].items() if isinstance(v, int | float) and k != "skill_id"]
-    lines = ["| skill | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
-    for r in rows:
-        name = r.get("name") or r.get("skill") or r.get("skill_id")
-        lines.append(f"| {name} | " + " | ".join(f"{float(r.get(k, np.nan)):.3f}" for k in keys)
-                     + " |")
+    """A markdown table of an evaluation report (skills/evaluate.py): one row per skill."""
+    head = "| skill | " + " | ".join(name for _k, name in EVAL_COLUMNS) + " |"
+    lines = [head, "|---" * (len(EVAL_COLUMNS) + 1) + "|"]
+    for r in result.get("skills") or []:
+        lines.append(f"| {r.get('name', r.get('skill_id'))} | "
+                     + " | ".join(_cell(r.get(k)) for k, _n in EVAL_COLUMNS) + " |")
+    lines.append("| **all** | " + " | ".join(_cell(result.get(k)) for k, _n in EVAL_COLUMNS)
+                 + " |")
     return "\n".join(lines)

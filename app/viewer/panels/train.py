@@ -16,7 +16,9 @@ from app.services import jobs as jobs_service
 # quick: a CPU preview in a minute or two (residual actions learn fast); full: the paper's run
 PRESETS: dict[str, dict[str, Any]] = {
     "quick CPU preview": {"iterations": 3, "num_envs": 8, "action_mode": "residual",
-                          "checkpoint_interval": 1},
+                          "checkpoint_interval": 1, "episode_s": 4.0,
+                          "ppo": {"num_steps_per_env": 16, "num_learning_epochs": 2,
+                                  "num_mini_batches": 2}},
     "full": {"iterations": 3000, "num_envs": 64, "action_mode": "default",
              "checkpoint_interval": 100},
 }
