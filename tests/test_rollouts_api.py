@@ -8,6 +8,8 @@ About 40 s (the train and evaluate jobs run in worker child processes).
 
 from __future__ import annotations
 
+import json
+
 import httpx
 import pytest
 
@@ -31,7 +33,8 @@ def _skill(c: httpx.Client, npz: bytes, name: str) -> dict:
     return r.json()
 
 
-def test_evaluate_job_and_rollouts(sqlite_server, start_worker, forehand_npz) -> None:
+def test_evaluate_job_and_rollouts(sqlite_server, start_worker, forehand_npz,
+                                   capsys) -> None:  # type: ignore[no-untyped-def]
     server = sqlite_server
     with server.client("coach") as c:
         skill = _skill(c, forehand_npz, "rollout-forehand")
@@ -101,3 +104,18 @@ def test_evaluate_job_and_rollouts(sqlite_server, start_worker, forehand_npz) ->
         problem(c.get(f"rollouts/{arts[0]['id']}"), 404)  # a report is not a rollout
     with server.client("worker") as w:
         problem(w.post(f"checkpoints/{cid}/rollouts", json={"skill_id": skill["id"]}), 403)
+
+    # the CLI: `studio evaluate` submits, follows and prints the report
+    from app import cli_evaluate
+
+    rc = cli_evaluate.main(["--server", server.url, "--token", server.token("coach"),
+                            "--checkpoint", str(cid), "--skill", skill["name"],
+                            "--episodes", "1", "--num-envs", "1", "--poll", "0.2"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out.strip().splitlines()[-1])
+    assert out["status"] == "succeeded" and out["result"]["skills"][0]["skill_id"] == skill["id"]
+    assert "GSR" in captured.err and "rollout-forehand" in captured.err
+    with pytest.raises(SystemExit, match="404"):
+        cli_evaluate.main(["--server", server.url, "--token", server.token("coach"),
+                           "--checkpoint", "999999"])

@@ -1,0 +1,92 @@
+"""``studio evaluate``: evaluate a checkpoint (an evaluate job) and print SR, GSR and errors.
+
+Everything goes through the REST API (POST /checkpoints/{id}/evaluate, then the job), so it
+works against any server. Registered in app/cli.py with ``cli_evaluate.add_parser(sub)``; also
+runnable as ``python -m app.cli_evaluate``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Any, TextIO
+
+from app.cli_train import TOKEN_ENV, _client, _fail, _skill_ids, follow
+
+
+def _cm(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} cm"
+
+
+def summary(report: dict[str, Any], out: TextIO) -> None:
+    """A short table: one line per skill, then the whole library."""
+    out.write(f"{'skill':32} {'SR':>5} {'GSR':>5} {'err mean':>9} {'err p90':>9} {'falls':>6}\n")
+    for s in report.get("skills", []):
+        out.write(f"{s['name'][:32]:32} {s['sr']:5.2f} {s['gsr']:5.2f} "
+                  f"{_cm(s['target_error_mean_m']):>9} {_cm(s['target_error_p90_m']):>9} "
+                  f"{s['fall_rate']:6.2f}\n")
+    out.write(f"{'all':32} {report['sr']:5.2f} {report['gsr']:5.2f} "
+              f"{_cm(report['target_error_mean_m']):>9} {_cm(report['target_error_p90_m']):>9} "
+              f"{report['fall_rate']:6.2f}\n")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        body: dict[str, Any] = {}
+        if args.skill:
+            body["skill_ids"], _ = _skill_ids(c, args.skill)
+        for key in ("episodes", "tolerance_m", "widen", "num_envs", "seed"):
+            value = getattr(args, key)
+            if value is not None:
+                body[key] = value
+        if args.randomize:
+            body["randomize"] = True
+        r = c.post(f"checkpoints/{args.checkpoint}/evaluate", json=body)
+        _fail(r)
+        job = r.json()
+        print(f"submitted evaluate job {job['id']}", file=sys.stderr)
+        if args.no_follow:
+            print(json.dumps(job))
+            return 0
+        job = follow(c, job["id"], sys.stderr, args.poll)
+        if job["status"] == "succeeded" and job.get("result"):
+            summary(job["result"], sys.stderr)
+        print(json.dumps({"id": job["id"], "status": job["status"],
+                          "result": job.get("result")}))
+        return 0 if job["status"] == "succeeded" else 1
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("evaluate", help="evaluate a checkpoint: SR, GSR, target errors",
+                       description="Submit an evaluate job for a checkpoint, follow it, print "
+                       "a per-skill table (stderr) and the job with its report as JSON.")
+    p.add_argument("--server", default=os.environ.get("STUDIO_SERVER", "http://127.0.0.1:8000"))
+    p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
+                   "admin token in the data dir)")
+    p.add_argument("--checkpoint", type=int, required=True, help="checkpoint id")
+    p.add_argument("--skill", action="append", default=[],
+                   help="skill id or name (repeat; default: all the checkpoint's skills)")
+    p.add_argument("--episodes", type=int, default=None, help="targets per skill and region")
+    p.add_argument("--tolerance", dest="tolerance_m", type=float, default=None,
+                   help="hit tolerance in metres (default 0.1)")
+    p.add_argument("--widen", type=float, default=None, help="GSR region factor (default 2)")
+    p.add_argument("--num-envs", dest="num_envs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--randomize", action="store_true", help="keep pushes etc. on")
+    p.add_argument("--no-follow", action="store_true", help="submit and exit")
+    p.add_argument("--poll", type=float, default=1.0, help="seconds between updates")
+    p.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="studio")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["evaluate", *(argv if argv is not None else sys.argv[1:])])
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
