@@ -113,6 +113,9 @@ class InteractionWindow:
     def from_dict(cls, d: dict[str, Any]) -> InteractionWindow:
         if not isinstance(d, dict):
             raise GoalError("interaction", "must be an object {link, contact_frame, window}")
+        unknown = set(d) - {"link", "contact_frame", "window"}
+        if unknown:
+            raise GoalError("interaction", f"unknown field(s) {sorted(unknown)}")
         for key in ("link", "contact_frame", "window"):
             if key not in d:
                 raise GoalError(f"interaction.{key}", "is required")

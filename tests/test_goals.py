@@ -193,6 +193,10 @@ def test_window_refusals_name_the_field() -> None:
     with pytest.raises(GoalError) as err:
         InteractionWindow.from_dict({"link": "right_hand", "window": [1, 2]})
     assert err.value.field == "interaction.contact_frame"
+    with pytest.raises(GoalError) as err:
+        InteractionWindow.from_dict({"link": "right_hand", "contact_frame": 1, "window": [0, 2],
+                                     "frame": 3})
+    assert err.value.field == "interaction" and "frame" in str(err.value)
 
 
 def test_skill_json_round_trip_and_refusals() -> None:
