@@ -1,9 +1,11 @@
 """Frame scrubbing latency: FrameStore random access vs OpenCV seek-and-decode (baseline).
 
-    python benchmarks/bench_frames.py [--n 300] [--server URL --token T --demo ID]
+    python benchmarks/bench_frames.py [--n 300] [--no-http]
 
 Both are measured in the same run on the same 720p clip (the shared dancer scaled onto a
-1280x720 canvas, mp4v). With --server, also GET /api/v1/demos/{ID}/frames/{i} over HTTP.
+1280x720 canvas, mp4v). Unless --no-http, a real `studio serve` is started on a free port
+(temporary data dir, SQLite, no worker), the clip is uploaded with POST /demos and
+GET /api/v1/demos/{id}/frames/{i} is timed over HTTP (one keep-alive client).
 """
 
 from __future__ import annotations
@@ -28,12 +30,63 @@ def pct(xs: list[float]) -> str:
            f"p99 {np.percentile(a, 99):6.2f} ms"
 
 
+def http_route(clip: Path, data_dir: Path, n: int, rng: np.random.Generator
+               ) -> dict[str, list[float]]:
+    """Start a real server, upload ``clip``, time the frame route."""
+    import os
+    import socket
+    import subprocess
+
+    import httpx
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "STUDIO_DATA_DIR": str(data_dir), "PYTHONPATH": str(root)}
+    env.pop("STUDIO_DATABASE_URL", None)
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port),
+                             "--workers", "0", "--no-viewer", "--log-level", "warning"],
+                            env=env, cwd=root)
+    out: dict[str, list[float]] = {}
+    try:
+        url = f"http://127.0.0.1:{port}/api/v1"
+        for _ in range(600):
+            try:
+                if httpx.get(url + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        token = (data_dir / "admin-token").read_text().strip()
+        with httpx.Client(base_url=url + "/", timeout=60,
+                          headers={"Authorization": f"Bearer {token}"}) as client:
+            with open(clip, "rb") as fh:
+                t = time.perf_counter()
+                demo = client.post("demos", files={"file": (clip.name, fh, "video/mp4")},
+                                   data={"name": "bench"}).raise_for_status().json()
+                print(f"upload (probe + frame cache) {time.perf_counter() - t:.2f} s")
+            m = int(demo["frame_count"])
+            client.get(f"demos/{demo['id']}/frames/0").raise_for_status()  # warm
+            for width in (None, 640):
+                ts = []
+                for i in rng.integers(0, m, n):
+                    params = {"width": width} if width else {}
+                    t = time.perf_counter()
+                    client.get(f"demos/{demo['id']}/frames/{int(i)}",
+                               params=params).raise_for_status()
+                    ts.append(time.perf_counter() - t)
+                out[f"HTTP route width={width}"] = ts
+    finally:
+        proc.terminate()
+        proc.wait(15)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=300)
-    ap.add_argument("--server")
-    ap.add_argument("--token")
-    ap.add_argument("--demo", type=int)
+    ap.add_argument("--no-http", action="store_true")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,22 +128,8 @@ def main() -> None:
             ts.append(time.perf_counter() - t)
         cap.release()
         results["(cv2 seek on the H.264 600x600 dancer)"] = ts
-        if args.server:
-            import httpx
-
-            with httpx.Client(base_url=args.server.rstrip("/") + "/api/v1",
-                              headers={"Authorization": f"Bearer {args.token}"}) as client:
-                info = client.get(f"demos/{args.demo}").raise_for_status().json()
-                m = int(info["frame_count"])
-                for width in (None, 640):
-                    ts = []
-                    for i in rng.integers(0, m, args.n):
-                        params = {"width": width} if width else {}
-                        t = time.perf_counter()
-                        client.get(f"demos/{args.demo}/frames/{int(i)}",
-                                   params=params).raise_for_status()
-                        ts.append(time.perf_counter() - t)
-                    results[f"HTTP route width={width}"] = ts
+        if not args.no_http:
+            results.update(http_route(clip, Path(tmp) / "studio", args.n, rng))
         base = np.percentile(results["baseline: cv2 seek+decode+encode"], 95)
         for name, ts in results.items():
             print(f"{name:36s} {pct(ts)}  p95 speed-up vs baseline "

@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +26,7 @@ import numpy as np
 MAX_LONG_SIDE = 3840  # 4K UHD: 3840 x 2160, either orientation
 MAX_SHORT_SIDE = 2160
 JPEG_QUALITY = 92
+SCALED_CACHE_BYTES = 64 * 1024 * 1024  # per open store
 STORE_VERSION = 1
 _STORE_META = "store.json"
 _STORE_DATA = "frames.bin"
@@ -206,7 +209,8 @@ class FrameStore:
     """Every frame of one video as a JPEG, in one file with an offset index: O(1) random access.
 
     ``FrameStore.build`` writes the store (the metadata file last, so a half-written store never
-    opens); ``FrameStore(out_dir)`` opens it; ``jpeg(i, width)`` serves frame ``i``.
+    opens); ``FrameStore(out_dir)`` opens it; ``jpeg(i, width)`` serves frame ``i``, scaled
+    frames from JPEG's reduced-size decoding and kept in a bounded in-memory cache.
     """
 
     def __init__(self, out_dir: Path):
@@ -225,6 +229,10 @@ class FrameStore:
         self.fps: float = float(meta["fps"])
         if self.offsets.shape != (self.frame_count + 1,):
             raise VideoError(f"frame store in {self.dir} has a damaged index")
+        # Scaled frames are remembered: scrubbing asks for the same width again and again.
+        self._scaled: OrderedDict[tuple[int, int], bytes] = OrderedDict()
+        self._scaled_bytes = 0
+        self._lock = threading.Lock()
 
     @classmethod
     def build(cls, video_path: Path, out_dir: Path,
@@ -302,10 +310,31 @@ class FrameStore:
         width = int(width)
         if width < 1:
             raise ValueError(f"width must be a positive number of pixels, got {width}")
-        frame = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        key = (index, width)
+        with self._lock:
+            hit = self._scaled.get(key)
+            if hit is not None:
+                self._scaled.move_to_end(key)
+                return hit
+        # JPEG can decode straight at 1/2, 1/4 or 1/8 size (DCT scaling): much less work.
+        flag = cv2.IMREAD_COLOR
+        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if self.width // factor >= width:
+                flag = reduced
+                break
+        frame = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
         height = max(1, int(round(self.height * width / self.width)))
-        small = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-        return encode_jpeg(small, int(self.meta.get("jpeg_quality", JPEG_QUALITY)))
+        if frame.shape[:2] != (height, width):
+            frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+        out = encode_jpeg(frame, int(self.meta.get("jpeg_quality", JPEG_QUALITY)))
+        with self._lock:
+            self._scaled[key] = out
+            self._scaled_bytes += len(out)
+            while self._scaled_bytes > SCALED_CACHE_BYTES and self._scaled:
+                _, old = self._scaled.popitem(last=False)
+                self._scaled_bytes -= len(old)
+        return out
 
     def frame(self, index: int) -> np.ndarray:
         """Frame ``index`` decoded to BGR uint8 (what the JPEG holds)."""

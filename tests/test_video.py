@@ -152,6 +152,9 @@ def test_store_reopens_and_scales(dancer_store):
     full = store.frame(10)
     ref = cv2.resize(full, (150, 150), interpolation=cv2.INTER_AREA).astype(np.float32)
     assert np.abs(small.astype(np.float32) - ref).mean() < 3.0
+    assert store.jpeg(10, width=150) == store.jpeg(10, width=150)  # cached, same bytes
+    odd = cv2.imdecode(np.frombuffer(store.jpeg(3, width=333), np.uint8), cv2.IMREAD_COLOR)
+    assert odd.shape == (333, 333, 3)
     assert store.jpeg(10, width=5000) == store.jpeg(10)  # never upscaled
     with pytest.raises(ValueError, match="width"):
         store.jpeg(10, width=0)
