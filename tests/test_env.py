@@ -94,6 +94,19 @@ def test_target_terms_are_zero_outside_the_window_and_one_on_target():
     assert torch.allclose(out, torch.tensor([1.0, 0.0, 1.0]))
 
 
+def test_target_distance_uses_the_path_of_a_fast_link():
+    # the link moves 20 cm in one step, passing 1 cm from the target between the two samples
+    a = torch.tensor([[-0.1, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    b = torch.tensor([[0.1, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    p = torch.tensor([[0.0, 0.01, 1.0], [0.0, 0.3, 0.0]])
+    d = R.segment_distance(a, b, p)
+    assert torch.allclose(d, torch.tensor([0.01, 0.3]), atol=1e-6)
+    win = torch.tensor([True, True])
+    assert torch.allclose(R.target_pos_from_distance(d, win, 0.3),
+                          torch.exp(-(d**2) / 0.09))
+    assert torch.all(R.target_pos_from_distance(d, ~win, 0.3) == 0.0)
+
+
 def test_rotation_helpers_match_mujoco():
     import mujoco
 

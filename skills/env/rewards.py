@@ -66,6 +66,20 @@ def target_pos(link_pos: torch.Tensor, target: torch.Tensor, in_window: torch.Te
     return torch.exp(-err / std**2) * in_window.float()
 
 
+def segment_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Distance from points p to the segments a->b [N,3] (a link's path over one step)."""
+    ab = b - a
+    t = (torch.sum((p - a) * ab, dim=-1) / torch.sum(ab * ab, dim=-1).clamp(min=1e-12))
+    closest = a + t.clamp(0.0, 1.0)[:, None] * ab
+    return torch.sqrt(torch.sum((p - closest) ** 2, dim=-1))
+
+
+def target_pos_from_distance(dist: torch.Tensor, in_window: torch.Tensor,
+                             std: float) -> torch.Tensor:
+    """exp(-d^2 / std^2) inside the window, d the link-target distance (e.g. over a step)."""
+    return torch.exp(-(dist**2) / std**2) * in_window.float()
+
+
 def target_direction(link_vel: torch.Tensor, target_dir: torch.Tensor, in_window: torch.Tensor,
                      std: float) -> torch.Tensor:
     """Alignment of the link's velocity direction with the target direction."""

@@ -38,7 +38,7 @@ from skills.skill import LINK_AXIS, Skill
 
 REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel",
                 "body_ang_vel", "action_rate", "joint_limit", "self_collision", "target_pos",
-                "target_dir", "target_axis")
+                "target_pos_fine", "target_dir", "target_axis")
 
 
 @dataclass
@@ -224,6 +224,8 @@ class TaskEnv(VecEnv):
         self.contact_dist = torch.full((n,), float("nan"), **f32)
         self.contact_seen = torch.zeros(n, dtype=torch.bool, device=dev)
         self.fallen = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.prev_link_pos = torch.zeros(n, 3, **f32)
+        self.step_dist = torch.zeros(n, **f32)
         self.completed: list[dict[str, torch.Tensor]] = []
         # adaptive RSI: failure-rate estimate per start bin, per skill
         bin_steps = max(1, int(round(cfg.commands.bin_s / self.step_dt)))
@@ -373,6 +375,7 @@ class TaskEnv(VecEnv):
                                                device=self.device))
         self.explicit_goal[env_ids] = True
         self._read_state()
+        self.prev_link_pos[env_ids] = self.link_state()[0][env_ids]
         self.obs = self._observations()
 
     # --- resets ------------------------------------------------------------------------------
@@ -484,11 +487,11 @@ class TaskEnv(VecEnv):
         if len(env_ids) == 0:
             return
         tol = self.cfg.commands.success_tol
-        dist = torch.where(self.contact_seen[env_ids], self.contact_dist[env_ids],
-                           self.min_dist[env_ids])
         self.completed.append({
             "env": env_ids.clone(), "skill": self.skill[env_ids].clone(),
-            "target_error": dist, "min_dist": self.min_dist[env_ids].clone(),
+            "target_error": self.min_dist[env_ids].clone(),
+            "min_dist": self.min_dist[env_ids].clone(),
+            "dist_at_contact_time": self.contact_dist[env_ids].clone(),
             "fallen": fallen.clone(),
             "success": (self.min_dist[env_ids] < tol) & ~fallen,
             "target": self.target_pos[env_ids].clone(),
@@ -505,6 +508,7 @@ class TaskEnv(VecEnv):
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
         self._read_state()
+        self.prev_link_pos = self.link_state()[0].clone()
         self.obs = self._observations()
 
     # --- VecEnv ------------------------------------------------------------------------------
@@ -557,6 +561,7 @@ class TaskEnv(VecEnv):
             self._chain(motion_end & ~dones & ~self.explicit_goal)
         if len(reset_ids):
             self.backend_refresh(reset_ids)
+            self.prev_link_pos[reset_ids] = self.link_state()[0][reset_ids]
         self.obs = self._observations()
         extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
         self._extras_log = {}
@@ -628,6 +633,8 @@ class TaskEnv(VecEnv):
         link_pos, link_vel, link_axis = self.link_state()
         win = self.in_window()
         scale = self.reward_scale[self.skill]
+        # a fast link moves several cm per policy step: use the path since the last step
+        self.step_dist = R.segment_distance(self.prev_link_pos, link_pos, self.target_pos)
         terms = {
             "anchor_pos": R.anchor_pos(self.body_pos[:, a], ref["body_pos"][:, a],
                                        rc.anchor_pos_std),
@@ -642,8 +649,10 @@ class TaskEnv(VecEnv):
             "action_rate": R.action_rate(self.action, self.prev_action),
             "joint_limit": R.joint_limits(self.joint_pos, self.soft_lower, self.soft_upper),
             "self_collision": R.self_collision(self.contacts),
-            "target_pos": scale * R.target_pos(link_pos, self.target_pos, win,
-                                               rc.target_pos_std),
+            "target_pos": scale * R.target_pos_from_distance(self.step_dist, win,
+                                                             rc.target_pos_std),
+            "target_pos_fine": scale * R.target_pos_from_distance(self.step_dist, win,
+                                                                  rc.target_pos_fine_std),
             "target_dir": scale * R.target_direction(link_vel, self.target_dir, win,
                                                      rc.target_dir_std),
             "target_axis": scale * R.target_axis(link_axis, self.target_axis, win,
@@ -655,10 +664,14 @@ class TaskEnv(VecEnv):
         return stacked.sum(dim=0)
 
     def _track_outcome(self, t: torch.Tensor) -> None:
+        """Closest approach of the link's path to the target inside the window (the contact
+        error), and the plain distance at the contact time."""
         link_pos, _, _ = self.link_state()
         dist = torch.sqrt(torch.sum((link_pos - self.target_pos) ** 2, dim=-1))
         win = self.in_window(t)
-        self.min_dist = torch.where(win, torch.minimum(self.min_dist, dist), self.min_dist)
+        self.min_dist = torch.where(win, torch.minimum(self.min_dist, self.step_dist),
+                                    self.min_dist)
+        self.prev_link_pos = link_pos
         at_contact = (t >= self.t_contact) & ~self.contact_seen & (self.pause == 0)
         self.contact_dist = torch.where(at_contact, dist, self.contact_dist)
         self.contact_seen |= at_contact
