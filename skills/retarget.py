@@ -23,6 +23,7 @@ from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
+from skills.robots.scene import FLOOR_GEOM
 
 # keypoint -> task cost (position). Keypoints the robot does not map are ignored.
 DEFAULT_COSTS = {
@@ -60,6 +61,8 @@ class RetargetConfig:
     lock_stance_feet: bool = True  # hold foot targets still while a foot is planted
     stance_height_m: float = 0.03  # above the foot's lowest height in the track
     stance_speed_mps: float = 0.3
+    foot_lock_cost: float = 8.0
+    floor_limit: bool = True  # feet may not pass below the floor (mink collision limit)
 
 
 @dataclass
@@ -80,6 +83,19 @@ class Solved:
     def transform(self, points: np.ndarray) -> np.ndarray:
         """Apply the human -> robot scaling to other world points (e.g. a ball track)."""
         return self.origin + self.scale * (np.asarray(points) - self.origin)
+
+
+_floor_models: dict[str, mujoco.MjModel] = {}
+
+
+def floor_model(robot: Robot) -> mujoco.MjModel:
+    """The robot on the floor plane (cached per MJCF): bodies, sites and qpos as the robot's."""
+    from skills.robots.scene import build_scene_model
+
+    key = robot.name + str(hash(robot.mjcf_xml))
+    if key not in _floor_models:
+        _floor_models[key] = build_scene_model(robot)
+    return _floor_models[key]
 
 
 def _virtual_keypoints(track: KeypointTrack) -> tuple[dict[str, np.ndarray],
@@ -178,23 +194,13 @@ def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> list[int]:
 
 
 def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int]) -> float:
-    """The lowest world z over the given geoms (boxes, capsules, spheres; others by AABB)."""
-    low = np.inf
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    for g in geoms:
-        pos, rot, size = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g]
-        typ = model.geom_type[g]
-        if typ == mujoco.mjtGeom.mjGEOM_BOX:
-            z = (pos + (signs * size) @ rot.T)[:, 2].min()
-        elif typ in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
-            half = rot[:, 2] * size[1]
-            z = min(pos[2] + half[2], pos[2] - half[2]) - size[0]
-        elif typ == mujoco.mjtGeom.mjGEOM_SPHERE:
-            z = pos[2] - size[0]
-        else:
-            z = pos[2] - model.geom_rbound[g]
-        low = min(low, float(z))
-    return low
+    """Signed height of the lowest of ``geoms`` above the floor (negative: below), by MuJoCo.
+
+    ``model`` must be a floor model (``floor_model``); heights are capped at 2 m.
+    """
+    floor = model.geom(FLOOR_GEOM).id
+    return min((mujoco.mj_geomDistance(model, data, g, floor, 2.0, None) for g in geoms),
+               default=2.0)
 
 
 def lock_stance(spos: dict[str, np.ndarray], good: np.ndarray, fps: float, height: float,
@@ -249,7 +255,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     T = track.num_frames
     if T < 2:
         raise KeypointError(f"a keypoint track needs at least 2 frames, got {T}")
-    model = robot_model(robot)
+    model = floor_model(robot)  # the robot plus the floor (same qpos layout), for the floor limit
     pos, conf = _virtual_keypoints(track)
     for k, arr in (overrides or {}).items():
         if k not in pos or arr.shape != pos[k].shape:
@@ -269,11 +275,11 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     first = int(np.argmax(good))
     origin = np.array([*pos["mid_hip"][first, :2], 0.0])
     spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
+    ref = default_pose_points(robot, used)
     stance_frames = 0
     if cfg.lock_stance_feet:
         stance_frames = lock_stance(spos, good, track.fps, cfg.stance_height_m,
                                     cfg.stance_speed_mps)
-    ref = default_pose_points(robot, used)
 
     config_ik = mink.Configuration(model)
     tasks: dict[str, mink.FrameTask] = {}
@@ -354,14 +360,43 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     dt = 1.0 / track.fps
     qpos = np.zeros((T, model.nq))
     foot_geoms = _foot_geoms(model, robot)
+    if foot_geoms and cfg.floor_limit:
+        floor_limit = mink.CollisionAvoidanceLimit(
+            model, geom_pairs=[(foot_geoms, [FLOOR_GEOM])], minimum_distance_from_collisions=0.0,
+            collision_detection_distance=0.05)
+        conf_limit_list = [conf_limit, floor_limit]
+    else:
+        conf_limit_list = [conf_limit]
+    # contact lock: a robot sole that touched the floor on the previous frame stays where it
+    # was while the human's ankle moves slowly (the foot is planted, not sliding)
+    sole_geoms = {s_: [g for g in foot_geoms if model.geom_bodyid[g] ==
+                       model.site_bodyid[model.site(s_).id]] for s_ in robot.foot_sites}
+    lock_tasks = {s_: mink.FrameTask(s_, "site", position_cost=cfg.foot_lock_cost,
+                                     orientation_cost=0.0) for s_ in robot.foot_sites}
+    ankle_speed = {}
+    for s_ in robot.foot_sites:
+        side = "left" if s_.startswith("left") else "right"
+        a = spos.get(f"{side}_ankle")
+        v = np.full(T, np.inf)
+        if a is not None and T > 1:
+            v[1:] = np.linalg.norm(np.diff(a[:, :2], axis=0), axis=1) * track.fps
+        ankle_speed[s_] = np.nan_to_num(v, nan=np.inf)
+    planted: dict[str, np.ndarray] = {}
+    locked_frames = 0
     lifted = 0
     for t in range(T):
         if not good[t] and t > 0:
             qpos[t] = qpos[t - 1]
             continue
         active = frame_targets(t)
+        if cfg.lock_stance_feet and t > first:
+            for s_, task in lock_tasks.items():
+                if s_ in planted and ankle_speed[s_][t] < cfg.stance_speed_mps:
+                    task.set_target(mink.SE3.from_translation(planted[s_]))
+                    active.append(task)
+                    locked_frames += 1
         n_iter = cfg.first_frame_iterations if t == first else cfg.iterations
-        limits = [conf_limit] if t == first else [conf_limit, vel_limit]
+        limits = conf_limit_list if t == first else [*conf_limit_list, vel_limit]
         step = dt if t == first else dt / n_iter
         for _ in range(n_iter):
             vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
@@ -369,11 +404,15 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             config_ik.integrate_inplace(vel, step)
         q_t = config_ik.q.copy()
         low = lowest_point(model, config_ik.data, foot_geoms) if foot_geoms else 0.0
-        if low < 0.0:
+        if low < -1e-4:  # a residual dip the floor limit let through: lift the whole robot
             q_t[2] -= low
             config_ik.update(q_t)
             lifted += 1
         qpos[t] = q_t
+        planted = {}
+        for s_ in robot.foot_sites:
+            if sole_geoms[s_] and lowest_point(model, config_ik.data, sole_geoms[s_]) < 0.01:
+                planted[s_] = config_ik.data.site_xpos[model.site(s_).id].copy()
         if progress is not None and (t % 10 == 0 or t == T - 1):
             progress((t + 1) / T)
     if first > 0:
@@ -381,7 +420,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
                             foot_geoms, good)
     report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
-                  human_stance_frames=stance_frames,
+                  human_stance_frames=stance_frames, foot_lock_frames=locked_frames,
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
 
@@ -390,7 +429,7 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
                    conf: dict[str, np.ndarray], used: list[str], kmap: dict[str, str],
                    min_conf: float, foot_geoms: list[int], good: np.ndarray) -> dict[str, Any]:
     """Keypoint error after scaling, joint-limit violations, foot penetration and skating."""
-    model = robot_model(robot)
+    model = floor_model(robot)  # geom ids of ``foot_geoms`` refer to this model
     data = mujoco.MjData(model)
     T = qpos.shape[0]
     errs = []

@@ -128,3 +128,23 @@ def test_refusals():
                         confidence=np.ones((T, 2)), detected=np.ones(T, dtype=bool))
     with pytest.raises(KeypointError, match="fps must be positive"):
         retarget(bad, robot)
+
+
+def test_foot_height_above_floor_is_mujocos():
+    import mujoco
+
+    from skills.retarget import _foot_geoms, floor_model, lowest_point
+
+    names = ["humanoid"] + (["g1"] if find_g1_mjcf()[0] is not None else [])
+    for name in names:
+        robot = get_robot(name)
+        model = floor_model(robot)
+        data = mujoco.MjData(model)
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+        mujoco.mj_kinematics(model, data)
+        geoms = _foot_geoms(model, robot)
+        base = lowest_point(model, data, geoms)
+        assert -0.002 < base < 0.01, name  # default pose: soles on the floor
+        data.qpos[2] += 0.05
+        mujoco.mj_kinematics(model, data)
+        assert lowest_point(model, data, geoms) == pytest.approx(base + 0.05, abs=1e-6)
