@@ -232,3 +232,27 @@ def test_camera_follows_keeps_root_in_place(sqlite_server, start_worker, tmp_pat
     motion = Motion.load(io.BytesIO(blob))
     assert motion.num_frames == 40
     assert np.ptp(motion.root_pos[:, 0]) < 0.15 and np.ptp(motion.root_pos[:, 1]) < 0.15
+
+
+def test_multiview_job_fuses_two_views(sqlite_server, start_worker, tmp_path):
+    """Two synchronised views (here the same short clip twice, from one camera pose)."""
+    clip = write_clip_of(dancer_path(), tmp_path / "view.avi", 30, (300, 300))
+    cam = {"rotation": [[1, 0, 0], [0, 0, 1], [0, -1, 0]], "position": [0.0, -3.5, 1.0]}
+    start_worker(sqlite_server, kinds=["reconstruct"], name="rec-mv")
+    with sqlite_server.client("coach") as c:
+        a = _upload(c, clip, name="view a").json()
+        b = _upload(c, clip, name="view b").json()
+        bad = problem(c.post(f"demos/{a['id']}/reconstruct", json={
+            "robot": "humanoid", "views": [{"demo_id": a["id"], **cam}]}), 422)
+        assert "at least two views" in bad["detail"]
+        r = c.post(f"demos/{a['id']}/reconstruct", json={
+            "robot": "humanoid",
+            "views": [{"demo_id": a["id"], **cam}, {"demo_id": b["id"], **cam}]})
+        assert r.status_code == 202, r.text
+        job = sqlite_server.wait_job(r.json()["id"], timeout=180)
+        assert job["status"] == "succeeded", job
+        assert job["result"]["pose"]["views"] == 2
+        motion = Motion.load(io.BytesIO(
+            c.get(f"motions/{job['result']['motion_id']}/file").content))
+    assert motion.num_frames == 30
+    assert motion.meta["views"] == [a["id"], b["id"]]

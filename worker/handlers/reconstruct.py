@@ -53,7 +53,10 @@ def run(ctx) -> dict:
     views = cfg.get("views") or []
     try:
         robot = get_robot(cfg["robot"])  # fail fast, before minutes of pose estimation
-        demo, video = _download_video(ctx, demo_id)
+        if views:
+            demo = ctx.get_json(f"demos/{demo_id}")
+        else:
+            demo, video = _download_video(ctx, demo_id)
         total = int(demo.get("frame_count") or 0)
 
         def pose_progress(fraction: float) -> None:
