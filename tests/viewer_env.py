@@ -59,6 +59,7 @@ def make_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Studio
     data_dir.mkdir()
     monkeypatch.setenv("STUDIO_DATA_DIR", str(data_dir))
     monkeypatch.delenv("STUDIO_DATABASE_URL", raising=False)
+    monkeypatch.setenv("STUDIO_VIEWER_SHADOWS", "0")  # software WebGL: shadows cost seconds
     get_settings.cache_clear()
     settings = Settings()
     db = Database(settings.db_url)
@@ -129,7 +130,8 @@ def serve_studio(data_dir: Path, workers: int = 1, timeout: float = 120.0,
     data_dir.mkdir(parents=True, exist_ok=True)
     port, vport = free_port(), free_port()
     full_env = base_env({"STUDIO_DATA_DIR": str(data_dir), "STUDIO_VIEWER_PORT": str(vport),
-                         "STUDIO_LEASE_S": "20", **(env or {})})
+                         "STUDIO_LEASE_S": "20", "STUDIO_VIEWER_SHADOWS": "0",
+                         **(env or {})})
     full_env.pop("STUDIO_DATABASE_URL", None)
     log_path = data_dir / "serve.log"
     with open(log_path, "ab") as log:

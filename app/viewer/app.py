@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -176,6 +177,12 @@ class Studio:
             view.close()
 
 
+def shadows_enabled() -> bool:
+    """Shadows cost a lot in software WebGL (headless browsers, GPU-less laptops):
+    STUDIO_VIEWER_SHADOWS=0 turns them off."""
+    return os.environ.get("STUDIO_VIEWER_SHADOWS", "1") != "0"
+
+
 def start_viewer(host: str, port: int, session_factory: SessionFactory,
                  settings: Any) -> viser.ViserServer:
     """Start the studio on host:port; ``session_factory()`` gives a Session or a context manager
@@ -184,6 +191,8 @@ def start_viewer(host: str, port: int, session_factory: SessionFactory,
 
     server = viser.ViserServer(host=host, port=port, label="TaskNPoint Studio", verbose=False)
     server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+    if not shadows_enabled():
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
     studio = Studio(server, session_factory, settings)
 
     @server.on_client_connect

@@ -23,7 +23,6 @@ from app.viewer.scene import MotionPlayer, RobotScene
 
 log = logging.getLogger(__name__)
 
-SKELETON_OFFSET = np.array([0.0, 1.2, 0.0])  # the human skeleton stands beside the robot
 VIDEO_WIDTH = 320
 
 
@@ -150,6 +149,8 @@ class ClientView:
                 with self.studio.session() as s:
                     self.track = data.demo_track(s, self.studio.settings, demo)
             self.frame = 0
+        self.replay.hide()
+        self.show_editing(True)
         self.status.content = (f"**Motion:** {self.motion_label} · robot `{motion.robot}` · "
                                f"{motion.num_frames} frames at {motion.fps:g} fps")
         for panel in self.panels:
@@ -157,6 +158,15 @@ class ClientView:
             if hook is not None:
                 hook()
         self.set_frame(0)
+
+    def show_editing(self, visible: bool) -> None:
+        """Show or hide what the Scrub/Mark/Goal panels draw (hidden while replaying)."""
+        if self.robot is not None:
+            self.robot.visible = visible
+        for panel in (self.scrub, self.mark, self.goal):
+            hook = getattr(panel, "set_visible", None)
+            if hook is not None:
+                hook(visible)
 
     def set_frame(self, t: int) -> None:
         if self.motion is None or self.player is None or self.robot is None:

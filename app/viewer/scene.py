@@ -8,6 +8,7 @@ robot at once, and body poses come from ``mujoco.mj_kinematics`` (never hand-rol
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -141,7 +142,9 @@ class RobotScene:
 
     def __init__(self, scene, atomic, model: mujoco.MjModel, name: str = "/robot",
                  color: tuple[int, int, int] | None = None, opacity: float | None = None,
-                 geoms: list[GeomMesh] | None = None) -> None:
+                 geoms: list[GeomMesh] | None = None, shadows: bool | None = None) -> None:
+        if shadows is None:
+            shadows = os.environ.get("STUDIO_VIEWER_SHADOWS", "1") != "0"
         self.model = model
         self.name = name
         self._atomic = atomic
@@ -161,7 +164,8 @@ class RobotScene:
                 bname = model.body(g.body).name or f"body{g.body}"
                 scene.add_mesh_simple(
                     f"{name}/{bname}/g{i}", vertices=g.vertices, faces=g.faces, color=rgb,
-                    opacity=alpha, position=g.pos, wxyz=g.quat, flat_shading=False)
+                    opacity=alpha, position=g.pos, wxyz=g.quat, flat_shading=False,
+                    cast_shadow=shadows, receive_shadow=shadows)
         self._index = np.asarray(self.bodies, dtype=np.int64)
 
     @property

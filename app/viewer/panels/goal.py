@@ -166,6 +166,12 @@ class GoalPanel:
             f"time jitter {region.time_jitter_s:g} s · {N_TARGETS} sampled targets · "
             f"workspace coverage by the library: **{100 * coverage:.1f}%**")
 
+    def set_visible(self, visible: bool) -> None:
+        for node in self._nodes:
+            node.visible = visible
+        if self._gizmo is not None:
+            self._gizmo.visible = visible
+
     def _clear(self) -> None:
         for node in self._nodes:
             node.remove()

@@ -163,6 +163,10 @@ class MarkPanel:
 
     # --- scene -------------------------------------------------------------------------------
 
+    def set_visible(self, visible: bool) -> None:
+        for node in self._nodes:
+            node.visible = visible
+
     def _clear(self) -> None:
         for node in self._nodes:
             node.remove()

@@ -188,8 +188,7 @@ class ReplayPanel:
                 self._robot.remove()
             if self._ghost is not None:
                 self._ghost.remove()
-            if v.robot is not None:
-                v.robot.visible = False
+            v.show_editing(False)
             self._robot = RobotScene(scene, v.client.atomic, assets.model, name="/replay/robot",
                                      geoms=assets.geoms)
             self._ghost = RobotScene(scene, v.client.atomic, assets.model, name="/replay/ghost",
@@ -218,6 +217,16 @@ class ReplayPanel:
                 ghost.show(self._ghost, int(round(times[t] * ghost.fps)))
             time.sleep(1.0 / fps)
         self.played_frames = player.num_frames
+
+    def hide(self) -> None:
+        """Back to editing: remove the replayed robot, its ghost, target and path."""
+        for node in self._nodes:
+            node.remove()
+        self._nodes = []
+        for robot in (self._robot, self._ghost):
+            if robot is not None:
+                robot.remove()
+        self._robot = self._ghost = None
 
     # --- evaluation --------------------------------------------------------------------------
 

@@ -8,6 +8,7 @@ import numpy as np
 
 CONF_LOW = (230, 60, 50)  # keypoints the pose model was unsure of are red ...
 CONF_HIGH = (40, 200, 80)  # ... sure ones green
+SKELETON_OFFSET = np.array([0.0, 1.2, 0.0])  # the human skeleton stands beside the robot
 
 
 def _pose_connections() -> list[tuple[int, int]]:
@@ -43,6 +44,11 @@ class ScrubPanel:
         self._edges: list[tuple[int, int]] | None = None
         self._skeleton = None
         self._joints = None
+
+    def set_visible(self, visible: bool) -> None:
+        for handle in (self._skeleton, self._joints):
+            if handle is not None:
+                handle.visible = visible
 
     def _timeline(self, _event: Any) -> None:
         if not self._syncing:
@@ -122,5 +128,3 @@ class ScrubPanel:
                 self._joints.points = pos.astype(np.float32)
                 self._joints.colors = colors
 
-
-SKELETON_OFFSET = np.array([0.0, 1.2, 0.0])

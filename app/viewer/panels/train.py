@@ -205,5 +205,8 @@ class TrainPanel:
                       *(uplot.Series(label=k, stroke=palette[i % len(palette)], width=2)
                         for i, k in enumerate(ks)))
             with self.plots_folder:
-                self._plots[title] = gui.add_uplot(data, series, title=title, aspect=1.6)
+                self._plots[title] = gui.add_uplot(
+                    data, series, title=title, aspect=1.6,
+                    scales={"x": uplot.Scale(time=False, auto=True)},
+                    axes=(uplot.Axis(label="iteration"), uplot.Axis()))
             self._plot_keys[title] = ks
