@@ -170,9 +170,14 @@ def estimate_scale(robot: Robot, pos: dict[str, np.ndarray], good: np.ndarray) -
             human += float(np.median(np.linalg.norm(pos[a][good] - pos[b][good], axis=1)))
             rob += float(np.linalg.norm(ref[a] - ref[b]))
     if human <= 1e-6:
-        raise KeypointError("cannot estimate the human's size: hips, knees, ankles, shoulders, "
-                            "elbows or wrists are missing")
-    return rob / human
+        raise KeypointError("cannot estimate the human's size: the hip, knee, ankle, shoulder, "
+                            "elbow and wrist keypoints are missing or coincide")
+    scale = rob / human
+    if not 0.2 <= scale <= 5.0:
+        raise KeypointError(f"the human's limbs are {human:.3g} m long in total against the "
+                            f"robot's {rob:.3g} m: not a plausible human size (positions must be "
+                            "in metres)")
+    return scale
 
 
 def _frame_rotation(y_axis: np.ndarray, up: np.ndarray) -> np.ndarray | None:

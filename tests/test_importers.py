@@ -179,6 +179,12 @@ def test_ballplay_refusals(tmp_path):
     torch.save({"a": torch.zeros(3)}, p)
     with pytest.raises(MotionError, match="holds a dict, expected one tensor"):
         import_motion_file(p, "ballplay_pt", "humanoid")
+    torch.save(torch.zeros(30, 337), p)
+    with pytest.raises(MotionError, match="cannot estimate the human's size"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
+    torch.save(torch.rand(30, 337, generator=torch.Generator().manual_seed(0)) * 1e6, p)
+    with pytest.raises(MotionError, match="not a plausible human size"):
+        import_motion_file(p, "ballplay_pt", "humanoid")
     p.write_bytes(b"not a torch file at all")
     with pytest.raises(MotionError, match="not a readable torch tensor file"):
         import_motion_file(p, "ballplay_pt", "humanoid")

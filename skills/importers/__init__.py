@@ -40,14 +40,20 @@ def import_motion_file(path: Path, fmt: str, robot: str, fps: float | None = Non
         rob = get_robot(robot)
     except RobotError as exc:
         raise MotionError(str(exc)) from exc
-    if fmt == "g1_csv":
-        from skills.importers.g1_csv import import_g1_csv
+    try:
+        if fmt == "g1_csv":
+            from skills.importers.g1_csv import import_g1_csv
 
-        return import_g1_csv(path, rob, fps)
-    if fmt == "ballplay_pt":
-        from skills.importers.ballplay import import_ballplay
+            return import_g1_csv(path, rob, fps)
+        if fmt == "ballplay_pt":
+            from skills.importers.ballplay import import_ballplay
 
-        return import_ballplay(path, rob, fps)
-    from skills.importers.npz import import_npz
+            return import_ballplay(path, rob, fps)
+        from skills.importers.npz import import_npz
 
-    return import_npz(path, rob, fps)
+        return import_npz(path, rob, fps)
+    except MotionError:
+        raise
+    except (ValueError, RobotError, ArithmeticError) as exc:
+        # last guard: numerically absurd input that passed the format checks
+        raise MotionError(f"cannot import the {fmt} file: {str(exc).splitlines()[0]}") from exc
