@@ -57,19 +57,23 @@ class Database:
     def __init__(self, url: str) -> None:
         self.url = url
         self.engine = make_engine(url)
-        self.sessionmaker = sessionmaker(self.engine, expire_on_commit=False)
-        # same pool, but transactions start with BEGIN IMMEDIATE on SQLite
-        self.immediate_sessionmaker = sessionmaker(
-            self.engine.execution_options(**IMMEDIATE), expire_on_commit=False)
+        # Writers: on SQLite every transaction starts with BEGIN IMMEDIATE (takes the write
+        # lock up front and waits on the busy timeout; a deferred read that later writes fails
+        # at once with "database is locked" when another writer committed meanwhile).
+        self.sessionmaker = sessionmaker(self.engine.execution_options(**IMMEDIATE),
+                                         expire_on_commit=False)
+        # Readers: plain BEGIN, never blocks writers (WAL). Use only for read-only work.
+        self.read_sessionmaker = sessionmaker(self.engine, expire_on_commit=False)
 
     @property
     def dialect(self) -> str:
         return self.engine.dialect.name
 
     @contextmanager
-    def session(self, immediate: bool = False) -> Iterator[Session]:
-        """A session committed on success and rolled back on error."""
-        factory = self.immediate_sessionmaker if immediate else self.sessionmaker
+    def session(self, immediate: bool = True) -> Iterator[Session]:
+        """A session committed on success and rolled back on error; ``immediate=False`` for
+        read-only work (no write lock on SQLite)."""
+        factory = self.sessionmaker if immediate else self.read_sessionmaker
         with factory() as session:
             try:
                 yield session

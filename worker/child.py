@@ -1,13 +1,17 @@
 """The child process that runs one job: imports the handler, runs it, reports the outcome.
 
-Started with multiprocessing's spawn method, so a handler's threads, CUDA state or crashes
-never leak into the worker loop. The outcome goes back over a pipe as a small tuple.
+Started from multiprocessing's fork server (a clean process that preloads this module), so a
+handler's threads, CUDA state or crashes never leak into the worker loop. The outcome goes
+back over a pipe as a small tuple.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import os
+import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any
@@ -21,8 +25,30 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}\n{tail}"
 
 
+def _exit_with_parent(parent_pid: int, interval_s: float = 0.5) -> None:
+    """If the worker dies (even by SIGKILL) its job must stop too, or the job's own progress
+    heartbeats would keep renewing a lease that nobody can finish."""
+
+    first_ppid = os.getppid()  # the fork server, which exits with the worker
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval_s)
+            try:
+                os.kill(parent_pid, 0)
+            except ProcessLookupError:
+                os._exit(70)
+            except PermissionError:
+                pass
+            if os.getppid() != first_ppid:
+                os._exit(70)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def run_child(spec: dict[str, Any], conn: Any, cancel_event: Any) -> None:
     """Entry point of the child: ``spec`` holds the job and the server address."""
+    _exit_with_parent(spec["parent_pid"])
     ctx = JobContext(job_id=spec["job_id"], kind=spec["kind"], config=spec["config"],
                      skill_ids=spec["skill_ids"], attempt=spec["attempt"],
                      workdir=Path(spec["workdir"]), server=spec["server"],

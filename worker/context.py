@@ -14,6 +14,8 @@ from typing import Any
 import httpx
 
 PROGRESS_MIN_INTERVAL_S = 0.25
+RETRY_STATUS = (502, 503, 504)
+RETRY_FOR_S = 60.0
 
 
 class JobFailed(Exception):
@@ -43,10 +45,29 @@ def raise_for_problem(resp: httpx.Response) -> None:
     raise ServerError(resp.status_code, str(detail))
 
 
+def with_retries(send: Any, retry_for_s: float = RETRY_FOR_S) -> httpx.Response:
+    """Call ``send()`` until it answers something other than a transient failure
+    (connection error, 502/503/504) or ``retry_for_s`` passed."""
+    deadline = time.monotonic() + retry_for_s
+    delay = 0.2
+    while True:
+        try:
+            resp = send()
+            if resp.status_code not in RETRY_STATUS or time.monotonic() > deadline:
+                return resp
+        except httpx.TransportError:
+            if time.monotonic() > deadline:
+                raise
+        time.sleep(delay)
+        delay = min(delay * 2, 5.0)
+
+
 def api_client(server: str, token: str, timeout: float = 60.0) -> httpx.Client:
+    # plain http needs no TLS context (building one loads the CA bundle: ~0.1 s per job)
+    verify = not server.startswith("http://")
     return httpx.Client(base_url=server.rstrip("/") + "/api/v1",
                         headers={"Authorization": f"Bearer {token}"},
-                        timeout=httpx.Timeout(timeout, connect=10.0))
+                        timeout=httpx.Timeout(timeout, connect=10.0), verify=verify)
 
 
 @dataclass
@@ -97,7 +118,8 @@ class JobContext:
         body: dict[str, Any] = {"worker_id": self.worker_id, "progress": fraction}
         if message:
             body["message"] = message[:2000]
-        resp = self.client.post(f"worker/jobs/{self.job_id}/heartbeat", json=body)
+        resp = with_retries(lambda: self.client.post(f"worker/jobs/{self.job_id}/heartbeat",
+                                                     json=body))
         if resp.status_code == 409:
             raise JobLost(f"job {self.job_id} is no longer ours")
         raise_for_problem(resp)
@@ -108,8 +130,9 @@ class JobContext:
         """Store one iteration's metrics (floats; NaN/inf are refused by the server)."""
         items = [{"iteration": int(iteration),
                   "values": {str(k): float(v) for k, v in values.items()}}]
-        resp = self.client.post(f"worker/jobs/{self.job_id}/metrics",
-                                json={"worker_id": self.worker_id, "items": items})
+        body = {"worker_id": self.worker_id, "items": items}
+        resp = with_retries(lambda: self.client.post(f"worker/jobs/{self.job_id}/metrics",
+                                                     json=body))
         if resp.status_code == 409:
             raise JobLost(f"job {self.job_id} is no longer ours")
         raise_for_problem(resp)
@@ -123,7 +146,7 @@ class JobContext:
     # --- reading from the server ------------------------------------------------------------
 
     def get_json(self, path: str) -> Any:
-        resp = self.client.get(path.lstrip("/"))
+        resp = with_retries(lambda: self.client.get(path.lstrip("/")))
         raise_for_problem(resp)
         return resp.json()
 
@@ -154,10 +177,14 @@ class JobContext:
         "motion" is validated as an .npz Motion (meta["demo_id"] links its demo)."""
         data = {"worker_id": str(self.worker_id), "kind": kind, "name": name,
                 "meta": json.dumps(meta or {})}
-        with open(path, "rb") as f:
-            resp = self.client.post(f"worker/jobs/{self.job_id}/artifacts", data=data,
-                                    files={"file": (Path(path).name, f,
-                                                    "application/octet-stream")})
+
+        def send() -> httpx.Response:
+            with open(path, "rb") as f:
+                return self.client.post(f"worker/jobs/{self.job_id}/artifacts", data=data,
+                                        files={"file": (Path(path).name, f,
+                                                        "application/octet-stream")})
+
+        resp = with_retries(send)
         if resp.status_code == 409:
             raise JobLost(f"job {self.job_id} is no longer ours")
         raise_for_problem(resp)

@@ -1,8 +1,9 @@
 """The worker loop: register, claim over HTTP, run each job in a child process, heartbeat,
 finish. ``studio worker --server URL --token T`` runs it.
 
-Each slot (``concurrency``) is a thread that long-polls ``/worker/claim``, spawns the job's
-child, and heartbeats every lease/3 seconds while it runs. The heartbeat answer carries
+Each slot (``concurrency``) is a thread that long-polls ``/worker/claim``, starts the job's
+child process (multiprocessing's forkserver: a clean interpreter per job, never a fork of the
+threaded worker), and heartbeats every lease/3 seconds while it runs. The heartbeat answer carries
 cancellation: the slot sets the child's cancel event, waits a short grace period for the
 handler to return, then sends SIGTERM and finally SIGKILL. A child that crashes fails its job
 with the exit reason; the worker lives on.
@@ -78,7 +79,11 @@ class Worker:
         self.stop = threading.Event()
         self.worker_id: int | None = None
         self.lease_s = 30.0
-        self.mp = mp.get_context("spawn")
+        # forkserver: a clean single-threaded server process (started like spawn, never a
+        # fork of this threaded worker) that preloads the job runner, so each job's child
+        # starts in milliseconds; handler modules (torch, mediapipe) load in the child only
+        self.mp = mp.get_context("forkserver")
+        self.mp.set_forkserver_preload(["worker.child", "worker.context", "httpx", "pydantic"])
         self.workroot = Path(config.workdir or tempfile.mkdtemp(prefix="studio-worker-"))
         self.workroot.mkdir(parents=True, exist_ok=True)
         self.jobs_done = 0
@@ -162,7 +167,7 @@ class Worker:
                 "skill_ids": job["skill_ids"], "attempt": job["attempts"],
                 "workdir": str(workdir), "server": self.config.server,
                 "token": self.config.token, "worker_id": self.worker_id,
-                "module": self.handlers[job["kind"]]}
+                "module": self.handlers[job["kind"]], "parent_pid": os.getpid()}
         parent_conn, child_conn = self.mp.Pipe(duplex=False)
         cancel_event = self.mp.Event()
         proc = self.mp.Process(target=run_child, args=(spec, child_conn, cancel_event),

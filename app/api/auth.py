@@ -39,7 +39,7 @@ def authenticate(request: Request,
     secret = creds.credentials
     if len(secret) > 200:
         raise Unauthorized("invalid token")
-    with get_state(request).db.session() as session:
+    with get_state(request).db.session(immediate=False) as session:
         row = tokens.lookup(session, secret)
         if row is None:
             raise Unauthorized("invalid or revoked token")

@@ -33,7 +33,16 @@ def get_state(request: Request) -> AppState:
     return request.app.state.studio
 
 
+READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
 def get_session(request: Request) -> Iterator[Session]:
-    """A session committed when the route returns normally, rolled back on error."""
-    with get_state(request).db.session() as session:
+    """A session committed when the route returns normally, rolled back on error.
+
+    Writing requests get ``BEGIN IMMEDIATE`` on SQLite: a deferred transaction that starts as
+    a read and then writes fails at once with "database is locked" when another writer
+    committed meanwhile (WAL snapshot rule), whereas IMMEDIATE waits on the busy timeout.
+    """
+    immediate = request.method not in READ_METHODS
+    with get_state(request).db.session(immediate=immediate) as session:
         yield session

@@ -18,12 +18,21 @@ class Config(BaseModel):
     steps: Annotated[int, Field(ge=1, le=1000)] = 1
     fail: str | None = None
     ignore_cancel: bool = False
+    mark_dir: Annotated[str, Field(max_length=500)] | None = None  # record each run there
 
 
 def run(ctx) -> dict | None:  # type: ignore[no-untyped-def]
     cfg = Config.model_validate(ctx.config)
     from worker.context import JobFailed
 
+    if cfg.mark_dir:
+        line = f"{ctx.job_id} {ctx.attempt} {os.getpid()}\n".encode()
+        fd = os.open(os.path.join(cfg.mark_dir, "runs.log"), os.O_WRONLY | os.O_APPEND
+                     | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line)  # one small O_APPEND write: atomic between processes
+        finally:
+            os.close(fd)
     for i in range(cfg.steps):
         if ctx.cancelled() and not cfg.ignore_cancel:
             return None

@@ -55,7 +55,7 @@ async def upload_demo(request: Request, who: Principal = Depends(require_coach))
             imported = None
 
         def store() -> dict[str, Any]:
-            with state.db.session() as s:
+            with state.db.session(immediate=True) as s:
                 sha, size = upload.writer.commit()
                 if imported is not None:
                     m = imported.motion

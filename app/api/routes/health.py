@@ -15,7 +15,7 @@ def health(request: Request) -> dict[str, str]:
     state = get_state(request)
     database = state.db.dialect
     try:
-        with state.db.session() as s:
+        with state.db.session(immediate=False) as s:
             s.execute(text("SELECT 1"))
         status = "ok"
     except Exception:

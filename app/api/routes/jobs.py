@@ -75,7 +75,7 @@ async def job_events(job_id: IdPath, request: Request,
     state = get_state(request)
 
     def snapshot(after: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-        with state.db.session() as s:
+        with state.db.session(immediate=False) as s:
             job = jobs.get_job(s, job_id)
             return jobs.job_dict(s, job), jobs.list_metrics(s, job_id, after)
 

@@ -54,9 +54,9 @@ async def claim(body: ClaimIn, request: Request,
     lease_s = state.settings.lease_s
 
     def try_claim() -> dict[str, Any] | None:
-        with state.db.session() as s:
+        with state.db.session(immediate=False) as s:
             workers.get_worker(s, body.worker_id, who.token_id, who.is_admin)
-        with state.db.session(immediate=True) as s:
+        with state.db.session() as s:
             job = queue.claim(s, body.worker_id, body.kinds, lease_s)
             return jobs.job_dict(s, job) if job else None
 
@@ -154,7 +154,7 @@ async def upload_artifact(job_id: IdPath, request: Request,
                                                   upload.writer.tmp_path)
 
         def store() -> dict[str, Any]:
-            with state.db.session() as s:
+            with state.db.session(immediate=True) as s:
                 workers.get_worker(s, worker_id, who.token_id, who.is_admin)
                 workers.owned_job(s, job_id, worker_id)
                 demo_id = meta.get("demo_id") if kind == "motion" else None
