@@ -214,3 +214,18 @@ def test_custom_robot_registration(tmp_path):
     yml.write_text("name: humanoid\nbodies: [base]\ninteraction_links: {tip: tip}\n")
     with pytest.raises(RobotError, match="taken by a built-in"):
         register_robot(mjcf, yml)
+
+
+def test_custom_robots_from_environment(tmp_path, monkeypatch):
+    (tmp_path / "bot.xml").write_text(CUSTOM_XML)
+    good = tmp_path / "envbot.yaml"
+    good.write_text("name: envbot\nmjcf: bot.xml\nbodies: [base, arm]\n"
+                    "interaction_links: {tip: tip}\n")
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("name: broken\nmjcf: bot.xml\nbodies: [base, leg]\n"
+                   "interaction_links: {tip: tip}\n")
+    monkeypatch.setenv("STUDIO_ROBOT_PROFILES", os.pathsep.join([str(good), str(bad)]))
+    rows = {r["name"]: r for r in list_robots()}
+    assert rows["envbot"]["available"] and rows["envbot"]["interaction_links"] == ["tip"]
+    assert rows["broken"]["available"] is False and "body 'leg'" in rows["broken"]["reason"]
+    assert get_robot("envbot").joint_names == ["shoulder"]

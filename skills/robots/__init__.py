@@ -2,10 +2,14 @@
 
 get_robot(name) -> Robot, list_robots() -> [dict], register_robot(mjcf, profile) -> Robot.
 Robots are built once per process and cached (building the G1 compiles its meshes).
+Custom robots can also be named for every process (server, workers) with the environment
+variable STUDIO_ROBOT_PROFILES: profile files separated by os.pathsep, each with an ``mjcf``
+key (a path relative to the profile).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 from pathlib import Path
 from typing import Any
@@ -20,7 +24,30 @@ __all__ = ["Robot", "RobotError", "get_robot", "list_robots", "register_robot", 
 BUILTIN = ("humanoid", "humanoid_racket", "g1")
 _cache: dict[str, Robot] = {}
 _custom: dict[str, tuple[Path, Path]] = {}
-_lock = threading.Lock()
+_env_errors: dict[str, str] = {}
+_env_loaded: str | None = None
+_lock = threading.RLock()
+
+
+def _load_env_profiles() -> None:
+    """Register the robots named by STUDIO_ROBOT_PROFILES (once per distinct value)."""
+    global _env_loaded
+    value = os.environ.get("STUDIO_ROBOT_PROFILES", "")
+    if value == _env_loaded:
+        return
+    _env_loaded = value
+    _env_errors.clear()
+    for entry in filter(None, value.split(os.pathsep)):
+        prof = Path(entry)
+        try:
+            from skills.robots.custom import _read_profile
+
+            data = _read_profile(prof)
+            if "mjcf" not in data:
+                raise RobotError(f"robot profile {prof} lacks 'mjcf' (the model's path)")
+            register_robot(prof.parent / str(data["mjcf"]), prof)
+        except RobotError as exc:
+            _env_errors[str(prof)] = str(exc)
 
 
 def _build(name: str) -> Robot:
@@ -41,6 +68,7 @@ def get_robot(name: str) -> Robot:
     if not isinstance(name, str) or not name:
         raise RobotError("robot name must be a non-empty string")
     with _lock:
+        _load_env_profiles()
         robot = _cache.get(name)
         if robot is None:
             robot = _build(name)
@@ -73,6 +101,8 @@ def describe(robot: Robot) -> dict[str, Any]:
 
 def list_robots() -> list[dict[str, Any]]:
     """Every robot, available or not (then with the reason)."""
+    with _lock:
+        _load_env_profiles()
     out = []
     for name in [*BUILTIN, *_custom]:
         if name == "g1":
@@ -87,4 +117,8 @@ def list_robots() -> list[dict[str, Any]]:
         except RobotError as exc:
             out.append({"name": name, "available": False, "reason": str(exc), "joints": [],
                         "bodies": [], "interaction_links": [], "description": ""})
+    for prof, reason in _env_errors.items():
+        out.append({"name": Path(prof).stem, "available": False, "reason": reason, "joints": [],
+                    "bodies": [], "interaction_links": [],
+                    "description": f"custom robot from {prof}"})
     return out
