@@ -203,3 +203,16 @@ def test_general_refusals(tmp_path):
         import_motion_file(tmp_path / "nope.npz", "npz", "humanoid")
     with pytest.raises(MotionError, match="fps must be a positive"):
         import_motion_file(p, "npz", "humanoid", fps=-3)
+
+
+def test_ballplay_onto_g1():
+    need_g1()
+    need_data(PICK)
+    result = import_motion_file(PICK, "ballplay_pt", "g1")
+    rep = result.report
+    assert result.motion.robot == "g1" and result.motion.has_object
+    assert 0.6 < rep["scale"] < 0.95  # the G1 is a smaller human
+    assert rep["joint_limit_violations"] == 0
+    assert rep["foot_penetration_max_mm"] < 1.0
+    assert rep["hand_ball_gap_contact_mean_m"] < 0.04
+    assert rep["mean_keypoint_error_m"] < 0.06
