@@ -63,6 +63,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.workers > 0:
         worker_secret = ensure_token_file(db, settings.data_dir / "worker-token", "worker",
                                           "local worker (studio serve)")
+    if not args.no_examples:
+        install_examples(db, settings)
     db.dispose()
     app = create_app(settings, migrate=False)
     config = uvicorn.Config(app, host=host, port=port, log_level=args.log_level,
@@ -108,17 +110,27 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def start_viewer(settings, host: str, server) -> None:  # type: ignore[no-untyped-def]
-    """Start the viser studio on settings.viewer_port when app/viewer provides it."""
-    try:
-        from app.viewer.app import start_viewer as viewer_start  # type: ignore[attr-defined]
-    except ImportError:
-        print("viewer: not installed in this build", flush=True)
-        return
-    from app.db import database_for
+def install_examples(db, settings) -> None:  # type: ignore[no-untyped-def]
+    """Store the bundled example motions and skills when the library is empty."""
+    from app.services.examples import install_examples as install
+    from storage.blobs import BlobStore
 
     try:
-        viewer_start(host, settings.viewer_port, database_for(settings).sessionmaker, settings)
+        with db.session() as s:
+            created = install(s, BlobStore(settings.blob_dir))
+        if created:
+            print(f"installed {len(created)} example skills", flush=True)
+    except Exception as exc:  # the studio still serves without the examples
+        logging.getLogger("studio").exception("example library not installed: %s", exc)
+
+
+def start_viewer(settings, host: str, server) -> None:  # type: ignore[no-untyped-def]
+    """Start the viser studio on settings.viewer_port when app/viewer provides it."""
+    from app.db import database_for
+    from app.viewer.app import start_viewer as viewer_start
+
+    try:
+        viewer_start(host, settings.viewer_port, database_for(settings).session, settings)
         print(f"viewer on http://{host}:{settings.viewer_port}", flush=True)
     except Exception as exc:  # the API keeps serving without the viewer
         logging.getLogger("studio").exception("viewer failed to start: %s", exc)
@@ -237,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=None, help="API port (default 8000)")
     s.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     s.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
+    s.add_argument("--no-examples", action="store_true",
+                   help="do not install the example library into an empty database")
     s.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug"])
     s.set_defaults(func=cmd_serve)
@@ -265,6 +279,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("id", type=int)
     tr.set_defaults(func=cmd_token_revoke)
 
+    # REST-calling commands, each in its own module
+    from app import cli_evaluate, cli_import, cli_train
+
+    cli_import.add_parser(sub)
+    cli_train.add_parser(sub)
+    cli_evaluate.add_parser(sub)
     return p
 
 

@@ -190,7 +190,7 @@ def start_server(data_dir: Path, database_url: str | None = None,
     with open(log_path, "ab") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers",
-             str(workers), "--no-viewer", "--log-level", "warning"],
+             str(workers), "--no-viewer", "--no-examples", "--log-level", "warning"],
             env=full_env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout
