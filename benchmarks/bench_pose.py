@@ -47,31 +47,38 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robot", default="humanoid")
     ap.add_argument("--loops", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="alternate the measurements this many times; report the best of each")
     args = ap.parse_args()
+    try:
+        from skills.retarget import retarget
+    except ImportError as exc:
+        retarget = None
+        print(f"whole reconstruction: skipped ({exc})")
+    robot = get_robot(args.robot) if retarget is not None else None
+    best = {"base": 0.0, "pose": 0.0, "whole": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         clip = make_720p(Path(tmp) / "clip720.mp4", loops=args.loops)
-        n, dt = mediapipe_alone(clip)
-        base = n / dt
-        print(f"baseline  MediaPipe alone (decoded frames in RAM): {base:6.1f} frames/s "
-              f"({n} frames 1280x720)")
-        t = time.perf_counter()
-        track, quality = reconstruct_track(clip)
-        pose_s = time.perf_counter() - t
-        fps = n / pose_s
-        print(f"pose stage reconstruct_track from the file:        {fps:6.1f} frames/s "
-              f"ratio {fps / base:.2f} (detected {quality['detected_fraction']:.0%})")
-        try:
-            from skills.retarget import retarget
-        except ImportError as exc:
-            print(f"whole reconstruction: skipped ({exc})")
-            return
-        robot = get_robot(args.robot)
-        t = time.perf_counter()
-        retarget(track, robot)
-        rt_s = time.perf_counter() - t
-        whole = n / (pose_s + rt_s)
-        print(f"whole     pose + retarget onto {args.robot:9s}:       {whole:6.1f} frames/s "
-              f"ratio {whole / base:.2f} (retarget alone {n / rt_s:.1f} frames/s)")
+        for _ in range(args.repeats):
+            n, dt = mediapipe_alone(clip)
+            best["base"] = max(best["base"], n / dt)
+            t = time.perf_counter()
+            track, quality = reconstruct_track(clip)
+            pose_s = time.perf_counter() - t
+            best["pose"] = max(best["pose"], n / pose_s)
+            if retarget is not None:
+                t = time.perf_counter()
+                retarget(track, robot)
+                best["whole"] = max(best["whole"], n / (pose_s + time.perf_counter() - t))
+    base = best["base"]
+    print(f"clip: {n} frames 1280x720, best of {args.repeats}")
+    print(f"baseline   MediaPipe alone (decoded frames in RAM): {base:6.1f} frames/s")
+    print(f"pose stage reconstruct_track from the file:         {best['pose']:6.1f} frames/s "
+          f"ratio {best['pose'] / base:.2f} (detected {quality['detected_fraction']:.0%})")
+    if retarget is not None:
+        print(f"whole      pose + retarget onto {args.robot}:"
+              f"{'':{max(1, 19 - len(args.robot))}}{best['whole']:6.1f} frames/s "
+              f"ratio {best['whole'] / base:.2f}")
 
 
 if __name__ == "__main__":

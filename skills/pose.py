@@ -38,7 +38,7 @@ from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
 from skills.keypoints import BLAZEPOSE_NAMES, KeypointTrack
-from skills.video import VideoError, iter_frames, probe_video
+from skills.video import VideoError, iter_frames, probe_video, stream_info
 
 K = len(BLAZEPOSE_NAMES)
 _IDX = {n: i for i, n in enumerate(BLAZEPOSE_NAMES)}
@@ -144,40 +144,59 @@ def detect_landmarks(video_path: Path, config: PoseConfig | None = None,
     import mediapipe as mp  # heavy; imported only where used
 
     config = config or PoseConfig()
-    info = probe_video(Path(video_path), config.max_duration_s)
-    total = info.frame_count
-    world = np.full((total, K, 3), np.nan, np.float32)
-    image_xy = np.full((total, K, 2), np.nan, np.float32)
-    vis = np.zeros((total, K), np.float32)
-    detected = np.zeros(total, bool)
-    scale = min(1.0, MAX_PROCESS_SIDE / max(info.width, info.height))
-    step = max(1, total // 50)
+    path = Path(video_path)
+    fps, declared = stream_info(path)
+    if fps is None or declared is None:  # the container does not say: count by decoding
+        info = probe_video(path, config.max_duration_s)
+        fps, declared = info.fps, info.frame_count
+    if declared / fps > config.max_duration_s + 1.0:
+        raise VideoError(f"{path.name}: the video is {declared / fps:.1f} s long, longer than "
+                         f"the {config.max_duration_s:g} s allowed")
+    limit = int(np.floor(config.max_duration_s * fps + 1e-6))
+    world, image_xy, vis, detected = [], [], [], []
+    nan_world, nan_xy, zero_vis = np.full((K, 3), np.nan), np.full((K, 2), np.nan), np.zeros(K)
+    step = max(1, declared // 50)
+    width = height = 0
     with mp.solutions.pose.Pose(
         static_image_mode=False, model_complexity=1, smooth_landmarks=True,
         enable_segmentation=False,
         min_detection_confidence=config.min_detection_confidence,
         min_tracking_confidence=config.min_tracking_confidence,
     ) as pose:
-        t = -1
-        for t, frame in enumerate(_prefetch(iter_frames(Path(video_path)))):
-            if t >= total:
-                break
+        for t, frame in enumerate(_prefetch(iter_frames(path))):
+            if t >= limit:
+                raise VideoError(f"{path.name}: the video is longer than the "
+                                 f"{config.max_duration_s:g} s allowed")
+            if t == 0:
+                height, width = frame.shape[:2]
+            scale = MAX_PROCESS_SIDE / max(width, height)
             if scale < 1.0:
                 frame = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             result = pose.process(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
             if result.pose_world_landmarks is not None and result.pose_landmarks is not None:
-                wl = result.pose_world_landmarks.landmark
                 il = result.pose_landmarks.landmark
-                world[t] = [(p.x, p.y, p.z) for p in wl]
-                image_xy[t] = [(p.x, p.y) for p in il]
-                vis[t] = [p.visibility for p in il]
-                detected[t] = True
-            if progress is not None and (t % step == 0 or t == total - 1):
-                progress((t + 1) / total)
-    if t + 1 < total:
-        raise VideoError(f"{Path(video_path).name}: only {t + 1} of {total} frames decoded")
-    return Landmarks(fps=info.fps, width=info.width, height=info.height, world=world,
-                     image_xy=image_xy, visibility=vis, detected=detected)
+                world.append([(p.x, p.y, p.z) for p in result.pose_world_landmarks.landmark])
+                image_xy.append([(p.x, p.y) for p in il])
+                vis.append([p.visibility for p in il])
+                detected.append(True)
+            else:
+                world.append(nan_world)
+                image_xy.append(nan_xy)
+                vis.append(zero_vis)
+                detected.append(False)
+            if progress is not None and t % step == 0:
+                progress(min(1.0, (t + 1) / declared))
+    total = len(detected)
+    if total < 2:
+        raise VideoError(f"{path.name}: the video has {total} decodable frame(s)")
+    if total < declared - max(2, int(0.02 * declared)):
+        raise VideoError(f"{path.name}: the file is truncated or corrupt: the container "
+                         f"announces {declared} frames but only {total} decode")
+    if progress is not None:
+        progress(1.0)
+    return Landmarks(fps=float(fps), width=int(width), height=int(height),
+                     world=np.asarray(world, np.float32), image_xy=np.asarray(image_xy, np.float32),
+                     visibility=np.asarray(vis, np.float32), detected=np.asarray(detected, bool))
 
 
 # ---------------------------------------------------------------- cleaning steps

@@ -184,6 +184,15 @@ def probe_video(path: Path, max_duration_s: float, display_name: str | None = No
                      duration_s=float(duration), codec=codec)
 
 
+def stream_info(path: Path) -> tuple[float | None, int | None]:
+    """The container's frame rate and frame count without decoding (None where unusable)."""
+    cap = _open(Path(path))
+    try:
+        return _container_fps(cap), _declared_count(cap)
+    finally:
+        cap.release()
+
+
 def iter_frames(path: Path) -> Iterator[np.ndarray]:
     """Every frame of a sequential decode, BGR uint8 — the reference the frame store matches."""
     cap = _open(Path(path))
