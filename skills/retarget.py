@@ -63,6 +63,8 @@ class RetargetConfig:
     stance_speed_mps: float = 0.3
     foot_lock_cost: float = 8.0
     floor_limit: bool = True  # feet may not pass below the floor (mink collision limit)
+    self_collision_limit: bool = True  # forearms/hands stay out of the trunk, shins apart
+    self_margin_m: float = 0.02  # kept between those pairs (absorbs linearisation jumps)
 
 
 @dataclass
@@ -206,6 +208,36 @@ def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int]) -
     floor = model.geom(FLOOR_GEOM).id
     return min((mujoco.mj_geomDistance(model, data, g, floor, 2.0, None) for g in geoms),
                default=2.0)
+
+
+def self_collision_pairs(model: mujoco.MjModel, robot: Robot) -> list:
+    """Geom pairs the retargeted motion must keep apart: forearms and hands vs the trunk,
+    left vs right shin and foot (bodies found through the robot's keypoint map)."""
+    kmap = robot_keypoint_map(robot)
+
+    def body_of(name: str) -> int | None:
+        target = kmap.get(name)
+        if target is None:
+            return None
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, target)
+        if sid >= 0:
+            return int(model.site_bodyid[sid])
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, target)
+        return bid if bid >= 0 else None
+
+    def geoms(bodies: set[int | None]) -> list[int]:
+        return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
+                and (model.geom_contype[g] or model.geom_conaffinity[g])]
+
+    trunk = {model.body(robot.root_body).id, model.body(robot.anchor_body).id}
+    arms = {body_of(f"{s}_{p}") for s in ("left", "right") for p in ("elbow", "wrist", "hand")}
+    legs = {s: {body_of(f"{s}_knee"), body_of(f"{s}_ankle")} for s in ("left", "right")}
+    pairs = []
+    for a, b in ((geoms(arms - {None} - trunk), geoms(trunk)),
+                 (geoms(legs["left"] - {None}), geoms(legs["right"] - {None}))):
+        if a and b:
+            pairs.append((a, b))
+    return pairs
 
 
 def lock_stance(spos: dict[str, np.ndarray], good: np.ndarray, fps: float, height: float,
@@ -372,6 +404,13 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         conf_limit_list = [conf_limit, floor_limit]
     else:
         conf_limit_list = [conf_limit]
+    self_pairs = self_collision_pairs(model, robot) if cfg.self_collision_limit else []
+    if self_pairs:
+        conf_limit_list.append(mink.CollisionAvoidanceLimit(
+            model, geom_pairs=self_pairs, minimum_distance_from_collisions=cfg.self_margin_m,
+            collision_detection_distance=0.1))
+    fallback = [conf_limit] + ([floor_limit] if foot_geoms and cfg.floor_limit else [])
+    relaxed = 0
     # contact lock: a robot sole that touched the floor on the previous frame stays where it
     # was while the human's ankle moves slowly (the foot is planted, not sliding)
     sole_geoms = {s_: [g for g in foot_geoms if model.geom_bodyid[g] ==
@@ -404,8 +443,16 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         limits = conf_limit_list if t == first else [*conf_limit_list, vel_limit]
         step = dt if t == first else dt / n_iter
         for _ in range(n_iter):
-            vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
-                                limits=limits)
+            try:
+                vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
+                                    limits=limits)
+            except mink.exceptions.NoSolutionFound:
+                # the targets put a limb inside the body and the self-collision limit cannot
+                # be met this step: solve without it (reported as a relaxed frame)
+                relaxed += 1
+                lim = fallback if t == first else [*fallback, vel_limit]
+                vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
+                                    limits=lim)
             config_ik.integrate_inplace(vel, step)
         q_t = config_ik.q.copy()
         low = lowest_point(model, config_ik.data, foot_geoms) if foot_geoms else 0.0
@@ -426,6 +473,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
                             foot_geoms, good)
     report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
                   human_stance_frames=stance_frames, foot_lock_frames=locked_frames,
+                  self_collision_relaxed_steps=relaxed, self_collision_pairs=len(self_pairs),
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
 
@@ -443,6 +491,8 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     foot_low = np.zeros((T, len(robot.foot_sites)))
     sole_geoms = {s: [g for g in foot_geoms if model.geom_bodyid[g] ==
                       model.site_bodyid[model.site(s).id]] for s in robot.foot_sites}
+    pairs = self_collision_pairs(model, robot)
+    self_min = 0.05
     for t in range(T):
         data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, data)
@@ -454,6 +504,11 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
         for i, s in enumerate(robot.foot_sites):
             foot_xy[t, i] = data.site_xpos[model.site(s).id][:2]
             foot_low[t, i] = lowest_point(model, data, sole_geoms[s])
+        for a_list, b_list in pairs:
+            for ga in a_list:
+                for gb in b_list:
+                    self_min = min(self_min, mujoco.mj_geomDistance(model, data, ga, gb, 0.05,
+                                                                    None))
     jids = [model.joint(n).id for n in robot.joint_names]
     jq = model.jnt_qposadr[jids]
     lo, hi = model.jnt_range[jids, 0], model.jnt_range[jids, 1]
@@ -469,6 +524,7 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
         "joint_limit_violations": viol,
         "foot_penetration_max_mm": float(max(0.0, -low.min()) * 1000),
         "foot_skating_mm_per_frame": skating,
+        "self_penetration_max_mm": float(max(0.0, -self_min) * 1000),
         "stance_fraction": float(stance.mean()),
     }
 

@@ -39,8 +39,8 @@ def check_round_trip(robot_name: str, mean_tol: float, max_tol: float) -> dict:
     assert rep["max_keypoint_error_m"] < max_tol
     assert rep["joint_limit_violations"] == 0
     assert rep["foot_penetration_max_mm"] < 1.0
-    for key in ("foot_skating_mm_per_frame",):
-        assert np.isfinite(rep[key])
+    for key in ("foot_skating_mm_per_frame", "self_penetration_max_mm"):
+        assert np.isfinite(rep[key]) and rep[key] >= 0
     # body positions come back close to the original motion's
     err = np.linalg.norm(result.motion.body_pos_w - motion.body_pos_w, axis=-1)
     assert err.mean() < 2 * mean_tol
