@@ -49,6 +49,10 @@ class BlobWriter:
         self._hash.update(data)
         self._file.write(data)
 
+    def flush(self) -> None:
+        """Make everything written so far visible to readers of ``tmp_path``."""
+        self._file.flush()
+
     def commit(self) -> tuple[str, int]:
         """fsync, rename into place (dedup if present); returns (sha256, size)."""
         self._file.flush()

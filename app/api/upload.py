@@ -147,6 +147,8 @@ async def receive_upload(request: Request, blobs: BlobStore, limit: int,
     except BaseException:
         rx.upload.abort()
         raise
+    if rx.upload.writer is not None:
+        rx.upload.writer.flush()  # validators read the temporary file next
     if require_file and rx.upload.writer is None:
         raise BadRequest(f"the form has no {file_field!r} file part")
     if rx.upload.writer is not None and rx.upload.writer.size == 0:

@@ -48,7 +48,13 @@ def parse_fps(raw: str | None) -> float | None:
     return fps
 
 
-def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None) -> ImportedMotion:
+def _named(message: str, path: Path, display: str | None) -> str:
+    """Error messages name the user's file, not our temporary copy of it."""
+    return message.replace(path.name, display) if display else message
+
+
+def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None,
+                  display: str | None = None) -> ImportedMotion:
     """Read a motion file of format ``fmt`` (skills.importers); Unprocessable on bad input."""
     if fmt not in MOTION_FORMATS:
         raise Unprocessable(f"unknown format {fmt!r}; use one of {', '.join(MOTION_FORMATS)} "
@@ -67,27 +73,28 @@ def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None) ->
             raise Unprocessable(f"format {fmt} needs skills.importers, not in this build")
         motion = MotionData.load(path)
     except MotionError as exc:
-        raise Unprocessable(f"invalid {fmt} motion file: {exc}") from exc
+        raise Unprocessable(f"invalid {fmt} motion file: {_named(str(exc), path, display)}"
+                            ) from exc
     if robot and motion.robot != robot:
         raise Unprocessable(f"the motion is for robot {motion.robot!r}, not {robot!r}")
     return ImportedMotion(motion, {})
 
 
-def probe_and_cache_frames(path: Path, frames_root: Path, max_video_s: float
-                           ) -> tuple[dict[str, Any], Path]:
+def probe_and_cache_frames(path: Path, frames_root: Path, max_video_s: float,
+                           display: str | None = None) -> tuple[dict[str, Any], Path]:
     """Probe the video (VideoError -> 422) and build its frame cache in a fresh folder."""
     from skills.video import FrameStore, VideoError, probe_video
 
     try:
         info = probe_video(path, max_video_s)
     except VideoError as exc:
-        raise Unprocessable(str(exc)) from exc
+        raise Unprocessable(_named(str(exc), path, display)) from exc
     tmp_dir = frames_root / f"tmp-{uuid.uuid4().hex}"
     try:
         FrameStore.build(path, tmp_dir)
     except VideoError as exc:
         shutil.rmtree(tmp_dir, ignore_errors=True)
-        raise Unprocessable(str(exc)) from exc
+        raise Unprocessable(_named(str(exc), path, display)) from exc
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise

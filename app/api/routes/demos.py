@@ -46,12 +46,13 @@ async def upload_demo(request: Request, who: Principal = Depends(require_coach))
         assert upload.writer is not None
         tmp_path = upload.writer.tmp_path
         if fmt is not None:
-            imported = await run_in_threadpool(demos.import_motion, tmp_path, fmt, robot, fps)
+            imported = await run_in_threadpool(demos.import_motion, tmp_path, fmt, robot, fps,
+                                               upload.filename)
             info: dict[str, Any] = {}
         else:
             info, frames_tmp = await run_in_threadpool(
                 demos.probe_and_cache_frames, tmp_path, state.settings.frames_dir,
-                state.settings.max_video_s)
+                state.settings.max_video_s, upload.filename)
             imported = None
 
         def store() -> dict[str, Any]:
