@@ -229,3 +229,18 @@ def test_custom_robots_from_environment(tmp_path, monkeypatch):
     assert rows["envbot"]["available"] and rows["envbot"]["interaction_links"] == ["tip"]
     assert rows["broken"]["available"] is False and "body 'leg'" in rows["broken"]["reason"]
     assert get_robot("envbot").joint_names == ["shoulder"]
+
+
+@pytest.mark.parametrize("height", [1.5, 1.95])
+def test_humanoid_scales_with_height(height):
+    from skills.robots.humanoid import HumanoidConfig, build_humanoid
+
+    mass = 70.0 * (height / 1.75) ** 2
+    robot = build_humanoid(HumanoidConfig(height=height, mass=mass), name=f"h{height}")
+    model = mujoco.MjModel.from_xml_string(robot.mjcf_xml)
+    assert model.body_subtreemass[model.body("pelvis").id] == pytest.approx(mass, rel=1e-3)
+    assert robot.default_root_height == pytest.approx(0.56 * height + 0.001)
+    q0, q1, vmax = stand(robot, 4.0)
+    assert abs(q1[2] - q0[2]) < 0.02 and np.abs(q1[7:] - q0[7:]).max() < 0.05
+    with pytest.raises(RobotError, match="out of range"):
+        build_humanoid(HumanoidConfig(height=0.5))
