@@ -107,6 +107,30 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     page.wait_text(r"The library is empty", 10)
 
 
+def test_errors_reach_the_coach_as_notifications(env, browser, shots, tmp_path):  # noqa: F811
+    page = browser.open(env.url)
+    only_view(env)
+    # a text file posing as a video: refused by the probe, nothing stored
+    fake = tmp_path / "not_a_video.mp4"
+    fake.write_text("this is not a video\n" * 50)
+    page.select("Format", "video")
+    page.upload("Upload demo", fake)
+    page.wait_text(r"Unprocessable Entity", 30)
+    page.wait_text(r"not_a_video\.mp4", 5)
+    page.screenshot(shots, "bad-upload")
+    from app.viewer import data
+
+    with env.db.session() as s:
+        assert data.list_demos(s) == []
+    # actions that need a selection explain what is missing
+    page.tab("Library")
+    page.click("Create skill")
+    page.wait_text(r"load a motion first", 10)
+    page.tab("Train")
+    page.click("Launch training")
+    page.wait_text(r"tick at least one skill to train", 10)
+
+
 def _has_body(view, name):
     import mujoco
 

@@ -62,10 +62,12 @@ def test_two_tabs_see_each_other_and_rest(served, browser, shots, tmp_path):  # 
     assert time.monotonic() - t0 < 3.0
     with served.client() as c:
         skills = c.get("skills").json()["items"]
-    assert [s["name"] for s in skills] == ["tab skill"]
+    mine = [s for s in skills if s["name"] == "tab skill"]
+    assert len(mine) == 1 and mine[0]["interaction"]["contact_frame"] == 12
 
     # a rename through REST reaches both tabs within two seconds
-    r = served.client().patch(f"skills/{skills[0]['id']}", json={"name": "renamed by rest"})
+    sid = mine[0]["id"]
+    r = served.client().patch(f"skills/{sid}", json={"name": "renamed by rest"})
     assert r.status_code == 200, r.text
     t0 = time.monotonic()
     b.wait_text(r"renamed by rest", 5)
@@ -73,3 +75,21 @@ def test_two_tabs_see_each_other_and_rest(served, browser, shots, tmp_path):  # 
     assert time.monotonic() - t0 < 3.0
     a.screenshot(shots, "tab-a")
     b.screenshot(shots, "tab-b")
+
+    # a training job launched in tab A (no worker: it stays queued) is cancelled in tab B
+    a.tab("Train")
+    a.checkbox(f"#{sid} renamed by rest", True)
+    a.select("Preset", "full")
+    a.click("Launch training")
+    a.wait_text(r"Training queued", 15)
+    job = served.client().get("jobs").json()["items"][0]
+    assert job["kind"] == "train" and job["status"] == "queued" and job["skill_ids"] == [sid]
+    assert job["config"]["iterations"] == 3000
+    b.tab("Train")
+    b.wait_text(rf"#{job['id']}\ttrain\tqueued\t0%", 5)
+    b.select("Job", f"#{job['id']} train · queued")
+    b.click("Cancel job")
+    b.wait_text(r"Cancel requested", 10)
+    assert served.client().get(f"jobs/{job['id']}").json()["status"] == "cancelled"
+    a.wait_text(rf"#{job['id']}\ttrain\tcancelled", 5)
+    b.screenshot(shots, "cancelled")

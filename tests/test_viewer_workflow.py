@@ -43,8 +43,9 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     def phase(name: str) -> None:
         print(f"[workflow] {name} done at {time.monotonic() - t_start:.1f} s", flush=True)
 
-    examples = install_examples(served)
-    assert {e["name"] for e in examples} >= {"forehand", "kick"} or len(examples) >= 2
+    install_examples(served)  # a no-op when `studio serve` installed them on first start
+    examples = rest(served, "skills")["items"]
+    assert len(examples) >= 2, "the bundled example library is missing"
     page = browser.open(served.viewer)
 
     # the bundled example library is listed, with no warnings

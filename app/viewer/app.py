@@ -69,6 +69,7 @@ class Studio:
         self._stop = threading.Event()
         self._poller: threading.Thread | None = None
         self._kinds: dict[str, Any] | None = None
+        self._refresh_lock = threading.Lock()
 
     # --- database ----------------------------------------------------------------------------
 
@@ -134,6 +135,10 @@ class Studio:
 
     def refresh(self) -> None:
         """Read the service layer now and push changes to every tab (also after own edits)."""
+        with self._refresh_lock:
+            self._refresh()
+
+    def _refresh(self) -> None:
         snap = self.read_snapshot()
         changed = snap.digest != self.snapshot.digest
         self.snapshot = snap

@@ -77,9 +77,12 @@ class TrainPanel:
                 self._checks.pop(sid).remove()
         with self.skills_folder:
             for d in skills:
-                if d["id"] not in self._checks:
-                    self._checks[d["id"]] = gui.add_checkbox(f"#{d['id']} {d['name']}",
-                                                             initial_value=False)
+                text = f"#{d['id']} {d['name']}"
+                box = self._checks.get(d["id"])
+                if box is None:
+                    self._checks[d["id"]] = gui.add_checkbox(text, initial_value=False)
+                elif box.label != text:  # renamed
+                    box.label = text
         self._empty.visible = not skills
 
     def selected_skills(self) -> list[int]:
