@@ -9,6 +9,7 @@ stance, no joint-limit violation. About 40 s on 2 cores (SQLite; uploads also on
 from __future__ import annotations
 
 import io
+import time
 
 import cv2
 import mujoco
@@ -19,7 +20,7 @@ from skills.keypoints import KeypointTrack
 from skills.kinematics import robot_model
 from skills.motion import Motion
 from skills.pose import FOOT_POINTS
-from skills.retarget import lowest_point
+from skills.retarget import floor_model, lowest_point
 from skills.robots import get_robot
 from skills.robots.g1 import find_g1_mjcf
 from skills.video import encode_jpeg, iter_frames
@@ -116,10 +117,24 @@ def test_over_long_video_refused(server_pool, tmp_path):
         assert _upload(c, ok).status_code == 201
 
 
+def _watch(c, job_id: int, timeout: float) -> list[tuple[float, str | None]]:
+    """Poll the job until it ends; the (progress, message) pairs seen on the way."""
+    seen: list[tuple[float, str | None]] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = c.get(f"jobs/{job_id}").json()
+        if not seen or seen[-1] != (job["progress"], job["message"]):
+            seen.append((job["progress"], job["message"]))
+        if job["status"] in ("succeeded", "failed", "cancelled"):
+            return seen
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} did not end in {timeout} s: {seen[-3:]}")
+
+
 def _lower_foot_heights(robot_name: str, motion: Motion) -> np.ndarray:
     """Lowest point of the foot geoms per frame, posed by MuJoCo."""
     robot = get_robot(robot_name)
-    model = robot_model(robot)
+    model = floor_model(robot)  # the robot over a floor plane: MuJoCo measures the gap
     data = mujoco.MjData(model)
     feet = {int(model.site_bodyid[model.site(s).id]) for s in robot.foot_sites}
     geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in feet
@@ -158,7 +173,11 @@ def test_reconstruct_dancer_through_the_queue(sqlite_server, start_worker, dance
     with sqlite_server.client("coach") as c:
         r = c.post(f"demos/{dancer_demo['id']}/reconstruct", json={"robot": robot})
         assert r.status_code == 202, r.text
-        job = sqlite_server.wait_job(r.json()["id"], timeout=240)
+        seen = _watch(c, r.json()["id"], timeout=240)
+        job = sqlite_server.wait_job(r.json()["id"], timeout=10)
+        # Progress arrives while it runs, as frames done / total.
+        assert any(0 < p < 1 and "/102 frames" in (m or "") for p, m in seen), seen
+        assert [p for p, _ in seen] == sorted(p for p, _ in seen)
         assert job["status"] == "succeeded", job
         assert job["progress"] == pytest.approx(1.0)
         result = job["result"]
