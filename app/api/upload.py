@@ -10,6 +10,8 @@ file, then commits the blob or aborts it, so that a refused upload leaves nothin
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,7 +51,8 @@ class _Receiver:
         self._name: str | None = None
         self._is_file = False
         self._data = bytearray()
-        self.pending = bytearray()  # file bytes not yet written
+        self.pending: list[bytes] = []  # file bytes not yet written
+        self.pending_len = 0
         self.file_done = False
 
     # python-multipart callbacks
@@ -88,9 +91,11 @@ class _Receiver:
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         if self._is_file:
-            self.pending += data[start:end]
+            piece = data[start:end] if (start, end) != (0, len(data)) else data
+            self.pending.append(piece)
+            self.pending_len += len(piece)
             written = self.upload.writer.size if self.upload.writer else 0
-            if written + len(self.pending) > self.limit:
+            if written + self.pending_len > self.limit:
                 raise BlobTooLarge(self.limit)
         else:
             self._data += data[start:end]
@@ -127,25 +132,38 @@ async def receive_upload(request: Request, blobs: BlobStore, limit: int,
         "on_part_end": rx.on_part_end, "on_header_field": rx.on_header_field,
         "on_header_value": rx.on_header_value, "on_header_end": rx.on_header_end,
         "on_headers_finished": rx.on_headers_finished})
+    writing: asyncio.Task | None = None  # the previous block, hashed and written in a thread
+
+    async def flush() -> None:
+        nonlocal writing
+        data = b"".join(rx.pending)
+        rx.pending, rx.pending_len = [], 0
+        if writing is not None:
+            await writing
+        writing = asyncio.ensure_future(run_in_threadpool(rx.upload.writer.write, data))
+
     try:
         async for chunk in request.stream():
             parser.write(chunk)
-            if rx.upload.writer is not None and (len(rx.pending) >= FLUSH_BYTES or rx.file_done):
-                data, rx.pending = bytes(rx.pending), bytearray()
-                await run_in_threadpool(rx.upload.writer.write, data)
+            if rx.upload.writer is not None and (rx.pending_len >= FLUSH_BYTES or
+                                                 (rx.file_done and rx.pending_len)):
+                await flush()
         parser.finalize()
-        if rx.upload.writer is not None and rx.pending:
-            data, rx.pending = bytes(rx.pending), bytearray()
-            await run_in_threadpool(rx.upload.writer.write, data)
-    except BlobTooLarge as exc:
+        if rx.upload.writer is not None and rx.pending_len:
+            await flush()
+        if writing is not None:
+            await writing
+            writing = None
+    except BaseException as exc:
+        if writing is not None:  # let the block being written settle before removing the file
+            with contextlib.suppress(BaseException):
+                await writing
         rx.upload.abort()
-        raise PayloadTooLarge(f"upload exceeds the limit of {limit} bytes "
-                              "(STUDIO_MAX_UPLOAD_MB)") from exc
-    except FormParserError as exc:
-        rx.upload.abort()
-        raise BadRequest(f"malformed multipart body: {exc}") from exc
-    except BaseException:
-        rx.upload.abort()
+        if isinstance(exc, BlobTooLarge):
+            raise PayloadTooLarge(f"upload exceeds the limit of {limit} bytes "
+                                  "(STUDIO_MAX_UPLOAD_MB)") from exc
+        if isinstance(exc, FormParserError):
+            raise BadRequest(f"malformed multipart body: {exc}") from exc
         raise
     if rx.upload.writer is not None:
         rx.upload.writer.flush()  # validators read the temporary file next
