@@ -193,13 +193,15 @@ def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(f
                              done["min_dist"].tolist(), strict=True):
             first.setdefault(e, (s, err))
         assert set(first) == {0, 1, 2, 3}
-        # the residual policy at zero action replays the demonstration: the nominal target is
-        # passed inside the window (PD lag delays it a little), the far one is not reached
-        assert first[0][0] and first[0][1] < 0.1
+        # the residual policy at zero action replays the demonstration: the link passes the
+        # nominal target inside the window (PD lag delays it a little), the far one is missed
+        assert first[0][0] and first[0][1] < 0.05
         assert not first[2][0] and first[2][1] > 1.5
-        # a pinned root: the pelvis does not move
+        # a fixed root is driven along the reference root (held at its last frame)
         root = env.bodies.index(robot.root_body)
-        assert torch.allclose(env.body_pos[:, root], env.pin_pos.expand(4, 3), atol=1e-6)
+        last = env.ref.offset[0] + env.ref.length[0] - 1
+        assert torch.allclose(env.body_pos[:, root], env.ref.root_pos[last].expand(4, 3),
+                              atol=1e-4)
     finally:
         env.close()
 

@@ -46,12 +46,14 @@ class SensorLayout:
 
 
 def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: list[str],
-                root_fixed: bool = False, root_pose: tuple[np.ndarray, np.ndarray] | None = None,
+                root_fixed: bool = False,
                 sim_dt: float = 0.005) -> tuple[mujoco.MjModel, SensorLayout]:
     """Compile the training model from a scene spec (``skills.robots.scene``, edited in place).
 
     Adds PD position servos on the robot's joints, frame sensors on the tracked bodies and the
-    interaction sites and a self-contact counter; optionally pins the root.
+    interaction sites and a self-contact counter. ``root_fixed`` makes the root a mocap body:
+    the pelvis is not simulated but placed on the reference root pose (set per substep through
+    the rollout controls), the joints below it are simulated as usual.
     """
     spec.option.timestep = sim_dt
     root = spec.body(robot.root_body)
@@ -63,9 +65,7 @@ def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: lis
         for joint in list(root.joints):
             if joint.type == mujoco.mjtJoint.mjJNT_FREE:
                 spec.delete(joint)
-        if root_pose is not None:
-            root.pos = np.asarray(root_pose[0], dtype=np.float64)
-            root.quat = np.asarray(root_pose[1], dtype=np.float64)
+        root.mocap = True
     # PD servos: one position actuator per joint with the profile's gains and effort limit.
     for act in list(spec.actuators):
         spec.delete(act)
@@ -136,7 +136,19 @@ class MujocoBackend:
         self.state = np.zeros((n, self.nstate))
         self._out_state = np.zeros((n, self.decimation, self.nstate))
         self._out_sens = np.zeros((n, self.decimation, m.nsensordata))
-        self._ctrl = np.zeros((n, self.decimation, m.nu))
+        root_id = mujoco.mj_name2id(m, _OBJ.mjOBJ_BODY, robot.root_body)
+        self.mocap_id = int(m.body_mocapid[root_id])
+        self.mocap = self.mocap_id >= 0
+        self.control_spec = int(mujoco.mjtState.mjSTATE_CTRL)
+        if self.mocap:
+            if m.nmocap != 1:
+                raise RobotError("a fixed root needs the scene to have no other mocap bodies")
+            self.control_spec |= int(mujoco.mjtState.mjSTATE_MOCAP_POS
+                                     | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+        nctrl = m.nu + (7 if self.mocap else 0)
+        self._ctrl = np.zeros((n, self.decimation, nctrl))
+        self.mocap_pose = np.zeros((n, 7))
+        self.mocap_pose[:, 3] = 1.0
         self.obs_state = np.zeros((n, self.nstate))  # snapshot matching ``sensors``
         self.sensors = np.zeros((n, m.nsensordata))
         # state layout (mjSTATE_FULLPHYSICS: time, qpos, qvel, act, warmstart, ...)
@@ -147,7 +159,6 @@ class MujocoBackend:
         self.joint_dadr = np.array([m.jnt_dofadr[j] for j in jids])
         self.joint_range = np.array([m.jnt_range[j] for j in jids])
         self.joint_limited = np.array([bool(m.jnt_limited[j]) for j in jids])
-        root_id = mujoco.mj_name2id(m, _OBJ.mjOBJ_BODY, robot.root_body)
         jnt = m.body_jntadr[root_id]
         self.floating = bool(jnt >= 0 and m.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE)
         self.root_qadr = int(m.jnt_qposadr[jnt]) if self.floating else -1
@@ -195,6 +206,9 @@ class MujocoBackend:
         st[env_ids, self._qpos0:self._qpos0 + self.model.nq] = self.model.qpos0
         st[np.ix_(env_ids, self._qpos0 + self.joint_qadr)] = joint_pos
         st[np.ix_(env_ids, self._qvel0 + self.joint_dadr)] = joint_vel
+        if self.mocap and root_pos is not None:
+            self.mocap_pose[env_ids, :3] = root_pos
+            self.mocap_pose[env_ids, 3:] = root_quat
         if self.floating and root_pos is not None:
             q, d = self._qpos0 + self.root_qadr, self._qvel0 + self.root_dadr
             st[env_ids, q:q + 3] = root_pos
@@ -215,6 +229,9 @@ class MujocoBackend:
         for i in env_ids:
             m = self._env_models[i]
             mujoco.mj_setState(m, d, self.state[i], STATE_SPEC)
+            if self.mocap:
+                d.mocap_pos[0] = self.mocap_pose[i, :3]
+                d.mocap_quat[0] = self.mocap_pose[i, 3:]
             mujoco.mj_forward(m, d)
             self.sensors[i] = d.sensordata
             self.obs_state[i] = self.state[i]
@@ -226,12 +243,23 @@ class MujocoBackend:
 
     # --- stepping -----------------------------------------------------------------------------
 
-    def step(self, targets: np.ndarray) -> None:
-        """Hold the joint-position targets [N,J] for ``decimation`` physics steps in all envs."""
-        self._ctrl[:] = targets[:, None, :]
+    def step(self, targets: np.ndarray, root_pose: np.ndarray | None = None) -> None:
+        """Hold the joint-position targets [N,J] for ``decimation`` physics steps in all envs.
+
+        With a fixed (mocap) root, ``root_pose`` [N, decimation, 7] (pos, quat wxyz) places the
+        root at each substep; without it the root stays where it is.
+        """
+        nu = self.model.nu
+        self._ctrl[:, :, :nu] = targets[:, None, :]
+        if self.mocap:
+            if root_pose is not None:
+                self._ctrl[:, :, nu:] = root_pose
+                self.mocap_pose[:] = root_pose[:, -1]
+            else:
+                self._ctrl[:, :, nu:] = self.mocap_pose[:, None, :]
         self._pool.rollout(self._env_models, self._datas, self.state, self._ctrl,
-                           nstep=self.decimation, state=self._out_state,
-                           sensordata=self._out_sens, skip_checks=True)
+                           control_spec=self.control_spec, nstep=self.decimation,
+                           state=self._out_state, sensordata=self._out_sens, skip_checks=True)
         np.copyto(self.state, self._out_state[:, -1])
         np.copyto(self.sensors, self._out_sens[:, -1])
         if self.decimation > 1:

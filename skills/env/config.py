@@ -88,6 +88,9 @@ class EnvConfig:
     root: Literal["floating", "fixed"] = "floating"
     action_mode: Literal["default", "residual"] = "default"
     action_scale: float = 1.0  # multiplies the robot profile's per-joint action scale
+    # residual mode: one scale (rad per unit action) for every joint. The profile's
+    # 0.25 * effort / kp gives ~0.02 rad on stiff arm joints, too little to reshape a swing.
+    residual_action_scale: float = 0.1
     nthread: int = 0  # physics threads; 0 = one per CPU core
     seed: int = 0
     device: str = "cpu"

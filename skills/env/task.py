@@ -27,6 +27,7 @@ from skills.env.config import EnvConfig
 from skills.env.math import (
     mat_6d,
     quat_apply_inverse,
+    quat_mul,
     quat_to_mat,
     relative_yaw,
     yaw_mat,
@@ -169,16 +170,12 @@ class TaskEnv(VecEnv):
         self.reward_scale = torch.tensor([s.reward_scale for s in skills], device=dev)
 
         # physics: K randomised model variants shared by the N envs
-        root_pose = None
-        if self.fixed:
-            m0 = motions[0]
-            root_pose = (np.array([0.0, 0.0, float(m0.root_pos[0, 2])]),
-                         yaw_free(m0.root_quat[0]))
-            self.pin_pos = torch.as_tensor(root_pose[0], dtype=torch.float32, device=dev)
-            self.pin_quat = torch.as_tensor(root_pose[1], dtype=torch.float32, device=dev)
         spec = build_scene_spec(robot)
         base_model, layout = build_model(robot, spec, bodies, self.sites, root_fixed=self.fixed,
-                                         root_pose=root_pose, sim_dt=cfg.sim_dt)
+                                         sim_dt=cfg.sim_dt)
+        # chained motions are re-anchored on the anchor (floating) or the driven root (fixed)
+        self.align_body = (bodies.index(robot.root_body)
+                           if self.fixed and robot.root_body in bodies else self.anchor)
         models = self._variants(base_model)
         variant = self.rng.integers(0, len(models), size=n)
         self.backend = MujocoBackend(models, variant, layout, robot, cfg.decimation,
@@ -192,6 +189,9 @@ class TaskEnv(VecEnv):
                                                  device=dev)
         self.action_scale = cfg.action_scale * torch.as_tensor(robot.action_scale,
                                                                dtype=torch.float32, device=dev)
+        if cfg.action_mode == "residual":
+            self.action_scale = torch.full_like(self.action_scale,
+                                                cfg.action_scale * cfg.residual_action_scale)
         rng_ = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
         mid, half = rng_.mean(-1), 0.5 * (rng_[:, 1] - rng_[:, 0])
         lim = torch.as_tensor(b.joint_limited, device=dev)
@@ -206,6 +206,7 @@ class TaskEnv(VecEnv):
         self.pause = torch.zeros(n, dtype=torch.long, device=dev)
         self.align_pos = torch.zeros(n, 3, **f32)
         self.align_rot = torch.eye(3, **f32).repeat(n, 1, 1)  # heading-only rotations
+        self.align_yaw = torch.zeros(n, **f32)
         self.target_pos = torch.zeros(n, 3, **f32)
         self.target_dir = torch.zeros(n, 3, **f32)
         self.target_axis = torch.zeros(n, 3, **f32)
@@ -427,8 +428,7 @@ class TaskEnv(VecEnv):
         # a pinned root aligns the reference's first frame with the pinned anchor.
         self.align_pos[env_ids] = 0.0
         self.align_rot[env_ids] = torch.eye(3, device=self.device)
-        if self.fixed:
-            self._align_to_pin(env_ids, self.ref.offset[k])
+        self.align_yaw[env_ids] = 0.0
         rc = self.cfg.randomization
         self.encoder_bias[env_ids] = (torch.rand(n, self.num_actions, generator=self.gen,
                                                  device=self.device) * 2 - 1) * rc.encoder_bias
@@ -456,10 +456,11 @@ class TaskEnv(VecEnv):
 
     def _align_to_robot(self, env_ids: torch.Tensor, rows: torch.Tensor) -> None:
         """Re-anchor: map the reference anchor at ``rows`` onto the robot's anchor (xy, yaw)."""
-        ref_p = self.ref.body_pos[rows, self.anchor]
-        ref_r = self.ref.body_rot[rows, self.anchor]
-        rob_p = self.body_pos[env_ids, self.anchor]
-        rob_r = self.body_rot[env_ids, self.anchor]
+        b = self.align_body
+        ref_p = self.ref.body_pos[rows, b]
+        ref_r = self.ref.body_rot[rows, b]
+        rob_p = self.body_pos[env_ids, b]
+        rob_r = self.body_rot[env_ids, b]
         self._set_alignment(env_ids, yaw_mat(rob_r) @ yaw_mat(ref_r).transpose(1, 2), ref_p, rob_p)
 
     def _set_alignment(self, env_ids: torch.Tensor, rot: torch.Tensor, ref_p: torch.Tensor,
@@ -467,14 +468,8 @@ class TaskEnv(VecEnv):
         t = rob_p - (rot @ ref_p[:, :, None])[..., 0]
         t[:, 2] = 0.0
         self.align_rot[env_ids] = rot
+        self.align_yaw[env_ids] = torch.atan2(rot[:, 1, 0], rot[:, 0, 0])
         self.align_pos[env_ids] = t
-
-    def _align_to_pin(self, env_ids: torch.Tensor, rows: torch.Tensor) -> None:
-        """A pinned root: map the reference root at ``rows`` onto the pin (xy, heading)."""
-        ref_r = yaw_mat(quat_to_mat(self.ref.root_quat[rows]))
-        pin_r = yaw_mat(quat_to_mat(self.pin_quat)).expand_as(ref_r)
-        self._set_alignment(env_ids, pin_r @ ref_r.transpose(1, 2), self.ref.root_pos[rows],
-                            self.pin_pos.expand(len(env_ids), 3))
 
     def _start_motion_outcome(self, env_ids: torch.Tensor) -> None:
         self.min_dist[env_ids] = float("inf")
@@ -526,7 +521,8 @@ class TaskEnv(VecEnv):
             base = self.default_joint_pos
         targets = base + self.action_scale * self.action - self.encoder_bias
         self._push()
-        self.backend.step(targets.cpu().numpy())
+        root_pose = self._root_substeps() if self.fixed else None
+        self.backend.step(targets.cpu().numpy(), root_pose)
         self.episode_length_buf += 1
         paused = self.pause > 0
         self.pause = torch.where(paused, self.pause - 1, self.pause)
@@ -547,11 +543,14 @@ class TaskEnv(VecEnv):
         dones = terminated | time_out
 
         # outcomes: motions that finished (reached their end), fell or timed out
-        ended = torch.nonzero((motion_end | terminated | time_out) & active).squeeze(-1)
-        self._finish_motions(ended, terminated[ended])
+        ended_mask = (motion_end | terminated | time_out) & active
+        if bool(ended_mask.any()):
+            ended = torch.nonzero(ended_mask).squeeze(-1)
+            self._finish_motions(ended, terminated[ended])
         self.hold |= motion_end & self.explicit_goal
-        reset_ids = torch.nonzero(dones).squeeze(-1)
-        if len(reset_ids):
+        any_done = bool(dones.any())
+        reset_ids = torch.nonzero(dones).squeeze(-1) if any_done else dones.new_zeros(0).long()
+        if any_done:
             fail_ids = torch.nonzero(terminated).squeeze(-1)
             if len(fail_ids):
                 self._record_failures(fail_ids)
@@ -567,20 +566,43 @@ class TaskEnv(VecEnv):
         self._extras_log = {}
         return self.obs, rew, dones, extras
 
+    def _root_substeps(self) -> np.ndarray:
+        """Fixed root: the reference root pose at each physics substep of this control step
+        (linear / normalised-lerp between the current and the next reference frame)."""
+        paused = self.pause > 0
+        r0 = self._ref_rows()
+        r1 = self._ref_rows(torch.where(paused, self.step_idx, self.step_idx + 1))
+        a, t = self.align_rot, self.align_pos
+        p0 = (a @ self.ref.root_pos[r0][:, :, None])[..., 0] + t
+        p1 = (a @ self.ref.root_pos[r1][:, :, None])[..., 0] + t
+        half = 0.5 * self.align_yaw
+        zero = torch.zeros_like(half)
+        yq = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), dim=-1)
+        q0 = quat_mul(yq, self.ref.root_quat[r0])
+        q1 = quat_mul(yq, self.ref.root_quat[r1])
+        q1 = torch.where((torch.sum(q0 * q1, -1) < 0)[:, None], -q1, q1)
+        d = self.cfg.decimation
+        w = torch.arange(1, d + 1, dtype=torch.float32, device=self.device)[None, :, None] / d
+        pos = p0[:, None] * (1 - w) + p1[:, None] * w
+        quat = q0[:, None] * (1 - w) + q1[:, None] * w
+        quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)
+        return torch.cat((pos, quat), dim=-1).cpu().numpy()
+
     def backend_refresh(self, env_ids: torch.Tensor) -> None:
         """Tensors of freshly reset envs (their sensors were recomputed by the backend)."""
         self._read_state()
 
     def _chain(self, mask: torch.Tensor) -> None:
         """A motion ended: pause the reference, then start a new skill re-anchored to the robot."""
-        start_pause = torch.nonzero(mask).squeeze(-1)
-        if len(start_pause):
+        if bool(mask.any()):
+            start_pause = torch.nonzero(mask).squeeze(-1)
             self.pause[start_pause] = int(round(self.cfg.commands.chain_pause_s / self.step_dt))
             self.step_idx[start_pause] = self.ref.length[self.skill[start_pause]] - 1 + 1
         # envs whose pause is over (step past the end, pause counted down) get a new motion
         due = (self.pause == 0) & (self.step_idx >= self.ref.length[self.skill])
-        ids = torch.nonzero(due & ~self.explicit_goal).squeeze(-1)
-        if len(ids):
+        due &= ~self.explicit_goal
+        if bool(due.any()):
+            ids = torch.nonzero(due).squeeze(-1)
             n = len(ids)
             self.skill[ids] = torch.randint(0, self.num_skills, (n,), generator=self.gen,
                                             device=self.device)
@@ -593,8 +615,9 @@ class TaskEnv(VecEnv):
         if self.fixed or self.cfg.randomization.push_vel <= 0:
             return
         self.push_timer -= self.step_dt
-        ids = torch.nonzero(self.push_timer <= 0).squeeze(-1)
-        if len(ids):
+        due = self.push_timer <= 0
+        if bool(due.any()):
+            ids = torch.nonzero(due).squeeze(-1)
             v = self.cfg.randomization.push_vel
             dv = (torch.rand(len(ids), 3, generator=self.gen, device=self.device) * 2 - 1) * v
             dv[:, 2] = 0.0

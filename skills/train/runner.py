@@ -23,7 +23,7 @@ from skills.skill import Skill
 from skills.train.checkpoint import build_checkpoint, load_checkpoint
 from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 
-RECENT_OUTCOMES = 512  # success rate / target error are over the last this many motions
+RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
 
 class Trainer:

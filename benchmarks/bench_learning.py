@@ -1,0 +1,156 @@
+"""Learning benchmark on the CPU: how far PPO gets within a wall-clock budget.
+
+Tasks (the bundled examples): ``forehand`` = fixed-root racket strike (target: SR >= 0.8 and
+mean target error < 5 cm within 15 min on 2 cores); ``kick`` = floating-base kick (target: the
+robot survives on average >= 80 % of its motion within 60 min). Training runs until the budget
+is spent; the final policy is then evaluated deterministically (skills.evaluate) on targets
+from the goal region. Writes metrics JSON and a PNG of the curves to --out.
+
+    python benchmarks/bench_learning.py --task forehand --minutes 15 --out benchmarks/out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TASKS = {
+    "forehand": {"example": "example-forehand", "root": "fixed"},
+    "kick": {"example": "example-kick", "root": "floating"},
+}
+
+
+def survival(env, policy, episodes: int) -> float:
+    """Mean fraction of the motion survived from frame 0 with the deterministic policy."""
+    import torch
+
+    k = 0
+    length = int(env.ref.length[k])
+    n = env.num_envs
+    fractions = []
+    for _ in range(max(1, episodes // n)):
+        ids = torch.arange(n)
+        skill = env.skills[k]
+        pos = torch.as_tensor(skill.nominal.position, dtype=torch.float32).expand(n, 3)
+        d = torch.as_tensor(skill.nominal.direction, dtype=torch.float32).expand(n, 3)
+        env.set_goals(ids, k, pos, d, start_step=0)
+        alive = torch.ones(n, dtype=torch.bool)
+        survived = torch.zeros(n)
+        obs = env.get_observations()
+        for _ in range(length - 1):
+            obs, _, dones, _ = env.step(policy(obs["actor"]))
+            alive &= ~dones
+            survived += alive.float()
+        fractions.append(survived / (length - 1))
+    return float(torch.cat(fractions).mean())
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--task", choices=sorted(TASKS), default="forehand")
+    p.add_argument("--minutes", type=float, default=15.0)
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--action-mode", choices=["default", "residual"], default="residual")
+    p.add_argument("--steps-per-env", type=int, default=24)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init-std", type=float, default=1.0)
+    p.add_argument("--eval-episodes", type=int, default=128)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+    args = p.parse_args()
+
+    import torch
+
+    from skills.env.config import EnvConfig
+    from skills.evaluate import EvalConfig, evaluate
+    from skills.examples.library import get_example
+    from skills.robots import get_robot
+    from skills.train.checkpoint import load_policy
+    from skills.train.config import PPOConfig
+    from skills.train.runner import Trainer
+
+    task = TASKS[args.task]
+    ex = get_example(task["example"])
+    motion = ex.motion()
+    skill = ex.skill(motion)
+    robot = get_robot(ex.robot)
+    cfg = EnvConfig(num_envs=args.num_envs, root=task["root"], action_mode=args.action_mode,
+                    seed=args.seed)
+    ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = f"{args.task}-{args.action_mode}"
+    trainer = Trainer(robot, [skill], [motion], cfg, ppo)
+    history: list[dict] = []
+    t0 = time.perf_counter()
+    budget = args.minutes * 60.0
+    while time.perf_counter() - t0 < budget:
+        m = trainer.iterate()
+        m["wall_s"] = time.perf_counter() - t0
+        m["iteration"] = trainer.iteration
+        history.append(m)
+        if trainer.iteration % 10 == 0:
+            print(f"it {trainer.iteration} {m['wall_s']:.0f}s SR {m.get('success_rate', 0):.2f}"
+                  f" err {m.get('target_error_m', float('nan')):.3f} fall "
+                  f"{m.get('fall_rate', float('nan')):.2f} steps/s {m['env_steps_per_s']:.0f}",
+                  flush=True)
+    ckpt = trainer.save(out / f"{tag}.pt")
+    trainer.close()
+
+    # deterministic evaluation of the final policy (no randomisation)
+    policy, env_cfg = load_policy(ckpt)
+    env_cfg.num_envs = 32
+    rc = env_cfg.randomization
+    rc.push_vel, rc.com_offset, rc.encoder_bias, rc.foot_friction = 0.0, 0.0, 0.0, (1.0, 1.0)
+    from skills.env.task import TaskEnv
+
+    env = TaskEnv(robot, [skill], [motion], env_cfg)
+    report = evaluate(env, policy, [skill], EvalConfig(episodes=args.eval_episodes,
+                                                       num_envs=32, seed=123))
+    surv = survival(env, policy, 64)
+    env.close()
+    summary = {
+        "task": args.task, "action_mode": args.action_mode, "num_envs": args.num_envs,
+        "minutes": args.minutes, "iterations": history[-1]["iteration"] if history else 0,
+        "eval_sr": report["sr"], "eval_gsr": report["gsr"],
+        "eval_target_error_mean_m": report["target_error_mean_m"],
+        "eval_target_error_p90_m": report["target_error_p90_m"],
+        "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
+        "mean_env_steps_per_s": sum(h["env_steps_per_s"] for h in history) / max(1, len(history)),
+        "torch_threads": torch.get_num_threads(),
+    }
+    (out / f"{tag}.json").write_text(json.dumps({"summary": summary, "history": history},
+                                                indent=1))
+    print(json.dumps(summary, indent=1))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    w = [h["wall_s"] / 60 for h in history]
+    ax[0].plot(w, [h.get("success_rate", float("nan")) for h in history])
+    ax[0].set_title("training success rate (recent motions)")
+    ax[1].plot(w, [100 * h.get("target_error_m", float("nan")) for h in history])
+    ax[1].set_title("target error at contact (cm)")
+    ax[2].plot(w, [h.get("fall_rate", float("nan")) for h in history], label="fall rate")
+    ax[2].plot(w, [h["reward/body_pos"] for h in history], label="body pos reward")
+    ax[2].legend()
+    for a in ax:
+        a.set_xlabel("wall-clock minutes")
+    fig.suptitle(f"{tag}: eval SR {summary['eval_sr']:.2f}, err "
+                 f"{100 * (summary['eval_target_error_mean_m'] or float('nan')):.1f} cm, "
+                 f"survival {surv:.2f}")
+    fig.tight_layout()
+    fig.savefig(out / f"{tag}.png", dpi=80)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
