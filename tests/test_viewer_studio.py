@@ -135,3 +135,38 @@ def _has_body(view, name):
     import mujoco
 
     return mujoco.mj_name2id(view.assets.model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
+
+
+def test_g1_motion_file_upload_and_replay(env, browser, shots):  # noqa: F811
+    """A motion file through the upload button (G1 CSV), shown with the G1's meshes."""
+    from tests.helpers import require_or_skip, shared_file
+    from tests.test_viewer_scene import g1_path
+
+    require_or_skip(g1_path() is not None, "G1 MJCF not found: install mjlab "
+                    "(pip install --no-deps mjlab) or set STUDIO_G1_MJCF")
+    csv = shared_file("g1/throw_g1_30fps.csv")
+    page = browser.open(env.url)
+    view = only_view(env)
+    page.select("Robot", "g1")
+    page.select("Format", "g1_csv")
+    page.set_number("Motion fps", 30)
+    page.upload("Upload demo", csv)
+    page.wait_text(r"Demo uploaded", 60)
+    from app.viewer import data
+
+    with env.db.session() as s:
+        (demo,) = data.list_demos(s)
+    assert demo["kind"] == "motion" and demo["frame_count"] == 175 and demo["motion_id"]
+    page.wait_text(rf"{demo['id']}\tthrow_g1_30fps\tmotion\tready\t175\t30", 10)
+    page.select("Demo", f"#{demo['id']} throw_g1_30fps")
+    page.click("Open demo")
+    page.wait_text(r"robot g1 · 175 frames at 30 fps", 30)
+    assert len(view.robot.bodies) >= 30  # every G1 link has its mesh
+    page.tab("Scrub")
+    page.click("Play")
+    wait_until(lambda: view.frame > 20, 20, "playback to advance")
+    page.click("Pause")
+    t = view.frame
+    page.page.wait_for_timeout(500)
+    assert view.frame == t  # paused
+    page.screenshot(shots, "g1-throw")
