@@ -106,6 +106,13 @@ def main() -> None:
                 store.jpeg(int(i), width=width)
                 ts.append(time.perf_counter() - t)
             results[f"store width={width}"] = ts
+        cold = FrameStore(store.dir)  # scaled frames not cached yet: every request decodes
+        ts = []
+        for i in rng.permutation(n):
+            t = time.perf_counter()
+            cold.jpeg(int(i), width=640)
+            ts.append(time.perf_counter() - t)
+        results["store width=640, cold (each frame once)"] = ts
         cap = cv2.VideoCapture(str(clip), cv2.CAP_FFMPEG)
         ts = []
         for i in idx:
@@ -132,7 +139,7 @@ def main() -> None:
             results.update(http_route(clip, Path(tmp) / "studio", args.n, rng))
         base = np.percentile(results["baseline: cv2 seek+decode+encode"], 95)
         for name, ts in results.items():
-            print(f"{name:36s} {pct(ts)}  p95 speed-up vs baseline "
+            print(f"{name:40s} {pct(ts)}  p95 speed-up vs baseline "
                   f"{base / np.percentile(ts, 95):5.1f}x")
 
 
