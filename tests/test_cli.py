@@ -79,6 +79,7 @@ def test_token_create_list_revoke_and_import(tmp_path: Path) -> None:
         assert r.returncode == 1 and "refused (422)" in r.stderr
         r = studio(["token", "revoke", "1"], env)
         assert r.returncode == 0 and "revoked" in r.stdout
+        time.sleep(2.5)  # servers cache token lookups for 2 s (app/api/auth.py)
         with server.client(secret) as c:
             problem(c.get("jobs"), 401)
         assert studio(["token", "revoke", "999"], env).returncode == 1

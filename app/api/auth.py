@@ -4,15 +4,22 @@
 - coach: everything but the worker protocol;
 - worker: the worker protocol plus the read-only GETs a job needs.
 No token, an unknown token or a revoked token is 401; a valid token with the wrong role 403.
+
+Token lookups are cached per process for ``CACHE_TTL_S`` (revoking through this server clears
+the cache at once; a revocation made elsewhere, e.g. `studio token revoke` or another server,
+takes effect within that time). The checks are async so that an authenticated request costs
+no extra thread hops.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import get_state
 from app.errors import Forbidden, Unauthorized
@@ -32,25 +39,48 @@ class Principal:
         return self.role == "admin"
 
 
-def authenticate(request: Request,
-                 creds: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> Principal:
+CACHE_TTL_S = 2.0
+_cache: dict[str, tuple[float, Principal | None]] = {}
+
+
+def forget_tokens() -> None:
+    """Drop cached lookups (after a revocation)."""
+    _cache.clear()
+
+
+async def authenticate(request: Request,
+                       creds: HTTPAuthorizationCredentials | None = Depends(_bearer)
+                       ) -> Principal:
     if creds is None or creds.scheme.lower() != "bearer" or not creds.credentials:
         raise Unauthorized("missing bearer token (Authorization: Bearer <token>)")
     secret = creds.credentials
     if len(secret) > 200:
         raise Unauthorized("invalid token")
-    with get_state(request).db.session(immediate=False) as session:
-        row = tokens.lookup(session, secret)
-        if row is None:
-            raise Unauthorized("invalid or revoked token")
-        return Principal(token_id=row.id, role=row.role, name=row.name)
+    key = tokens.hash_token(secret)
+    now = time.monotonic()
+    hit = _cache.get(key)
+    if hit is not None and hit[0] > now:
+        principal = hit[1]
+    else:
+        def lookup() -> Principal | None:
+            with get_state(request).db.session(immediate=False) as session:
+                row = tokens.lookup(session, secret)
+                return Principal(row.id, row.role, row.name) if row is not None else None
+
+        principal = await run_in_threadpool(lookup)
+        if len(_cache) > 10_000:
+            _cache.clear()
+        _cache[key] = (now + CACHE_TTL_S, principal)
+    if principal is None:
+        raise Unauthorized("invalid or revoked token")
+    return principal
 
 
 def require_role(*roles: str) -> Callable[..., Principal]:
     """A dependency admitting admin and any of ``roles`` ("coach", "worker")."""
     allowed = {"admin", *roles}
 
-    def dependency(principal: Principal = Depends(authenticate)) -> Principal:
+    async def dependency(principal: Principal = Depends(authenticate)) -> Principal:
         if principal.role not in allowed:
             need = " or ".join(sorted(allowed - {"admin"})) or "admin"
             raise Forbidden(f"this needs a {need} token; yours is a {principal.role} token")

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, Depends
 from sqlalchemy.orm import Session
 
-from app.api.auth import Principal, require_admin
+from app.api.auth import Principal, forget_tokens, require_admin
 from app.api.deps import get_session
 from app.api.schemas import IdPath, TokenCreate, TokenOut
 from app.services import tokens
@@ -31,4 +31,7 @@ def list_tokens(session: Session = Depends(get_session),
 @router.delete("/tokens/{token_id}", response_model=TokenOut)
 def revoke_token(token_id: IdPath, session: Session = Depends(get_session),
                  _: Principal = Depends(require_admin)) -> dict[str, Any]:
-    return tokens.token_to_dict(tokens.revoke(session, token_id))
+    row = tokens.revoke(session, token_id)
+    session.commit()
+    forget_tokens()
+    return tokens.token_to_dict(row)

@@ -1,0 +1,88 @@
+"""50 concurrent clients polling job status for 60 s against one server on PostgreSQL.
+
+Each client loops GET /api/v1/jobs/{id} (auth + a job row + its worker) over its own
+keep-alive connection. Baseline in the same run: the same clients on GET /api/v1/health
+(no auth, one SELECT 1), i.e. the server's floor; the ratio is status/health throughput.
+Reports requests/s, p50/p99 latency and errors (any non-200 or transport error).
+
+    .venv/bin/python benchmarks/bench_poll.py [--clients 50] [--seconds 60] [--sqlite]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+from benchmarks._server import create_pg_database, drop_pg_database, start_server
+
+
+async def client_loop(base: str, path: str, token: str | None, until: float,
+                      lat: list[float], errors: list[str]) -> None:
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    async with httpx.AsyncClient(base_url=base, headers=headers, timeout=30) as c:
+        while time.perf_counter() < until:
+            t0 = time.perf_counter()
+            try:
+                r = await c.get(path)
+                if r.status_code != 200:
+                    errors.append(str(r.status_code))
+            except httpx.HTTPError as exc:
+                errors.append(type(exc).__name__)
+            lat.append(time.perf_counter() - t0)
+
+
+async def run(base: str, paths: list[str], token: str | None, clients: int, seconds: float
+              ) -> dict:
+    lat: list[float] = []
+    errors: list[str] = []
+    until = time.perf_counter() + seconds
+    t0 = time.perf_counter()
+    await asyncio.gather(*[client_loop(base, paths[i % len(paths)], token, until, lat, errors)
+                           for i in range(clients)])
+    dt = time.perf_counter() - t0
+    lat.sort()
+    pct = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] * 1000  # noqa: E731
+    return {"n": len(lat), "rps": len(lat) / dt, "p50": pct(0.50), "p99": pct(0.99),
+            "errors": len(errors), "kinds": sorted(set(errors))[:5]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clients", type=int, default=50)
+    ap.add_argument("--seconds", type=float, default=60)
+    ap.add_argument("--sqlite", action="store_true", help="SQLite instead of PostgreSQL")
+    args = ap.parse_args()
+    folder = Path(tempfile.mkdtemp(prefix="bench-poll-"))
+    db_name = f"studio_bench_{os.getpid()}"
+    url = None if args.sqlite else create_pg_database(db_name)
+    server = start_server(folder, url)
+    try:
+        with server.client("coach") as c:
+            ids = [c.post("jobs", json={"kind": "test_echo", "config": {"value": i}}).json()["id"]
+                   for i in range(10)]
+        token = server.token("coach")
+        base = server.api + "/"
+        health = asyncio.run(run(base, ["health"], None, args.clients, args.seconds))
+        status = asyncio.run(run(base, [f"jobs/{i}" for i in ids], token, args.clients,
+                                 args.seconds))
+        db = "SQLite" if args.sqlite else "PostgreSQL"
+        print(f"{args.clients} clients x {args.seconds:.0f} s, one server on {db}, "
+              f"{os.cpu_count()} cores (clients on the same machine)")
+        for name, r in (("GET /health (baseline)", health), ("GET /jobs/{id}", status)):
+            print(f"  {name:<24} {r['rps']:8.1f} req/s  p50 {r['p50']:6.1f} ms  "
+                  f"p99 {r['p99']:6.1f} ms  errors {r['errors']} {r['kinds'] or ''}")
+        print(f"  ratio status/health throughput: {status['rps'] / health['rps']:.2f}")
+    finally:
+        server.stop()
+        if url:
+            drop_pg_database(db_name)
+
+
+if __name__ == "__main__":
+    main()
