@@ -89,11 +89,9 @@ def _bad_file(kind: str, tmp_path):
 
 
 @pytest.mark.parametrize("kind,words", [
-    pytest.param("text", "not a video", marks=pytest.mark.xfail(
-        strict=True, reason="spine: BlobWriter.write does not flush, so a small upload is "
-        "probed while still in Python's buffer and reads as empty (storage/blobs.py)")),
-    ("long_text", "not a video"), ("truncated", "truncated"), ("image", "still image"),
-    ("empty", "empty")])
+    ("text", "notes.mp4: not a video"), ("long_text", "essay.mp4: not a video"),
+    ("truncated", "cut.mp4: not a video OpenCV can decode, or the file is corrupt or truncated"),
+    ("image", "photo.png: this is a still image"), ("empty", "empty")])
 def test_refusals_store_nothing(sqlite_server, tmp_path, kind, words):
     path = _bad_file(kind, tmp_path)
     with sqlite_server.client("coach") as c:
