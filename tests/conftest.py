@@ -6,6 +6,7 @@
 - ``start_worker``: factory for `studio worker` processes, stopped after the test.
 - ``client(server, role)``-style access: ``server.client("coach")`` etc.
 
+At the end of the session the pool fails if any server logged an unexpected exception (a 500).
 The servers load the test-only job kinds in tests/queue_kinds (STUDIO_EXTRA_JOB_MODULES),
 use a 6 s lease, and have no local worker: tests start the workers they need.
 """
@@ -57,10 +58,18 @@ class ServerPool:
         return srv
 
     def close(self) -> None:
+        """Stop every server; fail if any of them answered a 500 (an unhandled exception)
+        during the session: bad input must always get a 4xx."""
+        crashes = []
         for srv in self.servers.values():
             srv.stop()
+            log = srv.log_tail(10_000_000)
+            if "unexpected error on" in log:
+                at = log.index("unexpected error on")
+                crashes.append(f"{srv.data_dir}: {log[at:at + 3000]}")
         for name in self.pg_dbs:
             drop_pg_database(name)
+        assert not crashes, "the server answered 500:\n" + "\n".join(crashes)
 
 
 @pytest.fixture(scope="session")
