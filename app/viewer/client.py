@@ -151,6 +151,7 @@ class ClientView:
             self.frame = 0
         self.replay.hide()
         self.show_editing(True)
+        self.frame_camera(motion)
         self.status.content = (f"**Motion:** {self.motion_label} · robot `{motion.robot}` · "
                                f"{motion.num_frames} frames at {motion.fps:g} fps")
         for panel in self.panels:
@@ -158,6 +159,13 @@ class ClientView:
             if hook is not None:
                 hook()
         self.set_frame(0)
+
+    def frame_camera(self, motion: Any) -> None:
+        """Point the camera at the middle of the motion's travel, from the front-right."""
+        centre = np.asarray(motion.root_pos, dtype=np.float64).mean(axis=0)
+        look = np.array([centre[0], centre[1], 0.8])
+        self.client.camera.look_at = tuple(look)
+        self.client.camera.position = tuple(look + np.array([2.6, -2.6, 1.0]))
 
     def show_editing(self, visible: bool) -> None:
         """Show or hide what the Scrub/Mark/Goal panels draw (hidden while replaying)."""

@@ -43,6 +43,7 @@ class GoalPanel:
                                          initial_value=0.95)
         self.offset = gui.add_vector3("Offset (m)", initial_value=(0.0, 0.0, 0.0), step=0.01)
         self.resample = gui.add_button("Resample targets")
+        self.show = gui.add_checkbox("Show goal region", initial_value=True)
         with gui.add_folder("Workspace coverage", expand_by_default=False):
             self.box_min = gui.add_vector3("Box min", initial_value=DEFAULT_BOX[0], step=0.05)
             self.box_max = gui.add_vector3("Box max", initial_value=DEFAULT_BOX[1], step=0.05)
@@ -50,7 +51,10 @@ class GoalPanel:
         for h in (*self.std, self.cone, self.jitter, self.confidence, self.offset,
                   self.box_min, self.box_max):
             h.on_update(g(self._changed))
-        self.resample.on_click(g(lambda _e: self._update(resample=True)))
+        self.resample.on_click(g(lambda _e: self._activate_and_update()))
+        self.show.on_update(g(lambda _e: self.set_visible(bool(self.show.value))))
+        # drawn once the coach shapes the goal (or loads a skill), so that marking stays clear
+        self.active = False
         self.region: GoalRegion | None = None
         self.coverage: float | None = None
         self._gizmo = None
@@ -80,11 +84,16 @@ class GoalPanel:
             self.offset.value = tuple(float(x) for x in region.offset_mean)
         finally:
             self._syncing = False
+        self.active = True
         self._update(resample=True)
 
     def _changed(self, _e: Any) -> None:
         if not self._syncing:
-            self._update(resample=True)
+            self._activate_and_update()
+
+    def _activate_and_update(self) -> None:
+        self.active = True
+        self._update(resample=True)
 
     def on_nominal(self) -> None:
         self._update(resample=True)
@@ -134,18 +143,25 @@ class GoalPanel:
             self.info.content = f"**Not valid:** {exc}"
             return
         self.region, self.coverage = region, coverage
+        self.info.content = (
+            f"Goal region: {100 * region.confidence:.1f}% ellipsoid, radii "
+            f"{', '.join(f'{r:.2f}' for r in conf.radii)} m, cone {region.cone_deg:g} deg, "
+            f"time jitter {region.time_jitter_s:g} s · {N_TARGETS} sampled targets · "
+            f"workspace coverage by the library: **{100 * coverage:.1f}%**")
+        if not self.active:
+            return
         scene = v.client.scene
         with v.client.atomic():
             if resample or not self._nodes:
                 self._clear()
                 targets = sample_goals(nominal, region, N_TARGETS, self._rng)
                 self._nodes.append(scene.add_icosphere(
-                    "/goal/ellipsoid", radius=1.0, color=(90, 160, 255), opacity=0.25,
+                    "/goal/ellipsoid", radius=1.0, color=(90, 160, 255), opacity=0.18,
                     subdivisions=3, scale=tuple(float(r) + 1e-4 for r in conf.radii),
                     position=conf.centre, wxyz=ellipsoid_pose(conf.axes)))
                 self._nodes.append(scene.add_point_cloud(
                     "/goal/targets", targets.position.astype(np.float32), (30, 60, 200),
-                    point_size=0.015, point_shape="circle"))
+                    point_size=0.012, point_shape="circle"))
                 lo, hi = box
                 corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                                     for z in (lo[2], hi[2])])
@@ -160,13 +176,10 @@ class GoalPanel:
                 self._gizmo.on_update(v.guard(self._gizmo_moved))
             elif move_gizmo:
                 self._gizmo.position = conf.centre
-        self.info.content = (
-            f"Goal region: {100 * region.confidence:.1f}% ellipsoid, radii "
-            f"{', '.join(f'{r:.2f}' for r in conf.radii)} m, cone {region.cone_deg:g} deg, "
-            f"time jitter {region.time_jitter_s:g} s · {N_TARGETS} sampled targets · "
-            f"workspace coverage by the library: **{100 * coverage:.1f}%**")
+        self.set_visible(bool(self.show.value))
 
     def set_visible(self, visible: bool) -> None:
+        visible = visible and bool(self.show.value)
         for node in self._nodes:
             node.visible = visible
         if self._gizmo is not None:

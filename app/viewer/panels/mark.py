@@ -183,8 +183,8 @@ class MarkPanel:
             if len(pts) >= 2:
                 seg = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
                 self._nodes.append(scene.add_line_segments("/mark/path", seg, PATH_COLOR,
-                                                           thickness=0.012))
-            self._nodes.append(scene.add_icosphere("/mark/contact", radius=0.035,
+                                                           thickness=0.02))
+            self._nodes.append(scene.add_icosphere("/mark/contact", radius=0.045,
                                                    color=(255, 220, 0), position=n.position))
             arrows = np.stack([
                 [n.position, n.position + ARROW_LEN * n.direction],
@@ -192,5 +192,5 @@ class MarkPanel:
             ]).astype(np.float32)
             self._nodes.append(scene.add_arrows("/mark/arrows", arrows,
                                                 np.array([VEL_COLOR, AXIS_COLOR], np.uint8),
-                                                shaft_radius=0.008, head_radius=0.02,
-                                                head_length=0.05))
+                                                shaft_radius=0.012, head_radius=0.035,
+                                                head_length=0.07))
