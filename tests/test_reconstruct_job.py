@@ -222,6 +222,22 @@ def test_no_person_fails_with_reason(sqlite_server, start_worker, tmp_path):
         assert c.get(f"demos/{demo['id']}").json()["motion_id"] is None
 
 
+def test_cancel_stops_the_pose_stage(sqlite_server, start_worker, dancer_demo):
+    start_worker(sqlite_server, kinds=["reconstruct"], name="rec-cancel")
+    with sqlite_server.client("coach") as c:
+        job_id = c.post(f"demos/{dancer_demo['id']}/reconstruct",
+                        json={"robot": "humanoid", "name": "to be cancelled"}).json()["id"]
+        deadline = time.monotonic() + 120
+        while c.get(f"jobs/{job_id}").json()["progress"] <= 0:
+            assert time.monotonic() < deadline, "the job never started"
+            time.sleep(0.05)
+        assert c.post(f"jobs/{job_id}/cancel").status_code == 200
+        job = sqlite_server.wait_job(job_id, timeout=30)
+        assert job["status"] == "cancelled", job
+        names = [m["name"] for m in c.get("motions", params={"limit": 200}).json()["items"]]
+        assert "to be cancelled" not in names
+
+
 def test_config_is_checked_before_queueing(sqlite_server, dancer_demo, tmp_path):
     with sqlite_server.client("coach") as c:
         body = problem(c.post(f"demos/{dancer_demo['id']}/reconstruct",

@@ -20,6 +20,10 @@ POSE_SHARE = 0.7
 RETARGET_SHARE = 0.25
 
 
+class _Stopped(Exception):
+    """Raised from a progress callback once the job is cancelled (the child reports it)."""
+
+
 def _jsonable(value: Any) -> Any:
     """Reports may hold numpy scalars; the job result must be plain JSON."""
     return json.loads(json.dumps(value, default=lambda o: o.item() if hasattr(o, "item")
@@ -60,6 +64,8 @@ def run(ctx) -> dict:
         total = int(demo.get("frame_count") or 0)
 
         def pose_progress(fraction: float) -> None:
+            if ctx.cancelled():  # stop within a few frames, not after the whole video
+                raise _Stopped("cancelled")
             done = round(fraction * total) if total else None
             msg = f"pose: {done}/{total} frames" if done is not None else "pose"
             ctx.progress(POSE_SHARE * fraction, msg)
@@ -81,8 +87,15 @@ def run(ctx) -> dict:
         from skills.retarget import retarget
 
         ctx.progress(POSE_SHARE, f"retargeting onto {robot.name}")
-        rt = retarget(track, robot, progress=lambda f: ctx.progress(
-            POSE_SHARE + RETARGET_SHARE * float(f), f"retargeting onto {robot.name}"))
+        def retarget_progress(fraction: float) -> None:
+            if ctx.cancelled():
+                raise _Stopped("cancelled")
+            ctx.progress(POSE_SHARE + RETARGET_SHARE * float(fraction),
+                         f"retargeting onto {robot.name}")
+
+        rt = retarget(track, robot, progress=retarget_progress)
+    except _Stopped:
+        return {"cancelled": True}
     except (PoseError, VideoError, RobotError, MotionError, ValueError) as exc:
         raise JobFailed(str(exc)) from exc
     if ctx.cancelled():
