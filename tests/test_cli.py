@@ -123,3 +123,28 @@ def test_serve_starts_local_worker_and_stops_it(tmp_path: Path) -> None:
         assert again.admin_token == server.admin_token
     finally:
         again.stop()
+
+
+def test_docker_files_use_real_cli_options() -> None:
+    """docker-compose.yml and the Dockerfile cannot run here; at least their commands must be
+    ones the CLI accepts."""
+    import json as _json
+
+    import yaml
+
+    from app.cli import build_parser
+
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    assert {"postgres", "api", "worker"} <= set(compose["services"])
+    for name in ("api", "worker"):
+        cmd = compose["services"][name]["command"]
+        assert cmd[0] == "studio"
+        build_parser().parse_args(cmd[1:])
+    assert "postgresql+psycopg://" in compose["services"]["api"]["environment"][
+        "STUDIO_DATABASE_URL"]
+    gpu = compose["services"]["worker"]["deploy"]["resources"]["reservations"]["devices"][0]
+    assert gpu["capabilities"] == ["gpu"]
+    cmd_line = next(line for line in (ROOT / "Dockerfile").read_text().splitlines()
+                    if line.startswith("CMD "))
+    cmd = _json.loads(cmd_line[4:])
+    build_parser().parse_args(cmd[1:])
