@@ -68,6 +68,7 @@ class ClientView:
         self.playing = False
         self.speed = 1.0
         self.skill_id: int | None = None  # the library skill being edited, if any
+        self.editing_visible = True  # False while a rollout is replayed
 
         scene = client.scene
         scene.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
@@ -169,6 +170,7 @@ class ClientView:
 
     def show_editing(self, visible: bool) -> None:
         """Show or hide what the Scrub/Mark/Goal panels draw (hidden while replaying)."""
+        self.editing_visible = visible
         if self.robot is not None:
             self.robot.visible = visible
         for panel in (self.scrub, self.mark, self.goal):

@@ -52,7 +52,7 @@ class GoalPanel:
                   self.box_min, self.box_max):
             h.on_update(g(self._changed))
         self.resample.on_click(g(lambda _e: self._activate_and_update()))
-        self.show.on_update(g(lambda _e: self.set_visible(bool(self.show.value))))
+        self.show.on_update(g(lambda _e: self.set_visible(view.editing_visible)))
         # drawn once the coach shapes the goal (or loads a skill), so that marking stays clear
         self.active = False
         self.region: GoalRegion | None = None
@@ -176,7 +176,7 @@ class GoalPanel:
                 self._gizmo.on_update(v.guard(self._gizmo_moved))
             elif move_gizmo:
                 self._gizmo.position = conf.centre
-        self.set_visible(bool(self.show.value))
+        self.set_visible(v.editing_visible)
 
     def set_visible(self, visible: bool) -> None:
         visible = visible and bool(self.show.value)

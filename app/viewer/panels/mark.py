@@ -194,3 +194,4 @@ class MarkPanel:
                                                 np.array([VEL_COLOR, AXIS_COLOR], np.uint8),
                                                 shaft_radius=0.012, head_radius=0.035,
                                                 head_length=0.07))
+            self.set_visible(v.editing_visible)

@@ -122,6 +122,7 @@ class ScrubPanel:
                 self._joints = scene.add_point_cloud("/skeleton/joints", pos.astype(np.float32),
                                                      colors, point_size=0.04,
                                                      point_shape="circle")
+                self.set_visible(v.editing_visible)
             else:
                 self._skeleton.points = seg
                 self._skeleton.colors = seg_col
