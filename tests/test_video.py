@@ -5,6 +5,7 @@ Takes about 3 s on 2 cores.
 
 from __future__ import annotations
 
+import struct
 import time
 from pathlib import Path
 
@@ -51,6 +52,23 @@ def test_probe_counts_frames_of_written_containers(tmp_path, fourcc, suffix):
     assert info.frame_count == 23
     assert info.fps == pytest.approx(12.0)
     assert (info.width, info.height) == (64, 48)
+
+
+def test_wrong_container_count_is_replaced_by_counting(tmp_path):
+    """An AVI whose headers claim 10 frames (avih and strh) while 40 are stored."""
+    path = write_video(tmp_path / "clip.avi", n=40)
+    data = bytearray(path.read_bytes())
+    avih, strh = data.find(b"avih"), data.find(b"strh")
+    data[avih + 24:avih + 28] = struct.pack("<I", 10)  # dwTotalFrames
+    data[strh + 40:strh + 44] = struct.pack("<I", 10)  # dwLength
+    lying = tmp_path / "lying.avi"
+    lying.write_bytes(bytes(data))
+    cap = cv2.VideoCapture(str(lying), cv2.CAP_FFMPEG)
+    assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 10  # what the container says
+    cap.release()
+    info = probe_video(lying, max_duration_s=120)
+    assert info.frame_count == 40 and info.duration_s == pytest.approx(4.0)
+    assert FrameStore.build(lying, tmp_path / "store").frame_count == 40
 
 
 def test_refuses_text_renamed_mp4(tmp_path):
