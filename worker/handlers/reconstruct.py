@@ -87,6 +87,7 @@ def run(ctx) -> dict:
         from skills.retarget import retarget
 
         ctx.progress(POSE_SHARE, f"retargeting onto {robot.name}")
+
         def retarget_progress(fraction: float) -> None:
             if ctx.cancelled():
                 raise _Stopped("cancelled")
