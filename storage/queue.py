@@ -160,6 +160,23 @@ def finish(session: Session, job_id: int, worker_id: int, status: str,
     return job
 
 
+def release(session: Session, job_id: int, worker_id: int, reason: str) -> Job:
+    """A worker that shuts down gives its job back at once (no wait for the lease); the
+    attempt does not count."""
+    job = require_owned(session, job_id, worker_id)
+    now = utcnow()
+    _close_attempt(job, "released", now, reason)
+    job.worker_id = None
+    job.lease_expires_at = None
+    job.attempts = max(0, job.attempts - 1)
+    if job.cancel_requested:
+        job.status, job.finished_at, job.error = "cancelled", now, "cancelled"
+    else:
+        job.status, job.progress = "queued", 0.0
+    session.flush()
+    return job
+
+
 def cancel(session: Session, job_id: int) -> Job:
     """Cancel a queued job at once; ask the worker of a running job to stop it."""
     job = _lock(session, job_id)

@@ -137,3 +137,20 @@ def test_cancel_reaches_running_job(server: StudioServer, start_worker, tmp_path
         # the worker is free for the next job
         nxt = c.post("jobs", json={"kind": "test_echo", "config": {"value": 2}}).json()
         assert server.wait_job(nxt["id"], timeout=60)["status"] == "succeeded"
+
+
+def test_stopped_worker_gives_its_job_back(server: StudioServer, start_worker, tmp_path) -> None:
+    """SIGTERM (e.g. `docker stop`): the job returns to the queue at once, attempt not
+    counted, ready for the next worker."""
+    with server.client("coach") as c:
+        job = c.post("jobs", json={"kind": "test_echo", "config": {
+            "value": 3, "sleep_s": 30.0, "steps": 60, "mark_dir": str(tmp_path)}}).json()
+        w = start_worker(server, kinds=["test_echo"], name="leaving")
+        _wait(lambda: _runs(tmp_path), 60, "the job to start")
+        t0 = time.monotonic()
+        w.stop()
+        back = server.wait_job(job["id"], timeout=20, states=("queued",))
+        assert time.monotonic() - t0 < 15
+        assert back["attempts"] == 0 and back["history"][0]["outcome"] == "released"
+        c.post(f"jobs/{job['id']}/cancel")
+        assert c.get(f"jobs/{job['id']}").json()["status"] == "cancelled"

@@ -230,6 +230,12 @@ class Worker:
                 proc.join(5)
             parent_conn.close()
             shutil.rmtree(workdir, ignore_errors=True)
+        if lost and self.stop.is_set():
+            if outcome is not None and outcome[0] == "succeeded":
+                self._finish(client, job_id, "succeeded", outcome[1], None)
+            else:
+                self._release(client, job_id)
+            return
         if lost:
             log.warning("job %s: no longer ours; dropped", job_id)
             return
@@ -248,6 +254,15 @@ class Worker:
             self._finish(client, job_id, "cancelled", None, "cancelled")
         else:
             self._finish(client, job_id, "failed", None, str(payload))
+
+    def _release(self, client: httpx.Client, job_id: int) -> None:
+        try:
+            resp = client.post(f"worker/jobs/{job_id}/release",
+                               json={"worker_id": self.worker_id, "reason": "worker shut down"})
+            if resp.status_code < 400:
+                log.info("job %s: given back to the queue", job_id)
+        except httpx.HTTPError as exc:  # the lease will requeue it
+            log.warning("job %s: release failed (%s)", job_id, exc)
 
     def _heartbeat(self, client: httpx.Client, job_id: int) -> str:
         try:

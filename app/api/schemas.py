@@ -152,6 +152,11 @@ class MetricsIn(Strict):
     items: Annotated[list[MetricIn], Field(max_length=10_000)]
 
 
+class ReleaseIn(Strict):
+    worker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
+    reason: Annotated[str, Field(max_length=2000)] = "worker shut down"
+
+
 class FinishIn(Strict):
     worker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
     status: Literal["succeeded", "failed", "cancelled"]

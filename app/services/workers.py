@@ -61,3 +61,12 @@ def finish(session: Session, job_id: int, worker_id: int, status: str,
         raise Conflict(str(exc)) from exc
     except ValueError as exc:
         raise Unprocessable(str(exc)) from exc
+
+
+def release(session: Session, job_id: int, worker_id: int, reason: str) -> Job:
+    try:
+        return queue.release(session, job_id, worker_id, reason)
+    except queue.JobNotFound as exc:
+        raise NotFound(str(exc)) from exc
+    except queue.JobConflict as exc:
+        raise Conflict(str(exc)) from exc

@@ -25,6 +25,7 @@ from app.api.schemas import (
     IdPath,
     JobOut,
     MetricsIn,
+    ReleaseIn,
     WorkerOut,
     WorkerRegister,
     check_json,
@@ -101,6 +102,15 @@ def finish(job_id: IdPath, body: FinishIn, session: Session = Depends(get_sessio
            who: Principal = Depends(require_worker)) -> dict[str, Any]:
     workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
     job = workers.finish(session, job_id, body.worker_id, body.status, body.result, body.error)
+    return jobs.job_dict(session, job)
+
+
+@router.post("/jobs/{job_id}/release", response_model=JobOut)
+def release(job_id: IdPath, body: ReleaseIn, session: Session = Depends(get_session),
+            who: Principal = Depends(require_worker)) -> dict[str, Any]:
+    """Give a running job back to the queue now (the worker is shutting down)."""
+    workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
+    job = workers.release(session, job_id, body.worker_id, body.reason)
     return jobs.job_dict(session, job)
 
 
