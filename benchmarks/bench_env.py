@@ -1,12 +1,14 @@
 """Environment speed: env-steps/s of the full task against physics alone, same backend, same run.
 
-For each robot and number of envs, the same MujocoBackend is stepped (a) alone with fixed PD
-targets (physics-only baseline: rollout thread pool + state/sensor copies) and (b) through the
-whole TaskEnv.step (actions -> PD targets, physics, observations, rewards, terminations, resets,
-chaining, goal sampling). The ratio (b)/(a) is the task's overhead; target >= 0.7.
+For each robot and number of envs: (b) the whole TaskEnv.step with random actions (actions ->
+PD targets, physics, observations, rewards, terminations, resets, chaining, goal sampling), and
+(a) physics alone on the same backend doing the same physics work: the states and PD targets
+of a recorded task run of the same length are replayed through MujocoBackend.step (rollout
+thread pool + state/sensor copies, nothing else). The ratio (b)/(a) is the share of the
+physics rate that the task keeps; target >= 0.7.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
-    python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--seconds 5]
+    python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def demo_skill(robot_name: str):
     return robot, skill, motion
 
 
-def measure(robot, skill, motion, n: int, seconds: float, nthread: int) -> dict:
+def measure(robot, skill, motion, n: int, steps: int, nthread: int) -> dict:
     import numpy as np
     import torch
 
@@ -56,32 +58,52 @@ def measure(robot, skill, motion, n: int, seconds: float, nthread: int) -> dict:
     env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=n, seed=0, nthread=nthread))
     gen = torch.Generator().manual_seed(0)
     actions = [0.3 * torch.randn(n, env.num_actions, generator=gen) for _ in range(8)]
-    targets = np.tile(robot.default_joint_pos, (n, 1))
+    b = env.backend
+    for i in range(10):
+        env.step(actions[i % 8])
 
-    def run(fn) -> float:
-        for i in range(5):
-            fn(i)
-        steps, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            fn(steps)
-            steps += 1
+    # record the physics work of a task run: the state before each step and its PD targets
+    recorded: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
+    step = b.step
+
+    def recording_step(targets, root_pose=None):
+        recorded.append((b.state.copy(), targets.copy(),
+                         None if root_pose is None else root_pose.copy()))
+        step(targets, root_pose)
+
+    b.step = recording_step
+    for i in range(steps):
+        env.step(actions[i % 8])
+    b.step = step
+
+    def physics() -> float:
+        t0 = time.perf_counter()
+        for state, targets, root_pose in recorded:
+            np.copyto(b.state, state)
+            b.step(targets, root_pose)
+        return steps * n / (time.perf_counter() - t0)
+
+    def task() -> float:
+        t0 = time.perf_counter()
+        for i in range(steps):
+            env.step(actions[i % 8])
         return steps * n / (time.perf_counter() - t0)
 
     rates = {"physics": [], "task": []}
-    for _ in range(2):  # interleave to share whatever the machine's load is
-        rates["physics"].append(run(lambda i: env.backend.step(targets)))
-        rates["task"].append(run(lambda i: env.step(actions[i % 8])))
+    for _ in range(2):  # interleaved, so both see the same machine load
+        rates["physics"].append(physics())
+        rates["task"].append(task())
     env.close()
-    phys, task = max(rates["physics"]), max(rates["task"])
+    phys, tsk = max(rates["physics"]), max(rates["task"])
     return {"robot": robot.name, "num_envs": n, "physics_steps_per_s": phys,
-            "task_steps_per_s": task, "ratio": task / phys}
+            "task_steps_per_s": tsk, "ratio": tsk / phys}
 
 
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--robots", nargs="+", default=["humanoid", "g1"])
     p.add_argument("--envs", nargs="+", type=int, default=[16, 64, 256])
-    p.add_argument("--seconds", type=float, default=4.0)
+    p.add_argument("--steps", type=int, default=200, help="policy steps per measurement")
     p.add_argument("--nthread", type=int, default=0)
     p.add_argument("--json", default=None)
     args = p.parse_args()
@@ -93,7 +115,7 @@ def main() -> int:
     for name in args.robots:
         robot, skill, motion = demo_skill(name)
         for n in args.envs:
-            r = measure(robot, skill, motion, n, args.seconds, args.nthread)
+            r = measure(robot, skill, motion, n, args.steps, args.nthread)
             rows.append(r)
             print(f"{r['robot']:10s} {n:4d} envs  physics {r['physics_steps_per_s']:8.0f}/s  "
                   f"task {r['task_steps_per_s']:8.0f}/s  ratio {r['ratio']:.2f}", flush=True)

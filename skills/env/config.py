@@ -30,9 +30,11 @@ class RewardConfig:
     joint_limit_weight: float = -10.0
     self_collision_weight: float = -10.0
     # target terms, active only while the phase is inside the interaction window
-    target_pos_weight: float = 2.0
+    # (weights measured on the fixed-root forehand: 2/4 did not learn in 80 iterations,
+    # 20/20 reached SR 0.64 in 60; the imitation terms sum to 5)
+    target_pos_weight: float = 10.0
     target_pos_std: float = 0.3  # coarse: gives a gradient from tens of cm away
-    target_pos_fine_weight: float = 4.0
+    target_pos_fine_weight: float = 20.0
     target_pos_fine_std: float = 0.05  # fine: pays for the last centimetres
     target_dir_weight: float = 1.0
     target_dir_std: float = 0.5  # radians
