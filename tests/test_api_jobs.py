@@ -172,3 +172,31 @@ def test_list_pagination_and_filters(server) -> None:
         problem(c.get("jobs/abc"), 422)
         problem(c.get("jobs/999999"), 404)
         problem(c.get("jobs/1/metrics", params={"after": "x"}), 422)
+
+
+def test_worker_uploads_motion_linked_to_demo(server, start_worker) -> None:  # type: ignore[no-untyped-def]
+    """kind "motion" artifacts are validated .npz motions; meta.demo_id links the demo."""
+    import numpy as np
+
+    from skills.kinematics import motion_from_qpos
+    from skills.robots import get_robot
+
+    robot = get_robot("humanoid")
+    T, J = 10, len(robot.joint_names)
+    m = motion_from_qpos(robot, 20.0, np.tile([0, 0, 1.0], (T, 1)),
+                         np.tile([1.0, 0, 0, 0], (T, 1)), np.zeros((T, J)))
+    with server.client("coach") as c:
+        demo = c.post("demos", data={"format": "npz", "robot": "humanoid"},
+                      files={"file": ("m.npz", m.to_bytes())}).json()
+        src = demo["motion_id"]
+        job = _create(c, "test_files", motion_id=src, demo_id=demo["id"])
+        start_worker(server, kinds=["test_files"])
+        done = server.wait_job(job["id"])
+        assert done["status"] == "succeeded", done
+        new = done["result"]["motion"]
+        assert new["kind"] == "motion" and new["id"] != src and new["job_id"] == job["id"]
+        assert new["demo_id"] == demo["id"] and new["report"] == {"copied_from": src}
+        assert done["result"]["motion_meta"]["id"] == src
+        linked = c.get(f"demos/{demo['id']}").json()
+        assert linked["motion_id"] == new["id"] and linked["status"] == "ready"
+        assert c.get(f"motions/{new['id']}/file").content == c.get(f"motions/{src}/file").content

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from fastapi import Request
+from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from app.db import Database
@@ -36,7 +36,7 @@ def get_state(request: Request) -> AppState:
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_session(request: Request) -> Iterator[Session]:
+def _open_session(request: Request) -> Iterator[Session]:
     """A session committed when the route returns normally, rolled back on error.
 
     Writing requests get ``BEGIN IMMEDIATE`` on SQLite: a deferred transaction that starts as
@@ -46,3 +46,13 @@ def get_session(request: Request) -> Iterator[Session]:
     immediate = request.method not in READ_METHODS
     with get_state(request).db.session(immediate=immediate) as session:
         yield session
+
+
+async def get_session(session: Session = Depends(_open_session, scope="function")) -> Session:
+    """The request's session (``Depends(get_session)``).
+
+    Scope "function": the commit runs when the route returns, before the response is sent,
+    so a client never reads ahead of the write and a failed commit becomes the answer
+    (FastAPI's default for ``yield`` dependencies closes them after the response).
+    """
+    return session
