@@ -173,7 +173,7 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     page.click("Sample target")
     page.click("Run rollout")
     page.wait_text(rf"Rollout of checkpoint #{last['id']} on {train_skill['name']}: "
-                   r"(success|miss) · contact error \d+\.\d+ m", 120)
+                   r"(success|miss) · .*(imitation error \d+\.\d+ m)", 120)
     rollouts = rest(served, f"checkpoints/{last['id']}/rollouts")["items"]
     assert len(rollouts) == 1 and rollouts[0]["skill_id"] == train_skill["id"]
     page.screenshot(shots, "replay")
