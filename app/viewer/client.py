@@ -152,7 +152,7 @@ class ClientView:
             self.frame = 0
         self.replay.hide()
         self.show_editing(True)
-        self.frame_camera(motion)
+        self.frame_camera(motion.root_pos)
         self.status.content = (f"**Motion:** {self.motion_label} · robot `{motion.robot}` · "
                                f"{motion.num_frames} frames at {motion.fps:g} fps")
         for panel in self.panels:
@@ -161,9 +161,9 @@ class ClientView:
                 hook()
         self.set_frame(0)
 
-    def frame_camera(self, motion: Any) -> None:
-        """Point the camera at the middle of the motion's travel, from the front-right."""
-        centre = np.asarray(motion.root_pos, dtype=np.float64).mean(axis=0)
+    def frame_camera(self, root_pos: Any) -> None:
+        """Point the camera at the middle of a motion's root travel, from the front-right."""
+        centre = np.asarray(root_pos, dtype=np.float64).reshape(-1, 3).mean(axis=0)
         look = np.array([centre[0], centre[1], 0.8])
         self.client.camera.look_at = tuple(look)
         self.client.camera.position = tuple(look + np.array([2.6, -2.6, 1.0]))

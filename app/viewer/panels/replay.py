@@ -189,6 +189,7 @@ class ReplayPanel:
             if self._ghost is not None:
                 self._ghost.remove()
             v.show_editing(False)
+            v.frame_camera(r["root_pos"])
             self._robot = RobotScene(scene, v.client.atomic, assets.model, name="/replay/robot",
                                      geoms=assets.geoms)
             self._ghost = RobotScene(scene, v.client.atomic, assets.model, name="/replay/ghost",
