@@ -5,7 +5,8 @@ keep-alive connection. Baseline in the same run: the same clients on GET /api/v1
 (no auth, one SELECT 1), i.e. the server's floor; the ratio is status/health throughput.
 Reports requests/s, p50/p99 latency and errors (any non-200 or transport error).
 
-    .venv/bin/python benchmarks/bench_poll.py [--clients 50] [--seconds 60] [--sqlite]
+    .venv/bin/python -m benchmarks.bench_poll [--clients 50] [--seconds 60] [--interval 0]
+                                              [--sqlite]
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from benchmarks._server import create_pg_database, drop_pg_database, start_serve
 
 
 async def client_loop(base: str, path: str, token: str | None, until: float,
-                      lat: list[float], errors: list[str]) -> None:
+                      lat: list[float], errors: list[str], interval: float) -> None:
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     async with httpx.AsyncClient(base_url=base, headers=headers, timeout=30) as c:
         while time.perf_counter() < until:
@@ -35,16 +36,18 @@ async def client_loop(base: str, path: str, token: str | None, until: float,
             except httpx.HTTPError as exc:
                 errors.append(type(exc).__name__)
             lat.append(time.perf_counter() - t0)
+            if interval > 0:
+                await asyncio.sleep(max(0.0, interval - (time.perf_counter() - t0)))
 
 
-async def run(base: str, paths: list[str], token: str | None, clients: int, seconds: float
-              ) -> dict:
+async def run(base: str, paths: list[str], token: str | None, clients: int, seconds: float,
+              interval: float) -> dict:
     lat: list[float] = []
     errors: list[str] = []
     until = time.perf_counter() + seconds
     t0 = time.perf_counter()
-    await asyncio.gather(*[client_loop(base, paths[i % len(paths)], token, until, lat, errors)
-                           for i in range(clients)])
+    await asyncio.gather(*[client_loop(base, paths[i % len(paths)], token, until, lat, errors,
+                                       interval) for i in range(clients)])
     dt = time.perf_counter() - t0
     lat.sort()
     pct = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] * 1000  # noqa: E731
@@ -57,6 +60,8 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--seconds", type=float, default=60)
     ap.add_argument("--sqlite", action="store_true", help="SQLite instead of PostgreSQL")
+    ap.add_argument("--interval", type=float, default=0.0,
+                    help="seconds between one client's polls (0: as fast as possible)")
     args = ap.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="bench-poll-"))
     db_name = f"studio_bench_{os.getpid()}"
@@ -68,12 +73,14 @@ def main() -> None:
                    for i in range(10)]
         token = server.token("coach")
         base = server.api + "/"
-        health = asyncio.run(run(base, ["health"], None, args.clients, args.seconds))
+        health = asyncio.run(run(base, ["health"], None, args.clients, args.seconds,
+                                 args.interval))
         status = asyncio.run(run(base, [f"jobs/{i}" for i in ids], token, args.clients,
-                                 args.seconds))
+                                 args.seconds, args.interval))
         db = "SQLite" if args.sqlite else "PostgreSQL"
-        print(f"{args.clients} clients x {args.seconds:.0f} s, one server on {db}, "
-              f"{os.cpu_count()} cores (clients on the same machine)")
+        pace = f"every {args.interval:g} s" if args.interval else "back to back"
+        print(f"{args.clients} clients polling {pace} for {args.seconds:.0f} s, one server on "
+              f"{db}, {os.cpu_count()} cores (clients on the same machine)")
         for name, r in (("GET /health (baseline)", health), ("GET /jobs/{id}", status)):
             print(f"  {name:<24} {r['rps']:8.1f} req/s  p50 {r['p50']:6.1f} ms  "
                   f"p99 {r['p99']:6.1f} ms  errors {r['errors']} {r['kinds'] or ''}")

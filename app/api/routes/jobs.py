@@ -8,7 +8,7 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 from fastapi import APIRouter, Depends, Query, Request
-from fastapi.responses import StreamingResponse
+from fastapi.responses import JSONResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -44,9 +44,17 @@ def list_jobs(session: Session = Depends(get_session), limit: Limit = 50, cursor
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
-def get_job(job_id: IdPath, session: Session = Depends(get_session),
-            _: Principal = Depends(require_reader)) -> dict[str, Any]:
-    return jobs.job_dict(session, jobs.get_job(session, job_id))
+async def get_job(job_id: IdPath, request: Request,
+                  _: Principal = Depends(require_reader)) -> Response:
+    """The hot path of every poller: one thread hop, one read transaction, no re-validation
+    of the answer."""
+    state = get_state(request)
+
+    def read() -> dict[str, Any]:
+        with state.db.session(immediate=False) as s:
+            return jobs.job_dict(s, jobs.get_job(s, job_id))
+
+    return JSONResponse(await run_in_threadpool(read))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobOut)
