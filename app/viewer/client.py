@@ -181,13 +181,14 @@ class ClientView:
     def set_frame(self, t: int) -> None:
         if self.motion is None or self.player is None or self.robot is None:
             return
-        t = int(np.clip(t, 0, self.motion.num_frames - 1))
-        self.frame = t
-        self.player.show(self.robot, t)
-        for panel in self.panels:
-            hook = getattr(panel, "on_frame", None)
-            if hook is not None:
-                hook(t)
+        with self.lock:  # the play thread and GUI callbacks both move the frame
+            t = int(np.clip(t, 0, self.motion.num_frames - 1))
+            self.frame = t
+            self.player.show(self.robot, t)
+            for panel in self.panels:
+                hook = getattr(panel, "on_frame", None)
+                if hook is not None:
+                    hook(t)
 
     def video_frame(self, t: int) -> np.ndarray | None:
         """The demo's video frame at motion frame t (same time), as an RGB array."""
