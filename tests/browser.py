@@ -126,6 +126,14 @@ class ViserPage:
         box.fill(str(value))
         box.press("Enter")
 
+    def set_vector(self, label: str, values: list[float]) -> None:
+        """Type each component of a vector field (viser's Vector2/Vector3 inputs)."""
+        boxes = self.row(label).locator("input:not([type=hidden])")
+        for i, v in enumerate(values):
+            box = boxes.nth(i)
+            box.fill(str(v))
+            box.press("Enter")
+
     def set_text(self, label: str, value: str) -> None:
         box = self.row(label).locator("input, textarea").first
         box.fill(value)

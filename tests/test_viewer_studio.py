@@ -74,6 +74,11 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     page.wait_text(r"cone 30 deg", 15)
     page.wait_text(r"workspace coverage by the library: \d+\.\d%", 5)
     assert view.goal.region.offset_std[0] == pytest.approx(0.2)
+    # the offset moves the ellipsoid and its gizmo away from the contact point
+    page.set_vector("Offset (m)", [0.0, 0.0, 0.1])
+    wait_until(lambda: view.goal.region.offset_mean[2] == pytest.approx(0.1), 10, "offset z")
+    gizmo = np.asarray(view.goal._gizmo.position)
+    assert np.allclose(gizmo, nominal.position + [0, 0, 0.1], atol=1e-6)
     page.screenshot(shots, "goal")
 
     # library: create, see it stored with these marks and goal
@@ -87,6 +92,7 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     assert sk["interaction"] == {"link": "right_hand", "contact_frame": 31, "window": [25, 40]}
     assert sk["goal"]["offset_std"][0] == pytest.approx(0.2)
     assert sk["goal"]["cone_deg"] == pytest.approx(30)
+    assert sk["goal"]["offset_mean"] == pytest.approx([0.0, 0.0, 0.1])
     page.wait_text(r"1\tarm strike\thumanoid\tright_hand\t\[25, 40\]\tok", 10)
 
     # a duplicate name is refused with the server's message
