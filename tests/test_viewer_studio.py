@@ -100,6 +100,17 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     page.wait_text(r"a skill named 'arm strike' already exists", 15)
     assert len(stored_skills(env)) == 1
 
+    # edit: a wider cone, saved onto the selected skill
+    page.select("Skill", "#1 arm strike")
+    page.tab("Goal")
+    page.set_number("Cone (deg)", 45)
+    page.wait_text(r"cone 45 deg", 10)
+    page.tab("Library")
+    page.click("Save marks and goal")
+    page.wait_text(r"Skill saved", 10)
+    wait_until(lambda: stored_skills(env)[0]["goal"]["cone_deg"] == pytest.approx(45), 10,
+               "the edited goal to be stored")
+
     # rename, then delete
     page.select("Skill", "#1 arm strike")
     page.set_text("Skill name", "forehand")
