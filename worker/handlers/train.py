@@ -46,6 +46,11 @@ def run(ctx) -> dict[str, Any]:
 
     cfg = ctx.config
     total = int(cfg["iterations"])
+    if cfg.get("device") == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise JobFailed("device 'cuda' was requested but this worker has no CUDA GPU")
     skills, motions = _fetch(ctx, list(ctx.skill_ids))
     resume = None
     latest = ctx.latest_checkpoint()
