@@ -21,7 +21,8 @@ def test_job_runs_on_worker_with_progress_and_metrics(server, start_worker) -> N
         job = _create(c, value=42, sleep_s=0.3, steps=3)
         assert job["status"] == "queued" and job["attempts"] == 0
         assert job["config"] == {"value": 42, "sleep_s": 0.3, "steps": 3, "fail": None,
-                                 "ignore_cancel": False, "mark_dir": None}
+                                 "ignore_cancel": False, "mark_dir": None,
+                                 "report": True}
         start_worker(server, kinds=["test_echo", "test_files", "test_crash"])
         done = server.wait_job(job["id"])
         assert done["status"] == "succeeded", done

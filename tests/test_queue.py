@@ -49,8 +49,8 @@ def test_four_workers_race_for_200_jobs(server: StudioServer, start_worker, tmp_
     with server.client("coach") as c:
         ids = []
         for i in range(n):
-            r = c.post("jobs", json={"kind": "test_echo",
-                                     "config": {"value": i, "mark_dir": str(tmp_path)}})
+            r = c.post("jobs", json={"kind": "test_echo", "config": {
+                "value": i, "mark_dir": str(tmp_path), "report": False}})
             assert r.status_code == 202
             ids.append(r.json()["id"])
         workers = [start_worker(server, kinds=["test_echo"], name=f"race{k}") for k in range(4)]

@@ -19,6 +19,7 @@ class Config(BaseModel):
     fail: str | None = None
     ignore_cancel: bool = False
     mark_dir: Annotated[str, Field(max_length=500)] | None = None  # record each run there
+    report: bool = True  # progress and metrics per step (off: the fastest possible job)
 
 
 def run(ctx) -> dict | None:  # type: ignore[no-untyped-def]
@@ -37,8 +38,9 @@ def run(ctx) -> dict | None:  # type: ignore[no-untyped-def]
         if ctx.cancelled() and not cfg.ignore_cancel:
             return None
         time.sleep(cfg.sleep_s / cfg.steps)
-        ctx.progress((i + 1) / cfg.steps, f"step {i + 1}/{cfg.steps}")
-        ctx.log_metrics(i, {"step": float(i), "value": float(cfg.value)})
+        if cfg.report:
+            ctx.progress((i + 1) / cfg.steps, f"step {i + 1}/{cfg.steps}")
+            ctx.log_metrics(i, {"step": float(i), "value": float(cfg.value)})
     if cfg.fail:
         raise JobFailed(cfg.fail)
     return {"value": cfg.value, "pid": os.getpid(), "attempt": ctx.attempt,
