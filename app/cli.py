@@ -84,7 +84,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             env = {**os.environ, TOKEN_ENV: worker_secret or ""}
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "app.cli", "worker", "--server", url,
-                 "--name", f"local-{i}"], env=env))
+                 "--name", f"local-{i}", "--parent-pid", str(os.getpid())], env=env))
         if args.workers:
             print(f"{args.workers} local worker(s) started", flush=True)
         if not args.no_viewer:
@@ -167,6 +167,8 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if args.parent_pid:
+        watch_parent(args.parent_pid, w.stop)
     from worker.context import ServerError
 
     try:
@@ -175,6 +177,29 @@ def cmd_worker(args: argparse.Namespace) -> int:
         print(f"studio worker: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def watch_parent(pid: int, stop: threading.Event) -> None:
+    """Stop when the process that started us is gone (a local worker of `studio serve`
+    must not outlive a server that was killed)."""
+
+    started_by_it = os.getppid() == pid
+
+    def watch() -> None:
+        while not stop.is_set():
+            try:
+                os.kill(pid, 0)
+                if started_by_it and os.getppid() != pid:  # it died; we were re-parented
+                    raise ProcessLookupError
+            except ProcessLookupError:
+                logging.getLogger("studio.worker").warning("parent %s is gone; stopping", pid)
+                stop.set()
+                return
+            except PermissionError:
+                pass
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 # --- token ---------------------------------------------------------------------------------
@@ -265,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--workdir", default=None, help="scratch directory for jobs")
     w.add_argument("--claim-wait", type=float, default=5.0, help="long-poll seconds")
     w.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
+    w.add_argument("--parent-pid", type=int, default=None,
+                   help="stop when this process exits (used by studio serve)")
     w.set_defaults(func=cmd_worker)
 
     t = sub.add_parser("token", help="manage API tokens (direct database access)")

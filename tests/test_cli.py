@@ -95,6 +95,13 @@ def _children(pid: int) -> list[int]:
     return [int(x) for x in text.split()]
 
 
+def _running(pid: int) -> bool:
+    try:
+        return "Z" not in Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][:1]
+    except OSError:
+        return False
+
+
 def test_serve_starts_local_worker_and_stops_it(tmp_path: Path) -> None:
     server = start_server(tmp_path, None, workers=1)
     try:
@@ -117,6 +124,19 @@ def test_serve_starts_local_worker_and_stops_it(tmp_path: Path) -> None:
         time.sleep(0.2)
     assert not any(Path(f"/proc/{k}").exists() and "Z" not in
                    Path(f"/proc/{k}/stat").read_text().split(") ")[-1][:1] for k in kids)
+    # a local worker stops by itself when its server is killed without cleanup
+    server = start_server(tmp_path, None, workers=1)
+    _wait_children = time.monotonic() + 30
+    while not _children(server.proc.pid) and time.monotonic() < _wait_children:
+        time.sleep(0.2)
+    orphans = _children(server.proc.pid)
+    assert orphans
+    server.proc.kill()
+    server.proc.wait(10)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(_running(k) for k in orphans):
+        time.sleep(0.2)
+    assert not any(_running(k) for k in orphans), "the local worker outlived its server"
     # a second start reuses the admin token
     again = start_server(tmp_path, None)
     try:

@@ -36,6 +36,9 @@ def test_claim_heartbeat_finish_by_hand(server: StudioServer) -> None:
         hb = w.post(f"worker/jobs/{job['id']}/heartbeat",
                     json={"worker_id": wid, "progress": 0.5, "message": "half"})
         assert hb.status_code == 200 and hb.json()["cancel"] is False
+        listed = {x["id"]: x for x in c.get("workers", params={"limit": 200}).json()["items"]}
+        assert listed[wid]["name"] == "hand" and listed[wid]["running_jobs"] == [job["id"]]
+        problem(w.get("workers"), 403)
         assert c.get(f"jobs/{job['id']}").json()["progress"] == 0.5
         m = w.post(f"worker/jobs/{job['id']}/metrics", json={"worker_id": wid, "items": [
             {"iteration": 0, "values": {"loss": 1.5}}, {"iteration": 1, "values": {"loss": 1.0}}]})

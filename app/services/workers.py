@@ -20,6 +20,28 @@ def register(session: Session, name: str, hostname: str | None, kinds: list[str]
     return row
 
 
+def list_workers(session: Session, limit: int, cursor: str | None
+                 ) -> tuple[list[Worker], str | None]:
+    from sqlalchemy import select
+
+    from .pagination import page
+
+    return page(session, select(Worker), Worker.id, limit, cursor)
+
+
+def worker_to_dict(row: Worker, running: list[int]) -> dict[str, Any]:
+    return {"id": row.id, "name": row.name, "hostname": row.hostname, "kinds": row.kinds,
+            "created_at": row.created_at.isoformat() + "Z",
+            "last_seen_at": row.last_seen_at.isoformat() + "Z", "running_jobs": running}
+
+
+def running_jobs(session: Session, worker_id: int) -> list[int]:
+    from sqlalchemy import select
+
+    return list(session.execute(select(Job.id).where(Job.worker_id == worker_id,
+                                                     Job.status == "running")).scalars())
+
+
 def get_worker(session: Session, worker_id: int, token_id: int, is_admin: bool) -> Worker:
     """The worker row, which must have been registered with the caller's token."""
     row = session.get(Worker, worker_id)
