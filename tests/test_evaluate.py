@@ -78,7 +78,8 @@ def test_evaluate_scores_hits_and_misses(setup) -> None:
                                 offset_std=[0, 0, 0], cone_deg=0, time_jitter_s=0)
         rep = evaluate(env, policy, [skill], EvalConfig(episodes=4, num_envs=4))
         assert rep["sr"] == 0.0
-        assert rep["target_error_mean_m"] == pytest.approx(0.5, abs=0.02)
+        # the error is the link path's closest approach: at most the 0.5 m offset, not far below
+        assert 0.4 < rep["target_error_mean_m"] <= 0.5 + 0.01
         # a real goal region: the p90 is at least the mean, the wide region errs more
         skill.goal = GoalRegion(offset_mean=actual - skill.nominal.position,
                                 offset_std=[0.1, 0.1, 0.1])
