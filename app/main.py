@@ -19,6 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from app.api.deps import AppState
+from app.api.limits import BodySizeLimit
 from app.api.notify import Notifier
 from app.db import Database
 from app.errors import ApiError
@@ -150,6 +151,7 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     app = FastAPI(title="TaskNPoint Studio", version=VERSION, lifespan=lifespan,
                   docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json")
     app.state.studio = state
+    app.add_middleware(BodySizeLimit)
     install_error_handlers(app)
     include_routers(app)
     return app

@@ -142,6 +142,13 @@ def test_job_validation_changes_nothing(server) -> None:
                                                               "application/json"}), 400)
         problem(c.post("jobs", content=b"not json", headers={"content-type":
                                                              "application/json"}), 400)
+        # a JSON body too large to be read into memory: 413, declared or streamed
+        huge = b'{"kind": "test_echo", "config": {"fail": "' + b"x" * (17 * 1024 * 1024) + b'"}}'
+        problem(c.post("jobs", content=huge, headers={"content-type": "application/json"}), 413)
+        r = c.post("jobs", content=iter([huge[i:i + 1 << 20] for i in range(0, len(huge),
+                                                                             1 << 20)]),
+                   headers={"content-type": "application/json"})
+        problem(r, 413)
         after = c.get("jobs", params={"limit": 1}).json()["items"]
         assert [j["id"] for j in after] == [j["id"] for j in before]
 
