@@ -129,3 +129,34 @@ def test_worker_protocol_bad_input(server: StudioServer) -> None:
         # the job is still running and ours
         assert w.post(f"worker/jobs/{jid}/finish", json={"worker_id": wid,
                                                          "status": "succeeded"}).status_code == 200
+
+
+def test_lease_expiry_requeues_or_cancels(server: StudioServer) -> None:
+    """Without heartbeats a lease (6 s on the test servers) expires: the job is requeued with
+    the attempt recorded, or cancelled if a cancel was pending; heartbeats keep a lease."""
+    import time
+
+    with server.client("worker") as w, server.client("coach") as c:
+        wid = _register(w, "silent")
+        kept = _claim_own(server, w, wid, "test_files")
+        dropped = _claim_own(server, w, wid, "test_files")
+        doomed = _claim_own(server, w, wid, "test_files")
+        assert c.post(f"jobs/{doomed['id']}/cancel").json()["cancel_requested"] is True
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30:
+            assert w.post(f"worker/jobs/{kept['id']}/heartbeat",
+                          json={"worker_id": wid}).status_code == 200
+            states = [c.get(f"jobs/{j['id']}").json()["status"] for j in (dropped, doomed)]
+            if states == ["queued", "cancelled"]:
+                break
+            time.sleep(0.5)
+        assert states == ["queued", "cancelled"], states
+        assert time.monotonic() - t0 > 5  # not before the lease ran out
+        again = c.get(f"jobs/{dropped['id']}").json()
+        assert again["attempts"] == 1 and "lease expired" in again["error"]
+        assert [h["outcome"] for h in again["history"]] == ["lease expired"]
+        assert c.get(f"jobs/{kept['id']}").json()["status"] == "running"
+        problem(w.post(f"worker/jobs/{dropped['id']}/heartbeat", json={"worker_id": wid}), 409)
+        w.post(f"worker/jobs/{kept['id']}/finish", json={"worker_id": wid,
+                                                          "status": "succeeded"})
+        c.post(f"jobs/{dropped['id']}/cancel")
