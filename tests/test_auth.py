@@ -130,3 +130,12 @@ def test_binds_loopback_by_default(server) -> None:
         with socket.socket() as probe:
             probe.settimeout(2)
             assert probe.connect_ex((other, port)) != 0, f"server reachable on {other}"
+
+
+def test_openapi_and_docs_are_public(server) -> None:
+    r = httpx.get(server.api + "/openapi.json")
+    assert r.status_code == 200
+    paths = r.json()["paths"]
+    assert "/api/v1/jobs/{job_id}/events" in paths and "/api/v1/worker/claim" in paths
+    assert "multipart/form-data" in paths["/api/v1/demos"]["post"]["requestBody"]["content"]
+    assert httpx.get(server.url + "/docs").status_code == 200

@@ -25,7 +25,16 @@ router = APIRouter(tags=["demos"])
 NAME_MAX = 200
 
 
-@router.post("/demos", status_code=201)
+UPLOAD_DOC = {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
+    "type": "object", "required": ["file"], "properties": {
+        "file": {"type": "string", "format": "binary"},
+        "name": {"type": "string"}, "robot": {"type": "string"},
+        "fps": {"type": "number"},
+        "format": {"type": "string", "enum": ["g1_csv", "ballplay_pt", "npz"],
+                   "description": "absent for a video"}}}}}}}
+
+
+@router.post("/demos", status_code=201, openapi_extra=UPLOAD_DOC)
 async def upload_demo(request: Request, who: Principal = Depends(require_coach)) -> Response:
     """multipart: ``file``, ``name``, ``robot``, ``fps``, ``format`` (g1_csv | ballplay_pt |
     npz for a motion file; absent for a video)."""

@@ -137,7 +137,15 @@ def _int_field(fields: dict[str, str], name: str, upper: int = MAX_ID) -> int:
     return int(raw)
 
 
-@router.post("/jobs/{job_id}/artifacts", status_code=201)
+ARTIFACT_DOC = {"requestBody": {"required": True, "content": {"multipart/form-data": {
+    "schema": {"type": "object", "required": ["file", "worker_id", "kind"], "properties": {
+        "file": {"type": "string", "format": "binary"}, "worker_id": {"type": "integer"},
+        "kind": {"type": "string", "description": "checkpoint | motion | report | ..."},
+        "name": {"type": "string"}, "meta": {"type": "string", "description": "JSON object"},
+    }}}}}}
+
+
+@router.post("/jobs/{job_id}/artifacts", status_code=201, openapi_extra=ARTIFACT_DOC)
 async def upload_artifact(job_id: IdPath, request: Request,
                           who: Principal = Depends(require_worker)) -> Response:
     """multipart: ``file``, ``worker_id``, ``kind`` (checkpoint | motion | other),
