@@ -31,7 +31,6 @@ from skills.env.math import (
     quat_to_mat,
     relative_yaw,
     yaw_mat,
-    yaw_quat,
 )
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
@@ -182,7 +181,6 @@ class TaskEnv(VecEnv):
                                      nthread=cfg.nthread)
         b = self.backend
         self._ee_body = self._end_effector_bodies(base_model)
-        self.local_axis = self._link_local_axes(base_model)
 
         J = robot.num_joints
         self.default_joint_pos = torch.as_tensor(robot.default_joint_pos, dtype=torch.float32,
@@ -279,12 +277,6 @@ class TaskEnv(VecEnv):
             if body in self.bodies:
                 idx.add(self.bodies.index(body))
         return torch.tensor(sorted(idx), dtype=torch.long, device=self.device)
-
-    def _link_local_axes(self, model: mujoco.MjModel) -> torch.Tensor:
-        """The site-frame axis that ``skills.skill`` calls the link's orientation axis."""
-        axes = torch.zeros(len(self.sites), 3, device=self.device)
-        axes[:, LINK_AXIS] = 1.0
-        return axes
 
     # --- state -------------------------------------------------------------------------------
 
@@ -774,12 +766,3 @@ class TaskEnv(VecEnv):
     def close(self) -> None:
         self.backend.close()
 
-
-def yaw_free(q: np.ndarray) -> np.ndarray:
-    """The heading of a (w,x,y,z) quaternion as a quaternion (roll and pitch removed)."""
-    return yaw_quat(torch.as_tensor(np.asarray(q, dtype=np.float64))).numpy()
-
-
-def link_axis_world(quat: torch.Tensor) -> torch.Tensor:
-    """The orientation axis of an interaction site frame (column LINK_AXIS of its rotation)."""
-    return quat_to_mat(quat)[..., :, LINK_AXIS]
