@@ -139,3 +139,18 @@ def test_openapi_and_docs_are_public(server) -> None:
     assert "/api/v1/jobs/{job_id}/events" in paths and "/api/v1/worker/claim" in paths
     assert "multipart/form-data" in paths["/api/v1/demos"]["post"]["requestBody"]["content"]
     assert httpx.get(server.url + "/docs").status_code == 200
+
+
+def test_worker_with_revoked_token_exits(server, start_worker) -> None:  # type: ignore[no-untyped-def]
+    with server.client("admin") as admin:
+        tok = admin.post("tokens", json={"role": "worker", "name": "to revoke"}).json()
+        w = start_worker(server, token=tok["token"], kinds=["test_echo"], name="revoked")
+        import time
+
+        deadline = time.monotonic() + 60
+        while "registered as worker" not in w.log() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        admin.delete(f"tokens/{tok['id']}")
+        w.proc.wait(30)
+        assert w.proc.returncode == 1
+        assert "refuses this worker's token" in w.log()

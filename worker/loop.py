@@ -87,6 +87,7 @@ class Worker:
         self.workroot = Path(config.workdir or tempfile.mkdtemp(prefix="studio-worker-"))
         self.workroot.mkdir(parents=True, exist_ok=True)
         self.jobs_done = 0
+        self.fatal: ServerError | None = None
         self._lock = threading.Lock()
 
     # --- HTTP ------------------------------------------------------------------------------
@@ -132,6 +133,8 @@ class Worker:
             self.stop.set()
             for t in threads:
                 t.join(self.config.cancel_grace_s + self.config.kill_grace_s + 5)
+        if self.fatal is not None:
+            raise self.fatal
 
     def _count_job(self) -> None:
         with self._lock:
@@ -148,7 +151,16 @@ class Worker:
                         "wait_s": self.config.claim_wait_s})
                     raise_for_problem(resp)
                     job = resp.json().get("job")
-                except (httpx.HTTPError, ServerError) as exc:
+                except ServerError as exc:
+                    if exc.status in (401, 403):  # revoked or wrong token: nothing to retry
+                        log.error("the server refuses this worker's token: %s", exc.detail)
+                        self.fatal = exc
+                        self.stop.set()
+                        return
+                    log.warning("claim failed: %s", exc)
+                    self.stop.wait(1.0)
+                    continue
+                except httpx.HTTPError as exc:
                     log.warning("claim failed: %s", exc)
                     self.stop.wait(1.0)
                     continue
