@@ -10,12 +10,15 @@ from sqlalchemy.orm import Session
 from app.errors import Unprocessable
 
 MAX_LIMIT = 200
+MAX_CURSOR = 2**31 - 1  # cursors are row ids; larger values would overflow PostgreSQL's integer
 
 
 def parse_cursor(cursor: str | None) -> int | None:
     if cursor is None or cursor == "":
         return None
-    if not cursor.isdigit() or len(cursor) > 12:
+    # isascii: str.isdigit() accepts digits such as '²' that int() refuses
+    if not (cursor.isascii() and cursor.isdigit()) or len(cursor) > 12 \
+            or int(cursor) > MAX_CURSOR:
         raise Unprocessable(f"cursor {cursor[:40]!r} is not a cursor returned by this list")
     return int(cursor)
 

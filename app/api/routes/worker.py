@@ -121,6 +121,8 @@ def _parse_meta(text: str | None) -> dict[str, Any]:
         meta = json.loads(text)
     except json.JSONDecodeError as exc:
         raise Unprocessable(f"meta is not valid JSON: {exc.msg}") from exc
+    except ValueError as exc:  # an integer past Python's 4300-digit limit
+        raise Unprocessable("meta holds an integer with too many digits") from exc
     if not isinstance(meta, dict):
         raise Unprocessable("meta must be a JSON object")
     try:
@@ -131,8 +133,9 @@ def _parse_meta(text: str | None) -> dict[str, Any]:
 
 
 def _int_field(fields: dict[str, str], name: str, upper: int = MAX_ID) -> int:
-    raw = fields.get(name, "")
-    if not raw.strip().isdigit() or not 1 <= int(raw) <= upper:
+    raw = fields.get(name, "").strip()
+    # isascii: str.isdigit() accepts '²'; the length cap keeps int() under its digit limit
+    if not (raw.isascii() and raw.isdigit()) or len(raw) > 12 or not 1 <= int(raw) <= upper:
         raise Unprocessable(f"form field {name!r} must be a positive integer")
     return int(raw)
 
