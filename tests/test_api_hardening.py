@@ -3,6 +3,8 @@ problem+json and leaves nothing written (the session also fails on any logged 50
 
 from __future__ import annotations
 
+import json
+
 import httpx
 
 from tests.helpers import StudioServer, problem
@@ -71,3 +73,53 @@ def test_artifact_form_fields_that_int_or_json_cannot_parse_are_422(server: Stud
         assert ok.status_code == 201, ok.text
         w.post(f"worker/jobs/{job['id']}/finish", json={"worker_id": wid, "status": "failed",
                                                          "error": "done"})
+
+
+def _json(value: object) -> dict[str, object]:
+    """A request body as JSON text: ensure_ascii keeps a lone surrogate as the escape \\ud800."""
+    return {"headers": {"content-type": "application/json"}, "content": json.dumps(value)}
+
+
+def test_lone_surrogates_in_json_are_422_and_not_stored(server: StudioServer) -> None:
+    """'\\ud800' parses from JSON but cannot be encoded as UTF-8: the answer (or every later
+    read of the row) failed with a serialization 500."""
+    lone = "\ud800"
+    with server.client("worker") as w, server.client("coach") as c:
+        wid = _register(w, "surrogates")
+        job = _claim_own(server, w, wid)
+        url = f"worker/jobs/{job['id']}"
+        for result in [{"x": lone}, {lone: 1}, {"x": [{"y": "ok " + lone}]}]:
+            r = w.post(f"{url}/finish", **_json({"worker_id": wid, "status": "succeeded",
+                                                  "result": result}))
+            assert "surrogate" in problem(r, 422)["detail"]
+        assert c.get(f"jobs/{job['id']}").json()["status"] == "running"
+        body = problem(w.post(f"{url}/artifacts", data={"worker_id": str(wid), "kind": "report",
+                                                        "meta": json.dumps({"a": lone})},
+                              files={"file": ("r.txt", b"x")}), 422)
+        assert "surrogate" in body["detail"]
+        assert c.get(f"jobs/{job['id']}/artifacts").json()["items"] == []
+        newest = c.get("jobs", params={"limit": 1}).json()["items"][0]["id"]
+        r = c.post("jobs", **_json({"kind": "test_echo", "config": {"fail": lone}}))
+        assert "surrogate" in problem(r, 422)["detail"]
+        assert c.get("jobs", params={"limit": 1}).json()["items"][0]["id"] == newest
+        w.post(f"{url}/finish", json={"worker_id": wid, "status": "failed", "error": "done"})
+
+
+def test_nul_in_worker_free_text_is_422_on_both_databases(server: StudioServer) -> None:
+    """PostgreSQL refused a NUL in a text column with a vague 422, SQLite stored it: both now
+    name the field, and nothing is written."""
+    with server.client("worker") as w, server.client("coach") as c:
+        wid = _register(w, "nul")
+        job = _claim_own(server, w, wid)
+        url = f"worker/jobs/{job['id']}"
+        bad = [("heartbeat", {"worker_id": wid, "progress": 0.5, "message": "a\x00b"}, "message"),
+               ("metrics", {"worker_id": wid, "items": [{"iteration": 0, "values": {"a\x00": 1}}]},
+                "values"),
+               ("release", {"worker_id": wid, "reason": "\x00"}, "reason"),
+               ("finish", {"worker_id": wid, "status": "failed", "error": "x\x00"}, "error")]
+        for route, payload, field in bad:
+            assert field in problem(w.post(f"{url}/{route}", json=payload), 422)["detail"]
+        now = c.get(f"jobs/{job['id']}").json()
+        assert (now["status"], now["progress"], now["message"]) == ("running", 0.0, None)
+        assert c.get(f"jobs/{job['id']}/metrics").json()["items"] == []
+        w.post(f"{url}/finish", json={"worker_id": wid, "status": "failed", "error": "done"})

@@ -18,7 +18,8 @@ Cursor = Annotated[str | None, Query(max_length=20)]
 
 
 def check_json(value: Any, depth: int = 0) -> Any:
-    """Reject what JSON columns cannot store faithfully: NaN/inf, NUL chars, deep nesting."""
+    """Reject what JSON columns cannot store faithfully: NaN/inf, NUL chars, lone surrogates,
+    deep nesting."""
     if depth > MAX_JSON_DEPTH:
         raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
     if isinstance(value, float) and not math.isfinite(value):
@@ -27,6 +28,11 @@ def check_json(value: Any, depth: int = 0) -> Any:
         raise ValueError("integers must be within +-2**53")
     if isinstance(value, str) and "\x00" in value:
         raise ValueError("strings must not contain NUL characters")
+    if isinstance(value, str) and not value.isascii():
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:  # a lone surrogate (\ud800): no response could carry it
+            raise ValueError("strings must be valid Unicode (no lone surrogates)") from None
     if isinstance(value, dict):
         for k, v in value.items():
             check_json(k, depth + 1)
@@ -39,6 +45,8 @@ def check_json(value: Any, depth: int = 0) -> Any:
 
 JsonDict = Annotated[dict[str, Any], AfterValidator(check_json)]
 Name = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f]+$")]
+# free text the database stores: PostgreSQL text columns refuse NUL, SQLite would keep it
+NO_NUL = r"^[^\x00]*$"
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -104,12 +112,12 @@ class TokenOut(BaseModel):
 
 # --- worker protocol ---------------------------------------------------------------------------
 
-KindName = Annotated[str, Field(min_length=1, max_length=64)]
+KindName = Annotated[str, Field(min_length=1, max_length=64, pattern=NO_NUL)]
 
 
 class WorkerRegister(Strict):
     name: Name
-    hostname: Annotated[str, Field(max_length=200)] | None = None
+    hostname: Annotated[str, Field(max_length=200, pattern=NO_NUL)] | None = None
     kinds: Annotated[list[KindName], Field(max_length=100)] = []
 
 
@@ -133,7 +141,7 @@ class ClaimOut(BaseModel):
 class HeartbeatIn(Strict):
     worker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
     progress: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = None
-    message: Annotated[str, Field(max_length=2000)] | None = None
+    message: Annotated[str, Field(max_length=2000, pattern=NO_NUL)] | None = None
 
 
 class HeartbeatOut(BaseModel):
@@ -143,7 +151,7 @@ class HeartbeatOut(BaseModel):
 
 class MetricIn(Strict):
     iteration: Annotated[int, Field(ge=0, le=MAX_ID)]
-    values: Annotated[dict[Annotated[str, Field(max_length=100)], FiniteFloat],
+    values: Annotated[dict[Annotated[str, Field(max_length=100, pattern=NO_NUL)], FiniteFloat],
                       Field(max_length=500)]
 
 
@@ -154,11 +162,11 @@ class MetricsIn(Strict):
 
 class ReleaseIn(Strict):
     worker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
-    reason: Annotated[str, Field(max_length=2000)] = "worker shut down"
+    reason: Annotated[str, Field(max_length=2000, pattern=NO_NUL)] = "worker shut down"
 
 
 class FinishIn(Strict):
     worker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
     status: Literal["succeeded", "failed", "cancelled"]
     result: JsonDict | None = None
-    error: Annotated[str, Field(max_length=20_000)] | None = None
+    error: Annotated[str, Field(max_length=20_000, pattern=NO_NUL)] | None = None
