@@ -123,3 +123,17 @@ def test_nul_in_worker_free_text_is_422_on_both_databases(server: StudioServer) 
         assert (now["status"], now["progress"], now["message"]) == ("running", 0.0, None)
         assert c.get(f"jobs/{job['id']}/metrics").json()["items"] == []
         w.post(f"{url}/finish", json={"worker_id": wid, "status": "failed", "error": "done"})
+
+
+def test_skill_motion_id_past_int64_is_422(server: StudioServer) -> None:
+    """An unbounded motion_id overflowed SQLite's INTEGER (OverflowError, a 500)."""
+    interaction = {"link": "right_hand", "contact_frame": 1, "window": [0, 2]}
+    with server.client("coach") as c:
+        before = c.get("skills", params={"limit": 200}).json()["items"]
+        for motion_id in [2**70, 2**31, 0]:
+            body = problem(c.post("skills", json={"name": "overflow", "motion_id": motion_id,
+                                                  "interaction": interaction}), 422)
+            assert "motion_id" in body["detail"], body
+            body = problem(c.patch("skills/1", json={"motion_id": motion_id}), 422)
+            assert "motion_id" in body["detail"], body
+        assert c.get("skills", params={"limit": 200}).json()["items"] == before

@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from app.api.auth import Principal, require_coach, require_reader
 from app.api.deps import get_session, get_state
+from app.api.schemas import MAX_ID
 from app.services import skills as service
 from app.services.pagination import MAX_LIMIT
 
@@ -49,7 +50,7 @@ class SkillCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid", **_NUM)
     name: str = Field(min_length=1, max_length=100)
-    motion_id: int
+    motion_id: int = Field(ge=1, le=MAX_ID)  # bounded: SQLite overflows past int64
     robot: str | None = None
     interaction: InteractionIn
     goal: GoalIn | None = None
@@ -62,7 +63,7 @@ class SkillPatch(BaseModel):
 
     model_config = ConfigDict(extra="forbid", **_NUM)
     name: str | None = Field(None, min_length=1, max_length=100)
-    motion_id: int | None = None
+    motion_id: int | None = Field(None, ge=1, le=MAX_ID)
     interaction: dict[str, Any] | None = None
     goal: GoalIn | None = None
     object: ObjectIn | None = None
