@@ -125,7 +125,7 @@ def test_nul_in_worker_free_text_is_422_on_both_databases(server: StudioServer) 
         w.post(f"{url}/finish", json={"worker_id": wid, "status": "failed", "error": "done"})
 
 
-def test_skill_motion_id_past_int64_is_422(server: StudioServer) -> None:
+def test_skill_ids_past_int32_are_422(server: StudioServer) -> None:
     """An unbounded motion_id overflowed SQLite's INTEGER (OverflowError, a 500)."""
     interaction = {"link": "right_hand", "contact_frame": 1, "window": [0, 2]}
     with server.client("coach") as c:
@@ -136,4 +136,9 @@ def test_skill_motion_id_past_int64_is_422(server: StudioServer) -> None:
             assert "motion_id" in body["detail"], body
             body = problem(c.patch("skills/1", json={"motion_id": motion_id}), 422)
             assert "motion_id" in body["detail"], body
+        # the skill id in the path: past int64 it overflowed SQLite, past int32 PostgreSQL
+        for skill_id in ["99999999999999999999", "9223372036854775807", "2147483648", "0"]:
+            for resp in [c.get(f"skills/{skill_id}"), c.delete(f"skills/{skill_id}"),
+                         c.patch(f"skills/{skill_id}", json={"name": "renamed"})]:
+                assert "skill_id" in problem(resp, 422)["detail"]
         assert c.get("skills", params={"limit": 200}).json()["items"] == before

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from app.api.auth import Principal, require_coach, require_reader
 from app.api.deps import get_session, get_state
-from app.api.schemas import MAX_ID
+from app.api.schemas import MAX_ID, IdPath
 from app.services import skills as service
 from app.services.pagination import MAX_LIMIT
 
@@ -103,13 +103,13 @@ def list_skills(limit: int = Query(50, ge=1, le=MAX_LIMIT),
 
 
 @router.get("/{skill_id}", summary="One skill, with its nominal interaction")
-def get_skill(skill_id: int, session: Session = Depends(get_session),
+def get_skill(skill_id: IdPath, session: Session = Depends(get_session),
               _: Principal = Depends(require_reader)) -> dict[str, Any]:
     return service.get_skill(session, skill_id)
 
 
 @router.patch("/{skill_id}", summary="Update a skill (re-validated, nominal recomputed)")
-def patch_skill(request: Request, skill_id: int, body: SkillPatch = Body(...),
+def patch_skill(request: Request, skill_id: IdPath, body: SkillPatch = Body(...),
                 session: Session = Depends(get_session),
                 _: Principal = Depends(require_coach)) -> dict[str, Any]:
     patch = _clean(_dump(body))
@@ -120,7 +120,7 @@ def patch_skill(request: Request, skill_id: int, body: SkillPatch = Body(...),
 
 
 @router.delete("/{skill_id}", status_code=204, summary="Delete a skill not used by a job")
-def delete_skill(skill_id: int, session: Session = Depends(get_session),
+def delete_skill(skill_id: IdPath, session: Session = Depends(get_session),
                  _: Principal = Depends(require_coach)) -> Response:
     service.delete_skill(session, skill_id)
     session.commit()
