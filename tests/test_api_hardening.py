@@ -142,3 +142,23 @@ def test_skill_ids_past_int32_are_422(server: StudioServer) -> None:
                          c.patch(f"skills/{skill_id}", json={"name": "renamed"})]:
                 assert "skill_id" in problem(resp, 422)["detail"]
         assert c.get("skills", params={"limit": 200}).json()["items"] == before
+
+
+def test_evaluate_skill_ids_past_int32_are_422(server: StudioServer) -> None:
+    """The evaluate body's skill_ids were only checked >= 1: past int64 SQLite overflowed."""
+    with server.client("worker") as w, server.client("coach") as c:
+        wid = _register(w, "evaluate")
+        job = _claim_own(server, w, wid)
+        r = w.post(f"worker/jobs/{job['id']}/artifacts",
+                   data={"worker_id": str(wid), "kind": "checkpoint", "meta": '{"iteration": 0}'},
+                   files={"file": ("c.pt", b"weights")})
+        assert r.status_code == 201, r.text
+        cid = r.json()["id"]
+        newest = c.get("jobs", params={"limit": 1}).json()["items"][0]["id"]
+        for skill_ids in [[2**70], [2**31], [0], [True]]:
+            body = problem(c.post(f"checkpoints/{cid}/evaluate", json={"skill_ids": skill_ids}),
+                           422)
+            assert "skill_ids" in body["detail"], body
+        assert c.get("jobs", params={"limit": 1}).json()["items"][0]["id"] == newest
+        w.post(f"worker/jobs/{job['id']}/finish", json={"worker_id": wid, "status": "failed",
+                                                         "error": "done"})

@@ -23,6 +23,7 @@ from storage.blobs import BlobStore
 from storage.models import Artifact, Job
 
 ROLLOUT = "rollout"
+MAX_ID = 2**31 - 1  # ids are int32 in PostgreSQL; past int64 SQLite overflows
 _running = threading.BoundedSemaphore(2)
 
 
@@ -38,7 +39,8 @@ def evaluate_checkpoint(session: Session, kinds: dict, checkpoint_id: int,
     body = dict(body)
     skill_ids = body.pop("skill_ids", [])
     if not isinstance(skill_ids, list) or not all(
-            isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in skill_ids):
+            isinstance(s, int) and not isinstance(s, bool) and 1 <= s <= MAX_ID
+            for s in skill_ids):
         raise Unprocessable("skill_ids: must be a list of skill ids")
     if "checkpoint_id" in body and body["checkpoint_id"] != checkpoint_id:
         raise Unprocessable("checkpoint_id: the path names the checkpoint")
