@@ -159,6 +159,15 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                                      "config": _config()}), 422)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [987654],
                                      "config": _config()}), 422)
+        cfg = _config()
+        del cfg["robot"]  # the skills' robot is the default, and the stored config records it
+        r = c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill], "config": cfg})
+        assert r.status_code == 202, r.text
+        assert r.json()["config"]["robot"] == "humanoid_racket"
+        assert c.post(f"jobs/{r.json()['id']}/cancel").status_code == 200
+        cfg["robot"] = None
+        no_skill = c.post("jobs", json={"kind": "train", "skill_ids": [987654], "config": cfg})
+        assert "skill 987654 does not exist" in problem(no_skill, 422)["detail"]
 
 
 @pytest.mark.slow

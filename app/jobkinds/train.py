@@ -86,7 +86,8 @@ class Config(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    robot: str = Field(min_length=1, max_length=100, description="all skills are for it")
+    robot: str | None = Field(None, min_length=1, max_length=100,
+                              description="all skills are for it (default: the skills' robot)")
     num_envs: int = Field(64, ge=1, le=4096)
     iterations: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
@@ -135,6 +136,11 @@ def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> Non
         raise Unprocessable("skill_ids has duplicates")
     from skills.robots import list_robots
 
+    if config.get("robot") is None:  # the skills say which robot; the stored config records it
+        first = session.get(Skill, skill_ids[0])
+        if first is None:
+            raise Unprocessable(f"skill {skill_ids[0]} does not exist")
+        config["robot"] = first.robot
     robots = {r["name"]: r for r in list_robots()}
     robot = robots.get(config["robot"])
     if robot is None:
