@@ -36,6 +36,7 @@ OPTIONAL_ARRAYS: dict[str, int] = {
     "contact": 2,
 }
 QUAT_TOL = 1e-3
+MIN_FPS, MAX_FPS = 1.0, 1000.0  # a frame rate outside this is a unit mistake, not a motion
 
 
 class MotionError(ValueError):
@@ -91,8 +92,9 @@ class Motion:
 
     def validate(self, joint_names: list[str] | None = None) -> None:
         """Check shapes, finiteness, unit quaternions, fps and (optionally) joint names."""
-        if not np.isfinite(self.fps) or self.fps <= 0:
-            raise MotionError(f"fps must be a positive number, got {self.fps}")
+        if not np.isfinite(self.fps) or not MIN_FPS <= self.fps <= MAX_FPS:
+            raise MotionError(f"fps must be a positive number from {MIN_FPS:g} to {MAX_FPS:g}, "
+                              f"got {self.fps}")
         T = self.num_frames
         if T < 2:
             raise MotionError(f"a motion needs at least 2 frames, got {T}")

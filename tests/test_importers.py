@@ -203,6 +203,8 @@ def test_general_refusals(tmp_path):
         import_motion_file(tmp_path / "nope.npz", "npz", "humanoid")
     with pytest.raises(MotionError, match="fps must be a positive"):
         import_motion_file(p, "npz", "humanoid", fps=-3)
+    with pytest.raises(MotionError, match="fps must be a positive number from 1 to 1000"):
+        import_motion_file(p, "npz", "humanoid", fps=1e-300)  # a unit mistake, not a motion
 
 
 def test_ballplay_onto_g1():

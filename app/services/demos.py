@@ -43,8 +43,8 @@ def parse_fps(raw: str | None) -> float | None:
         fps = float(raw)
     except ValueError as exc:
         raise Unprocessable(f"fps must be a number, got {raw[:40]!r}") from exc
-    if not math.isfinite(fps) or not 0 < fps <= 1000:
-        raise Unprocessable("fps must be a finite number in (0, 1000]")
+    if not math.isfinite(fps) or not 1 <= fps <= 1000:
+        raise Unprocessable(f"fps must be a finite number from 1 to 1000, got {raw[:40]}")
     return fps
 
 

@@ -31,8 +31,8 @@ def import_motion_file(path: Path, fmt: str, robot: str, fps: float | None = Non
 
     if fmt not in FORMATS:
         raise MotionError(f"unknown motion format {fmt!r} (expected one of {', '.join(FORMATS)})")
-    if fps is not None and not (isinstance(fps, int | float) and 0 < fps <= 1000):
-        raise MotionError(f"fps must be a positive number up to 1000, got {fps}")
+    if fps is not None and not (isinstance(fps, int | float) and 1 <= fps <= 1000):
+        raise MotionError(f"fps must be a positive number from 1 to 1000, got {fps}")
     path = Path(path)
     if not path.is_file():
         raise MotionError(f"motion file {path.name} does not exist")
