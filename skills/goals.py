@@ -11,6 +11,7 @@ Pure numpy/scipy: the training environment converts the sampled arrays to torch 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -67,6 +68,12 @@ def _int(value: Any, field_name: str) -> int:
 
 
 # --- interaction window ------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_ppf(confidence: float) -> float:
+    """scipy's ppf costs ~0.5 ms a call and goals are drawn on the env-step path: cache it."""
+    return float(chi2.ppf(confidence, DIM))
 
 
 @dataclass
@@ -189,7 +196,7 @@ class GoalRegion:
     @property
     def chi2_radius2(self) -> float:
         """Squared Mahalanobis radius k^2 with P(chi2_3 <= k^2) = confidence."""
-        return float(chi2.ppf(self.confidence, DIM))
+        return _chi2_ppf(float(self.confidence))
 
     def principal(self) -> tuple[np.ndarray, np.ndarray]:
         """Eigen-decomposition Sigma = V diag(lam) V^T: (V with axes as columns, sqrt(lam))."""

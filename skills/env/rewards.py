@@ -12,36 +12,56 @@ import torch
 from skills.env.math import angle_between, mat_angle
 
 
+def kernel(err: torch.Tensor, std: float) -> torch.Tensor:
+    """exp(-err / std^2)."""
+    return torch.exp(-err / std**2)
+
+
+def stacked_kernel(err: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    """exp(-err / var) for several terms at once: err [terms, N], var [terms, 1] (= std^2)."""
+    return torch.exp(-err / var)
+
+
+def sq_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Squared distance along the last dim (anchor position error)."""
+    return torch.sum((a - b) ** 2, dim=-1)
+
+
+def mean_sq_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """[..., B, 3] vectors: squared distance averaged over the bodies (positions, velocities)."""
+    return torch.sum((a - b) ** 2, dim=-1).mean(dim=-1)
+
+
+def ori_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Squared rotation angle between rotation matrices [..., 3, 3]."""
+    return mat_angle(a, b) ** 2
+
+
 def anchor_pos(robot_anchor_pos: torch.Tensor, ref_anchor_pos: torch.Tensor,
                std: float) -> torch.Tensor:
-    err = torch.sum((robot_anchor_pos - ref_anchor_pos) ** 2, dim=-1)
-    return torch.exp(-err / std**2)
+    return kernel(sq_error(robot_anchor_pos, ref_anchor_pos), std)
 
 
 def anchor_ori(robot_anchor_rot: torch.Tensor, ref_anchor_rot: torch.Tensor,
                std: float) -> torch.Tensor:
     """Rotation matrices [N,3,3]."""
-    err = mat_angle(robot_anchor_rot, ref_anchor_rot) ** 2
-    return torch.exp(-err / std**2)
+    return kernel(ori_error(robot_anchor_rot, ref_anchor_rot), std)
 
 
 def body_pos(robot_body_pos: torch.Tensor, ref_body_pos: torch.Tensor, std: float) -> torch.Tensor:
     """[N,B,3] positions (the reference already re-expressed around the robot's anchor)."""
-    err = torch.sum((robot_body_pos - ref_body_pos) ** 2, dim=-1).mean(dim=-1)
-    return torch.exp(-err / std**2)
+    return kernel(mean_sq_error(robot_body_pos, ref_body_pos), std)
 
 
 def body_ori(robot_body_rot: torch.Tensor, ref_body_rot: torch.Tensor,
              std: float) -> torch.Tensor:
     """Rotation matrices [N,B,3,3]."""
-    err = (mat_angle(robot_body_rot, ref_body_rot) ** 2).mean(dim=-1)
-    return torch.exp(-err / std**2)
+    return kernel(ori_error(robot_body_rot, ref_body_rot).mean(dim=-1), std)
 
 
 def body_vel(robot_vel: torch.Tensor, ref_vel: torch.Tensor, std: float) -> torch.Tensor:
     """Linear or angular body velocities [N,B,3]."""
-    err = torch.sum((robot_vel - ref_vel) ** 2, dim=-1).mean(dim=-1)
-    return torch.exp(-err / std**2)
+    return kernel(mean_sq_error(robot_vel, ref_vel), std)
 
 
 def action_rate(action: torch.Tensor, prev_action: torch.Tensor) -> torch.Tensor:

@@ -25,6 +25,7 @@ from skills.env import rewards as R
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.config import EnvConfig
 from skills.env.math import (
+    angle_between,
     mat_6d,
     quat_apply_inverse,
     quat_mul,
@@ -158,6 +159,11 @@ class TaskEnv(VecEnv):
 
         # reference (resampled to the policy rate) and per-skill window/target data
         self.ref = resample_reference(motions, bodies, self.step_dt, cfg.device)
+        # the same rows concatenated, so that one gather (and one matmul) serves several arrays
+        self._ref_vec = torch.cat((self.ref.body_pos, self.ref.body_lin_vel,
+                                   self.ref.body_ang_vel), dim=1)  # [T, 3B, 3]
+        self._ref_joint = torch.cat((self.ref.joint_pos, self.ref.joint_vel), dim=-1)  # [T, 2J]
+        self._skill_onehot = torch.eye(len(skills), device=dev)
         fps = [m.fps for m in motions]
         self.win_lo0 = torch.tensor([s.interaction.window[0] / f for s, f in zip(skills, fps,
                                                                                  strict=True)],
@@ -238,6 +244,15 @@ class TaskEnv(VecEnv):
             [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
         self.term_values: dict[str, torch.Tensor] = {}
         self._extras_log: dict[str, float] = {}
+        # per-step constants of the stacked reward terms (REWARD_TERMS order)
+        rc = cfg.rewards
+        self._imitation_var = torch.tensor([s**2 for s in (
+            rc.anchor_pos_std, rc.anchor_ori_std, rc.body_pos_std, rc.body_ori_std,
+            rc.body_lin_vel_std, rc.body_ang_vel_std)], **f32)[:, None]
+        self._target_var = torch.tensor([s**2 for s in (
+            rc.target_pos_std, rc.target_pos_fine_std, rc.target_dir_std, rc.target_axis_std)],
+            **f32)[:, None]
+        self._joint_cols = np.concatenate((b._qpos0 + b.joint_qadr, b._qvel0 + b.joint_dadr))
 
         self._read_state()
         self.reset_all()
@@ -284,17 +299,23 @@ class TaskEnv(VecEnv):
         return torch.from_numpy(a).to(device=self.device, dtype=torch.float32)
 
     def _read_state(self) -> None:
-        b = self.backend
-        self.joint_pos = self._t(b.joint_pos())
-        self.joint_vel = self._t(b.joint_vel())
-        bp, bq, bv, bw = b.body_arrays()
-        self.body_pos, self.body_quat = self._t(bp), self._t(bq)
-        self.body_rot = quat_to_mat(self.body_quat)
-        self.body_lin_vel, self.body_ang_vel = self._t(bv), self._t(bw)
-        sp, sq, sv = b.site_arrays()
-        self.site_pos, self.site_vel = self._t(sp), self._t(sv)
-        self.site_rot = quat_to_mat(self._t(sq))
-        self.contacts = self._t(b.self_contacts())
+        """Batched state as float32 tensors: one conversion of the sensor block and one of the
+        joint state, then views (a handful of kernels instead of one per array)."""
+        b, lay, n = self.backend, self.backend.layout, self.num_envs
+        sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(
+            device=self.device, dtype=torch.float32)
+        nb, ns = lay.num_bodies, lay.num_sites
+        body = sens[:, :lay.body_block].reshape(n, nb, 13)
+        site = sens[:, lay.body_block:lay.body_block + ns * 10].reshape(n, ns, 10)
+        joints = self._t(b.obs_state[:, self._joint_cols])
+        J = self.num_actions
+        self.joint_pos, self.joint_vel = joints[:, :J], joints[:, J:]
+        self.body_pos, self.body_quat = body[..., 0:3], body[..., 3:7]
+        self.body_lin_vel, self.body_ang_vel = body[..., 7:10], body[..., 10:13]
+        rot = quat_to_mat(torch.cat((self.body_quat, site[..., 3:7]), dim=1))
+        self.body_rot, self.site_rot = rot[:, :nb], rot[:, nb:]
+        self.site_pos, self.site_vel = site[..., 0:3], site[..., 7:10]
+        self.contacts = sens[:, lay.size - 1]
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
@@ -304,12 +325,13 @@ class TaskEnv(VecEnv):
     def _ref_world(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reference at the given rows, moved by each env's alignment (re-anchoring)."""
         a = self.align_rot
-        at = a.transpose(1, 2)
+        nb = len(self.bodies)
+        vec = self._ref_vec[rows] @ a.transpose(1, 2)  # positions and velocities, one matmul
         return {
-            "body_pos": self.ref.body_pos[rows] @ at + self.align_pos[:, None, :],
+            "body_pos": vec[:, :nb] + self.align_pos[:, None, :],
             "body_rot": a[:, None] @ self.ref.body_rot[rows],
-            "body_lin_vel": self.ref.body_lin_vel[rows] @ at,
-            "body_ang_vel": self.ref.body_ang_vel[rows] @ at,
+            "body_lin_vel": vec[:, nb:2 * nb],
+            "body_ang_vel": vec[:, 2 * nb:],
         }
 
     # --- goals -------------------------------------------------------------------------------
@@ -641,49 +663,45 @@ class TaskEnv(VecEnv):
         return pos, rot
 
     def _rewards(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
-        rc = self.cfg.rewards
+        """All terms as one [terms, N] tensor: the errors of same-kind terms are stacked so that
+        each kernel (exp, angle, mean) runs once for several terms."""
         a = self.anchor
         rel_pos, rel_rot = self._relative_ref(ref)
         self._rel_ref = (rel_pos, rel_rot)
-        link_pos, link_vel, link_axis = self.link_state()
-        win = self.in_window()
-        scale = self.reward_scale[self.skill]
+        link_pos, link_vel, link_axis = self._link = self.link_state()
+        win = self._win = self.in_window()
         # a fast link moves several cm per policy step: use the path since the last step
         self.step_dist = R.segment_distance(self.prev_link_pos, link_pos, self.target_pos)
-        terms = {
-            "anchor_pos": R.anchor_pos(self.body_pos[:, a], ref["body_pos"][:, a],
-                                       rc.anchor_pos_std),
-            "anchor_ori": R.anchor_ori(self.body_rot[:, a], ref["body_rot"][:, a],
-                                       rc.anchor_ori_std),
-            "body_pos": R.body_pos(self.body_pos, rel_pos, rc.body_pos_std),
-            "body_ori": R.body_ori(self.body_rot, rel_rot, rc.body_ori_std),
-            "body_lin_vel": R.body_vel(self.body_lin_vel, ref["body_lin_vel"],
-                                       rc.body_lin_vel_std),
-            "body_ang_vel": R.body_vel(self.body_ang_vel, ref["body_ang_vel"],
-                                       rc.body_ang_vel_std),
-            "action_rate": R.action_rate(self.action, self.prev_action),
-            "joint_limit": R.joint_limits(self.joint_pos, self.soft_lower, self.soft_upper),
-            "self_collision": R.self_collision(self.contacts),
-            "target_pos": scale * R.target_pos_from_distance(self.step_dist, win,
-                                                             rc.target_pos_std),
-            "target_pos_fine": scale * R.target_pos_from_distance(self.step_dist, win,
-                                                                  rc.target_pos_fine_std),
-            "target_dir": scale * R.target_direction(link_vel, self.target_dir, win,
-                                                     rc.target_dir_std),
-            "target_axis": scale * R.target_axis(link_axis, self.target_axis, win,
-                                                 rc.target_axis_std),
-        }
-        stacked = torch.stack([terms[k] for k in REWARD_TERMS]) * self.reward_weights[:, None]
+        body_err = R.mean_sq_error(
+            torch.stack((self.body_pos, self.body_lin_vel, self.body_ang_vel)),
+            torch.stack((rel_pos, ref["body_lin_vel"], ref["body_ang_vel"])))  # [3, N]
+        imitation = R.stacked_kernel(torch.stack((
+            R.sq_error(self.body_pos[:, a], ref["body_pos"][:, a]),
+            R.ori_error(self.body_rot[:, a], ref["body_rot"][:, a]),
+            body_err[0],
+            R.ori_error(self.body_rot, rel_rot).mean(dim=-1),
+            body_err[1], body_err[2])), self._imitation_var)
+        penalties = torch.stack((
+            R.action_rate(self.action, self.prev_action),
+            R.joint_limits(self.joint_pos, self.soft_lower, self.soft_upper),
+            R.self_collision(self.contacts)))
+        ang = angle_between(torch.stack((link_vel, link_axis)),
+                            torch.stack((self.target_dir, self.target_axis)))  # [2, N]
+        d2 = (self.step_dist**2)[None].expand(2, -1)
+        gate = self.reward_scale[self.skill] * win.float()
+        target = R.stacked_kernel(torch.cat((d2, ang**2)), self._target_var) * gate
+        terms = torch.cat((imitation, penalties, target))
+        stacked = terms * self.reward_weights[:, None]
         self.episode_sums += stacked
-        self.term_values = terms
+        self.term_values = dict(zip(REWARD_TERMS, terms.unbind(0), strict=True))
         return stacked.sum(dim=0)
 
     def _track_outcome(self, t: torch.Tensor) -> None:
         """Closest approach of the link's path to the target inside the window (the contact
         error), and the plain distance at the contact time."""
-        link_pos, _, _ = self.link_state()
+        link_pos = self._link[0]  # this step's, from _rewards
         dist = torch.sqrt(torch.sum((link_pos - self.target_pos) ** 2, dim=-1))
-        win = self.in_window(t)
+        win = self._win
         self.min_dist = torch.where(win, torch.minimum(self.min_dist, self.step_dist),
                                     self.min_dist)
         self.prev_link_pos = link_pos
@@ -719,25 +737,25 @@ class TaskEnv(VecEnv):
     def _observations(self) -> TensorDict:
         n, a = self.num_envs, self.anchor
         a_p, r_a = self.body_pos[:, a], self.body_rot[:, a]
-        nxt_rows = self._ref_rows(self.step_idx + 1)
-        rows = self._ref_rows()
+        rows, nxt_rows = self._ref_rows(torch.stack((self.step_idx, self.step_idx + 1)))
         ref_a_p = (self.align_rot @ self.ref.body_pos[rows, a][:, :, None])[..., 0] + self.align_pos
         ref_a_r = self.align_rot @ self.ref.body_rot[rows, a]
         t = self.step_idx.float() * self.step_dt
         ttc = (self.t_contact - t).clamp(-self.cfg.commands.time_to_contact_clip,
                                          self.cfg.commands.time_to_contact_clip)
-        onehot = torch.nn.functional.one_hot(self.skill, self.num_skills).float()
-        # world vectors into the anchor frame in one matmul: v_local = v @ R
+        onehot = self._skill_onehot[self.skill]
+        # world vectors (and the tracked bodies) into the anchor frame in one matmul: v @ R
         vecs = torch.stack((self.body_ang_vel[:, a], ref_a_p - a_p, self.target_pos - a_p,
                             self.target_dir, self.target_axis, self.body_lin_vel[:, a]), dim=1)
-        local = (vecs @ r_a).reshape(n, 18)
+        vecs = torch.cat((vecs, self.body_pos - a_p[:, None, :]), dim=1) @ r_a
+        local = vecs[:, :6].reshape(n, 18)
         actor = torch.cat((
             self.joint_pos + self.encoder_bias - self.default_joint_pos,
             self.joint_vel,
             local[:, 0:3],
             -r_a[:, 2, :],  # projected gravity R^T (0, 0, -1)
             self.action,
-            self.ref.joint_pos[nxt_rows], self.ref.joint_vel[nxt_rows],
+            self._ref_joint[nxt_rows],
             local[:, 3:6],
             mat_6d(r_a.transpose(1, 2) @ ref_a_r),
             onehot,
@@ -745,7 +763,7 @@ class TaskEnv(VecEnv):
             ttc[:, None],
             self.in_window(t).float()[:, None],
         ), dim=-1)
-        body_rel = ((self.body_pos - a_p[:, None, :]) @ r_a).reshape(n, -1)
+        body_rel = vecs[:, 6:].reshape(n, -1)
         body_ori = mat_6d(r_a.transpose(1, 2)[:, None] @ self.body_rot).reshape(n, -1)
         critic = torch.cat((actor, body_rel, body_ori, local[:, 15:18]), dim=-1)
         return TensorDict({"actor": actor, "critic": critic}, batch_size=[n],
