@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from fastapi import Depends, Request
+from fastapi.responses import FileResponse
 from sqlalchemy.orm import Session
 
 from app.db import Database
@@ -31,6 +32,16 @@ class AppState:
 
 def get_state(request: Request) -> AppState:
     return request.app.state.studio
+
+
+def blob_file(request: Request, sha: str, what: str, filename: str) -> FileResponse:
+    """Stream a stored blob as a download; 404 naming ``what`` when the store lost the file."""
+    from app.errors import NotFound
+
+    path = get_state(request).blobs.path(sha)
+    if not path.is_file():
+        raise NotFound(f"the file of {what} is missing from the blob store")
+    return FileResponse(path, media_type="application/octet-stream", filename=filename)
 
 
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})

@@ -9,9 +9,8 @@ from fastapi.responses import FileResponse
 from sqlalchemy.orm import Session
 
 from app.api.auth import Principal, require_reader
-from app.api.deps import get_session, get_state
+from app.api.deps import blob_file, get_session
 from app.api.schemas import MAX_ID, Cursor, IdPath, Limit
-from app.errors import NotFound
 from app.services import checkpoints
 
 router = APIRouter(tags=["artifacts"])
@@ -45,7 +44,4 @@ def artifact_file(artifact_id: IdPath, request: Request,
                   session: Session = Depends(get_session),
                   _: Principal = Depends(require_reader)) -> FileResponse:
     row = checkpoints.get_artifact(session, artifact_id)
-    path = get_state(request).blobs.path(row.blob_sha)
-    if not path.is_file():
-        raise NotFound(f"the file of artifact {artifact_id} is missing from the blob store")
-    return FileResponse(path, media_type="application/octet-stream", filename=row.name)
+    return blob_file(request, row.blob_sha, f"artifact {artifact_id}", row.name)

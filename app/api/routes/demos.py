@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app.api.auth import Principal, require_coach, require_reader
-from app.api.deps import get_session, get_state
+from app.api.deps import blob_file, get_session, get_state
 from app.api.schemas import Cursor, IdPath, JsonDict, Limit
 from app.api.upload import receive_upload
 from app.errors import Conflict, NotFound, Unprocessable
@@ -125,11 +125,7 @@ def delete_demo(demo_id: IdPath, request: Request, session: Session = Depends(ge
 def demo_file(demo_id: IdPath, request: Request, session: Session = Depends(get_session),
               _: Principal = Depends(require_reader)) -> FileResponse:
     row = demos.get_demo(session, demo_id)
-    path = get_state(request).blobs.path(row.blob_sha)
-    if not path.is_file():
-        raise NotFound(f"the file of demo {demo_id} is missing from the blob store")
-    return FileResponse(path, media_type="application/octet-stream",
-                        filename=row.filename or f"demo-{demo_id}")
+    return blob_file(request, row.blob_sha, f"demo {demo_id}", row.filename or f"demo-{demo_id}")
 
 
 @lru_cache(maxsize=32)

@@ -9,9 +9,8 @@ from fastapi.responses import FileResponse
 from sqlalchemy.orm import Session
 
 from app.api.auth import Principal, require_reader
-from app.api.deps import get_session, get_state
+from app.api.deps import blob_file, get_session
 from app.api.schemas import Cursor, IdPath, Limit
-from app.errors import NotFound
 from app.services import motions
 
 router = APIRouter(tags=["motions"])
@@ -35,8 +34,4 @@ def get_motion(motion_id: IdPath, session: Session = Depends(get_session),
 def motion_file(motion_id: IdPath, request: Request, session: Session = Depends(get_session),
                 _: Principal = Depends(require_reader)) -> FileResponse:
     row = motions.get_motion(session, motion_id)
-    path = get_state(request).blobs.path(row.blob_sha)
-    if not path.is_file():
-        raise NotFound(f"the file of motion {motion_id} is missing from the blob store")
-    return FileResponse(path, media_type="application/octet-stream",
-                        filename=f"motion-{motion_id}.npz")
+    return blob_file(request, row.blob_sha, f"motion {motion_id}", f"motion-{motion_id}.npz")
