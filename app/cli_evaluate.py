@@ -82,10 +82,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="studio")
-    add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["evaluate", *(argv if argv is not None else sys.argv[1:])])
-    return int(args.func(args))
+    """``studio evaluate ...`` through the one CLI parser."""
+    from app.cli import main as studio_main
+
+    return studio_main(["evaluate", *(argv if argv is not None else sys.argv[1:])])
 
 
 if __name__ == "__main__":
