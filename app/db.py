@@ -8,17 +8,24 @@ SQLAlchemy's SQLite dialect docs), IMMEDIATE when the connection asks for it.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 
 from sqlalchemy import create_engine, event
+from sqlalchemy import exc as exc_mod
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.settings import Settings, get_settings
 
 SQLITE_BUSY_MS = 30_000
+# PostgreSQL pool: at least as many connections as concurrent requests usually need (a burst of
+# 50 pollers with pool_size 10 opened and closed overflow connections on every burst).
+PG_POOL_SIZE = 30
+PG_MAX_OVERFLOW = 20
+PING_AFTER_IDLE_S = 10.0
 IMMEDIATE = {"sqlite_immediate": True}
 
 
@@ -48,7 +55,27 @@ def make_engine(url: str) -> Engine:
             conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
         return engine
-    return create_engine(url, pool_size=10, max_overflow=20, pool_pre_ping=True)
+    engine = create_engine(url, pool_size=PG_POOL_SIZE, max_overflow=PG_MAX_OVERFLOW)
+    event.listen(engine, "checkout", _ping_if_idle)
+    event.listen(engine, "checkin", _mark_used)
+    return engine
+
+
+def _mark_used(_dbapi_conn, record) -> None:  # type: ignore[no-untyped-def]
+    record.info["used_at"] = time.monotonic()
+
+
+def _ping_if_idle(dbapi_conn, record, _proxy) -> None:  # type: ignore[no-untyped-def]
+    """Ping a pooled connection only if it sat idle (a restarted or timed-out server drops
+    idle connections); a ping per checkout was a fifth of a status poll's time."""
+    if time.monotonic() - record.info.get("used_at", 0.0) < PING_AFTER_IDLE_S:
+        return
+    try:
+        with dbapi_conn.cursor() as cur:
+            cur.execute("SELECT 1")
+        dbapi_conn.rollback()
+    except Exception as exc:  # the pool discards the connection and checks out a fresh one
+        raise exc_mod.DisconnectionError(str(exc)) from exc
 
 
 class Database:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import importlib
 import logging
 import pkgutil
@@ -110,6 +111,14 @@ def include_routers(app: FastAPI) -> list[str]:
     return names
 
 
+def _freeze_startup_objects() -> None:
+    """Move everything imported so far out of the cyclic GC's reach. A full collection walks
+    every live object; with the robot and import code loaded that took up to 170 ms, a pause
+    that every in-flight request waited out (the polling p99)."""
+    gc.collect()
+    gc.freeze()
+
+
 async def _reaper(state: AppState) -> None:
     """Requeue jobs whose lease expired even when no worker is claiming."""
     while True:
@@ -139,6 +148,7 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         state.notifier.bind(asyncio.get_running_loop())
+        _freeze_startup_objects()
         task = asyncio.create_task(_reaper(state))
         try:
             yield

@@ -5,7 +5,7 @@ hash + fsync, i.e. what the blob store cannot beat. Reported as a ratio.
 Two routes: the worker artifact upload (stored as a blob, 201) and POST /demos (the
 coach's path; the bytes are not a motion, so it streams everything, then refuses with 422).
 
-    .venv/bin/python benchmarks/bench_upload.py [--mb 1024] [--dir /tmp/bench-upload]
+    .venv/bin/python -m benchmarks.bench_upload [--mb 1024] [--repeats 3] [--dir /tmp/x]
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import argparse
 import hashlib
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -64,6 +65,7 @@ def disk_baseline(folder: Path, size: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mb", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dir", default=None, help="data dir (default: a temp dir)")
     args = ap.parse_args()
     size = args.mb * 1024 * 1024
@@ -79,33 +81,36 @@ def main() -> None:
         claimed = admin.post("worker/claim", json={"worker_id": wid, "kinds": ["test_echo"]}
                              ).json()["job"]
         assert claimed and claimed["id"] == job["id"]
-        base = disk_baseline(folder, size)
-        # warm-up: first motion import loads the robot model
+        # warm-up: the first motion import loads the robot model; the first large write on a
+        # fresh disk area is slow on this VM (thin-provisioned blocks), for the baseline too
         admin.post("demos", data={"format": "npz", "robot": "humanoid"},
                    files={"file": ("w.npz", b"warm-up")})
-
+        disk_baseline(folder, 256 * 1024 * 1024)
         rss0, _ = rss_kb(server.proc.pid)
-        t0 = time.perf_counter()
-        r = admin.post(f"worker/jobs/{job['id']}/artifacts",
-                       data={"worker_id": str(wid), "kind": "report", "name": "big.bin"},
-                       files={"file": ("big.bin", RepeatReader(size))})
-        dt = time.perf_counter() - t0
-        assert r.status_code == 201, r.text
-        assert r.json()["size"] == size
-        _, peak1 = rss_kb(server.proc.pid)
-        art_mbs = size / dt / 1e6
-
-        t0 = time.perf_counter()
-        r = admin.post("demos", data={"format": "npz", "robot": "humanoid"},
-                       files={"file": ("big.npz", RepeatReader(size))})
-        dt2 = time.perf_counter() - t0
-        assert r.status_code == 422, r.text
-        _, peak2 = rss_kb(server.proc.pid)
-        demo_mbs = size / dt2 / 1e6
-        growth = (max(peak1, peak2) - rss0) / 1024
+        bases, arts, demos, peak = [], [], [], 0
+        for _ in range(args.repeats):  # interleaved, median of each
+            bases.append(disk_baseline(folder, size))
+            t0 = time.perf_counter()
+            r = admin.post(f"worker/jobs/{job['id']}/artifacts",
+                           data={"worker_id": str(wid), "kind": "report", "name": "big.bin"},
+                           files={"file": ("big.bin", RepeatReader(size))})
+            dt = time.perf_counter() - t0
+            assert r.status_code == 201, r.text
+            assert r.json()["size"] == size
+            arts.append(size / dt / 1e6)
+            t0 = time.perf_counter()
+            r = admin.post("demos", data={"format": "npz", "robot": "humanoid"},
+                           files={"file": ("big.npz", RepeatReader(size))})
+            dt2 = time.perf_counter() - t0
+            assert r.status_code == 422, r.text
+            demos.append(size / dt2 / 1e6)
+            peak = max(peak, rss_kb(server.proc.pid)[1])
+        growth = (peak - rss0) / 1024
+        base, art_mbs, demo_mbs = (statistics.median(v) for v in (bases, arts, demos))
         admin.post(f"worker/jobs/{job['id']}/finish", json={"worker_id": wid,
                                                            "status": "succeeded"})
-        print(f"upload of {args.mb} MB (SQLite + local blob store, {os.cpu_count()} cores)")
+        print(f"upload of {args.mb} MB (SQLite + local blob store, {os.cpu_count()} cores), "
+              f"median of {args.repeats} interleaved runs after a warm-up")
         print(f"  disk baseline (hash + write + fsync):   {base:8.1f} MB/s")
         print(f"  artifact upload (stored, 201):          {art_mbs:8.1f} MB/s  "
               f"ratio {art_mbs / base:.2f}")

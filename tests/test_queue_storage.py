@@ -10,6 +10,7 @@ import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from alembic.script import ScriptDirectory
+from sqlalchemy import text
 
 from app.db import Database
 from storage.blobs import BlobStore, BlobTooLarge
@@ -75,5 +76,31 @@ def test_migrations_match_models_postgres() -> None:
     url = create_pg_database(name)
     try:
         _check_schema(url)
+    finally:
+        drop_pg_database(name)
+
+
+def test_postgres_pool_survives_dropped_connections(monkeypatch) -> None:
+    """The pool pings a connection that sat idle: a server restart (here: every backend of the
+    database terminated) costs no failed request."""
+    import app.db as db_mod
+
+    name = f"studio_pool_{os.getpid()}"
+    url = create_pg_database(name)
+    try:
+        db = Database(url)
+        with db.session(immediate=False) as s:
+            assert s.execute(text("SELECT 1")).scalar() == 1
+        admin = pg_connect()
+        assert admin is not None
+        with admin:
+            killed = admin.execute(
+                "SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity "
+                "WHERE datname = %s AND pid <> pg_backend_pid()", (name,)).fetchone()[0]
+        assert killed >= 1
+        monkeypatch.setattr(db_mod, "PING_AFTER_IDLE_S", 0.0)  # as if it had been idle long
+        with db.session(immediate=False) as s:
+            assert s.execute(text("SELECT 2")).scalar() == 2
+        db.dispose()
     finally:
         drop_pg_database(name)
