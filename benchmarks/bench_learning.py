@@ -60,7 +60,10 @@ def main() -> int:
     p.add_argument("--steps-per-env", type=int, default=24)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--init-std", type=float, default=1.0)
+    p.add_argument("--hidden", type=int, nargs="+", default=None,
+                   help="actor and critic hidden sizes (default: PPOConfig's)")
     p.add_argument("--eval-episodes", type=int, default=128)
+    p.add_argument("--tag", default="", help="suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     args = p.parse_args()
 
@@ -82,9 +85,11 @@ def main() -> int:
     cfg = EnvConfig(num_envs=args.num_envs, root=task["root"], action_mode=args.action_mode,
                     seed=args.seed)
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
+    if args.hidden:
+        ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = f"{args.task}-{args.action_mode}"
+    tag = f"{args.task}-{args.action_mode}{args.tag}"
     trainer = Trainer(robot, [skill], [motion], cfg, ppo)
     history: list[dict] = []
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from skills.examples.library import get_example
 from skills.robots import get_robot
 from skills.train.checkpoint import CheckpointError, export_onnx, load_checkpoint, load_policy
 from skills.train.config import PPOConfig
-from skills.train.runner import Trainer
+from skills.train.runner import Trainer, trim_recent
 
 SMALL = PPOConfig(num_steps_per_env=8, num_learning_epochs=2, num_mini_batches=2,
                   actor_hidden_dims=[64, 64], critic_hidden_dims=[64, 64])
@@ -98,3 +98,15 @@ def test_bad_checkpoint_files_are_refused(tmp_path):
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not a studio checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
+
+
+def test_recent_outcomes_keep_the_newest_batch_whatever_its_size():
+    """256 envs with short motions finish more motions in one iteration than the success-rate
+    window holds; the window must still hold them (it once trimmed itself empty and crashed)."""
+    def batch(n: int) -> dict[str, torch.Tensor]:
+        return {"success": torch.ones(n, dtype=torch.bool)}
+
+    assert [len(b["success"]) for b in trim_recent([batch(10), batch(300)], 64)] == [300]
+    kept = trim_recent([batch(50), batch(40), batch(30), batch(20)], 64)
+    assert [len(b["success"]) for b in kept] == [40, 30, 20]  # 30 + 20 < 64 <= 40 + 30 + 20
+    assert [len(b["success"]) for b in trim_recent([batch(5)], 64)] == [5]

@@ -26,6 +26,18 @@ from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
 
+def trim_recent(batches: list[dict[str, torch.Tensor]], keep: int
+                ) -> list[dict[str, torch.Tensor]]:
+    """Drop the oldest batches of motion outcomes that the newest ``keep`` do not need; the
+    newest batch always stays, however many motions it holds (many envs, short motions)."""
+    start = len(batches) - 1
+    held = len(batches[start]["success"])
+    while start > 0 and held < keep:
+        start -= 1
+        held += len(batches[start]["success"])
+    return batches[start:]
+
+
 class Trainer:
     """Owns the environment and the PPO runner for one training run."""
 
@@ -85,8 +97,7 @@ class Trainer:
             metrics["motions_completed"] = float(len(done["success"]))
         if self._recent:
             # outcomes of the most recent motions (this and the last few iterations)
-            while sum(len(d["success"]) for d in self._recent) > 2 * RECENT_OUTCOMES:
-                self._recent.pop(0)
+            self._recent = trim_recent(self._recent, RECENT_OUTCOMES)
             succ = torch.cat([d["success"] for d in self._recent])[-RECENT_OUTCOMES:]
             fell = torch.cat([d["fallen"] for d in self._recent])[-RECENT_OUTCOMES:]
             err = torch.cat([d["target_error"] for d in self._recent])[-RECENT_OUTCOMES:]
