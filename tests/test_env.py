@@ -94,6 +94,27 @@ def test_target_terms_are_zero_outside_the_window_and_one_on_target():
     assert torch.allclose(out, torch.tensor([1.0, 0.0, 1.0]))
 
 
+def test_closest_approach_gain_pays_the_best_moment_once():
+    inf = float("inf")
+    std = 0.1
+    k = lambda d: math.exp(-(d**2) / std**2)  # noqa: E731
+    # one env through a window: 0.3 m, 0.05 m (best), 0.2 m; another outside the window
+    best = torch.tensor([inf, inf])
+    total = torch.zeros(2)
+    for d, inside in ((0.3, True), (0.05, True), (0.2, True), (0.0, False)):
+        dist = torch.tensor([d, 0.0])
+        win = torch.tensor([inside, False])
+        gain = R.closest_approach_gain(best, dist, win, std)
+        assert torch.all(gain >= 0.0)
+        total += gain
+        best = torch.where(win, torch.minimum(best, dist), best)
+    assert float(total[0]) == pytest.approx(k(0.05))  # not k(0.3) + k(0.05) + k(0.2)
+    assert float(total[1]) == 0.0  # on target but never inside the window: nothing
+    zero = R.closest_approach_gain(torch.tensor([inf]), torch.tensor([0.0]),
+                                   torch.tensor([True]), std)
+    assert float(zero[0]) == 1.0  # zero error pays 1
+
+
 def test_target_distance_uses_the_path_of_a_fast_link():
     # the link moves 20 cm in one step, passing 1 cm from the target between the two samples
     a = torch.tensor([[-0.1, 0.0, 1.0], [0.0, 0.0, 0.0]])
@@ -175,16 +196,18 @@ def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(f
         zero = torch.zeros(4, env.num_actions)
         seen_in, seen_out = False, False
         length = int(env.ref.length[0])
+        paid = torch.zeros(4)
         for _ in range(length + 2):
             env.step(zero)
             tp = env.term_values["target_pos"]
             win = env.in_window()
             if bool(win.any()):
                 seen_in = True
-                assert float(tp[:2].min()) > 0.0
+                assert torch.all(tp >= 0.0)
             if bool((~win).any()):
                 seen_out = True
                 assert torch.all(tp[~win] == 0.0)
+            paid += tp
         assert seen_in and seen_out
         done = env.pop_completed()
         assert done is not None
@@ -197,6 +220,11 @@ def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(f
         # nominal target inside the window (PD lag delays it a little), the far one is missed
         assert first[0][0] and first[0][1] < 0.05
         assert not first[2][0] and first[2][1] > 1.5
+        # over the window the position term pays the closest approach once: K(min distance)
+        std = cfg.rewards.target_pos_std
+        for e in range(4):
+            assert float(paid[e]) == pytest.approx(math.exp(-first[e][1] ** 2 / std**2),
+                                                   abs=1e-5)
         # a fixed root is driven along the reference root (held at its last frame)
         root = env.bodies.index(robot.root_body)
         last = env.ref.offset[0] + env.ref.length[0] - 1

@@ -29,12 +29,13 @@ class RewardConfig:
     action_rate_weight: float = -0.1
     joint_limit_weight: float = -10.0
     self_collision_weight: float = -10.0
-    # target terms, active only while the phase is inside the interaction window
-    # (weights measured on the fixed-root forehand: 2/4 did not learn in 80 iterations,
-    # 20/20 reached SR 0.64 in 60; the imitation terms sum to 5)
-    target_pos_weight: float = 10.0
+    # target terms, active only while the phase is inside the interaction window. Position
+    # pays the window's closest approach once (rewards.closest_approach_gain), so its weights
+    # are per motion, not per frame (per frame, 10/20 over a 5-frame window plateaued at
+    # 9 cm on the fixed-root forehand); the imitation terms sum to 5 per frame.
+    target_pos_weight: float = 30.0
     target_pos_std: float = 0.3  # coarse: gives a gradient from tens of cm away
-    target_pos_fine_weight: float = 20.0
+    target_pos_fine_weight: float = 60.0
     target_pos_fine_std: float = 0.05  # fine: pays for the last centimetres
     target_dir_weight: float = 1.0
     target_dir_std: float = 0.5  # radians

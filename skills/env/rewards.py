@@ -100,6 +100,20 @@ def target_pos_from_distance(dist: torch.Tensor, in_window: torch.Tensor,
     return torch.exp(-(dist**2) / std**2) * in_window.float()
 
 
+def closest_approach_gain(best_before: torch.Tensor, dist: torch.Tensor,
+                          in_window: torch.Tensor, std: float) -> torch.Tensor:
+    """K(best after) - K(best before), K(d) = exp(-d^2 / std^2), the best being the closest
+    approach of the link to the target so far inside the window (inf before it).
+
+    Summed over a window this telescopes to K(closest approach): the target is paid once, for
+    the best moment, as the success rule judges it. A per-frame kernel instead also pays for
+    staying near the target at the window's other frames, which bends a fast swing (the
+    TaskNPoint ablation: spreading the target reward over more frames degrades targeting).
+    """
+    best = torch.where(in_window, torch.minimum(best_before, dist), best_before)
+    return torch.exp(-(best**2) / std**2) - torch.exp(-(best_before**2) / std**2)
+
+
 def target_direction(link_vel: torch.Tensor, target_dir: torch.Tensor, in_window: torch.Tensor,
                      std: float) -> torch.Tensor:
     """Alignment of the link's velocity direction with the target direction."""

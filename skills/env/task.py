@@ -687,9 +687,15 @@ class TaskEnv(VecEnv):
             R.self_collision(self.contacts)))
         ang = angle_between(torch.stack((link_vel, link_axis)),
                             torch.stack((self.target_dir, self.target_axis)))  # [2, N]
-        d2 = (self.step_dist**2)[None].expand(2, -1)
+        # position: the gain of the window's closest approach (R.closest_approach_gain, for
+        # the coarse and the fine width at once); direction and axis: every frame inside it
+        best = torch.where(win, torch.minimum(self.min_dist, self.step_dist), self.min_dist)
+        self._best = best
+        before_after = torch.stack((self.min_dist, best))[:, None].expand(2, 2, -1) ** 2
+        k_pos = R.stacked_kernel(before_after.reshape(4, -1), self._target_var[[0, 1, 0, 1]])
         gate = self.reward_scale[self.skill] * win.float()
-        target = R.stacked_kernel(torch.cat((d2, ang**2)), self._target_var) * gate
+        target = torch.cat(((k_pos[2:] - k_pos[:2]) * self.reward_scale[self.skill],
+                            R.stacked_kernel(ang**2, self._target_var[2:]) * gate))
         terms = torch.cat((imitation, penalties, target))
         stacked = terms * self.reward_weights[:, None]
         self.episode_sums += stacked
@@ -701,9 +707,7 @@ class TaskEnv(VecEnv):
         error), and the plain distance at the contact time."""
         link_pos = self._link[0]  # this step's, from _rewards
         dist = torch.sqrt(torch.sum((link_pos - self.target_pos) ** 2, dim=-1))
-        win = self._win
-        self.min_dist = torch.where(win, torch.minimum(self.min_dist, self.step_dist),
-                                    self.min_dist)
+        self.min_dist = self._best  # the window's closest approach so far, from _rewards
         self.prev_link_pos = link_pos
         at_contact = (t >= self.t_contact) & ~self.contact_seen & (self.pause == 0)
         self.contact_dist = torch.where(at_contact, dist, self.contact_dist)
