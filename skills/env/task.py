@@ -172,6 +172,8 @@ class TaskEnv(VecEnv):
                                                                                  strict=True)],
                                     device=dev)
         self.t_contact0 = torch.tensor([s.nominal.time_s for s in skills], device=dev)
+        self.nominal_pos = torch.tensor(np.array([s.nominal.position for s in skills]),
+                                        dtype=torch.float32, device=dev)
         self.reward_scale = torch.tensor([s.reward_scale for s in skills], device=dev)
 
         # physics: K randomised model variants shared by the N envs
@@ -212,6 +214,7 @@ class TaskEnv(VecEnv):
         self.align_rot = torch.eye(3, **f32).repeat(n, 1, 1)  # heading-only rotations
         self.align_yaw = torch.zeros(n, **f32)
         self.target_pos = torch.zeros(n, 3, **f32)
+        self.target_offset = torch.zeros(n, 3, **f32)  # target - nominal, motion coordinates
         self.target_dir = torch.zeros(n, 3, **f32)
         self.target_axis = torch.zeros(n, 3, **f32)
         self.t_contact = torch.zeros(n, **f32)
@@ -355,6 +358,7 @@ class TaskEnv(VecEnv):
                           axes: torch.Tensor, dt: torch.Tensor) -> None:
         a = self.align_rot[env_ids]
         self.target_pos[env_ids] = (a @ pos[:, :, None])[..., 0] + self.align_pos[env_ids]
+        self.target_offset[env_ids] = pos - self.nominal_pos[self.skill[env_ids]]
         self.target_dir[env_ids] = (a @ dirs[:, :, None])[..., 0]
         self.target_axis[env_ids] = (a @ axes[:, :, None])[..., 0]
         k = self.skill[env_ids]
@@ -764,6 +768,7 @@ class TaskEnv(VecEnv):
             mat_6d(r_a.transpose(1, 2) @ ref_a_r),
             onehot,
             local[:, 6:15],
+            self.target_offset,
             ttc[:, None],
             self.in_window(t).float()[:, None],
         ), dim=-1)
@@ -780,7 +785,8 @@ class TaskEnv(VecEnv):
                  ("projected_gravity", 3), ("prev_action", J), ("ref_joint_pos_next", J),
                  ("ref_joint_vel_next", J), ("ref_anchor_pos_rel", 3), ("ref_anchor_ori_6d", 6),
                  ("skill_onehot", K), ("target_pos_anchor", 3), ("target_dir_anchor", 3),
-                 ("target_axis_anchor", 3), ("time_to_contact", 1), ("in_window", 1)]
+                 ("target_axis_anchor", 3), ("target_offset", 3), ("time_to_contact", 1),
+                 ("in_window", 1)]
         critic = [*actor, ("body_pos_anchor", 3 * B), ("body_ori_6d", 6 * B),
                   ("base_lin_vel", 3)]
         return {"actor": actor, "critic": critic}
