@@ -303,3 +303,31 @@ def test_refuses_mismatched_skills(kick, forehand):
         TaskEnv(robot, [f_skill], [f_motion], EnvConfig(num_envs=2))
     with pytest.raises(ValueError, match="at least one skill"):
         TaskEnv(robot, [], [], EnvConfig(num_envs=2))
+
+
+def test_outcomes_are_decided_only_for_motions_that_saw_their_window(forehand):
+    """Training SR counts a motion only if it started before its window and fell or got past
+    it; an RSI start after the window has no outcome (it used to count as a miss)."""
+    robot, skill, motion = forehand
+    cfg = EnvConfig(num_envs=2, root="fixed", action_mode="residual", seed=0,
+                    randomization=NO_RANDOM, nthread=1)
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    try:
+        nominal = torch.as_tensor(skill.nominal.position, dtype=torch.float32).expand(2, 3)
+        dirs = torch.as_tensor(skill.nominal.direction, dtype=torch.float32).expand(2, 3)
+        after = int(float(env.win_hi0[0]) / env.step_dt) + 3  # a policy step past the window
+        env.set_goals(torch.tensor([0]), 0, nominal[:1], dirs[:1], start_step=0)
+        env.set_goals(torch.tensor([1]), 0, nominal[1:], dirs[1:], start_step=after)
+        zero = torch.zeros(2, env.num_actions)
+        for _ in range(int(env.ref.length[0]) + 2):
+            env.step(zero)
+        done = env.pop_completed()
+        assert done is not None
+        first = {}
+        for e, dec, err in zip(done["env"].tolist(), done["decided"].tolist(),
+                               done["min_dist"].tolist(), strict=True):
+            first.setdefault(e, (dec, err))
+        assert first[0][0] and first[0][1] < 0.05
+        assert not first[1][0] and first[1][1] == float("inf")
+    finally:
+        env.close()

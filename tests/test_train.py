@@ -16,7 +16,7 @@ from skills.train.checkpoint import CheckpointError, export_onnx, load_checkpoin
 from skills.train.config import PPOConfig
 from skills.train.runner import Trainer, trim_recent
 
-SMALL = PPOConfig(num_steps_per_env=8, num_learning_epochs=2, num_mini_batches=2,
+SMALL = PPOConfig(num_steps_per_env=48, num_learning_epochs=2, num_mini_batches=2,
                   actor_hidden_dims=[64, 64], critic_hidden_dims=[64, 64])
 
 
@@ -42,6 +42,7 @@ def test_iterations_report_metrics(trained):
                     "env_steps_per_s", "loss/value", "action_std"):
             assert key in m and np.isfinite(m[key]), key
         assert m["env_steps_per_s"] > 0
+    # 3 x 48 steps outlast a 2.4 s motion: envs that started before the window are decided
     assert any("success_rate" in m for _, m in seen)
 
 

@@ -80,7 +80,7 @@ def _wait(cond, timeout: float, what: str):
 def test_train_job_streams_metrics_and_stores_checkpoints(sqlite_server, start_worker,
                                                           forehand_skill, tmp_path):
     job = _submit(sqlite_server, forehand_skill,
-                  _config(num_envs=16, ppo={**SMALL_PPO, "num_steps_per_env": 16}))
+                  _config(num_envs=16, ppo={**SMALL_PPO, "num_steps_per_env": 48}))
     worker = start_worker(sqlite_server, kinds=["train"])
     done = sqlite_server.wait_job(job["id"], timeout=240)
     assert done["status"] == "succeeded", (done, worker.log()[-3000:])

@@ -229,6 +229,7 @@ class TaskEnv(VecEnv):
         self.push_timer = torch.zeros(n, **f32)
         # outcome of the current motion
         self.min_dist = torch.full((n,), float("inf"), **f32)
+        self.motion_start = torch.zeros(n, dtype=torch.long, device=dev)
         self.contact_dist = torch.full((n,), float("nan"), **f32)
         self.contact_seen = torch.zeros(n, dtype=torch.bool, device=dev)
         self.fallen = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -490,6 +491,7 @@ class TaskEnv(VecEnv):
         self.align_pos[env_ids] = t
 
     def _start_motion_outcome(self, env_ids: torch.Tensor) -> None:
+        self.motion_start[env_ids] = self.step_idx[env_ids]
         self.min_dist[env_ids] = float("inf")
         self.contact_dist[env_ids] = float("nan")
         self.contact_seen[env_ids] = False
@@ -500,6 +502,11 @@ class TaskEnv(VecEnv):
         if len(env_ids) == 0:
             return
         tol = self.cfg.commands.success_tol
+        t = self.step_idx[env_ids].float() * self.step_dt
+        # decided: the motion started before its window and either fell or got past the
+        # window (an RSI start after the window, or a time-out inside it, decides nothing)
+        decided = ((self.motion_start[env_ids].float() * self.step_dt <= self.win_lo[env_ids])
+                   & (fallen | (t >= self.win_hi[env_ids])))
         self.completed.append({
             "env": env_ids.clone(), "skill": self.skill[env_ids].clone(),
             "target_error": self.min_dist[env_ids].clone(),
@@ -508,6 +515,7 @@ class TaskEnv(VecEnv):
             "fallen": fallen.clone(),
             "success": (self.min_dist[env_ids] < tol) & ~fallen,
             "target": self.target_pos[env_ids].clone(),
+            "decided": decided,
         })
 
     def pop_completed(self) -> dict[str, torch.Tensor] | None:

@@ -92,6 +92,8 @@ class Trainer:
             f"reward/{k}": float(v) / steps for k, v in zip(REWARD_TERMS, term_sums, strict=True)}
         metrics["reward/total"] = rew_sum / steps
         done = env.pop_completed()
+        if done is not None:  # training SR: only motions whose outcome was decided
+            done = {k: v[done["decided"]] for k, v in done.items()}
         if done is not None and len(done["success"]):
             self._recent.append(done)
             metrics["motions_completed"] = float(len(done["success"]))
