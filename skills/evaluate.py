@@ -123,9 +123,9 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
             with torch.inference_mode():
                 actions = policy(actor_obs(obs))
             obs, _, _, _ = env.step(actions)
-            rel = getattr(env, "_rel_ref", None)
+            rel = getattr(env, "rel_ref_pos", None)
             if rel is not None:
-                err = torch.linalg.norm(env.body_pos[:m] - rel[0][:m], dim=-1).mean(-1).cpu()
+                err = torch.linalg.norm(env.body_pos[:m] - rel[:m], dim=-1).mean(-1).cpu()
                 imit_sum += torch.where(done, 0.0, err)
                 imit_n += (~done).float()
             if record:

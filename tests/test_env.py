@@ -13,6 +13,7 @@ import torch
 
 from skills.env import rewards as R
 from skills.env.config import EnvConfig, RandomizationConfig
+from skills.env.kernels import relative_reference
 from skills.env.math import mat_angle, quat_to_mat, relative_yaw, yaw_mat, yaw_quat
 from skills.env.task import REWARD_TERMS, TaskEnv
 from skills.examples.library import get_example
@@ -161,7 +162,8 @@ def test_reset_puts_the_robot_on_its_reference_and_step_runs(kick):
         assert obs["critic"].shape == (8, sum(n for _, n in layout["critic"]))
         # right after RSI the robot is exactly in the reference state: imitation error ~ 0
         ref = env._ref_world(env._ref_rows())
-        rel_pos, _ = env._relative_ref(ref)
+        rel_pos, _ = relative_reference(env.body_pos, env.body_rot, ref["body_pos"],
+                                        ref["body_rot"], env.anchor)
         assert torch.allclose(env.body_pos, ref["body_pos"], atol=1e-4)
         assert torch.allclose(env.body_pos, rel_pos, atol=1e-4)
         assert torch.all(env.step_idx < env.ref.length[0])
@@ -331,3 +333,28 @@ def test_outcomes_are_decided_only_for_motions_that_saw_their_window(forehand):
         assert not first[1][0] and first[1][1] == float("inf")
     finally:
         env.close()
+
+
+def test_compiled_task_math_gives_the_eager_numbers(forehand):
+    """EnvConfig.compile runs skills.env.kernels through torch.compile: same observations,
+    dones and (to float32 rounding) rewards as the eager code, step for step."""
+    robot, skill, motion = forehand
+    runs = []
+    for compile in (False, True):
+        cfg = EnvConfig(num_envs=4, root="fixed", action_mode="residual", seed=0, nthread=1,
+                        compile=compile)
+        env = TaskEnv(robot, [skill], [motion], cfg)
+        gen = torch.Generator().manual_seed(0)
+        steps = []
+        try:
+            for _ in range(30):
+                obs, rew, dones, _ = env.step(0.3 * torch.randn(4, env.num_actions,
+                                                                generator=gen))
+                steps.append((obs["critic"].clone(), rew.clone(), dones.clone()))
+        finally:
+            env.close()
+        runs.append(steps)
+    for (o1, r1, d1), (o2, r2, d2) in zip(*runs, strict=True):
+        assert torch.allclose(o1, o2, atol=1e-5)
+        assert torch.allclose(r1, r2, atol=1e-5)
+        assert torch.equal(d1, d2)

@@ -21,16 +21,13 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from skills.env import rewards as R
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.config import EnvConfig
+from skills.env.kernels import Kernels
 from skills.env.math import (
-    angle_between,
-    mat_6d,
     quat_apply_inverse,
     quat_mul,
     quat_to_mat,
-    relative_yaw,
     yaw_mat,
 )
 from skills.motion import Motion, MotionError
@@ -257,6 +254,7 @@ class TaskEnv(VecEnv):
             rc.target_pos_std, rc.target_pos_fine_std, rc.target_dir_std, rc.target_axis_std)],
             **f32)[:, None]
         self._joint_cols = np.concatenate((b._qpos0 + b.joint_qadr, b._qvel0 + b.joint_dadr))
+        self._k = Kernels(cfg.compile)
 
         self._read_state()
         self.reset_all()
@@ -303,23 +301,14 @@ class TaskEnv(VecEnv):
         return torch.from_numpy(a).to(device=self.device, dtype=torch.float32)
 
     def _read_state(self) -> None:
-        """Batched state as float32 tensors: one conversion of the sensor block and one of the
-        joint state, then views (a handful of kernels instead of one per array)."""
-        b, lay, n = self.backend, self.backend.layout, self.num_envs
-        sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(
-            device=self.device, dtype=torch.float32)
-        nb, ns = lay.num_bodies, lay.num_sites
-        body = sens[:, :lay.body_block].reshape(n, nb, 13)
-        site = sens[:, lay.body_block:lay.body_block + ns * 10].reshape(n, ns, 10)
-        joints = self._t(b.obs_state[:, self._joint_cols])
-        J = self.num_actions
-        self.joint_pos, self.joint_vel = joints[:, :J], joints[:, J:]
-        self.body_pos, self.body_quat = body[..., 0:3], body[..., 3:7]
-        self.body_lin_vel, self.body_ang_vel = body[..., 7:10], body[..., 10:13]
-        rot = quat_to_mat(torch.cat((self.body_quat, site[..., 3:7]), dim=1))
-        self.body_rot, self.site_rot = rot[:, :nb], rot[:, nb:]
-        self.site_pos, self.site_vel = site[..., 0:3], site[..., 7:10]
-        self.contacts = sens[:, lay.size - 1]
+        """Batched state as float32 tensors (kernels.read_state: two conversions, then views)."""
+        b, lay = self.backend, self.backend.layout
+        sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device)
+        joints = torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device)
+        (self.joint_pos, self.joint_vel, self.body_pos, self.body_quat, self.body_lin_vel,
+         self.body_ang_vel, self.body_rot, self.site_rot, self.site_pos, self.site_vel,
+         self.contacts) = self._k.read_state(sens, joints, lay.num_bodies, lay.num_sites,
+                                             self.num_actions)
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
@@ -328,15 +317,10 @@ class TaskEnv(VecEnv):
 
     def _ref_world(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reference at the given rows, moved by each env's alignment (re-anchoring)."""
-        a = self.align_rot
-        nb = len(self.bodies)
-        vec = self._ref_vec[rows] @ a.transpose(1, 2)  # positions and velocities, one matmul
-        return {
-            "body_pos": vec[:, :nb] + self.align_pos[:, None, :],
-            "body_rot": a[:, None] @ self.ref.body_rot[rows],
-            "body_lin_vel": vec[:, nb:2 * nb],
-            "body_ang_vel": vec[:, 2 * nb:],
-        }
+        pos, rot, lin, ang = self._k.reference_world(self._ref_vec[rows], self.ref.body_rot[rows],
+                                                     self.align_rot, self.align_pos,
+                                                     len(self.bodies))
+        return {"body_pos": pos, "body_rot": rot, "body_lin_vel": lin, "body_ang_vel": ang}
 
     # --- goals -------------------------------------------------------------------------------
 
@@ -663,52 +647,19 @@ class TaskEnv(VecEnv):
         axis = self.site_rot[ar, s, :, LINK_AXIS]
         return self.site_pos[ar, s], self.site_vel[ar, s], axis
 
-    def _relative_ref(self, ref: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reference bodies re-expressed around the robot's anchor (xy, heading), as in
-        BeyondMimic: body tracking does not punish a drift the anchor terms already see."""
-        ra_p = ref["body_pos"][:, self.anchor]
-        a_p = self.body_pos[:, self.anchor]
-        dq = relative_yaw(self.body_rot[:, self.anchor], ref["body_rot"][:, self.anchor])
-        centre = torch.cat((a_p[:, :2], ra_p[:, 2:]), dim=-1)[:, None, :]
-        pos = (ref["body_pos"] - ra_p[:, None, :]) @ dq.transpose(1, 2) + centre
-        rot = dq[:, None] @ ref["body_rot"]
-        return pos, rot
-
     def _rewards(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
-        """All terms as one [terms, N] tensor: the errors of same-kind terms are stacked so that
-        each kernel (exp, angle, mean) runs once for several terms."""
-        a = self.anchor
-        rel_pos, rel_rot = self._relative_ref(ref)
-        self._rel_ref = (rel_pos, rel_rot)
+        """All terms (kernels.step_terms, with this step's terminations), weighted and summed."""
+        tc = self.cfg.terminations
         link_pos, link_vel, link_axis = self._link = self.link_state()
         win = self._win = self.in_window()
-        # a fast link moves several cm per policy step: use the path since the last step
-        self.step_dist = R.segment_distance(self.prev_link_pos, link_pos, self.target_pos)
-        body_err = R.mean_sq_error(
-            torch.stack((self.body_pos, self.body_lin_vel, self.body_ang_vel)),
-            torch.stack((rel_pos, ref["body_lin_vel"], ref["body_ang_vel"])))  # [3, N]
-        imitation = R.stacked_kernel(torch.stack((
-            R.sq_error(self.body_pos[:, a], ref["body_pos"][:, a]),
-            R.ori_error(self.body_rot[:, a], ref["body_rot"][:, a]),
-            body_err[0],
-            R.ori_error(self.body_rot, rel_rot).mean(dim=-1),
-            body_err[1], body_err[2])), self._imitation_var)
-        penalties = torch.stack((
-            R.action_rate(self.action, self.prev_action),
-            R.joint_limits(self.joint_pos, self.soft_lower, self.soft_upper),
-            R.self_collision(self.contacts)))
-        ang = angle_between(torch.stack((link_vel, link_axis)),
-                            torch.stack((self.target_dir, self.target_axis)))  # [2, N]
-        # position: the gain of the window's closest approach (R.closest_approach_gain, for
-        # the coarse and the fine width at once); direction and axis: every frame inside it
-        best = torch.where(win, torch.minimum(self.min_dist, self.step_dist), self.min_dist)
-        self._best = best
-        before_after = torch.stack((self.min_dist, best))[:, None].expand(2, 2, -1) ** 2
-        k_pos = R.stacked_kernel(before_after.reshape(4, -1), self._target_var[[0, 1, 0, 1]])
-        gate = self.reward_scale[self.skill] * win.float()
-        target = torch.cat(((k_pos[2:] - k_pos[:2]) * self.reward_scale[self.skill],
-                            R.stacked_kernel(ang**2, self._target_var[2:]) * gate))
-        terms = torch.cat((imitation, penalties, target))
+        terms, self._bad, self.rel_ref_pos, self.step_dist, self._best = self._k.step_terms(
+            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel,
+            ref["body_pos"], ref["body_rot"], ref["body_lin_vel"], ref["body_ang_vel"],
+            link_pos, link_vel, link_axis, self.prev_link_pos, self.target_pos,
+            self.target_dir, self.target_axis, self.min_dist, win, self.reward_scale[self.skill],
+            self.action, self.prev_action, self.joint_pos, self.soft_lower, self.soft_upper,
+            self.contacts, self._imitation_var, self._target_var, self._ee_body, self.anchor,
+            self.fixed, tc.end_effector_height, tc.anchor_height, tc.anchor_ori)
         stacked = terms * self.reward_weights[:, None]
         self.episode_sums += stacked
         self.term_values = dict(zip(REWARD_TERMS, terms.unbind(0), strict=True))
@@ -726,21 +677,10 @@ class TaskEnv(VecEnv):
         self.contact_seen |= at_contact
 
     def _terminations(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
-        tc = self.cfg.terminations
-        rel_pos, _ = self._rel_ref
-        ee = self._ee_body
-        bad = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        if len(ee):
-            dz = torch.abs(self.body_pos[:, ee, 2] - rel_pos[:, ee, 2])
-            bad |= torch.any(dz > tc.end_effector_height, dim=-1)
-        if not self.fixed:
-            a = self.anchor
-            bad |= torch.abs(self.body_pos[:, a, 2] - ref["body_pos"][:, a, 2]) > tc.anchor_height
-            # projected gravity z = -R[2, 2]
-            gz_diff = self.body_rot[:, a, 2, 2] - ref["body_rot"][:, a, 2, 2]
-            bad |= torch.abs(gz_diff) > tc.anchor_ori
-        self.fallen |= bad
-        return bad
+        """Anchor height/orientation or an end effector far from the reference (computed with
+        the rewards, kernels.step_terms)."""
+        self.fallen |= self._bad
+        return self._bad
 
     def _log_episodes(self, env_ids: torch.Tensor) -> None:
         means = self.episode_sums[:, env_ids].mean(dim=1) / self.cfg.terminations.episode_s
@@ -752,37 +692,16 @@ class TaskEnv(VecEnv):
 
     def _observations(self) -> TensorDict:
         n, a = self.num_envs, self.anchor
-        a_p, r_a = self.body_pos[:, a], self.body_rot[:, a]
         rows, nxt_rows = self._ref_rows(torch.stack((self.step_idx, self.step_idx + 1)))
-        ref_a_p = (self.align_rot @ self.ref.body_pos[rows, a][:, :, None])[..., 0] + self.align_pos
-        ref_a_r = self.align_rot @ self.ref.body_rot[rows, a]
         t = self.step_idx.float() * self.step_dt
-        ttc = (self.t_contact - t).clamp(-self.cfg.commands.time_to_contact_clip,
-                                         self.cfg.commands.time_to_contact_clip)
-        onehot = self._skill_onehot[self.skill]
-        # world vectors (and the tracked bodies) into the anchor frame in one matmul: v @ R
-        vecs = torch.stack((self.body_ang_vel[:, a], ref_a_p - a_p, self.target_pos - a_p,
-                            self.target_dir, self.target_axis, self.body_lin_vel[:, a]), dim=1)
-        vecs = torch.cat((vecs, self.body_pos - a_p[:, None, :]), dim=1) @ r_a
-        local = vecs[:, :6].reshape(n, 18)
-        actor = torch.cat((
-            self.joint_pos + self.encoder_bias - self.default_joint_pos,
-            self.joint_vel,
-            local[:, 0:3],
-            -r_a[:, 2, :],  # projected gravity R^T (0, 0, -1)
-            self.action,
-            self._ref_joint[nxt_rows],
-            local[:, 3:6],
-            mat_6d(r_a.transpose(1, 2) @ ref_a_r),
-            onehot,
-            local[:, 6:15],
-            self.target_offset,
-            ttc[:, None],
-            self.in_window(t).float()[:, None],
-        ), dim=-1)
-        body_rel = vecs[:, 6:].reshape(n, -1)
-        body_ori = mat_6d(r_a.transpose(1, 2)[:, None] @ self.body_rot).reshape(n, -1)
-        critic = torch.cat((actor, body_rel, body_ori, local[:, 15:18]), dim=-1)
+        clip = self.cfg.commands.time_to_contact_clip
+        actor, critic = self._k.observations(
+            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel,
+            self.ref.body_pos[rows, a], self.ref.body_rot[rows, a], self.align_rot,
+            self.align_pos, (self.t_contact - t).clamp(-clip, clip),
+            self._skill_onehot[self.skill], self.target_pos, self.target_dir, self.target_axis,
+            self.target_offset, self.joint_pos + self.encoder_bias - self.default_joint_pos,
+            self.joint_vel, self.action, self._ref_joint[nxt_rows], self.in_window(t), a)
         return TensorDict({"actor": actor, "critic": critic}, batch_size=[n],
                           device=self.device)
 

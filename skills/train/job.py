@@ -28,6 +28,7 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
                     action_scale=float(config.get("action_scale", 1.0)),
                     residual_action_scale=float(config.get("residual_action_scale", 0.1)),
                     nthread=int(config.get("nthread", 0)),
+                    compile=bool(config.get("compile", False)),
                     device=config.get("device", "cpu"))
     cfg.rewards = replace(RewardConfig(), **{k: float(v) for k, v in
                                              (config.get("rewards") or {}).items()})
