@@ -9,6 +9,7 @@ physics rate that the task keeps; target >= 0.7.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
     python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]
+                                   [--compile]
 """
 
 from __future__ import annotations
@@ -48,14 +49,16 @@ def demo_skill(robot_name: str):
     return robot, skill, motion
 
 
-def measure(robot, skill, motion, n: int, steps: int, nthread: int) -> dict:
+def measure(robot, skill, motion, n: int, steps: int, nthread: int,
+            compile: bool = False) -> dict:
     import numpy as np
     import torch
 
     from skills.env.config import EnvConfig
     from skills.env.task import TaskEnv
 
-    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=n, seed=0, nthread=nthread))
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=n, seed=0, nthread=nthread,
+                                                      compile=compile))
     gen = torch.Generator().manual_seed(0)
     actions = [0.3 * torch.randn(n, env.num_actions, generator=gen) for _ in range(8)]
     b = env.backend
@@ -106,6 +109,8 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=200, help="policy steps per measurement")
     p.add_argument("--nthread", type=int, default=0)
     p.add_argument("--json", default=None)
+    p.add_argument("--compile", action="store_true",
+                   help="also measure the task with EnvConfig.compile (torch.compile)")
     args = p.parse_args()
 
     import torch
@@ -115,10 +120,13 @@ def main() -> int:
     for name in args.robots:
         robot, skill, motion = demo_skill(name)
         for n in args.envs:
-            r = measure(robot, skill, motion, n, args.steps, args.nthread)
-            rows.append(r)
-            print(f"{r['robot']:10s} {n:4d} envs  physics {r['physics_steps_per_s']:8.0f}/s  "
-                  f"task {r['task_steps_per_s']:8.0f}/s  ratio {r['ratio']:.2f}", flush=True)
+            for compiled in ((False, True) if args.compile else (False,)):
+                r = measure(robot, skill, motion, n, args.steps, args.nthread, compiled)
+                r["compile"] = compiled
+                rows.append(r)
+                print(f"{r['robot']:10s} {n:4d} envs{' compiled' if compiled else ''}  physics "
+                      f"{r['physics_steps_per_s']:8.0f}/s  task {r['task_steps_per_s']:8.0f}/s  "
+                      f"ratio {r['ratio']:.2f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
