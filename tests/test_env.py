@@ -105,14 +105,14 @@ def test_closest_approach_gain_pays_the_best_moment_once():
     for d, inside in ((0.3, True), (0.05, True), (0.2, True), (0.0, False)):
         dist = torch.tensor([d, 0.0])
         win = torch.tensor([inside, False])
-        gain = R.closest_approach_gain(best, dist, win, std)
+        gain, _ = R.closest_approach_gain(best, dist, win, std**2)
         assert torch.all(gain >= 0.0)
         total += gain
         best = torch.where(win, torch.minimum(best, dist), best)
     assert float(total[0]) == pytest.approx(k(0.05))  # not k(0.3) + k(0.05) + k(0.2)
     assert float(total[1]) == 0.0  # on target but never inside the window: nothing
-    zero = R.closest_approach_gain(torch.tensor([inf]), torch.tensor([0.0]),
-                                   torch.tensor([True]), std)
+    zero, _ = R.closest_approach_gain(torch.tensor([inf]), torch.tensor([0.0]),
+                                      torch.tensor([True]), std**2)
     assert float(zero[0]) == 1.0  # zero error pays 1
 
 

@@ -91,12 +91,10 @@ def step_terms(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: tor
         R.self_collision(contacts)))
     ang = angle_between(torch.stack((link_vel, link_axis)),
                         torch.stack((target_dir, target_axis)))  # [2, N]
-    # position: the gain of the window's closest approach (R.closest_approach_gain, for the
-    # coarse and the fine width at once); direction and axis: every frame inside it
-    best = torch.where(win, torch.minimum(min_dist, step_dist), min_dist)
-    before_after = torch.stack((min_dist, best))[:, None].expand(2, 2, -1) ** 2
-    k_pos = R.stacked_kernel(before_after.reshape(4, -1), target_var[[0, 1, 0, 1]])
-    target = torch.cat(((k_pos[2:] - k_pos[:2]) * scale,
+    # position: the gain of the window's closest approach, coarse and fine width at once;
+    # direction and axis: every frame inside the window
+    gain, best = R.closest_approach_gain(min_dist, step_dist, win, target_var[:2])
+    target = torch.cat((gain * scale,
                         R.stacked_kernel(ang**2, target_var[2:]) * (scale * win.float())))
     terms = torch.cat((imitation, penalties, target))
     bad = torch.zeros_like(win)
@@ -156,7 +154,6 @@ class Kernels:
     NAMES = ("read_state", "reference_world", "step_terms", "observations")
 
     def __init__(self, compile: bool) -> None:
-        self.compiled = compile
         for name in self.NAMES:
             fn = globals()[name]
             setattr(self, name, self._compiled(name, fn) if compile else fn)

@@ -101,9 +101,11 @@ def target_pos_from_distance(dist: torch.Tensor, in_window: torch.Tensor,
 
 
 def closest_approach_gain(best_before: torch.Tensor, dist: torch.Tensor,
-                          in_window: torch.Tensor, std: float) -> torch.Tensor:
-    """K(best after) - K(best before), K(d) = exp(-d^2 / std^2), the best being the closest
-    approach of the link to the target so far inside the window (inf before it).
+                          in_window: torch.Tensor, var: float | torch.Tensor
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """K(best after) - K(best before), K(d) = exp(-d^2 / var) (``var`` = std^2, a float or a
+    [terms, 1] tensor for several widths at once), the best being the closest approach of the
+    link to the target so far inside the window (inf before it). Returns (gain, best after).
 
     Summed over a window this telescopes to K(closest approach): the target is paid once, for
     the best moment, as the success rule judges it. A per-frame kernel instead also pays for
@@ -111,7 +113,8 @@ def closest_approach_gain(best_before: torch.Tensor, dist: torch.Tensor,
     TaskNPoint ablation: spreading the target reward over more frames degrades targeting).
     """
     best = torch.where(in_window, torch.minimum(best_before, dist), best_before)
-    return torch.exp(-(best**2) / std**2) - torch.exp(-(best_before**2) / std**2)
+    gain = torch.exp(-(best**2) / var) - torch.exp(-(best_before**2) / var)
+    return gain, best
 
 
 def target_direction(link_vel: torch.Tensor, target_dir: torch.Tensor, in_window: torch.Tensor,
