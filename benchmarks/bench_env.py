@@ -5,7 +5,8 @@ PD targets, physics, observations, rewards, terminations, resets, chaining, goal
 (a) physics alone on the same backend doing the same physics work: the states and PD targets
 of a recorded task run of the same length are replayed through MujocoBackend.step (rollout
 thread pool + state/sensor copies, nothing else). The ratio (b)/(a) is the share of the
-physics rate that the task keeps; target >= 0.7.
+physics rate that the task keeps; target >= 0.7. Both run under ``torch.inference_mode``, as
+the training loop (skills.train.runner) steps the env.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
     python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]
@@ -50,15 +51,25 @@ def demo_skill(robot_name: str):
 
 
 def measure(robot, skill, motion, n: int, steps: int, nthread: int,
-            compile: bool = False) -> dict:
+            compile: bool = False, solver: tuple[int, int] | None = None) -> dict:
+    import torch
+
+    with torch.inference_mode():  # as the training loop steps the env
+        return _measure(robot, skill, motion, n, steps, nthread, compile, solver)
+
+
+def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bool,
+             solver: tuple[int, int] | None) -> dict:
     import numpy as np
     import torch
 
     from skills.env.config import EnvConfig
     from skills.env.task import TaskEnv
 
-    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=n, seed=0, nthread=nthread,
-                                                      compile=compile))
+    cfg = EnvConfig(num_envs=n, seed=0, nthread=nthread, compile=compile)
+    if solver is not None:
+        cfg.solver_iterations, cfg.solver_ls_iterations = solver
+    env = TaskEnv(robot, [skill], [motion], cfg)
     gen = torch.Generator().manual_seed(0)
     actions = [0.3 * torch.randn(n, env.num_actions, generator=gen) for _ in range(8)]
     b = env.backend
@@ -109,6 +120,9 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=200, help="policy steps per measurement")
     p.add_argument("--nthread", type=int, default=0)
     p.add_argument("--json", default=None)
+    p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
+                   help="constraint-solver caps (EnvConfig.solver_iterations/_ls_iterations; "
+                        "0 0 = the robot model's own, MuJoCo's 100 / 50)")
     p.add_argument("--compile", action="store_true",
                    help="also measure the task with EnvConfig.compile (torch.compile)")
     args = p.parse_args()
@@ -121,7 +135,8 @@ def main() -> int:
         robot, skill, motion = demo_skill(name)
         for n in args.envs:
             for compiled in ((False, True) if args.compile else (False,)):
-                r = measure(robot, skill, motion, n, args.steps, args.nthread, compiled)
+                r = measure(robot, skill, motion, n, args.steps, args.nthread, compiled,
+                            args.solver)
                 r["compile"] = compiled
                 rows.append(r)
                 print(f"{r['robot']:10s} {n:4d} envs{' compiled' if compiled else ''}  physics "

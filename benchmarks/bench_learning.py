@@ -62,6 +62,10 @@ def main() -> int:
     p.add_argument("--init-std", type=float, default=1.0)
     p.add_argument("--hidden", type=int, nargs="+", default=None,
                    help="actor and critic hidden sizes (default: PPOConfig's)")
+    p.add_argument("--residual-scale", type=float, default=None,
+                   help="EnvConfig.residual_action_scale (rad per unit action)")
+    p.add_argument("--compile", action="store_true", help="EnvConfig.compile (torch.compile)")
+    p.add_argument("--desired-kl", type=float, default=None, help="PPOConfig.desired_kl")
     p.add_argument("--eval-episodes", type=int, default=128)
     p.add_argument("--tag", default="", help="suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
@@ -83,8 +87,12 @@ def main() -> int:
     skill = ex.skill(motion)
     robot = get_robot(ex.robot)
     cfg = EnvConfig(num_envs=args.num_envs, root=task["root"], action_mode=args.action_mode,
-                    seed=args.seed)
+                    seed=args.seed, compile=args.compile)
+    if args.residual_scale is not None:
+        cfg.residual_action_scale = args.residual_scale
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
+    if args.desired_kl is not None:
+        ppo.desired_kl = args.desired_kl
     if args.hidden:
         ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
@@ -128,6 +136,9 @@ def main() -> int:
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
         "mean_env_steps_per_s": sum(h["env_steps_per_s"] for h in history) / max(1, len(history)),
         "torch_threads": torch.get_num_threads(),
+        "residual_action_scale": cfg.residual_action_scale, "compile": cfg.compile,
+        "hidden": ppo.actor_hidden_dims, "init_std": args.init_std,
+        "desired_kl": ppo.desired_kl,
     }
     (out / f"{tag}.json").write_text(json.dumps({"summary": summary, "history": history},
                                                 indent=1))

@@ -245,7 +245,8 @@ def test_chained_motion_reanchors_to_the_robot(kick):
     env = TaskEnv(robot, [skill], [motion], cfg)
     try:
         length = int(env.ref.length[0])
-        env.step_idx[:] = length - 3
+        with torch.inference_mode():  # env buffers are inference tensors
+            env.step_idx[:] = length - 3
         zero = torch.zeros(2, env.num_actions)
         pause = int(round(cfg.commands.chain_pause_s / env.step_dt))
         restarted = False
@@ -272,8 +273,9 @@ def test_adaptive_sampling_prefers_frames_that_failed(kick):
                   EnvConfig(num_envs=2, seed=2, randomization=NO_RANDOM, nthread=1))
     try:
         nb = int(env.num_bins[0])
-        env.bin_fail.zero_()
-        env.bin_fail[nb // 2] = 1.0
+        with torch.inference_mode():  # env buffers are inference tensors
+            env.bin_fail.zero_()
+            env.bin_fail[nb // 2] = 1.0
         steps = env._sample_start_steps(torch.zeros(4000, dtype=torch.long))
         bins = steps // env.bin_steps
         share = float((bins == nb // 2).float().mean())
@@ -358,3 +360,29 @@ def test_compiled_task_math_gives_the_eager_numbers(forehand):
         assert torch.allclose(o1, o2, atol=1e-5)
         assert torch.allclose(r1, r2, atol=1e-5)
         assert torch.equal(d1, d2)
+
+
+def test_goal_draws_stay_fresh_and_inside_the_region_across_blocks(forehand):
+    """Resets take targets from per-skill blocks of draws: every reset gets a new draw (none
+    repeats when a block is used up and refilled), all inside the skill's confidence region,
+    with the region's mean."""
+    robot, skill, motion = forehand
+    cfg = EnvConfig(num_envs=4, root="fixed", action_mode="residual", seed=0,
+                    randomization=NO_RANDOM, nthread=1)
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    try:
+        ids = torch.arange(4)
+        draws = []
+        with torch.inference_mode():  # env buffers are inference tensors
+            for _ in range(3 * env.GOAL_BLOCK // 4 + 7):  # three blocks and a bit
+                env._sample_goals(ids)
+                draws.append(env.target_offset.clone())
+        offsets = torch.cat(draws).double().numpy()
+        assert len(np.unique(offsets, axis=0)) == len(offsets)
+        region = skill.confidence_region()
+        assert region.contains(offsets + np.asarray(skill.nominal.position)).all()
+        std = np.asarray(skill.goal.offset_std)
+        se = std / np.sqrt(len(offsets))
+        assert np.all(np.abs(offsets.mean(axis=0) - np.asarray(skill.goal.offset_mean)) < 4 * se)
+    finally:
+        env.close()

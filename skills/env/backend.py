@@ -46,16 +46,22 @@ class SensorLayout:
 
 
 def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: list[str],
-                root_fixed: bool = False,
-                sim_dt: float = 0.005) -> tuple[mujoco.MjModel, SensorLayout]:
+                root_fixed: bool = False, sim_dt: float = 0.005, solver_iterations: int = 0,
+                solver_ls_iterations: int = 0) -> tuple[mujoco.MjModel, SensorLayout]:
     """Compile the training model from a scene spec (``skills.robots.scene``, edited in place).
 
     Adds PD position servos on the robot's joints, frame sensors on the tracked bodies and the
     interaction sites and a self-contact counter. ``root_fixed`` makes the root a mocap body:
     the pelvis is not simulated but placed on the reference root pose (set per substep through
-    the rollout controls), the joints below it are simulated as usual.
+    the rollout controls), the joints below it are simulated as usual. Non-zero
+    ``solver_iterations`` / ``solver_ls_iterations`` cap the constraint solver (mjlab's tracking
+    task uses 10 / 20; MuJoCo's defaults are 100 / 50).
     """
     spec.option.timestep = sim_dt
+    if solver_iterations > 0:
+        spec.option.iterations = int(solver_iterations)
+    if solver_ls_iterations > 0:
+        spec.option.ls_iterations = int(solver_ls_iterations)
     root = spec.body(robot.root_body)
     if root is None:
         raise RobotError(f"robot {robot.name!r} has no root body {robot.root_body!r}")

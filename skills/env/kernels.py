@@ -8,14 +8,17 @@ eager call is the same code, so both paths give the same numbers.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from skills.env import rewards as R
-from skills.env.math import angle_between, mat_6d, quat_to_mat, relative_yaw
+from skills.env.math import angle_between, mat_6d, mm, quat_mul, quat_to_mat, relative_yaw
+from skills.skill import LINK_AXIS
 
 log = logging.getLogger("studio.env")
 
@@ -42,8 +45,8 @@ def reference_world(ref_vec: torch.Tensor, ref_rot: torch.Tensor, align_rot: tor
     """Reference rows (positions and velocities stacked [N, 3B, 3], rotations [N, B, 3, 3])
     moved by each env's alignment: body pos, rot, lin vel, ang vel."""
     nb = num_bodies
-    vec = ref_vec @ align_rot.transpose(1, 2)  # positions and velocities, one matmul
-    return (vec[:, :nb] + align_pos[:, None, :], align_rot[:, None] @ ref_rot,
+    vec = mm(ref_vec, align_rot.transpose(1, 2))  # positions and velocities, one product
+    return (vec[:, :nb] + align_pos[:, None, :], mm(align_rot[:, None], ref_rot),
             vec[:, nb:2 * nb], vec[:, 2 * nb:])
 
 
@@ -55,8 +58,8 @@ def relative_reference(body_pos: torch.Tensor, body_rot: torch.Tensor, ref_pos: 
     a_p = body_pos[:, anchor]
     dq = relative_yaw(body_rot[:, anchor], ref_rot[:, anchor])
     centre = torch.cat((a_p[:, :2], ra_p[:, 2:]), dim=-1)[:, None, :]
-    pos = (ref_pos - ra_p[:, None, :]) @ dq.transpose(1, 2) + centre
-    return pos, dq[:, None] @ ref_rot
+    pos = mm(ref_pos - ra_p[:, None, :], dq.transpose(1, 2)) + centre
+    return pos, mm(dq[:, None], ref_rot)
 
 
 def step_terms(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.Tensor,
@@ -119,12 +122,12 @@ def observations(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: t
     """Actor and critic observations (TaskEnv.observation_layout order)."""
     n, a = body_pos.shape[0], anchor
     a_p, r_a = body_pos[:, a], body_rot[:, a]
-    ref_a_p = (align_rot @ ref_anchor_pos[:, :, None])[..., 0] + align_pos
-    ref_a_r = align_rot @ ref_anchor_rot
+    ref_a_p = mm(align_rot, ref_anchor_pos[:, :, None])[..., 0] + align_pos
+    ref_a_r = mm(align_rot, ref_anchor_rot)
     # world vectors (and the tracked bodies) into the anchor frame in one matmul: v @ R
     vecs = torch.stack((body_ang_vel[:, a], ref_a_p - a_p, target_pos - a_p, target_dir,
                         target_axis, body_lin_vel[:, a]), dim=1)
-    vecs = torch.cat((vecs, body_pos - a_p[:, None, :]), dim=1) @ r_a
+    vecs = mm(torch.cat((vecs, body_pos - a_p[:, None, :]), dim=1), r_a)
     local = vecs[:, :6].reshape(n, 18)
     actor = torch.cat((
         joint_pos_rel,
@@ -134,7 +137,7 @@ def observations(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: t
         action,
         ref_joint_next,
         local[:, 3:6],
-        mat_6d(r_a.transpose(1, 2) @ ref_a_r),
+        mat_6d(mm(r_a.transpose(1, 2), ref_a_r)),
         onehot,
         local[:, 6:15],
         target_offset,
@@ -142,20 +145,182 @@ def observations(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: t
         win.float()[:, None],
     ), dim=-1)
     body_rel = vecs[:, 6:].reshape(n, -1)
-    body_ori = mat_6d(r_a.transpose(1, 2)[:, None] @ body_rot).reshape(n, -1)
+    body_ori = mat_6d(mm(r_a.transpose(1, 2)[:, None], body_rot)).reshape(n, -1)
     critic = torch.cat((actor, body_rel, body_ori, local[:, 15:18]), dim=-1)
     return actor, critic
 
 
+@dataclass(frozen=True)
+class StepConsts:
+    """What the fused step functions need besides tensors (fixed for one environment)."""
+
+    num_bodies: int
+    num_sites: int
+    num_joints: int
+    anchor: int
+    fixed: bool
+    residual: bool
+    push: bool
+    chain: bool
+    step_dt: float
+    decimation: int
+    max_episode_length: int
+    ee_height: float
+    anchor_height: float
+    anchor_ori: float
+    ttc_clip: float
+
+
+def ref_rows(step: torch.Tensor, skill: torch.Tensor, ref_offset: torch.Tensor,
+             ref_length: torch.Tensor) -> torch.Tensor:
+    """Rows of the stacked reference for each env's skill and step (held at the last frame)."""
+    return ref_offset[skill] + torch.minimum(step, ref_length[skill] - 1)
+
+
+def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: torch.Tensor,
+                  r1: torch.Tensor, align_rot: torch.Tensor, align_pos: torch.Tensor,
+                  align_yaw: torch.Tensor, decimation: int) -> torch.Tensor:
+    """Fixed root: the reference root pose [N, decimation, 7] at each physics substep of a
+    control step, linear / normalised-lerp between reference rows r0 and r1."""
+    p0 = mm(align_rot, ref_root_pos[r0][:, :, None])[..., 0] + align_pos
+    p1 = mm(align_rot, ref_root_pos[r1][:, :, None])[..., 0] + align_pos
+    half = 0.5 * align_yaw
+    zero = torch.zeros_like(half)
+    yq = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), dim=-1)
+    q0 = quat_mul(yq, ref_root_quat[r0])
+    q1 = quat_mul(yq, ref_root_quat[r1])
+    q1 = torch.where((torch.sum(q0 * q1, -1) < 0)[:, None], -q1, q1)
+    w = torch.arange(1, decimation + 1, dtype=torch.float32,
+                     device=p0.device)[None, :, None] / decimation
+    pos = p0[:, None] * (1 - w) + p1[:, None] * w
+    quat = q0[:, None] * (1 - w) + q1[:, None] * w
+    quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)
+    return torch.cat((pos, quat), dim=-1)
+
+
+def pre_physics(actions: torch.Tensor, step_idx: torch.Tensor, pause: torch.Tensor,
+                skill: torch.Tensor, ref_offset: torch.Tensor, ref_length: torch.Tensor,
+                ref_joint_pos: torch.Tensor, ref_root_pos: torch.Tensor,
+                ref_root_quat: torch.Tensor, default_joint_pos: torch.Tensor,
+                action_scale: torch.Tensor, encoder_bias: torch.Tensor,
+                align_rot: torch.Tensor, align_pos: torch.Tensor, align_yaw: torch.Tensor,
+                push_timer: torch.Tensor, c: StepConsts) -> dict[str, torch.Tensor]:
+    """Actions -> PD targets (residual: around the next reference frame), the pinned root's
+    substep poses (fixed root) and the push timers, in one call."""
+    action = actions.to(torch.float32).clamp(-100.0, 100.0)
+    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
+    base = ref_joint_pos[nxt] if c.residual else default_joint_pos
+    out = {"action": action, "targets": base + action_scale * action - encoder_bias}
+    if c.fixed:
+        paused = pause > 0
+        r0 = ref_rows(step_idx, skill, ref_offset, ref_length)
+        r1 = torch.where(paused, r0, nxt)
+        out["root_pose"] = root_substeps(ref_root_pos, ref_root_quat, r0, r1, align_rot,
+                                         align_pos, align_yaw, c.decimation)
+    if c.push:
+        timer = push_timer - c.step_dt
+        out["push_timer"] = timer
+        out["push_due"] = torch.any(timer <= 0)
+    return out
+
+
+def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
+                 step_idx: torch.Tensor, skill: torch.Tensor, episode_length: torch.Tensor,
+                 ref_offset: torch.Tensor, ref_length: torch.Tensor, ref_vec: torch.Tensor,
+                 ref_rot: torch.Tensor, ref_joint: torch.Tensor, align_rot: torch.Tensor,
+                 align_pos: torch.Tensor, skill_site: torch.Tensor, win_lo: torch.Tensor,
+                 win_hi: torch.Tensor, t_contact: torch.Tensor, target_pos: torch.Tensor,
+                 target_dir: torch.Tensor, target_axis: torch.Tensor,
+                 target_offset: torch.Tensor, min_dist: torch.Tensor,
+                 contact_dist: torch.Tensor, contact_seen: torch.Tensor, fallen: torch.Tensor,
+                 prev_link_pos: torch.Tensor, hold: torch.Tensor, explicit_goal: torch.Tensor,
+                 reward_scale: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor,
+                 soft_lower: torch.Tensor, soft_upper: torch.Tensor,
+                 imitation_var: torch.Tensor, target_var: torch.Tensor,
+                 reward_weights: torch.Tensor, episode_sums: torch.Tensor,
+                 ee_body: torch.Tensor, onehot: torch.Tensor, encoder_bias: torch.Tensor,
+                 default_joint_pos: torch.Tensor, c: StepConsts) -> dict[str, torch.Tensor]:
+    """Everything between two physics calls in one function: advance the reference clock,
+    read the state, reward, track the motion's outcome, decide dones, and observe. ``event``
+    says whether any env ended, reset or chains this step (then ``TaskEnv`` does that
+    bookkeeping and observes again); on most steps nothing else runs."""
+    episode_length = episode_length + 1
+    paused = pause > 0
+    pause = torch.where(paused, pause - 1, pause)
+    step_idx = torch.where(paused, step_idx, step_idx + 1)
+    (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
+     site_pos, site_vel, contacts) = read_state(sens, joints, c.num_bodies, c.num_sites,
+                                                c.num_joints)
+    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
+    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
+    r_pos, r_rot, r_lin, r_ang = reference_world(ref_vec[rows], ref_rot[rows], align_rot,
+                                                 align_pos, c.num_bodies)
+    ar = torch.arange(sens.shape[0], device=sens.device)
+    site = skill_site[skill]
+    link_pos, link_vel = site_pos[ar, site], site_vel[ar, site]
+    link_axis = site_rot[ar, site, :, LINK_AXIS]
+    t = step_idx.to(torch.float32) * c.step_dt
+    win = (t >= win_lo) & (t <= win_hi) & (pause == 0)
+    terms, bad, rel_pos, step_dist, best = step_terms(
+        body_pos, body_rot, body_lin_vel, body_ang_vel, r_pos, r_rot, r_lin, r_ang, link_pos,
+        link_vel, link_axis, prev_link_pos, target_pos, target_dir, target_axis, min_dist, win,
+        reward_scale[skill], action, prev_action, joint_pos, soft_lower, soft_upper, contacts,
+        imitation_var, target_var, ee_body, c.anchor, c.fixed, c.ee_height, c.anchor_height,
+        c.anchor_ori)
+    weighted = terms * reward_weights[:, None]
+    # outcome of the current motion: the closest approach so far (from the target term) and
+    # the plain distance at the contact time
+    dist = torch.sqrt(torch.sum((link_pos - target_pos) ** 2, dim=-1))
+    at_contact = (t >= t_contact) & ~contact_seen & (pause == 0)
+    time_out = episode_length >= c.max_episode_length
+    length = ref_length[skill]
+    active = (step_idx <= length - 1) & ~hold
+    motion_end = (step_idx >= length - 1) & ~paused & active
+    if not c.chain:
+        time_out = time_out | (motion_end & ~explicit_goal)
+    dones = bad | time_out
+    ended = (motion_end | bad | time_out) & active
+    # chained motions: one ends now, or a pause after one is over
+    chain = (motion_end & ~dones & ~explicit_goal) if c.chain else torch.zeros_like(dones)
+    due = ((pause == 0) & (step_idx >= length) & ~explicit_goal & ~dones) if c.chain \
+        else torch.zeros_like(dones)
+    a = c.anchor
+    actor, critic = observations(
+        body_pos, body_rot, body_lin_vel, body_ang_vel, ref_vec[rows, a], ref_rot[rows, a],
+        align_rot, align_pos, (t_contact - t).clamp(-c.ttc_clip, c.ttc_clip), onehot[skill],
+        target_pos, target_dir, target_axis, target_offset,
+        joint_pos + encoder_bias - default_joint_pos, joint_vel, action, ref_joint[nxt], win, a)
+    return {
+        "episode_length": episode_length, "pause": pause, "step_idx": step_idx,
+        "joint_pos": joint_pos, "joint_vel": joint_vel, "body_pos": body_pos,
+        "body_quat": body_quat, "body_lin_vel": body_lin_vel, "body_ang_vel": body_ang_vel,
+        "body_rot": body_rot, "site_rot": site_rot, "site_pos": site_pos, "site_vel": site_vel,
+        "contacts": contacts, "terms": terms, "term_means": terms.mean(dim=1),
+        "reward": weighted.sum(dim=0), "episode_sums": episode_sums + weighted,
+        "rel_pos": rel_pos, "step_dist": step_dist, "min_dist": best, "prev_link_pos": link_pos,
+        "contact_dist": torch.where(at_contact, dist, contact_dist),
+        "contact_seen": contact_seen | at_contact, "fallen": fallen | bad, "bad": bad,
+        "time_out": time_out, "motion_end": motion_end, "active": active, "dones": dones,
+        "ended": ended, "chain": chain, "event": torch.any(ended | dones | chain | due),
+        "actor": actor, "critic": critic,
+    }
+
+
 class Kernels:
     """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
-    an unsupported build) falls back to its eager self once, with a warning."""
+    an unsupported build) falls back to its eager self once, with a warning. ``consts`` binds
+    the per-environment constants (shapes, flags, thresholds) of the fused step functions, so
+    that a compiled graph specialises on them instead of guarding on them at every call."""
 
     NAMES = ("read_state", "reference_world", "step_terms", "observations")
+    FUSED = ("pre_physics", "post_physics")
 
-    def __init__(self, compile: bool) -> None:
-        for name in self.NAMES:
-            fn = globals()[name]
+    def __init__(self, compile: bool, consts: StepConsts | None = None) -> None:
+        fns: dict[str, Callable[..., Any]] = {name: globals()[name] for name in self.NAMES}
+        if consts is not None:
+            for name in self.FUSED:
+                fns[name] = functools.partial(globals()[name], c=consts)
+        for name, fn in fns.items():
             setattr(self, name, self._compiled(name, fn) if compile else fn)
 
     def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:

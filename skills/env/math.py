@@ -39,10 +39,20 @@ def _coef(like: torch.Tensor) -> torch.Tensor:
     return _CACHE[key]
 
 
+def mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for small trailing matrices (3x3 frames, [B, 3] vector blocks). Under
+    ``torch.compile`` it is a broadcast multiply-sum, which inductor fuses into its loops: its
+    batched-matmul call on thousands of 3x3 matrices costs more than the arithmetic (about
+    half of the fused step at 128 envs). Eagerly, one matmul kernel is the cheaper form."""
+    if torch.compiler.is_compiling():
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+    return a @ b
+
+
 def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
     """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] (two kernels)."""
     outer = (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
-    return (outer @ _coef(q)).reshape(*q.shape[:-1], 3, 3)
+    return mm(outer, _coef(q)).reshape(*q.shape[:-1], 3, 3)
 
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

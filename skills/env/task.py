@@ -23,16 +23,20 @@ from tensordict import TensorDict
 
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.config import EnvConfig
-from skills.env.kernels import Kernels
+from skills.env.kernels import Kernels, StepConsts
 from skills.env.math import (
     quat_apply_inverse,
-    quat_mul,
     quat_to_mat,
     yaw_mat,
 )
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
 from skills.skill import LINK_AXIS, Skill
+
+# Every entry point runs in inference mode, so that all env tensors are inference tensors
+# (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
+# grad mode). Code that writes env buffers in place does so inside ``torch.inference_mode()``.
+_inference = torch.inference_mode()
 
 REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel",
                 "body_ang_vel", "action_rate", "joint_limit", "self_collision", "target_pos",
@@ -114,6 +118,7 @@ def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
 class TaskEnv(VecEnv):
     """The vectorised TaskNPoint environment (one robot, a library of skills)."""
 
+    @_inference
     def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
                  cfg: EnvConfig | None = None):
         from skills.robots.scene import build_scene_spec  # robots engineer's scene builder
@@ -176,7 +181,9 @@ class TaskEnv(VecEnv):
         # physics: K randomised model variants shared by the N envs
         spec = build_scene_spec(robot)
         base_model, layout = build_model(robot, spec, bodies, self.sites, root_fixed=self.fixed,
-                                         sim_dt=cfg.sim_dt)
+                                         sim_dt=cfg.sim_dt,
+                                         solver_iterations=cfg.solver_iterations,
+                                         solver_ls_iterations=cfg.solver_ls_iterations)
         # chained motions are re-anchored on the anchor (floating) or the driven root (fixed)
         self.align_body = (bodies.index(robot.root_body)
                            if self.fixed and robot.root_body in bodies else self.anchor)
@@ -243,7 +250,6 @@ class TaskEnv(VecEnv):
         self.episode_sums = torch.zeros(len(REWARD_TERMS), n, **f32)
         self.reward_weights = torch.tensor(
             [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
-        self.term_values: dict[str, torch.Tensor] = {}
         self._extras_log: dict[str, float] = {}
         # per-step constants of the stacked reward terms (REWARD_TERMS order)
         rc = cfg.rewards
@@ -254,7 +260,19 @@ class TaskEnv(VecEnv):
             rc.target_pos_std, rc.target_pos_fine_std, rc.target_dir_std, rc.target_axis_std)],
             **f32)[:, None]
         self._joint_cols = np.concatenate((b._qpos0 + b.joint_qadr, b._qvel0 + b.joint_dadr))
-        self._k = Kernels(cfg.compile)
+        tc = cfg.terminations
+        self._consts = StepConsts(
+            num_bodies=len(bodies), num_sites=len(self.sites), num_joints=J, anchor=self.anchor,
+            fixed=self.fixed, residual=cfg.action_mode == "residual",
+            push=not self.fixed and cfg.randomization.push_vel > 0,
+            chain=cfg.commands.chain, step_dt=self.step_dt, decimation=cfg.decimation,
+            max_episode_length=self.max_episode_length, ee_height=tc.end_effector_height,
+            anchor_height=tc.anchor_height, anchor_ori=tc.anchor_ori,
+            ttc_clip=cfg.commands.time_to_contact_clip)
+        self._k = Kernels(cfg.compile, self._consts)
+        self._goal_bank: dict[int, list] = {}
+        self._terms = torch.zeros(len(REWARD_TERMS), n, **f32)
+        self.term_means = torch.zeros(len(REWARD_TERMS), **f32)
 
         self._read_state()
         self.reset_all()
@@ -325,19 +343,35 @@ class TaskEnv(VecEnv):
     # --- goals -------------------------------------------------------------------------------
 
     def _sample_goals(self, env_ids: torch.Tensor) -> None:
-        """Draw targets from each env's skill goal region (skills.goals), in motion coordinates."""
+        """Targets from each env's skill goal region (skills.goals), in motion coordinates.
+
+        Drawn in blocks of ``GOAL_BLOCK`` per skill and handed out in order: the same i.i.d.
+        draws as one call per reset, without the per-call cost (~1 ms) of the sampler."""
         if len(env_ids) == 0:
             return
-        skills = self.skill[env_ids].cpu().numpy()
-        pos = np.zeros((len(env_ids), 3))
-        dirs = np.zeros((len(env_ids), 3))
-        axes = np.zeros((len(env_ids), 3))
-        dt = np.zeros(len(env_ids))
-        for k in np.unique(skills):
-            sel = np.nonzero(skills == k)[0]
-            g = self.skills[k].sample_goals(len(sel), self.rng)
-            pos[sel], dirs[sel], axes[sel], dt[sel] = g.position, g.direction, g.axis, g.time_offset
-        self._set_goal_tensors(env_ids, self._t(pos), self._t(dirs), self._t(axes), self._t(dt))
+        skills = self.skill[env_ids]
+        n = len(env_ids)
+        pos = torch.empty(n, 3, device=self.device)
+        dirs, axes = torch.empty_like(pos), torch.empty_like(pos)
+        dt = torch.empty(n, device=self.device)
+        for k in torch.unique(skills).tolist():
+            sel = torch.nonzero(skills == k).squeeze(-1)
+            pos[sel], dirs[sel], axes[sel], dt[sel] = self._draw_goals(k, len(sel))
+        self._set_goal_tensors(env_ids, pos, dirs, axes, dt)
+
+    GOAL_BLOCK = 1024
+
+    def _draw_goals(self, k: int, n: int) -> tuple[torch.Tensor, ...]:
+        """The next n draws of skill k's goal block (refilled when used up)."""
+        bank = self._goal_bank.get(k)
+        if bank is None or bank[1] + n > len(bank[0][0]):
+            g = self.skills[k].sample_goals(max(n, self.GOAL_BLOCK), self.rng)
+            bank = [tuple(self._t(x) for x in (g.position, g.direction, g.axis, g.time_offset)),
+                    0]
+            self._goal_bank[k] = bank
+        arrays, i = bank
+        bank[1] = i + n
+        return tuple(x[i:i + n] for x in arrays)
 
     def _set_goal_tensors(self, env_ids: torch.Tensor, pos: torch.Tensor, dirs: torch.Tensor,
                           axes: torch.Tensor, dt: torch.Tensor) -> None:
@@ -351,6 +385,7 @@ class TaskEnv(VecEnv):
         self.win_lo[env_ids] = self.win_lo0[k] + dt
         self.win_hi[env_ids] = self.win_hi0[k] + dt
 
+    @_inference
     def set_goals(self, env_ids: torch.Tensor, skill_index: int | torch.Tensor,
                   target_pos: torch.Tensor, target_dir: torch.Tensor,
                   time_offset: torch.Tensor | None = None, target_axis: torch.Tensor | None = None,
@@ -510,6 +545,7 @@ class TaskEnv(VecEnv):
         self.completed.clear()
         return out
 
+    @_inference
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
         self._read_state()
@@ -521,82 +557,88 @@ class TaskEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self.obs
 
+    @_inference
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        cfg = self.cfg
+        """Two fused task calls (kernels.pre_physics / post_physics) around the physics; the
+        bookkeeping of motions that end, resets and chaining runs only on steps that have any."""
+        k = self._k
         self.prev_action = self.action
-        self.action = actions.to(self.device, torch.float32).clamp(-100.0, 100.0)
-        if cfg.action_mode == "residual":
-            base = self.ref.joint_pos[self._ref_rows(self.step_idx + 1)]
+        pre = k.pre_physics(actions.to(self.device), self.step_idx, self.pause, self.skill,
+                            self.ref.offset, self.ref.length, self.ref.joint_pos,
+                            self.ref.root_pos, self.ref.root_quat, self.default_joint_pos,
+                            self.action_scale, self.encoder_bias, self.align_rot,
+                            self.align_pos, self.align_yaw, self.push_timer)
+        self.action = pre["action"]
+        if self._consts.push:
+            self.push_timer = pre["push_timer"]
+            if bool(pre["push_due"]):
+                self._push()
+        root_pose = pre["root_pose"].cpu().numpy() if self.fixed else None
+        self.backend.step(pre["targets"].cpu().numpy(), root_pose)
+        b, lay = self.backend, self.backend.layout
+        post = k.post_physics(
+            torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device),
+            torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device), self.pause,
+            self.step_idx, self.skill, self.episode_length_buf, self.ref.offset,
+            self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint, self.align_rot,
+            self.align_pos, self.skill_site, self.win_lo, self.win_hi, self.t_contact,
+            self.target_pos, self.target_dir, self.target_axis, self.target_offset,
+            self.min_dist, self.contact_dist, self.contact_seen, self.fallen,
+            self.prev_link_pos, self.hold, self.explicit_goal, self.reward_scale, self.action,
+            self.prev_action, self.soft_lower, self.soft_upper, self._imitation_var,
+            self._target_var, self.reward_weights, self.episode_sums, self._ee_body,
+            self._skill_onehot, self.encoder_bias, self.default_joint_pos)
+        for name, attr in self._POST_STATE:
+            setattr(self, attr, post[name])
+        rew, dones = post["reward"], post["dones"]
+        terminated, time_out = post["bad"], post["time_out"]
+        if bool(post["event"]):
+            self._events(post)
+            self.obs = self._observations()
         else:
-            base = self.default_joint_pos
-        targets = base + self.action_scale * self.action - self.encoder_bias
-        self._push()
-        root_pose = self._root_substeps() if self.fixed else None
-        self.backend.step(targets.cpu().numpy(), root_pose)
-        self.episode_length_buf += 1
-        paused = self.pause > 0
-        self.pause = torch.where(paused, self.pause - 1, self.pause)
-        self.step_idx = torch.where(paused, self.step_idx, self.step_idx + 1)
-        self._read_state()
+            self.obs = TensorDict({"actor": post["actor"], "critic": post["critic"]},
+                                  batch_size=[self.num_envs], device=self.device)
+        extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
+        self._extras_log = {}
+        return self.obs, rew, dones, extras
 
-        ref = self._ref_world(self._ref_rows())
-        rew = self._rewards(ref)
-        t = self.step_idx.float() * self.step_dt
-        self._track_outcome(t)
-        terminated = self._terminations(ref)
-        time_out = self.episode_length_buf >= self.max_episode_length
-        length = self.ref.length[self.skill]
-        active = (self.step_idx <= length - 1) & ~self.hold
-        motion_end = (self.step_idx >= length - 1) & ~paused & active
-        if not cfg.commands.chain:
-            time_out = time_out | (motion_end & ~self.explicit_goal)
-        dones = terminated | time_out
+    # post_physics outputs kept as env state (output name, attribute)
+    _POST_STATE = (
+        ("episode_length", "episode_length_buf"), ("pause", "pause"), ("step_idx", "step_idx"),
+        ("joint_pos", "joint_pos"), ("joint_vel", "joint_vel"), ("body_pos", "body_pos"),
+        ("body_quat", "body_quat"), ("body_lin_vel", "body_lin_vel"),
+        ("body_ang_vel", "body_ang_vel"), ("body_rot", "body_rot"), ("site_rot", "site_rot"),
+        ("site_pos", "site_pos"), ("site_vel", "site_vel"), ("contacts", "contacts"),
+        ("terms", "_terms"), ("term_means", "term_means"), ("episode_sums", "episode_sums"),
+        ("rel_pos", "rel_ref_pos"), ("step_dist", "step_dist"), ("min_dist", "min_dist"),
+        ("prev_link_pos", "prev_link_pos"), ("contact_dist", "contact_dist"),
+        ("contact_seen", "contact_seen"), ("fallen", "fallen"))
 
-        # outcomes: motions that finished (reached their end), fell or timed out
-        ended_mask = (motion_end | terminated | time_out) & active
+    def _events(self, post: dict[str, torch.Tensor]) -> None:
+        """Motions that ended (completed, fell or timed out), resets and chaining."""
+        terminated, motion_end, dones = post["bad"], post["motion_end"], post["dones"]
+        ended_mask = post["ended"]
         if bool(ended_mask.any()):
             ended = torch.nonzero(ended_mask).squeeze(-1)
             self._finish_motions(ended, terminated[ended])
         self.hold |= motion_end & self.explicit_goal
-        any_done = bool(dones.any())
-        reset_ids = torch.nonzero(dones).squeeze(-1) if any_done else dones.new_zeros(0).long()
-        if any_done:
+        reset_ids = torch.nonzero(dones).squeeze(-1)
+        if len(reset_ids):
             fail_ids = torch.nonzero(terminated).squeeze(-1)
             if len(fail_ids):
                 self._record_failures(fail_ids)
             self._log_episodes(reset_ids)
             self._reset_envs(reset_ids)
-        if cfg.commands.chain:
-            self._chain(motion_end & ~dones & ~self.explicit_goal)
+        if self.cfg.commands.chain:
+            self._chain(post["chain"])
         if len(reset_ids):
             self.backend_refresh(reset_ids)
             self.prev_link_pos[reset_ids] = self.link_state()[0][reset_ids]
-        self.obs = self._observations()
-        extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
-        self._extras_log = {}
-        return self.obs, rew, dones, extras
 
-    def _root_substeps(self) -> np.ndarray:
-        """Fixed root: the reference root pose at each physics substep of this control step
-        (linear / normalised-lerp between the current and the next reference frame)."""
-        paused = self.pause > 0
-        r0 = self._ref_rows()
-        r1 = self._ref_rows(torch.where(paused, self.step_idx, self.step_idx + 1))
-        a, t = self.align_rot, self.align_pos
-        p0 = (a @ self.ref.root_pos[r0][:, :, None])[..., 0] + t
-        p1 = (a @ self.ref.root_pos[r1][:, :, None])[..., 0] + t
-        half = 0.5 * self.align_yaw
-        zero = torch.zeros_like(half)
-        yq = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), dim=-1)
-        q0 = quat_mul(yq, self.ref.root_quat[r0])
-        q1 = quat_mul(yq, self.ref.root_quat[r1])
-        q1 = torch.where((torch.sum(q0 * q1, -1) < 0)[:, None], -q1, q1)
-        d = self.cfg.decimation
-        w = torch.arange(1, d + 1, dtype=torch.float32, device=self.device)[None, :, None] / d
-        pos = p0[:, None] * (1 - w) + p1[:, None] * w
-        quat = q0[:, None] * (1 - w) + q1[:, None] * w
-        quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)
-        return torch.cat((pos, quat), dim=-1).cpu().numpy()
+    @property
+    def term_values(self) -> dict[str, torch.Tensor]:
+        """This step's unweighted reward terms by name ([N] each)."""
+        return dict(zip(REWARD_TERMS, self._terms.unbind(0), strict=True))
 
     def backend_refresh(self, env_ids: torch.Tensor) -> None:
         """Tensors of freshly reset envs (their sensors were recomputed by the backend)."""
@@ -622,17 +664,14 @@ class TaskEnv(VecEnv):
             self._sample_goals(ids)
 
     def _push(self) -> None:
-        if self.fixed or self.cfg.randomization.push_vel <= 0:
-            return
-        self.push_timer -= self.step_dt
+        """Pushes that are due (their timers run in kernels.pre_physics)."""
         due = self.push_timer <= 0
-        if bool(due.any()):
-            ids = torch.nonzero(due).squeeze(-1)
-            v = self.cfg.randomization.push_vel
-            dv = (torch.rand(len(ids), 3, generator=self.gen, device=self.device) * 2 - 1) * v
-            dv[:, 2] = 0.0
-            self.backend.add_root_velocity(ids.cpu().numpy(), dv.cpu().numpy())
-            self.push_timer[ids] = self._push_interval(len(ids))
+        ids = torch.nonzero(due).squeeze(-1)
+        v = self.cfg.randomization.push_vel
+        dv = (torch.rand(len(ids), 3, generator=self.gen, device=self.device) * 2 - 1) * v
+        dv[:, 2] = 0.0
+        self.backend.add_root_velocity(ids.cpu().numpy(), dv.cpu().numpy())
+        self.push_timer[ids] = self._push_interval(len(ids))
 
     # --- rewards, terminations, outcomes -----------------------------------------------------
 
@@ -647,41 +686,6 @@ class TaskEnv(VecEnv):
         axis = self.site_rot[ar, s, :, LINK_AXIS]
         return self.site_pos[ar, s], self.site_vel[ar, s], axis
 
-    def _rewards(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
-        """All terms (kernels.step_terms, with this step's terminations), weighted and summed."""
-        tc = self.cfg.terminations
-        link_pos, link_vel, link_axis = self._link = self.link_state()
-        win = self._win = self.in_window()
-        terms, self._bad, self.rel_ref_pos, self.step_dist, self._best = self._k.step_terms(
-            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel,
-            ref["body_pos"], ref["body_rot"], ref["body_lin_vel"], ref["body_ang_vel"],
-            link_pos, link_vel, link_axis, self.prev_link_pos, self.target_pos,
-            self.target_dir, self.target_axis, self.min_dist, win, self.reward_scale[self.skill],
-            self.action, self.prev_action, self.joint_pos, self.soft_lower, self.soft_upper,
-            self.contacts, self._imitation_var, self._target_var, self._ee_body, self.anchor,
-            self.fixed, tc.end_effector_height, tc.anchor_height, tc.anchor_ori)
-        stacked = terms * self.reward_weights[:, None]
-        self.episode_sums += stacked
-        self.term_values = dict(zip(REWARD_TERMS, terms.unbind(0), strict=True))
-        return stacked.sum(dim=0)
-
-    def _track_outcome(self, t: torch.Tensor) -> None:
-        """Closest approach of the link's path to the target inside the window (the contact
-        error), and the plain distance at the contact time."""
-        link_pos = self._link[0]  # this step's, from _rewards
-        dist = torch.sqrt(torch.sum((link_pos - self.target_pos) ** 2, dim=-1))
-        self.min_dist = self._best  # the window's closest approach so far, from _rewards
-        self.prev_link_pos = link_pos
-        at_contact = (t >= self.t_contact) & ~self.contact_seen & (self.pause == 0)
-        self.contact_dist = torch.where(at_contact, dist, self.contact_dist)
-        self.contact_seen |= at_contact
-
-    def _terminations(self, ref: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Anchor height/orientation or an end effector far from the reference (computed with
-        the rewards, kernels.step_terms)."""
-        self.fallen |= self._bad
-        return self._bad
-
     def _log_episodes(self, env_ids: torch.Tensor) -> None:
         means = self.episode_sums[:, env_ids].mean(dim=1) / self.cfg.terminations.episode_s
         for name, value in zip(REWARD_TERMS, means.tolist(), strict=True):
@@ -690,6 +694,7 @@ class TaskEnv(VecEnv):
 
     # --- observations ------------------------------------------------------------------------
 
+    @_inference
     def _observations(self) -> TensorDict:
         n, a = self.num_envs, self.anchor
         rows, nxt_rows = self._ref_rows(torch.stack((self.step_idx, self.step_idx + 1)))

@@ -78,7 +78,7 @@ class Trainer:
                 lengths = env.episode_length_buf.clone()
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
-                term_sums += torch.stack([env.term_values[k].mean() for k in REWARD_TERMS])
+                term_sums += env.term_means
                 rew_sum += float(rewards.mean())
                 if bool(dones.any()):
                     ep_lengths.append(lengths[dones] + 1)
