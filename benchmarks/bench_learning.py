@@ -66,6 +66,8 @@ def main() -> int:
                    help="EnvConfig.residual_action_scale (rad per unit action)")
     p.add_argument("--compile", action="store_true", help="EnvConfig.compile (torch.compile)")
     p.add_argument("--desired-kl", type=float, default=None, help="PPOConfig.desired_kl")
+    p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
+                   help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
     p.add_argument("--tag", default="", help="suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
@@ -90,6 +92,8 @@ def main() -> int:
                     seed=args.seed, compile=args.compile)
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
+    if args.solver is not None:
+        cfg.solver_iterations, cfg.solver_ls_iterations = args.solver
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
     if args.desired_kl is not None:
         ppo.desired_kl = args.desired_kl
@@ -139,6 +143,7 @@ def main() -> int:
         "residual_action_scale": cfg.residual_action_scale, "compile": cfg.compile,
         "hidden": ppo.actor_hidden_dims, "init_std": args.init_std,
         "desired_kl": ppo.desired_kl,
+        "solver": [cfg.solver_iterations, cfg.solver_ls_iterations],
     }
     (out / f"{tag}.json").write_text(json.dumps({"summary": summary, "history": history},
                                                 indent=1))

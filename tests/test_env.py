@@ -386,3 +386,23 @@ def test_goal_draws_stay_fresh_and_inside_the_region_across_blocks(forehand):
         assert np.all(np.abs(offsets.mean(axis=0) - np.asarray(skill.goal.offset_mean)) < 4 * se)
     finally:
         env.close()
+
+
+def test_solver_caps_reach_the_physics_model(forehand):
+    """EnvConfig.solver_iterations / solver_ls_iterations cap MuJoCo's constraint solver in
+    every model variant; 0 keeps the robot model's own values."""
+    from skills.train.job import env_config
+
+    robot, skill, motion = forehand
+    cfg = env_config({"num_envs": 2, "root": "fixed", "solver_iterations": 10,
+                      "solver_ls_iterations": 20, "nthread": 1})
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    try:
+        assert {(m.opt.iterations, m.opt.ls_iterations) for m in env.backend.models} == {(10, 20)}
+    finally:
+        env.close()
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=2, root="fixed", nthread=1))
+    try:
+        assert env.backend.model.opt.iterations == 100  # MuJoCo's default
+    finally:
+        env.close()

@@ -102,6 +102,10 @@ class Config(BaseModel):
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)
     nthread: int = Field(0, ge=0, le=256, description="physics threads; 0 = one per core")
+    solver_iterations: int = Field(0, ge=0, le=1000, description="constraint-solver "
+                                   "iteration cap of the physics; 0 = the robot model's own")
+    solver_ls_iterations: int = Field(0, ge=0, le=1000, description="line-search iteration "
+                                      "cap; 0 = the robot model's own")
     compile: bool = Field(False, description="torch.compile the per-step task math (a one-off "
                           "compile of ~30 s; worth it for long runs)")
     success_tol: float = Field(0.1, gt=0.0, le=2.0, **_num)

@@ -88,11 +88,11 @@ class EnvConfig:
     num_envs: int = 64
     sim_dt: float = 0.005
     decimation: int = 4
-    # constraint-solver caps of the training model, as in mjlab's tracking task (MuJoCo's own
-    # defaults, 100 / 50, cost time in contact-rich states and change little at 5 ms steps);
-    # 0 keeps the robot model's value
-    solver_iterations: int = 10
-    solver_ls_iterations: int = 20
+    # constraint-solver caps of the training model; 0 keeps the robot model's own (MuJoCo's
+    # 100 / 50). mjlab's tracking task uses 10 / 20; on the G1 at 16 envs that measured the same
+    # physics rate here (3758 vs 3683 env-steps/s), so the default stays MuJoCo's
+    solver_iterations: int = 0
+    solver_ls_iterations: int = 0
     root: Literal["floating", "fixed"] = "floating"
     action_mode: Literal["default", "residual"] = "default"
     action_scale: float = 1.0  # multiplies the robot profile's per-joint action scale

@@ -8,11 +8,9 @@ eager call is the same code, so both paths give the same numbers.
 
 from __future__ import annotations
 
-import functools
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 
@@ -150,9 +148,9 @@ def observations(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: t
     return actor, critic
 
 
-@dataclass(frozen=True)
-class StepConsts:
-    """What the fused step functions need besides tensors (fixed for one environment)."""
+class StepConsts(NamedTuple):
+    """What the fused step functions need besides tensors (fixed for one environment; a
+    tuple of plain values, which a compiled graph specialises on)."""
 
     num_bodies: int
     num_sites: int
@@ -308,19 +306,25 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
 
 class Kernels:
     """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
-    an unsupported build) falls back to its eager self once, with a warning. ``consts`` binds
-    the per-environment constants (shapes, flags, thresholds) of the fused step functions, so
-    that a compiled graph specialises on them instead of guarding on them at every call."""
+    an unsupported build) falls back to its eager self once, with a warning.
 
-    NAMES = ("read_state", "reference_world", "step_terms", "observations")
-    FUSED = ("pre_physics", "post_physics")
+    Compiled graphs are specialised on their inputs' shapes and on the ``StepConsts`` values,
+    so every environment size or configuration adds a graph to each function's cache; the
+    cache limit is raised so that a long-lived worker that trains many jobs keeps compiled
+    code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
 
-    def __init__(self, compile: bool, consts: StepConsts | None = None) -> None:
-        fns: dict[str, Callable[..., Any]] = {name: globals()[name] for name in self.NAMES}
-        if consts is not None:
-            for name in self.FUSED:
-                fns[name] = functools.partial(globals()[name], c=consts)
-        for name, fn in fns.items():
+    NAMES = ("read_state", "reference_world", "step_terms", "observations", "pre_physics",
+             "post_physics")
+    RECOMPILE_LIMIT = 64
+
+    def __init__(self, compile: bool) -> None:
+        if compile:
+            cfg = torch._dynamo.config
+            cfg.recompile_limit = max(cfg.recompile_limit, self.RECOMPILE_LIMIT)
+            cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
+                                                  4 * self.RECOMPILE_LIMIT)
+        for name in self.NAMES:
+            fn = globals()[name]
             setattr(self, name, self._compiled(name, fn) if compile else fn)
 
     def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:

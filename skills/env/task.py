@@ -269,7 +269,7 @@ class TaskEnv(VecEnv):
             max_episode_length=self.max_episode_length, ee_height=tc.end_effector_height,
             anchor_height=tc.anchor_height, anchor_ori=tc.anchor_ori,
             ttc_clip=cfg.commands.time_to_contact_clip)
-        self._k = Kernels(cfg.compile, self._consts)
+        self._k = Kernels(cfg.compile)
         self._goal_bank: dict[int, list] = {}
         self._terms = torch.zeros(len(REWARD_TERMS), n, **f32)
         self.term_means = torch.zeros(len(REWARD_TERMS), **f32)
@@ -567,7 +567,7 @@ class TaskEnv(VecEnv):
                             self.ref.offset, self.ref.length, self.ref.joint_pos,
                             self.ref.root_pos, self.ref.root_quat, self.default_joint_pos,
                             self.action_scale, self.encoder_bias, self.align_rot,
-                            self.align_pos, self.align_yaw, self.push_timer)
+                            self.align_pos, self.align_yaw, self.push_timer, self._consts)
         self.action = pre["action"]
         if self._consts.push:
             self.push_timer = pre["push_timer"]
@@ -587,7 +587,7 @@ class TaskEnv(VecEnv):
             self.prev_link_pos, self.hold, self.explicit_goal, self.reward_scale, self.action,
             self.prev_action, self.soft_lower, self.soft_upper, self._imitation_var,
             self._target_var, self.reward_weights, self.episode_sums, self._ee_body,
-            self._skill_onehot, self.encoder_bias, self.default_joint_pos)
+            self._skill_onehot, self.encoder_bias, self.default_joint_pos, self._consts)
         for name, attr in self._POST_STATE:
             setattr(self, attr, post[name])
         rew, dones = post["reward"], post["dones"]

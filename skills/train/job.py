@@ -29,6 +29,8 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
                     residual_action_scale=float(config.get("residual_action_scale", 0.1)),
                     nthread=int(config.get("nthread", 0)),
                     compile=bool(config.get("compile", False)),
+                    solver_iterations=int(config.get("solver_iterations", 0)),
+                    solver_ls_iterations=int(config.get("solver_ls_iterations", 0)),
                     device=config.get("device", "cpu"))
     cfg.rewards = replace(RewardConfig(), **{k: float(v) for k, v in
                                              (config.get("rewards") or {}).items()})
