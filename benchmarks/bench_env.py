@@ -51,15 +51,16 @@ def demo_skill(robot_name: str):
 
 
 def measure(robot, skill, motion, n: int, steps: int, nthread: int,
-            compile: bool = False, solver: tuple[int, int] | None = None) -> dict:
+            compile: bool = False, solver: tuple[int, int] | None = None,
+            repeats: int = 5) -> dict:
     import torch
 
     with torch.inference_mode():  # as the training loop steps the env
-        return _measure(robot, skill, motion, n, steps, nthread, compile, solver)
+        return _measure(robot, skill, motion, n, steps, nthread, compile, solver, repeats)
 
 
 def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bool,
-             solver: tuple[int, int] | None) -> dict:
+             solver: tuple[int, int] | None, repeats: int) -> dict:
     import numpy as np
     import torch
 
@@ -104,7 +105,7 @@ def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bo
         return steps * n / (time.perf_counter() - t0)
 
     rates = {"physics": [], "task": []}
-    for _ in range(2):  # interleaved, so both see the same machine load
+    for _ in range(repeats):  # interleaved, so both see the same machine load
         rates["physics"].append(physics())
         rates["task"].append(task())
     env.close()
@@ -120,6 +121,8 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=200, help="policy steps per measurement")
     p.add_argument("--nthread", type=int, default=0)
     p.add_argument("--json", default=None)
+    p.add_argument("--repeats", type=int, default=5,
+                   help="interleaved physics/task measurements; the best of each is kept")
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="constraint-solver caps (EnvConfig.solver_iterations/_ls_iterations; "
                         "0 0 = the robot model's own, MuJoCo's 100 / 50)")
@@ -136,7 +139,7 @@ def main() -> int:
         for n in args.envs:
             for compiled in ((False, True) if args.compile else (False,)):
                 r = measure(robot, skill, motion, n, args.steps, args.nthread, compiled,
-                            args.solver)
+                            args.solver, args.repeats)
                 r["compile"] = compiled
                 rows.append(r)
                 print(f"{r['robot']:10s} {n:4d} envs{' compiled' if compiled else ''}  physics "

@@ -167,6 +167,8 @@ class StepConsts(NamedTuple):
     anchor_height: float
     anchor_ori: float
     ttc_clip: float
+    chain_pause: int
+    success_tol: float
 
 
 def ref_rows(step: torch.Tensor, skill: torch.Tensor, ref_offset: torch.Tensor,
@@ -232,16 +234,18 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
                  target_offset: torch.Tensor, min_dist: torch.Tensor,
                  contact_dist: torch.Tensor, contact_seen: torch.Tensor, fallen: torch.Tensor,
                  prev_link_pos: torch.Tensor, hold: torch.Tensor, explicit_goal: torch.Tensor,
-                 reward_scale: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor,
-                 soft_lower: torch.Tensor, soft_upper: torch.Tensor,
+                 motion_start: torch.Tensor, reward_scale: torch.Tensor,
+                 action: torch.Tensor, prev_action: torch.Tensor, soft_lower: torch.Tensor,
+                 soft_upper: torch.Tensor,
                  imitation_var: torch.Tensor, target_var: torch.Tensor,
                  reward_weights: torch.Tensor, episode_sums: torch.Tensor,
                  ee_body: torch.Tensor, onehot: torch.Tensor, encoder_bias: torch.Tensor,
                  default_joint_pos: torch.Tensor, c: StepConsts) -> dict[str, torch.Tensor]:
     """Everything between two physics calls in one function: advance the reference clock,
-    read the state, reward, track the motion's outcome, decide dones, and observe. ``event``
-    says whether any env ended, reset or chains this step (then ``TaskEnv`` does that
-    bookkeeping and observes again); on most steps nothing else runs."""
+    read the state, reward, track the motion's outcome, decide dones, start the pause of the
+    motions that end (chaining), and observe. ``record`` holds every env's outcome, for the
+    ``ended`` ones; ``event`` says whether any env resets or starts a new chained motion (then
+    ``TaskEnv`` does that and observes again); on most steps nothing else runs."""
     episode_length = episode_length + 1
     paused = pause > 0
     pause = torch.where(paused, pause - 1, pause)
@@ -278,10 +282,31 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
         time_out = time_out | (motion_end & ~explicit_goal)
     dones = bad | time_out
     ended = (motion_end | bad | time_out) & active
-    # chained motions: one ends now, or a pause after one is over
-    chain = (motion_end & ~dones & ~explicit_goal) if c.chain else torch.zeros_like(dones)
-    due = ((pause == 0) & (step_idx >= length) & ~explicit_goal & ~dones) if c.chain \
-        else torch.zeros_like(dones)
+    # the outcome of each motion that ends now (completed, fell or timed out); decided: it
+    # started before its window and fell or got past the window (an RSI start after the
+    # window, or a time-out inside it, decides nothing). Fresh copies: the state tensors are
+    # reset in place for the envs that restart.
+    contact_dist = torch.where(at_contact, dist, contact_dist)
+    t_start = motion_start.to(torch.float32) * c.step_dt
+    record = {"skill": skill.clone(), "target_error": best.clone(), "min_dist": best.clone(),
+              "dist_at_contact_time": contact_dist.clone(), "fallen": bad.clone(),
+              "success": (best < c.success_tol) & ~bad, "target": target_pos.clone(),
+              "decided": (t_start <= win_lo) & (bad | (t >= win_hi))}
+    hold = hold | (motion_end & explicit_goal)
+    if c.chain:
+        # a motion ended: the reference holds its last frame for a pause; when the pause is
+        # over (``due``) TaskEnv starts a new skill re-anchored to the robot
+        chain = motion_end & ~dones & ~explicit_goal
+        pause = torch.where(chain, c.chain_pause, pause)
+        step_idx = torch.where(chain, length, step_idx)
+        due = (pause == 0) & (step_idx >= length) & ~explicit_goal & ~dones
+    else:
+        due = torch.zeros_like(dones)
+    # observations of the state the next action is chosen in
+    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
+    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
+    t = step_idx.to(torch.float32) * c.step_dt
+    win = (t >= win_lo) & (t <= win_hi) & (pause == 0)
     a = c.anchor
     actor, critic = observations(
         body_pos, body_rot, body_lin_vel, body_ang_vel, ref_vec[rows, a], ref_rot[rows, a],
@@ -289,18 +314,17 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
         target_pos, target_dir, target_axis, target_offset,
         joint_pos + encoder_bias - default_joint_pos, joint_vel, action, ref_joint[nxt], win, a)
     return {
-        "episode_length": episode_length, "pause": pause, "step_idx": step_idx,
+        "episode_length": episode_length, "pause": pause, "step_idx": step_idx, "hold": hold,
         "joint_pos": joint_pos, "joint_vel": joint_vel, "body_pos": body_pos,
         "body_quat": body_quat, "body_lin_vel": body_lin_vel, "body_ang_vel": body_ang_vel,
         "body_rot": body_rot, "site_rot": site_rot, "site_pos": site_pos, "site_vel": site_vel,
         "contacts": contacts, "terms": terms, "term_means": terms.mean(dim=1),
         "reward": weighted.sum(dim=0), "episode_sums": episode_sums + weighted,
         "rel_pos": rel_pos, "step_dist": step_dist, "min_dist": best, "prev_link_pos": link_pos,
-        "contact_dist": torch.where(at_contact, dist, contact_dist),
-        "contact_seen": contact_seen | at_contact, "fallen": fallen | bad, "bad": bad,
-        "time_out": time_out, "motion_end": motion_end, "active": active, "dones": dones,
-        "ended": ended, "chain": chain, "event": torch.any(ended | dones | chain | due),
-        "actor": actor, "critic": critic,
+        "contact_dist": contact_dist, "contact_seen": contact_seen | at_contact,
+        "fallen": fallen | bad, "bad": bad, "time_out": time_out, "dones": dones,
+        "ended": ended, "record": record, "ended_any": torch.any(ended),
+        "event": torch.any(dones | due), "actor": actor, "critic": critic,
     }
 
 

@@ -239,7 +239,8 @@ class TaskEnv(VecEnv):
         self.fallen = torch.zeros(n, dtype=torch.bool, device=dev)
         self.prev_link_pos = torch.zeros(n, 3, **f32)
         self.step_dist = torch.zeros(n, **f32)
-        self.completed: list[dict[str, torch.Tensor]] = []
+        # (ended mask, every env's outcome record) of the steps where motions ended
+        self.completed: list[tuple[torch.Tensor, dict[str, torch.Tensor]]] = []
         # adaptive RSI: failure-rate estimate per start bin, per skill
         bin_steps = max(1, int(round(cfg.commands.bin_s / self.step_dt)))
         self.bin_steps = bin_steps
@@ -268,7 +269,9 @@ class TaskEnv(VecEnv):
             chain=cfg.commands.chain, step_dt=self.step_dt, decimation=cfg.decimation,
             max_episode_length=self.max_episode_length, ee_height=tc.end_effector_height,
             anchor_height=tc.anchor_height, anchor_ori=tc.anchor_ori,
-            ttc_clip=cfg.commands.time_to_contact_clip)
+            ttc_clip=cfg.commands.time_to_contact_clip,
+            chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),
+            success_tol=float(cfg.commands.success_tol))
         self._k = Kernels(cfg.compile)
         self._goal_bank: dict[int, list] = {}
         self._terms = torch.zeros(len(REWARD_TERMS), n, **f32)
@@ -516,36 +519,19 @@ class TaskEnv(VecEnv):
         self.contact_seen[env_ids] = False
         self.fallen[env_ids] = False
 
-    def _finish_motions(self, env_ids: torch.Tensor, fallen: torch.Tensor) -> None:
-        """Record the outcome of the motions that end now (completed or fallen)."""
-        if len(env_ids) == 0:
-            return
-        tol = self.cfg.commands.success_tol
-        t = self.step_idx[env_ids].float() * self.step_dt
-        # decided: the motion started before its window and either fell or got past the
-        # window (an RSI start after the window, or a time-out inside it, decides nothing)
-        decided = ((self.motion_start[env_ids].float() * self.step_dt <= self.win_lo[env_ids])
-                   & (fallen | (t >= self.win_hi[env_ids])))
-        self.completed.append({
-            "env": env_ids.clone(), "skill": self.skill[env_ids].clone(),
-            "target_error": self.min_dist[env_ids].clone(),
-            "min_dist": self.min_dist[env_ids].clone(),
-            "dist_at_contact_time": self.contact_dist[env_ids].clone(),
-            "fallen": fallen.clone(),
-            "success": (self.min_dist[env_ids] < tol) & ~fallen,
-            "target": self.target_pos[env_ids].clone(),
-            "decided": decided,
-        })
-
     def pop_completed(self) -> dict[str, torch.Tensor] | None:
-        """The outcomes of all motions finished since the last call, concatenated."""
-        if not self.completed:
-            return None
-        out = {k: torch.cat([c[k] for c in self.completed]) for k in self.completed[0]}
+        """The outcomes of all motions finished since the last call, concatenated: env, skill,
+        target_error / min_dist (the window's closest approach), dist_at_contact_time, fallen,
+        success, target, decided."""
+        parts = []
+        for mask, record in self.completed:
+            ids = torch.nonzero(mask).squeeze(-1)
+            parts.append({"env": ids, **{k: v[ids] for k, v in record.items()}})
         self.completed.clear()
-        return out
+        if not parts:
+            return None
+        return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
 
-    @_inference
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
         self._read_state()
@@ -584,7 +570,8 @@ class TaskEnv(VecEnv):
             self.align_pos, self.skill_site, self.win_lo, self.win_hi, self.t_contact,
             self.target_pos, self.target_dir, self.target_axis, self.target_offset,
             self.min_dist, self.contact_dist, self.contact_seen, self.fallen,
-            self.prev_link_pos, self.hold, self.explicit_goal, self.reward_scale, self.action,
+            self.prev_link_pos, self.hold, self.explicit_goal, self.motion_start,
+            self.reward_scale, self.action,
             self.prev_action, self.soft_lower, self.soft_upper, self._imitation_var,
             self._target_var, self.reward_weights, self.episode_sums, self._ee_body,
             self._skill_onehot, self.encoder_bias, self.default_joint_pos, self._consts)
@@ -592,6 +579,8 @@ class TaskEnv(VecEnv):
             setattr(self, attr, post[name])
         rew, dones = post["reward"], post["dones"]
         terminated, time_out = post["bad"], post["time_out"]
+        if bool(post["ended_any"]):  # selected when popped (pop_completed)
+            self.completed.append((post["ended"], post["record"]))
         if bool(post["event"]):
             self._events(post)
             self.obs = self._observations()
@@ -605,6 +594,7 @@ class TaskEnv(VecEnv):
     # post_physics outputs kept as env state (output name, attribute)
     _POST_STATE = (
         ("episode_length", "episode_length_buf"), ("pause", "pause"), ("step_idx", "step_idx"),
+        ("hold", "hold"),
         ("joint_pos", "joint_pos"), ("joint_vel", "joint_vel"), ("body_pos", "body_pos"),
         ("body_quat", "body_quat"), ("body_lin_vel", "body_lin_vel"),
         ("body_ang_vel", "body_ang_vel"), ("body_rot", "body_rot"), ("site_rot", "site_rot"),
@@ -615,13 +605,8 @@ class TaskEnv(VecEnv):
         ("contact_seen", "contact_seen"), ("fallen", "fallen"))
 
     def _events(self, post: dict[str, torch.Tensor]) -> None:
-        """Motions that ended (completed, fell or timed out), resets and chaining."""
-        terminated, motion_end, dones = post["bad"], post["motion_end"], post["dones"]
-        ended_mask = post["ended"]
-        if bool(ended_mask.any()):
-            ended = torch.nonzero(ended_mask).squeeze(-1)
-            self._finish_motions(ended, terminated[ended])
-        self.hold |= motion_end & self.explicit_goal
+        """Resets (fell or timed out) and chained motions whose pause is over."""
+        terminated, dones = post["bad"], post["dones"]
         reset_ids = torch.nonzero(dones).squeeze(-1)
         if len(reset_ids):
             fail_ids = torch.nonzero(terminated).squeeze(-1)
@@ -630,7 +615,7 @@ class TaskEnv(VecEnv):
             self._log_episodes(reset_ids)
             self._reset_envs(reset_ids)
         if self.cfg.commands.chain:
-            self._chain(post["chain"])
+            self._chain()
         if len(reset_ids):
             self.backend_refresh(reset_ids)
             self.prev_link_pos[reset_ids] = self.link_state()[0][reset_ids]
@@ -644,13 +629,9 @@ class TaskEnv(VecEnv):
         """Tensors of freshly reset envs (their sensors were recomputed by the backend)."""
         self._read_state()
 
-    def _chain(self, mask: torch.Tensor) -> None:
-        """A motion ended: pause the reference, then start a new skill re-anchored to the robot."""
-        if bool(mask.any()):
-            start_pause = torch.nonzero(mask).squeeze(-1)
-            self.pause[start_pause] = int(round(self.cfg.commands.chain_pause_s / self.step_dt))
-            self.step_idx[start_pause] = self.ref.length[self.skill[start_pause]] - 1 + 1
-        # envs whose pause is over (step past the end, pause counted down) get a new motion
+    def _chain(self) -> None:
+        """Envs whose pause after a motion is over (kernels.post_physics started it) get a new
+        skill and goal, re-anchored to the robot's current position and heading."""
         due = (self.pause == 0) & (self.step_idx >= self.ref.length[self.skill])
         due &= ~self.explicit_goal
         if bool(due.any()):
