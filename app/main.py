@@ -8,6 +8,7 @@ import gc
 import importlib
 import logging
 import pkgutil
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -56,6 +57,11 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         titles = {404: "Not Found", 405: "Method Not Allowed"}
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 400 and isinstance(exc.__cause__, ValueError) \
+                and "digits" in str(exc.__cause__):
+            # FastAPI's body parser: json.loads refused an integer past Python's digit limit
+            detail = (f"malformed JSON body: an integer has more than "
+                      f"{sys.get_int_max_str_digits()} digits")
         resp = problem(exc.status_code, titles.get(exc.status_code, "Error"), detail)
         if exc.headers:
             resp.headers.update(exc.headers)

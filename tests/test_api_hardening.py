@@ -162,3 +162,15 @@ def test_evaluate_skill_ids_past_int32_are_422(server: StudioServer) -> None:
         assert c.get("jobs", params={"limit": 1}).json()["items"][0]["id"] == newest
         w.post(f"worker/jobs/{job['id']}/finish", json={"worker_id": wid, "status": "failed",
                                                          "error": "done"})
+
+
+def test_json_integer_past_the_digit_limit_is_a_clear_400(server: StudioServer) -> None:
+    """json.loads refuses integers past Python's 4300-digit limit: the answer names that,
+    instead of a bare "error parsing the body", and nothing is created."""
+    with server.client("coach") as c:
+        before = c.get("jobs").json()["items"]
+        r = c.post("jobs", headers={"content-type": "application/json"},
+                   content='{"kind": "test_files", "config": {"n": ' + HUGE_INT + '}}')
+        body = problem(r, 400)
+        assert "more than 4300 digits" in body["detail"], body
+        assert c.get("jobs").json()["items"] == before

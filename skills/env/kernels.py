@@ -1,9 +1,11 @@
 """The per-step task math as pure functions of batched tensors (no state, no Python per env).
 
-``TaskEnv`` reads its buffers, calls these and stores the results. Being pure, they can be
-handed to ``torch.compile`` (``EnvConfig.compile``): each step's ~400 small torch kernels,
-whose fixed per-op cost dominates a 16-env step on a CPU, then run as a few fused loops. The
-eager call is the same code, so both paths give the same numbers.
+``TaskEnv.step`` makes two calls, ``pre_physics`` before the physics and ``post_physics``
+after it, and stores the results; only steps on which an env resets or starts a new chained
+motion run more (eager bookkeeping, then ``observations`` again). Being pure, the functions can
+be handed to ``torch.compile`` (``EnvConfig.compile``): each step's ~400 small torch kernels,
+whose fixed per-op cost dominates a 16-env step on a CPU, then run as fused loops. The eager
+call is the same code, so both paths give the same numbers (to float rounding).
 """
 
 from __future__ import annotations
@@ -337,8 +339,9 @@ class Kernels:
     cache limit is raised so that a long-lived worker that trains many jobs keeps compiled
     code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
 
-    NAMES = ("read_state", "reference_world", "step_terms", "observations", "pre_physics",
-             "post_physics")
+    # the step's two fused calls, and the parts TaskEnv also calls alone (after resets, in
+    # set_goals, for tests and evaluation)
+    NAMES = ("pre_physics", "post_physics", "read_state", "reference_world", "observations")
     RECOMPILE_LIMIT = 64
 
     def __init__(self, compile: bool) -> None:
