@@ -198,3 +198,20 @@ def test_cli_train_submits_and_shows_a_progress_bar(sqlite_server, start_worker,
          "--token", sqlite_server.admin_token, "--skill", "no-such-skill"],
         cwd=ROOT, capture_output=True, text=True, timeout=60, env=sqlite_server.env)
     assert bad.returncode != 0 and "no-such-skill" in bad.stderr
+
+
+def test_every_studio_preset_is_a_valid_train_config(sqlite_server, forehand_skill):
+    """The Train panel's presets go through the same validation as a REST job: each one is
+    accepted (and cancelled again), with its settings stored as given."""
+    from app.viewer.panels.train import PRESETS
+
+    with sqlite_server.client() as c:
+        for name, preset in PRESETS.items():
+            r = c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
+                                     "config": preset})
+            assert r.status_code == 202, (name, r.text)
+            stored = r.json()["config"]
+            for key, value in preset.items():
+                if key != "ppo":
+                    assert stored[key] == value, (name, key)
+            assert c.post(f"jobs/{r.json()['id']}/cancel").status_code == 200
