@@ -179,6 +179,43 @@ def ref_rows(step: torch.Tensor, skill: torch.Tensor, ref_offset: torch.Tensor,
     return ref_offset[skill] + torch.minimum(step, ref_length[skill] - 1)
 
 
+def in_window(t: torch.Tensor, win_lo: torch.Tensor, win_hi: torch.Tensor,
+              pause: torch.Tensor) -> torch.Tensor:
+    """The reference phase is inside the env's interaction window (and not paused)."""
+    return (t >= win_lo) & (t <= win_hi) & (pause == 0)
+
+
+def link_state(site_pos: torch.Tensor, site_vel: torch.Tensor, site_rot: torch.Tensor,
+               site: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each env's interaction link (site index ``site`` [N]): position, velocity, axis."""
+    ar = torch.arange(site_pos.shape[0], device=site_pos.device)
+    return site_pos[ar, site], site_vel[ar, site], site_rot[ar, site, :, LINK_AXIS]
+
+
+def observe(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.Tensor,
+            body_ang_vel: torch.Tensor, joint_pos: torch.Tensor, joint_vel: torch.Tensor,
+            step_idx: torch.Tensor, pause: torch.Tensor, skill: torch.Tensor,
+            ref_offset: torch.Tensor, ref_length: torch.Tensor, ref_vec: torch.Tensor,
+            ref_rot: torch.Tensor, ref_joint: torch.Tensor, align_rot: torch.Tensor,
+            align_pos: torch.Tensor, win_lo: torch.Tensor, win_hi: torch.Tensor,
+            t_contact: torch.Tensor, onehot: torch.Tensor, target_pos: torch.Tensor,
+            target_dir: torch.Tensor, target_axis: torch.Tensor, target_offset: torch.Tensor,
+            encoder_bias: torch.Tensor, default_joint_pos: torch.Tensor, action: torch.Tensor,
+            c: StepConsts) -> tuple[torch.Tensor, torch.Tensor]:
+    """``observations`` from the env's buffers: the reference rows of this and the next step,
+    the time to contact and the window flag (post_physics, and TaskEnv after resets)."""
+    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
+    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
+    t = step_idx.to(torch.float32) * c.step_dt
+    a = c.anchor
+    return observations(
+        body_pos, body_rot, body_lin_vel, body_ang_vel, ref_vec[rows, a], ref_rot[rows, a],
+        align_rot, align_pos, (t_contact - t).clamp(-c.ttc_clip, c.ttc_clip), onehot[skill],
+        target_pos, target_dir, target_axis, target_offset,
+        joint_pos + encoder_bias - default_joint_pos, joint_vel, action, ref_joint[nxt],
+        in_window(t, win_lo, win_hi, pause), a)
+
+
 def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: torch.Tensor,
                   r1: torch.Tensor, align_rot: torch.Tensor, align_pos: torch.Tensor,
                   align_yaw: torch.Tensor, decimation: int) -> torch.Tensor:
@@ -256,15 +293,11 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
      site_pos, site_vel, contacts) = read_state(sens, joints, c.num_bodies, c.num_sites,
                                                 c.num_joints)
     rows = ref_rows(step_idx, skill, ref_offset, ref_length)
-    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
     r_pos, r_rot, r_lin, r_ang = reference_world(ref_vec[rows], ref_rot[rows], align_rot,
                                                  align_pos, c.num_bodies)
-    ar = torch.arange(sens.shape[0], device=sens.device)
-    site = skill_site[skill]
-    link_pos, link_vel = site_pos[ar, site], site_vel[ar, site]
-    link_axis = site_rot[ar, site, :, LINK_AXIS]
+    link_pos, link_vel, link_axis = link_state(site_pos, site_vel, site_rot, skill_site[skill])
     t = step_idx.to(torch.float32) * c.step_dt
-    win = (t >= win_lo) & (t <= win_hi) & (pause == 0)
+    win = in_window(t, win_lo, win_hi, pause)
     terms, bad, rel_pos, step_dist, best = step_terms(
         body_pos, body_rot, body_lin_vel, body_ang_vel, r_pos, r_rot, r_lin, r_ang, link_pos,
         link_vel, link_axis, prev_link_pos, target_pos, target_dir, target_axis, min_dist, win,
@@ -305,16 +338,11 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
     else:
         due = torch.zeros_like(dones)
     # observations of the state the next action is chosen in
-    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
-    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
-    t = step_idx.to(torch.float32) * c.step_dt
-    win = (t >= win_lo) & (t <= win_hi) & (pause == 0)
-    a = c.anchor
-    actor, critic = observations(
-        body_pos, body_rot, body_lin_vel, body_ang_vel, ref_vec[rows, a], ref_rot[rows, a],
-        align_rot, align_pos, (t_contact - t).clamp(-c.ttc_clip, c.ttc_clip), onehot[skill],
-        target_pos, target_dir, target_axis, target_offset,
-        joint_pos + encoder_bias - default_joint_pos, joint_vel, action, ref_joint[nxt], win, a)
+    actor, critic = observe(
+        body_pos, body_rot, body_lin_vel, body_ang_vel, joint_pos, joint_vel, step_idx, pause,
+        skill, ref_offset, ref_length, ref_vec, ref_rot, ref_joint, align_rot, align_pos,
+        win_lo, win_hi, t_contact, onehot, target_pos, target_dir, target_axis, target_offset,
+        encoder_bias, default_joint_pos, action, c)
     return {
         "episode_length": episode_length, "pause": pause, "step_idx": step_idx, "hold": hold,
         "joint_pos": joint_pos, "joint_vel": joint_vel, "body_pos": body_pos,
@@ -341,7 +369,7 @@ class Kernels:
 
     # the step's two fused calls, and the parts TaskEnv also calls alone (after resets, in
     # set_goals, for tests and evaluation)
-    NAMES = ("pre_physics", "post_physics", "read_state", "reference_world", "observations")
+    NAMES = ("pre_physics", "post_physics", "read_state", "reference_world", "observe")
     RECOMPILE_LIMIT = 64
 
     def __init__(self, compile: bool) -> None:

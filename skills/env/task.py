@@ -21,6 +21,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from skills.env import kernels
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.config import EnvConfig
 from skills.env.kernels import Kernels, StepConsts
@@ -31,7 +32,7 @@ from skills.env.math import (
 )
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
-from skills.skill import LINK_AXIS, Skill
+from skills.skill import Skill
 
 # Every entry point runs in inference mode, so that all env tensors are inference tensors
 # (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
@@ -321,11 +322,16 @@ class TaskEnv(VecEnv):
     def _t(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(a).to(device=self.device, dtype=torch.float32)
 
+    def _raw_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The backend's sensor block and joint columns (float64, no copy of the sensors)."""
+        b, lay = self.backend, self.backend.layout
+        return (torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device),
+                torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device))
+
     def _read_state(self) -> None:
         """Batched state as float32 tensors (kernels.read_state: two conversions, then views)."""
-        b, lay = self.backend, self.backend.layout
-        sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device)
-        joints = torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device)
+        lay = self.backend.layout
+        sens, joints = self._raw_state()
         (self.joint_pos, self.joint_vel, self.body_pos, self.body_quat, self.body_lin_vel,
          self.body_ang_vel, self.body_rot, self.site_rot, self.site_pos, self.site_vel,
          self.contacts) = self._k.read_state(sens, joints, lay.num_bodies, lay.num_sites,
@@ -333,8 +339,7 @@ class TaskEnv(VecEnv):
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
-        last = self.ref.length[self.skill] - 1
-        return self.ref.offset[self.skill] + torch.minimum(step, last)
+        return kernels.ref_rows(step, self.skill, self.ref.offset, self.ref.length)
 
     def _ref_world(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reference at the given rows, moved by each env's alignment (re-anchoring)."""
@@ -561,14 +566,11 @@ class TaskEnv(VecEnv):
                 self._push()
         root_pose = pre["root_pose"].cpu().numpy() if self.fixed else None
         self.backend.step(pre["targets"].cpu().numpy(), root_pose)
-        b, lay = self.backend, self.backend.layout
         post = k.post_physics(
-            torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device),
-            torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device), self.pause,
-            self.step_idx, self.skill, self.episode_length_buf, self.ref.offset,
-            self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint, self.align_rot,
-            self.align_pos, self.skill_site, self.win_lo, self.win_hi, self.t_contact,
-            self.target_pos, self.target_dir, self.target_axis, self.target_offset,
+            *self._raw_state(), self.pause, self.step_idx, self.skill, self.episode_length_buf,
+            self.ref.offset, self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint,
+            self.align_rot, self.align_pos, self.skill_site, self.win_lo, self.win_hi,
+            self.t_contact, self.target_pos, self.target_dir, self.target_axis, self.target_offset,
             self.min_dist, self.contact_dist, self.contact_seen, self.fallen,
             self.prev_link_pos, self.hold, self.explicit_goal, self.motion_start,
             self.reward_scale, self.action,
@@ -656,16 +658,15 @@ class TaskEnv(VecEnv):
 
     # --- rewards, terminations, outcomes -----------------------------------------------------
 
-    def in_window(self, t: torch.Tensor | None = None) -> torch.Tensor:
-        t = self.step_idx.float() * self.step_dt if t is None else t
-        return (t >= self.win_lo) & (t <= self.win_hi) & (self.pause == 0)
+    def in_window(self) -> torch.Tensor:
+        """Envs whose reference phase is inside their interaction window now."""
+        t = self.step_idx.float() * self.step_dt
+        return kernels.in_window(t, self.win_lo, self.win_hi, self.pause)
 
     def link_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each env's interaction link: position, velocity, orientation axis (world)."""
-        ar = torch.arange(self.num_envs, device=self.device)
-        s = self.skill_site[self.skill]
-        axis = self.site_rot[ar, s, :, LINK_AXIS]
-        return self.site_pos[ar, s], self.site_vel[ar, s], axis
+        return kernels.link_state(self.site_pos, self.site_vel, self.site_rot,
+                                  self.skill_site[self.skill])
 
     def _log_episodes(self, env_ids: torch.Tensor) -> None:
         means = self.episode_sums[:, env_ids].mean(dim=1) / self.cfg.terminations.episode_s
@@ -677,18 +678,14 @@ class TaskEnv(VecEnv):
 
     @_inference
     def _observations(self) -> TensorDict:
-        n, a = self.num_envs, self.anchor
-        rows, nxt_rows = self._ref_rows(torch.stack((self.step_idx, self.step_idx + 1)))
-        t = self.step_idx.float() * self.step_dt
-        clip = self.cfg.commands.time_to_contact_clip
-        actor, critic = self._k.observations(
-            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel,
-            self.ref.body_pos[rows, a], self.ref.body_rot[rows, a], self.align_rot,
-            self.align_pos, (self.t_contact - t).clamp(-clip, clip),
-            self._skill_onehot[self.skill], self.target_pos, self.target_dir, self.target_axis,
-            self.target_offset, self.joint_pos + self.encoder_bias - self.default_joint_pos,
-            self.joint_vel, self.action, self._ref_joint[nxt_rows], self.in_window(t), a)
-        return TensorDict({"actor": actor, "critic": critic}, batch_size=[n],
+        actor, critic = self._k.observe(
+            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel, self.joint_pos,
+            self.joint_vel, self.step_idx, self.pause, self.skill, self.ref.offset,
+            self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint, self.align_rot,
+            self.align_pos, self.win_lo, self.win_hi, self.t_contact, self._skill_onehot,
+            self.target_pos, self.target_dir, self.target_axis, self.target_offset,
+            self.encoder_bias, self.default_joint_pos, self.action, self._consts)
+        return TensorDict({"actor": actor, "critic": critic}, batch_size=[self.num_envs],
                           device=self.device)
 
     def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
