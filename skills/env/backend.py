@@ -207,21 +207,58 @@ class MujocoBackend:
         """Reset the given envs to a state (zero warm start), then refresh their sensors."""
         if len(env_ids) == 0:
             return
-        st = self.state
-        st[env_ids, 1:] = 0.0
-        st[env_ids, self._qpos0:self._qpos0 + self.model.nq] = self.model.qpos0
-        st[np.ix_(env_ids, self._qpos0 + self.joint_qadr)] = joint_pos
-        st[np.ix_(env_ids, self._qvel0 + self.joint_dadr)] = joint_vel
+        states, mocap = self.make_states(joint_pos, joint_vel, root_pos, root_quat,
+                                         root_lin_vel, root_ang_vel_local)
+        self.state[env_ids] = states
         if self.mocap and root_pos is not None:
-            self.mocap_pose[env_ids, :3] = root_pos
-            self.mocap_pose[env_ids, 3:] = root_quat
-        if self.floating and root_pos is not None:
-            q, d = self._qpos0 + self.root_qadr, self._qvel0 + self.root_dadr
-            st[env_ids, q:q + 3] = root_pos
-            st[env_ids, q + 3:q + 7] = root_quat
-            st[env_ids, d:d + 3] = root_lin_vel
-            st[env_ids, d + 3:d + 6] = root_ang_vel_local
+            self.mocap_pose[env_ids] = mocap
         self.forward(env_ids)
+
+    def make_states(self, joint_pos: np.ndarray, joint_vel: np.ndarray,
+                    root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None,
+                    root_lin_vel: np.ndarray | None = None,
+                    root_ang_vel_local: np.ndarray | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Full physics states [M, nstate] (zero warm start) and root poses [M, 7] for M
+        robot states given by joint and (optional) root coordinates."""
+        m = len(joint_pos)
+        st = np.zeros((m, self.nstate))
+        st[:, self._qpos0:self._qpos0 + self.model.nq] = self.model.qpos0
+        st[:, self._qpos0 + self.joint_qadr] = joint_pos
+        st[:, self._qvel0 + self.joint_dadr] = joint_vel
+        mocap = np.zeros((m, 7))
+        mocap[:, 3] = 1.0
+        if root_pos is not None:
+            mocap[:, :3], mocap[:, 3:] = root_pos, root_quat
+            if self.floating:
+                q, d = self._qpos0 + self.root_qadr, self._qvel0 + self.root_dadr
+                st[:, q:q + 3] = root_pos
+                st[:, q + 3:q + 7] = root_quat
+                st[:, d:d + 3] = root_lin_vel
+                st[:, d + 3:d + 6] = root_ang_vel_local
+        return st, mocap
+
+    def sensors_of(self, states: np.ndarray, mocap: np.ndarray) -> np.ndarray:
+        """The sensor rows [M, nsensordata] MuJoCo computes (mj_forward) in each state."""
+        d, m = self._scratch, self.model
+        out = np.empty((len(states), m.nsensordata))
+        for i, st in enumerate(states):
+            mujoco.mj_setState(m, d, st, STATE_SPEC)
+            if self.mocap:
+                d.mocap_pos[0], d.mocap_quat[0] = mocap[i, :3], mocap[i, 3:]
+            mujoco.mj_forward(m, d)
+            out[i] = d.sensordata
+        return out
+
+    def set_rows(self, env_ids: np.ndarray, states: np.ndarray, sensors: np.ndarray,
+                 mocap: np.ndarray) -> None:
+        """Reset envs to precomputed states and their sensor rows (``make_states`` /
+        ``sensors_of``): three array writes, no MuJoCo call on the step's path."""
+        self.state[env_ids] = states
+        self.obs_state[env_ids] = states
+        self.sensors[env_ids] = sensors
+        if self.mocap:
+            self.mocap_pose[env_ids] = mocap
 
     def add_root_velocity(self, env_ids: np.ndarray, lin_vel: np.ndarray) -> None:
         """A push: add a world-frame linear velocity to the base of some envs."""

@@ -17,7 +17,15 @@ from typing import Any, NamedTuple
 import torch
 
 from skills.env import rewards as R
-from skills.env.math import angle_between, mat_6d, mm, quat_mul, quat_to_mat, relative_yaw
+from skills.env.math import (
+    angle_between,
+    mat_6d,
+    mm,
+    quat_mul,
+    quat_to_mat,
+    relative_yaw,
+    yaw_mat,
+)
 from skills.skill import LINK_AXIS
 
 log = logging.getLogger("studio.env")
@@ -354,7 +362,7 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
         "contact_dist": contact_dist, "contact_seen": contact_seen | at_contact,
         "fallen": fallen | bad, "bad": bad, "time_out": time_out, "dones": dones,
         "ended": ended, "record": record, "ended_any": torch.any(ended),
-        "event": torch.any(dones | due), "actor": actor, "critic": critic,
+        "event": torch.any(dones | due), "due": due, "actor": actor, "critic": critic,
     }
 
 
@@ -369,7 +377,8 @@ class Kernels:
 
     # the step's two fused calls, and the parts TaskEnv also calls alone (after resets, in
     # set_goals, for tests and evaluation)
-    NAMES = ("pre_physics", "post_physics", "read_state", "reference_world", "observe")
+    NAMES = ("pre_physics", "post_physics", "events", "read_state", "reference_world",
+             "observe")
     RECOMPILE_LIMIT = 64
 
     def __init__(self, compile: bool) -> None:
@@ -394,3 +403,185 @@ class Kernels:
                 return fn(*args)
 
         return call
+
+
+# --- resets and chained motions ---------------------------------------------------------------
+
+
+class EventConsts(NamedTuple):
+    """The reset and chaining settings (``EnvConfig.commands`` / ``randomization``)."""
+
+    num_skills: int
+    bin_steps: int
+    adaptive: bool
+    adaptive_uniform: float
+    adaptive_alpha: float
+    encoder_bias: float
+    push_lo: float
+    push_hi: float
+    episode_s: float
+    align_body: int
+
+
+def start_steps(skill: torch.Tensor, u_bin: torch.Tensor, u_within: torch.Tensor,
+                bin_fail: torch.Tensor, bin_skill: torch.Tensor, bin_last: torch.Tensor,
+                bin_offset: torch.Tensor, num_bins: torch.Tensor, ref_length: torch.Tensor,
+                e: EventConsts) -> torch.Tensor:
+    """Reference-state initialisation: a start step per env from its skill's start bins,
+    biased towards bins that failed (a failure is often caused a little earlier, so each bin's
+    rate is spread one bin backwards), with a uniform share; inverse-CDF sampling of the
+    uniforms ``u_bin`` / ``u_within`` on all skills' bins at once (one sorted key per bin:
+    skill index + the cumulative probability inside the skill)."""
+    k = num_bins.shape[0]
+    nb = num_bins[bin_skill].to(torch.float32)
+    p = 1.0 / nb
+    if e.adaptive:
+        nxt = torch.cat((bin_fail[1:], bin_fail.new_zeros(1)))
+        spread = bin_fail + 0.5 * torch.where(bin_last, torch.zeros_like(nxt), nxt)
+        fail_sum = bin_fail.new_zeros(k).index_add(0, bin_skill, bin_fail)
+        spread_sum = bin_fail.new_zeros(k).index_add(0, bin_skill, spread)
+        biased = (e.adaptive_uniform / nb + (1 - e.adaptive_uniform) * spread
+                  / spread_sum[bin_skill].clamp(min=1e-12))
+        p = torch.where(fail_sum[bin_skill] > 0, biased, p)
+    cum = torch.cumsum(p, dim=0)
+    before = (cum - p)[bin_offset]  # probability mass of the earlier skills' bins
+    key = bin_skill.to(torch.float32) + (cum - before[bin_skill])
+    idx = torch.searchsorted(key, skill.to(torch.float32) + u_bin)
+    lo = bin_offset[skill]
+    b = torch.minimum(torch.maximum(idx, lo), lo + num_bins[skill] - 1) - lo
+    within = torch.clamp((u_within * e.bin_steps).to(torch.long), max=e.bin_steps - 1)
+    return torch.minimum(b * e.bin_steps + within, torch.clamp(ref_length[skill] - 2, min=0))
+
+
+def take_goals(bank: torch.Tensor, cursor: torch.Tensor, skill: torch.Tensor,
+               mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The next draws of each skill's goal block (bank [K, M, 10]: position, direction, axis,
+    time offset) for the envs in ``mask``, in env order, and the advanced cursors [K]. The
+    caller keeps at least N draws left in every block."""
+    k = cursor.shape[0]
+    mine = (skill[:, None] == torch.arange(k, device=skill.device)) & mask[:, None]  # [N, K]
+    rank = torch.cumsum(mine.to(torch.long), dim=0).gather(1, skill[:, None])[:, 0] - 1
+    idx = torch.clamp(cursor[skill] + rank, min=0, max=bank.shape[1] - 1)
+    return bank[skill, idx], cursor + mine.sum(dim=0)
+
+
+def goal_frame(goal: torch.Tensor, skill: torch.Tensor, align_rot: torch.Tensor,
+               align_pos: torch.Tensor, nominal_pos: torch.Tensor, t_contact0: torch.Tensor,
+               win_lo0: torch.Tensor, win_hi0: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Goal draws (motion coordinates) as the env's target tensors: position, direction and
+    axis moved by the alignment, the offset from the nominal contact, the shifted window."""
+    pos, dt = goal[:, 0:3], goal[:, 9]
+    world = mm(goal[:, :9].reshape(-1, 3, 3), align_rot.transpose(1, 2))  # rows R v
+    return {"target_pos": world[:, 0] + align_pos, "target_dir": world[:, 1],
+            "target_axis": world[:, 2], "target_offset": pos - nominal_pos[skill],
+            "t_contact": t_contact0[skill] + dt, "win_lo": win_lo0[skill] + dt,
+            "win_hi": win_hi0[skill] + dt}
+
+
+def align_to(rob_p: torch.Tensor, rob_r: torch.Tensor, ref_p: torch.Tensor,
+             ref_r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Re-anchoring: the heading rotation, xy translation and yaw that map a reference anchor
+    pose onto the robot's anchor pose."""
+    rot = mm(yaw_mat(rob_r), yaw_mat(ref_r).transpose(1, 2))
+    t = rob_p - mm(rot, ref_p[:, :, None])[..., 0]
+    t = torch.cat((t[:, :2], torch.zeros_like(t[:, 2:])), dim=-1)
+    return rot, t, torch.atan2(rot[:, 1, 0], rot[:, 0, 0])
+
+
+def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
+           reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
+           force_skill: torch.Tensor, force_step: torch.Tensor, u: torch.Tensor,
+           tab: dict[str, torch.Tensor], c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
+    """Resets and new chained motions of one step, masked over all envs, in one call.
+
+    ``reset`` envs (fell, timed out, or restarted by TaskEnv) get a skill (``force_skill``
+    >= 0, else drawn), a start step (``force_step`` >= 0, else failure-biased RSI), the
+    reference state (its precomputed sensor row ``tab['ref_sens']`` stands in for MuJoCo's,
+    and TaskEnv writes the matching physics state), fresh randomisation and a goal; ``due``
+    envs (their pause after a motion is over) get a new skill and goal, re-anchored to the
+    robot. The failures (``fail``) update the RSI bins first, and the reset envs' episode
+    reward sums are averaged (``log``) and cleared. ``u`` [N, 4 + J] holds the uniforms."""
+    out = dict(st)
+    n = reset.shape[0]
+    # failure estimate per start bin (EMA, on steps with failures)
+    sk, idx = st["skill"], st["step_idx"]
+    bins = tab["bin_offset"][sk] + torch.minimum(idx // e.bin_steps, tab["num_bins"][sk] - 1)
+    counts = torch.zeros_like(st["bin_fail"]).index_add(0, bins, fail.to(torch.float32))
+    bin_fail = torch.where(torch.any(fail), st["bin_fail"] * (1 - e.adaptive_alpha)
+                           + e.adaptive_alpha * counts, st["bin_fail"])
+    out["bin_fail"] = bin_fail
+    # episode sums of the envs that reset
+    r = reset.to(torch.float32)
+    out["log"] = (st["episode_sums"] * r).sum(dim=1) / r.sum().clamp(min=1) / e.episode_s
+    out["episode_sums"] = st["episode_sums"] * (1 - r)
+    # skills and steps
+    new = reset | due
+    drawn = torch.clamp((u[:, 0] * e.num_skills).to(torch.long), max=e.num_skills - 1)
+    skill = torch.where(new, torch.where(force_skill >= 0, force_skill, drawn), sk)
+    steps = start_steps(skill, u[:, 1], u[:, 2], bin_fail, tab["bin_skill"], tab["bin_last"],
+                        tab["bin_offset"], tab["num_bins"], tab["ref_length"], e)
+    steps = torch.where(force_step >= 0, force_step, steps)
+    step_idx = torch.where(reset, steps, torch.where(due, torch.zeros_like(idx), idx))
+    out["skill"], out["step_idx"] = skill, step_idx
+    out["pause"] = torch.where(reset, torch.zeros_like(st["pause"]), st["pause"])
+    rows = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
+    out["rows"] = rows
+    # the reset envs' state: the reference's precomputed sensor rows
+    (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
+     site_pos, site_vel, contacts) = read_state(
+        torch.where(reset[:, None], tab["ref_sens"][rows], sens),
+        torch.where(reset[:, None], tab["ref_joints"][rows], joints),
+        c.num_bodies, c.num_sites, c.num_joints)
+    out.update(joint_pos=joint_pos, joint_vel=joint_vel, body_pos=body_pos, body_quat=body_quat,
+               body_lin_vel=body_lin_vel, body_ang_vel=body_ang_vel, body_rot=body_rot,
+               site_rot=site_rot, site_pos=site_pos, site_vel=site_vel, contacts=contacts)
+    # alignment: identity after a reset, the robot's anchor for a chained motion
+    ab = e.align_body
+    first = tab["ref_offset"][skill]
+    rot, t, yaw = align_to(body_pos[:, ab], body_rot[:, ab], tab["ref_body_pos"][first, ab],
+                           tab["ref_body_rot"][first, ab])
+    eye = torch.eye(3, device=rot.device).expand(n, 3, 3)
+    align_rot = torch.where(reset[:, None, None], eye,
+                            torch.where(due[:, None, None], rot, st["align_rot"]))
+    align_pos = torch.where(reset[:, None], torch.zeros_like(t),
+                            torch.where(due[:, None], t, st["align_pos"]))
+    align_yaw = torch.where(reset, torch.zeros_like(yaw), torch.where(due, yaw, st["align_yaw"]))
+    out.update(align_rot=align_rot, align_pos=align_pos, align_yaw=align_yaw)
+    # per-episode randomisation and buffers of the reset envs
+    rm = reset[:, None]
+    bias = (u[:, 4:4 + c.num_joints] * 2 - 1) * e.encoder_bias
+    out["encoder_bias"] = torch.where(rm, bias, st["encoder_bias"])
+    out["action"] = torch.where(rm, torch.zeros_like(st["action"]), st["action"])
+    out["prev_action"] = torch.where(rm, torch.zeros_like(st["action"]), st["prev_action"])
+    out["episode_length"] = torch.where(reset, torch.zeros_like(st["episode_length"]),
+                                        st["episode_length"])
+    out["push_timer"] = torch.where(reset, e.push_lo + (e.push_hi - e.push_lo) * u[:, 3],
+                                    st["push_timer"])
+    out["explicit_goal"] = st["explicit_goal"] & ~reset
+    out["hold"] = st["hold"] & ~reset
+    # a new motion's outcome record
+    out["motion_start"] = torch.where(new, step_idx, st["motion_start"])
+    out["min_dist"] = torch.where(new, torch.full_like(st["min_dist"], float("inf")),
+                                  st["min_dist"])
+    out["contact_dist"] = torch.where(new, torch.full_like(st["min_dist"], float("nan")),
+                                      st["contact_dist"])
+    out["contact_seen"] = st["contact_seen"] & ~new
+    out["fallen"] = st["fallen"] & ~new
+    # goals
+    goal, out["goal_cursor"] = take_goals(tab["goal_bank"], st["goal_cursor"], skill, new)
+    out["goals_low"] = torch.any(out["goal_cursor"] > tab["goal_bank"].shape[1] - n)
+    fresh = goal_frame(goal, skill, align_rot, align_pos, tab["nominal_pos"], tab["t_contact0"],
+                       tab["win_lo0"], tab["win_hi0"])
+    for name, value in fresh.items():
+        old = st[name]
+        out[name] = torch.where(new.view(-1, *([1] * (old.dim() - 1))), value, old)
+    link_pos = link_state(site_pos, site_vel, site_rot, tab["skill_site"][skill])[0]
+    out["prev_link_pos"] = torch.where(rm, link_pos, st["prev_link_pos"])
+    out["actor"], out["critic"] = observe(
+        body_pos, body_rot, body_lin_vel, body_ang_vel, joint_pos, joint_vel, step_idx,
+        out["pause"], skill, tab["ref_offset"], tab["ref_length"], tab["ref_vec"],
+        tab["ref_body_rot"], tab["ref_joint"], align_rot, align_pos, out["win_lo"],
+        out["win_hi"], out["t_contact"], tab["onehot"], out["target_pos"], out["target_dir"],
+        out["target_axis"], out["target_offset"], out["encoder_bias"], tab["default_joint_pos"],
+        out["action"], c)
+    return out

@@ -24,11 +24,10 @@ from tensordict import TensorDict
 from skills.env import kernels
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.config import EnvConfig
-from skills.env.kernels import Kernels, StepConsts
+from skills.env.kernels import EventConsts, Kernels, StepConsts
 from skills.env.math import (
     quat_apply_inverse,
     quat_to_mat,
-    yaw_mat,
 )
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
@@ -249,6 +248,10 @@ class TaskEnv(VecEnv):
         self.bin_offset = torch.tensor(np.concatenate([[0], np.cumsum(nb)[:-1]]), device=dev)
         self.num_bins = torch.tensor(nb, device=dev)
         self.bin_fail = torch.zeros(int(sum(nb)), **f32)
+        self._bin_skill = torch.repeat_interleave(torch.arange(len(nb), device=dev),
+                                                  self.num_bins)
+        self._bin_last = torch.zeros(int(sum(nb)), dtype=torch.bool, device=dev)
+        self._bin_last[self.bin_offset + self.num_bins - 1] = True
         self.episode_sums = torch.zeros(len(REWARD_TERMS), n, **f32)
         self.reward_weights = torch.tensor(
             [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
@@ -274,7 +277,23 @@ class TaskEnv(VecEnv):
             chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),
             success_tol=float(cfg.commands.success_tol))
         self._k = Kernels(cfg.compile)
-        self._goal_bank: dict[int, list] = {}
+        rc = cfg.randomization
+        self._event_consts = EventConsts(
+            num_skills=self.num_skills, bin_steps=bin_steps,
+            adaptive=cfg.commands.adaptive_sampling,
+            adaptive_uniform=float(cfg.commands.adaptive_uniform),
+            adaptive_alpha=float(cfg.commands.adaptive_alpha),
+            encoder_bias=float(rc.encoder_bias), push_lo=float(rc.push_interval_s[0]),
+            push_hi=float(rc.push_interval_s[1]), episode_s=float(cfg.terminations.episode_s),
+            align_body=self.align_body)
+        self._goal_block = max(self.GOAL_BLOCK, 2 * n)
+        self._goal_bank = torch.zeros(self.num_skills, self._goal_block, 10, **f32)
+        self._goal_cursor = torch.full((self.num_skills,), self._goal_block, dtype=torch.long,
+                                       device=dev)
+        self._no_force = torch.full((n,), -1, dtype=torch.long, device=dev)
+        self._ensure_goals()
+        self._reference_states()
+        self._tab = self._event_tables()
         self._terms = torch.zeros(len(REWARD_TERMS), n, **f32)
         self.term_means = torch.zeros(len(REWARD_TERMS), **f32)
 
@@ -303,6 +322,35 @@ class TaskEnv(VecEnv):
                 m.geom_friction[g, 0] = base.geom_friction[g, 0] * scale
             out.append(m)
         return out
+
+    def _reference_states(self) -> None:
+        """Every reference row as a reset state: the physics state, its sensor row (one
+        mj_forward each, here once, instead of one per reset) and the pinned root pose."""
+        ref, b = self.ref, self.backend
+        rq = ref.root_quat
+        self._ref_states, self._ref_mocap = b.make_states(
+            ref.joint_pos.double().numpy(), ref.joint_vel.double().numpy(),
+            ref.root_pos.double().numpy(), rq.double().numpy(),
+            ref.root_lin_vel.double().numpy(),
+            quat_apply_inverse(rq, ref.root_ang_vel).double().numpy())
+        self._ref_sensors = b.sensors_of(self._ref_states, self._ref_mocap)
+
+    def _event_tables(self) -> dict[str, torch.Tensor]:
+        """The constant tensors of ``kernels.events`` (reference, bins, goals, skills)."""
+        lay, dev = self.backend.layout, self.device
+        return {
+            "bin_offset": self.bin_offset, "num_bins": self.num_bins,
+            "bin_skill": self._bin_skill, "bin_last": self._bin_last,
+            "ref_offset": self.ref.offset, "ref_length": self.ref.length,
+            "ref_sens": torch.from_numpy(
+                self._ref_sensors[:, lay.start:lay.start + lay.size]).to(dev),
+            "ref_joints": torch.from_numpy(self._ref_states[:, self._joint_cols]).to(dev),
+            "ref_body_pos": self.ref.body_pos, "ref_body_rot": self.ref.body_rot,
+            "ref_vec": self._ref_vec, "ref_joint": self._ref_joint,
+            "goal_bank": self._goal_bank, "nominal_pos": self.nominal_pos,
+            "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
+            "skill_site": self.skill_site, "onehot": self._skill_onehot,
+            "default_joint_pos": self.default_joint_pos}
 
     def _end_effector_bodies(self, model: mujoco.MjModel) -> torch.Tensor:
         """Tracked bodies that carry a foot site or an interaction site (termination check)."""
@@ -350,48 +398,41 @@ class TaskEnv(VecEnv):
 
     # --- goals -------------------------------------------------------------------------------
 
-    def _sample_goals(self, env_ids: torch.Tensor) -> None:
-        """Targets from each env's skill goal region (skills.goals), in motion coordinates.
-
-        Drawn in blocks of ``GOAL_BLOCK`` per skill and handed out in order: the same i.i.d.
-        draws as one call per reset, without the per-call cost (~1 ms) of the sampler."""
-        if len(env_ids) == 0:
-            return
-        skills = self.skill[env_ids]
-        n = len(env_ids)
-        pos = torch.empty(n, 3, device=self.device)
-        dirs, axes = torch.empty_like(pos), torch.empty_like(pos)
-        dt = torch.empty(n, device=self.device)
-        for k in torch.unique(skills).tolist():
-            sel = torch.nonzero(skills == k).squeeze(-1)
-            pos[sel], dirs[sel], axes[sel], dt[sel] = self._draw_goals(k, len(sel))
-        self._set_goal_tensors(env_ids, pos, dirs, axes, dt)
-
     GOAL_BLOCK = 1024
 
-    def _draw_goals(self, k: int, n: int) -> tuple[torch.Tensor, ...]:
-        """The next n draws of skill k's goal block (refilled when used up)."""
-        bank = self._goal_bank.get(k)
-        if bank is None or bank[1] + n > len(bank[0][0]):
-            g = self.skills[k].sample_goals(max(n, self.GOAL_BLOCK), self.rng)
-            bank = [tuple(self._t(x) for x in (g.position, g.direction, g.axis, g.time_offset)),
-                    0]
-            self._goal_bank[k] = bank
-        arrays, i = bank
-        bank[1] = i + n
-        return tuple(x[i:i + n] for x in arrays)
+    def _sample_goals(self, env_ids: torch.Tensor) -> None:
+        """Targets from each env's skill goal region (skills.goals), in motion coordinates:
+        the next draws of the skill's goal block (what kernels.events does on resets)."""
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[env_ids] = True
+        goal, self._goal_cursor = kernels.take_goals(self._goal_bank, self._goal_cursor,
+                                                     self.skill, mask)
+        self._ensure_goals()  # keep N draws for the next call
+        self._set_goal_tensors(env_ids, goal[env_ids, 0:3], goal[env_ids, 3:6],
+                               goal[env_ids, 6:9], goal[env_ids, 9])
+
+    def _ensure_goals(self) -> None:
+        """Refill the goal blocks with fewer than N draws left (new i.i.d. draws, in blocks of
+        at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size)."""
+        low = self._goal_cursor > self._goal_block - self.num_envs
+        if not bool(low.any()):
+            return
+        for k in torch.nonzero(low).squeeze(-1).tolist():
+            g = self.skills[k].sample_goals(self._goal_block, self.rng)
+            block = np.concatenate((g.position, g.direction, g.axis,
+                                    np.asarray(g.time_offset).reshape(-1, 1)), axis=1)
+            self._goal_bank[k] = self._t(block)
+            self._goal_cursor[k] = 0
 
     def _set_goal_tensors(self, env_ids: torch.Tensor, pos: torch.Tensor, dirs: torch.Tensor,
                           axes: torch.Tensor, dt: torch.Tensor) -> None:
-        a = self.align_rot[env_ids]
-        self.target_pos[env_ids] = (a @ pos[:, :, None])[..., 0] + self.align_pos[env_ids]
-        self.target_offset[env_ids] = pos - self.nominal_pos[self.skill[env_ids]]
-        self.target_dir[env_ids] = (a @ dirs[:, :, None])[..., 0]
-        self.target_axis[env_ids] = (a @ axes[:, :, None])[..., 0]
         k = self.skill[env_ids]
-        self.t_contact[env_ids] = self.t_contact0[k] + dt
-        self.win_lo[env_ids] = self.win_lo0[k] + dt
-        self.win_hi[env_ids] = self.win_hi0[k] + dt
+        goal = torch.cat((pos, dirs, axes, dt[:, None]), dim=-1)
+        fresh = kernels.goal_frame(goal, k, self.align_rot[env_ids], self.align_pos[env_ids],
+                                   self.nominal_pos, self.t_contact0, self.win_lo0,
+                                   self.win_hi0)
+        for name, value in fresh.items():
+            getattr(self, name)[env_ids] = value
 
     @_inference
     def set_goals(self, env_ids: torch.Tensor, skill_index: int | torch.Tensor,
@@ -428,101 +469,77 @@ class TaskEnv(VecEnv):
     # --- resets ------------------------------------------------------------------------------
 
     def _sample_start_steps(self, skills: torch.Tensor) -> torch.Tensor:
-        """Reference-state initialisation: a start bin biased towards bins that failed."""
-        cc = self.cfg.commands
-        steps = torch.zeros_like(skills)
-        for k in torch.unique(skills).tolist():
-            sel = torch.nonzero(skills == k).squeeze(-1)
-            nb = int(self.num_bins[k])
-            o = int(self.bin_offset[k])
-            fail = self.bin_fail[o:o + nb]
-            if cc.adaptive_sampling and float(fail.sum()) > 0:
-                # a failure is often caused a little earlier: spread each bin's rate backwards
-                spread = fail + 0.5 * torch.cat((fail[1:], fail.new_zeros(1)))
-                p = cc.adaptive_uniform / nb + (1 - cc.adaptive_uniform) * spread / spread.sum()
-            else:
-                p = torch.full((nb,), 1.0 / nb, device=self.device)
-            bins = torch.multinomial(p, len(sel), replacement=True, generator=self.gen)
-            within = torch.randint(0, self.bin_steps, (len(sel),), generator=self.gen,
-                                   device=self.device)
-            last = int(self.ref.length[k]) - 1
-            steps[sel] = torch.clamp(bins * self.bin_steps + within, max=max(last - 1, 0))
-        return steps
-
-    def _record_failures(self, env_ids: torch.Tensor) -> None:
-        a = self.cfg.commands.adaptive_alpha
-        bins = self.bin_offset[self.skill[env_ids]] + torch.minimum(
-            self.step_idx[env_ids] // self.bin_steps, self.num_bins[self.skill[env_ids]] - 1)
-        counts = torch.bincount(bins, minlength=self.bin_fail.numel()).float()
-        self.bin_fail.mul_(1 - a).add_(a * counts)
+        """Reference-state initialisation: start steps biased towards bins that failed."""
+        u = torch.rand(2, len(skills), generator=self.gen, device=self.device)
+        return kernels.start_steps(skills.to(self.device), u[0], u[1], self.bin_fail,
+                                   self._bin_skill, self._bin_last, self.bin_offset,
+                                   self.num_bins, self.ref.length, self._event_consts)
 
     def _reset_envs(self, env_ids: torch.Tensor, start_steps: torch.Tensor | None = None,
                     sample: bool = True) -> None:
-        """RSI: put the envs in the reference state of a (new) skill at a start frame."""
-        if len(env_ids) == 0:
-            return
-        n = len(env_ids)
-        if sample:
-            self.skill[env_ids] = torch.randint(0, self.num_skills, (n,), generator=self.gen,
-                                                device=self.device)
-        k = self.skill[env_ids]
-        steps = self._sample_start_steps(k) if start_steps is None else start_steps
-        self.step_idx[env_ids] = steps
-        self.pause[env_ids] = 0
-        rows = self.ref.offset[k] + steps
-        # alignment: identity for a floating base (the robot starts where the reference is);
-        # a pinned root aligns the reference's first frame with the pinned anchor.
-        self.align_pos[env_ids] = 0.0
-        self.align_rot[env_ids] = torch.eye(3, device=self.device)
-        self.align_yaw[env_ids] = 0.0
-        rc = self.cfg.randomization
-        self.encoder_bias[env_ids] = (torch.rand(n, self.num_actions, generator=self.gen,
-                                                 device=self.device) * 2 - 1) * rc.encoder_bias
-        jp = self.ref.joint_pos[rows]
-        jv = self.ref.joint_vel[rows]
-        rq = self.ref.root_quat[rows]
-        self.backend.set_state(
-            env_ids.cpu().numpy(), jp.cpu().numpy(), jv.cpu().numpy(),
-            root_pos=self.ref.root_pos[rows].cpu().numpy(), root_quat=rq.cpu().numpy(),
-            root_lin_vel=self.ref.root_lin_vel[rows].cpu().numpy(),
-            root_ang_vel_local=quat_apply_inverse(rq, self.ref.root_ang_vel[rows]).cpu().numpy())
-        self.action[env_ids] = 0.0
-        self.prev_action[env_ids] = 0.0
-        self.episode_length_buf[env_ids] = 0
-        self.push_timer[env_ids] = self._push_interval(n)
-        self.explicit_goal[env_ids] = False
-        self.hold[env_ids] = False
-        self._start_motion_outcome(env_ids)
-        if sample:
-            self._sample_goals(env_ids)
+        """RSI: put the envs in the reference state of a (new) skill at a start frame (their
+        current skill and the given start steps with ``sample`` False)."""
+        reset = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        reset[env_ids] = True
+        force_skill, force_step = self._no_force, self._no_force
+        if not sample:
+            force_skill = torch.where(reset, self.skill, self._no_force)
+        if start_steps is not None:
+            force_step = self._no_force.clone()
+            force_step[env_ids] = start_steps.to(self.device)
+        self._run_events(reset, torch.zeros_like(reset), torch.zeros_like(reset), force_skill,
+                         force_step)
+
+    # buffers kernels.events reads and returns (key, attribute)
+    _EVENT_STATE = (
+        ("skill", "skill"), ("step_idx", "step_idx"), ("pause", "pause"),
+        ("episode_length", "episode_length_buf"), ("bin_fail", "bin_fail"),
+        ("episode_sums", "episode_sums"), ("align_rot", "align_rot"),
+        ("align_pos", "align_pos"), ("align_yaw", "align_yaw"),
+        ("encoder_bias", "encoder_bias"), ("action", "action"), ("prev_action", "prev_action"),
+        ("push_timer", "push_timer"), ("explicit_goal", "explicit_goal"), ("hold", "hold"),
+        ("motion_start", "motion_start"), ("min_dist", "min_dist"),
+        ("contact_dist", "contact_dist"), ("contact_seen", "contact_seen"),
+        ("fallen", "fallen"), ("goal_cursor", "_goal_cursor"), ("target_pos", "target_pos"),
+        ("target_dir", "target_dir"), ("target_axis", "target_axis"),
+        ("target_offset", "target_offset"), ("t_contact", "t_contact"), ("win_lo", "win_lo"),
+        ("win_hi", "win_hi"), ("prev_link_pos", "prev_link_pos"))
+    # and the state it reads back (the reset envs' rows from the reference)
+    _EVENT_READ = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
+                   "body_ang_vel", "body_rot", "site_rot", "site_pos", "site_vel", "contacts")
+
+    def _run_events(self, reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
+                    force_skill: torch.Tensor | None = None,
+                    force_step: torch.Tensor | None = None, log: bool = False) -> None:
+        """Resets and new chained motions (kernels.events), then the reset envs' physics
+        state (precomputed rows, no MuJoCo call) and the observations."""
+        u = torch.rand(self.num_envs, 4 + self.num_actions, generator=self.gen,
+                       device=self.device)
+        st = {key: getattr(self, attr) for key, attr in self._EVENT_STATE}
+        out = self._k.events(*self._raw_state(), st, reset, due, fail,
+                             self._no_force if force_skill is None else force_skill,
+                             self._no_force if force_step is None else force_step, u,
+                             self._tab, self._consts, self._event_consts)
+        for key, attr in self._EVENT_STATE:
+            setattr(self, attr, out[key])
+        for key in self._EVENT_READ:
+            setattr(self, key, out[key])
+        if bool(out["goals_low"]):  # keep N draws for the next call
+            self._ensure_goals()
+        ids = torch.nonzero(reset).squeeze(-1)
+        if len(ids):
+            rows = out["rows"][ids].cpu().numpy()
+            self.backend.set_rows(ids.cpu().numpy(), self._ref_states[rows],
+                                  self._ref_sensors[rows], self._ref_mocap[rows])
+            if log:
+                for name, value in zip(REWARD_TERMS, out["log"].tolist(), strict=True):
+                    self._extras_log[f"Episode_Reward/{name}"] = value
+        self.obs = TensorDict({"actor": out["actor"], "critic": out["critic"]},
+                              batch_size=[self.num_envs], device=self.device)
 
     def _push_interval(self, n: int) -> torch.Tensor:
         lo, hi = self.cfg.randomization.push_interval_s
         return lo + (hi - lo) * torch.rand(n, generator=self.gen, device=self.device)
-
-    def _align_to_robot(self, env_ids: torch.Tensor, rows: torch.Tensor) -> None:
-        """Re-anchor: map the reference anchor at ``rows`` onto the robot's anchor (xy, yaw)."""
-        b = self.align_body
-        ref_p = self.ref.body_pos[rows, b]
-        ref_r = self.ref.body_rot[rows, b]
-        rob_p = self.body_pos[env_ids, b]
-        rob_r = self.body_rot[env_ids, b]
-        self._set_alignment(env_ids, yaw_mat(rob_r) @ yaw_mat(ref_r).transpose(1, 2), ref_p, rob_p)
-
-    def _set_alignment(self, env_ids: torch.Tensor, rot: torch.Tensor, ref_p: torch.Tensor,
-                       rob_p: torch.Tensor) -> None:
-        t = rob_p - (rot @ ref_p[:, :, None])[..., 0]
-        t[:, 2] = 0.0
-        self.align_rot[env_ids] = rot
-        self.align_yaw[env_ids] = torch.atan2(rot[:, 1, 0], rot[:, 0, 0])
-        self.align_pos[env_ids] = t
-
-    def _start_motion_outcome(self, env_ids: torch.Tensor) -> None:
-        self.motion_start[env_ids] = self.step_idx[env_ids]
-        self.min_dist[env_ids] = float("inf")
-        self.contact_dist[env_ids] = float("nan")
-        self.contact_seen[env_ids] = False
-        self.fallen[env_ids] = False
 
     def pop_completed(self) -> dict[str, torch.Tensor] | None:
         """The outcomes of all motions finished since the last call, concatenated: env, skill,
@@ -539,9 +556,6 @@ class TaskEnv(VecEnv):
 
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
-        self._read_state()
-        self.prev_link_pos = self.link_state()[0].clone()
-        self.obs = self._observations()
 
     # --- VecEnv ------------------------------------------------------------------------------
 
@@ -583,9 +597,8 @@ class TaskEnv(VecEnv):
         terminated, time_out = post["bad"], post["time_out"]
         if bool(post["ended_any"]):  # selected when popped (pop_completed)
             self.completed.append((post["ended"], post["record"]))
-        if bool(post["event"]):
-            self._events(post)
-            self.obs = self._observations()
+        if bool(post["event"]):  # resets and new chained motions
+            self._run_events(dones, post["due"], terminated, log=True)
         else:
             self.obs = TensorDict({"actor": post["actor"], "critic": post["critic"]},
                                   batch_size=[self.num_envs], device=self.device)
@@ -606,45 +619,10 @@ class TaskEnv(VecEnv):
         ("prev_link_pos", "prev_link_pos"), ("contact_dist", "contact_dist"),
         ("contact_seen", "contact_seen"), ("fallen", "fallen"))
 
-    def _events(self, post: dict[str, torch.Tensor]) -> None:
-        """Resets (fell or timed out) and chained motions whose pause is over."""
-        terminated, dones = post["bad"], post["dones"]
-        reset_ids = torch.nonzero(dones).squeeze(-1)
-        if len(reset_ids):
-            fail_ids = torch.nonzero(terminated).squeeze(-1)
-            if len(fail_ids):
-                self._record_failures(fail_ids)
-            self._log_episodes(reset_ids)
-            self._reset_envs(reset_ids)
-        if self.cfg.commands.chain:
-            self._chain()
-        if len(reset_ids):
-            self.backend_refresh(reset_ids)
-            self.prev_link_pos[reset_ids] = self.link_state()[0][reset_ids]
-
     @property
     def term_values(self) -> dict[str, torch.Tensor]:
         """This step's unweighted reward terms by name ([N] each)."""
         return dict(zip(REWARD_TERMS, self._terms.unbind(0), strict=True))
-
-    def backend_refresh(self, env_ids: torch.Tensor) -> None:
-        """Tensors of freshly reset envs (their sensors were recomputed by the backend)."""
-        self._read_state()
-
-    def _chain(self) -> None:
-        """Envs whose pause after a motion is over (kernels.post_physics started it) get a new
-        skill and goal, re-anchored to the robot's current position and heading."""
-        due = (self.pause == 0) & (self.step_idx >= self.ref.length[self.skill])
-        due &= ~self.explicit_goal
-        if bool(due.any()):
-            ids = torch.nonzero(due).squeeze(-1)
-            n = len(ids)
-            self.skill[ids] = torch.randint(0, self.num_skills, (n,), generator=self.gen,
-                                            device=self.device)
-            self.step_idx[ids] = 0
-            self._align_to_robot(ids, self.ref.offset[self.skill[ids]])
-            self._start_motion_outcome(ids)
-            self._sample_goals(ids)
 
     def _push(self) -> None:
         """Pushes that are due (their timers run in kernels.pre_physics)."""
@@ -667,12 +645,6 @@ class TaskEnv(VecEnv):
         """Each env's interaction link: position, velocity, orientation axis (world)."""
         return kernels.link_state(self.site_pos, self.site_vel, self.site_rot,
                                   self.skill_site[self.skill])
-
-    def _log_episodes(self, env_ids: torch.Tensor) -> None:
-        means = self.episode_sums[:, env_ids].mean(dim=1) / self.cfg.terminations.episode_s
-        for name, value in zip(REWARD_TERMS, means.tolist(), strict=True):
-            self._extras_log[f"Episode_Reward/{name}"] = value
-        self.episode_sums[:, env_ids] = 0.0
 
     # --- observations ------------------------------------------------------------------------
 
