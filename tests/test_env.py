@@ -236,6 +236,38 @@ def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(f
         env.close()
 
 
+def test_resets_use_the_state_mujoco_computes_for_the_reference(kick):
+    """A reset env's sensors come from a table computed once per reference row; they are the
+    ones MuJoCo computes (mj_forward) in that state with the env's own randomised model, and
+    the physics continues from that state."""
+    robot, skill, motion = kick
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=8, seed=4, nthread=2))
+    names = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
+             "body_ang_vel", "site_pos", "site_vel", "contacts")
+    try:
+        gen = torch.Generator().manual_seed(0)
+        resets = 0
+        for _ in range(200):
+            obs, _, dones, _ = env.step(torch.randn(8, env.num_actions, generator=gen))
+            ids = torch.nonzero(dones).squeeze(-1)
+            if len(ids) == 0:
+                continue
+            resets += len(ids)
+            ours = {k: getattr(env, k).clone() for k in names}
+            assert torch.equal(env.episode_length_buf[ids], torch.zeros_like(ids))
+            env.backend.forward(ids.numpy())  # MuJoCo, each env's own model variant
+            env._read_state()
+            for k in names:
+                assert torch.allclose(getattr(env, k)[ids], ours[k][ids], atol=1e-5), k
+            assert torch.allclose(env._observations()["critic"][ids], obs["critic"][ids],
+                                  atol=1e-5)
+            if resets >= 6:
+                break
+        assert resets >= 6, "random actions should make the kick fall"
+    finally:
+        env.close()
+
+
 def test_chained_motion_reanchors_to_the_robot(kick):
     robot, skill, motion = kick
     cfg = EnvConfig(num_envs=2, seed=1, randomization=NO_RANDOM, nthread=1)

@@ -200,20 +200,6 @@ class MujocoBackend:
 
     # --- writing state ------------------------------------------------------------------------
 
-    def set_state(self, env_ids: np.ndarray, joint_pos: np.ndarray, joint_vel: np.ndarray,
-                  root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None,
-                  root_lin_vel: np.ndarray | None = None,
-                  root_ang_vel_local: np.ndarray | None = None) -> None:
-        """Reset the given envs to a state (zero warm start), then refresh their sensors."""
-        if len(env_ids) == 0:
-            return
-        states, mocap = self.make_states(joint_pos, joint_vel, root_pos, root_quat,
-                                         root_lin_vel, root_ang_vel_local)
-        self.state[env_ids] = states
-        if self.mocap and root_pos is not None:
-            self.mocap_pose[env_ids] = mocap
-        self.forward(env_ids)
-
     def make_states(self, joint_pos: np.ndarray, joint_vel: np.ndarray,
                     root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None,
                     root_lin_vel: np.ndarray | None = None,
@@ -267,7 +253,8 @@ class MujocoBackend:
             self.state[env_ids, d:d + 3] += lin_vel
 
     def forward(self, env_ids: np.ndarray) -> None:
-        """Recompute sensors for a few envs (after a reset); not on the per-step path."""
+        """Recompute the sensors of some envs from their state (mj_forward, each env's own
+        model); resets use precomputed rows instead (``set_rows``)."""
         d = self._scratch
         for i in env_ids:
             m = self._env_models[i]

@@ -2,7 +2,8 @@
 
 ``TaskEnv.step`` makes two calls, ``pre_physics`` before the physics and ``post_physics``
 after it, and stores the results; only steps on which an env resets or starts a new chained
-motion run more (eager bookkeeping, then ``observations`` again). Being pure, the functions can
+motion make a third, ``events`` (all resets and new motions of the step, masked, and the
+observations again). Being pure, the functions can
 be handed to ``torch.compile`` (``EnvConfig.compile``): each step's ~400 small torch kernels,
 whose fixed per-op cost dominates a 16-env step on a CPU, then run as fused loops. The eager
 call is the same code, so both paths give the same numbers (to float rounding).

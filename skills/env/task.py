@@ -564,8 +564,8 @@ class TaskEnv(VecEnv):
 
     @_inference
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """Two fused task calls (kernels.pre_physics / post_physics) around the physics; the
-        bookkeeping of motions that end, resets and chaining runs only on steps that have any."""
+        """Two fused task calls (kernels.pre_physics / post_physics) around the physics, and
+        a third (kernels.events) only on steps on which an env resets or starts a new motion."""
         k = self._k
         self.prev_action = self.action
         pre = k.pre_physics(actions.to(self.device), self.step_idx, self.pause, self.skill,
