@@ -327,12 +327,13 @@ class TaskEnv(VecEnv):
         """Every reference row as a reset state: the physics state, its sensor row (one
         mj_forward each, here once, instead of one per reset) and the pinned root pose."""
         ref, b = self.ref, self.backend
-        rq = ref.root_quat
+
+        def f64(x: torch.Tensor) -> np.ndarray:
+            return x.detach().cpu().double().numpy()
+
         self._ref_states, self._ref_mocap = b.make_states(
-            ref.joint_pos.double().numpy(), ref.joint_vel.double().numpy(),
-            ref.root_pos.double().numpy(), rq.double().numpy(),
-            ref.root_lin_vel.double().numpy(),
-            quat_apply_inverse(rq, ref.root_ang_vel).double().numpy())
+            f64(ref.joint_pos), f64(ref.joint_vel), f64(ref.root_pos), f64(ref.root_quat),
+            f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)))
         self._ref_sensors = b.sensors_of(self._ref_states, self._ref_mocap)
 
     def _event_tables(self) -> dict[str, torch.Tensor]:
