@@ -407,7 +407,7 @@ def test_goal_draws_stay_fresh_and_inside_the_region_across_blocks(forehand):
         draws = []
         with torch.inference_mode():  # env buffers are inference tensors
             for _ in range(3 * env.GOAL_BLOCK // 4 + 7):  # three blocks and a bit
-                env._sample_goals(ids)
+                env._reset_envs(ids)
                 draws.append(env.target_offset.clone())
         offsets = torch.cat(draws).double().numpy()
         assert len(np.unique(offsets, axis=0)) == len(offsets)

@@ -224,11 +224,14 @@ class MujocoBackend:
                 st[:, d + 3:d + 6] = root_ang_vel_local
         return st, mocap
 
-    def sensors_of(self, states: np.ndarray, mocap: np.ndarray) -> np.ndarray:
-        """The sensor rows [M, nsensordata] MuJoCo computes (mj_forward) in each state."""
-        d, m = self._scratch, self.model
-        out = np.empty((len(states), m.nsensordata))
+    def sensors_of(self, states: np.ndarray, mocap: np.ndarray,
+                   models: list[mujoco.MjModel] | None = None) -> np.ndarray:
+        """The sensor rows [M, nsensordata] MuJoCo computes (mj_forward) in each state, with
+        the base model or one model per state."""
+        d = self._scratch
+        out = np.empty((len(states), self.model.nsensordata))
         for i, st in enumerate(states):
+            m = self.model if models is None else models[i]
             mujoco.mj_setState(m, d, st, STATE_SPEC)
             if self.mocap:
                 d.mocap_pos[0], d.mocap_quat[0] = mocap[i, :3], mocap[i, 3:]
@@ -255,16 +258,9 @@ class MujocoBackend:
     def forward(self, env_ids: np.ndarray) -> None:
         """Recompute the sensors of some envs from their state (mj_forward, each env's own
         model); resets use precomputed rows instead (``set_rows``)."""
-        d = self._scratch
-        for i in env_ids:
-            m = self._env_models[i]
-            mujoco.mj_setState(m, d, self.state[i], STATE_SPEC)
-            if self.mocap:
-                d.mocap_pos[0] = self.mocap_pose[i, :3]
-                d.mocap_quat[0] = self.mocap_pose[i, 3:]
-            mujoco.mj_forward(m, d)
-            self.sensors[i] = d.sensordata
-            self.obs_state[i] = self.state[i]
+        self.sensors[env_ids] = self.sensors_of(self.state[env_ids], self.mocap_pose[env_ids],
+                                                [self._env_models[i] for i in env_ids])
+        self.obs_state[env_ids] = self.state[env_ids]
 
     def set_variant(self, env_ids: np.ndarray, variants: np.ndarray) -> None:
         self.variant_of_env[env_ids] = variants

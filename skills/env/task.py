@@ -401,20 +401,10 @@ class TaskEnv(VecEnv):
 
     GOAL_BLOCK = 1024
 
-    def _sample_goals(self, env_ids: torch.Tensor) -> None:
-        """Targets from each env's skill goal region (skills.goals), in motion coordinates:
-        the next draws of the skill's goal block (what kernels.events does on resets)."""
-        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        mask[env_ids] = True
-        goal, self._goal_cursor = kernels.take_goals(self._goal_bank, self._goal_cursor,
-                                                     self.skill, mask)
-        self._ensure_goals()  # keep N draws for the next call
-        self._set_goal_tensors(env_ids, goal[env_ids, 0:3], goal[env_ids, 3:6],
-                               goal[env_ids, 6:9], goal[env_ids, 9])
-
     def _ensure_goals(self) -> None:
         """Refill the goal blocks with fewer than N draws left (new i.i.d. draws, in blocks of
-        at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size)."""
+        at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size); the
+        resets (kernels.events) take the next draws of their skill's block, in env order."""
         low = self._goal_cursor > self._goal_block - self.num_envs
         if not bool(low.any()):
             return
@@ -511,13 +501,14 @@ class TaskEnv(VecEnv):
 
     def _run_events(self, reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
                     force_skill: torch.Tensor | None = None,
-                    force_step: torch.Tensor | None = None, log: bool = False) -> None:
+                    force_step: torch.Tensor | None = None, log: bool = False,
+                    raw: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         """Resets and new chained motions (kernels.events), then the reset envs' physics
         state (precomputed rows, no MuJoCo call) and the observations."""
         u = torch.rand(self.num_envs, 4 + self.num_actions, generator=self.gen,
                        device=self.device)
         st = {key: getattr(self, attr) for key, attr in self._EVENT_STATE}
-        out = self._k.events(*self._raw_state(), st, reset, due, fail,
+        out = self._k.events(*(raw or self._raw_state()), st, reset, due, fail,
                              self._no_force if force_skill is None else force_skill,
                              self._no_force if force_step is None else force_step, u,
                              self._tab, self._consts, self._event_consts)
@@ -535,8 +526,11 @@ class TaskEnv(VecEnv):
             if log:
                 for name, value in zip(REWARD_TERMS, out["log"].tolist(), strict=True):
                     self._extras_log[f"Episode_Reward/{name}"] = value
-        self.obs = TensorDict({"actor": out["actor"], "critic": out["critic"]},
-                              batch_size=[self.num_envs], device=self.device)
+        self.obs = self._obs_dict(out["actor"], out["critic"])
+
+    def _obs_dict(self, actor: torch.Tensor, critic: torch.Tensor) -> TensorDict:
+        return TensorDict({"actor": actor, "critic": critic}, batch_size=[self.num_envs],
+                          device=self.device)
 
     def _push_interval(self, n: int) -> torch.Tensor:
         lo, hi = self.cfg.randomization.push_interval_s
@@ -581,8 +575,9 @@ class TaskEnv(VecEnv):
                 self._push()
         root_pose = pre["root_pose"].cpu().numpy() if self.fixed else None
         self.backend.step(pre["targets"].cpu().numpy(), root_pose)
+        raw = self._raw_state()
         post = k.post_physics(
-            *self._raw_state(), self.pause, self.step_idx, self.skill, self.episode_length_buf,
+            *raw, self.pause, self.step_idx, self.skill, self.episode_length_buf,
             self.ref.offset, self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint,
             self.align_rot, self.align_pos, self.skill_site, self.win_lo, self.win_hi,
             self.t_contact, self.target_pos, self.target_dir, self.target_axis, self.target_offset,
@@ -599,10 +594,9 @@ class TaskEnv(VecEnv):
         if bool(post["ended_any"]):  # selected when popped (pop_completed)
             self.completed.append((post["ended"], post["record"]))
         if bool(post["event"]):  # resets and new chained motions
-            self._run_events(dones, post["due"], terminated, log=True)
+            self._run_events(dones, post["due"], terminated, log=True, raw=raw)
         else:
-            self.obs = TensorDict({"actor": post["actor"], "critic": post["critic"]},
-                                  batch_size=[self.num_envs], device=self.device)
+            self.obs = self._obs_dict(post["actor"], post["critic"])
         extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
         self._extras_log = {}
         return self.obs, rew, dones, extras
@@ -658,8 +652,7 @@ class TaskEnv(VecEnv):
             self.align_pos, self.win_lo, self.win_hi, self.t_contact, self._skill_onehot,
             self.target_pos, self.target_dir, self.target_axis, self.target_offset,
             self.encoder_bias, self.default_joint_pos, self.action, self._consts)
-        return TensorDict({"actor": actor, "critic": critic}, batch_size=[self.num_envs],
-                          device=self.device)
+        return self._obs_dict(actor, critic)
 
     def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
         """Names and sizes of the observation blocks, in order (stored in checkpoints)."""
