@@ -249,10 +249,15 @@ class MujocoBackend:
         if self.mocap:
             self.mocap_pose[env_ids] = mocap
 
-    def add_root_velocity(self, env_ids: np.ndarray, lin_vel: np.ndarray) -> None:
-        """A push: add a world-frame linear velocity to the base of some envs."""
-        if self.floating and len(env_ids):
-            d = self._qvel0 + self.root_dadr
+    def add_root_velocity(self, env_ids: np.ndarray | None, lin_vel: np.ndarray) -> None:
+        """A push: add a world-frame linear velocity to the base of some envs (None: all,
+        ``lin_vel`` [N, 3] with zero rows for the envs not pushed)."""
+        if not self.floating:
+            return
+        d = self._qvel0 + self.root_dadr
+        if env_ids is None:
+            self.state[:, d:d + 3] += lin_vel
+        elif len(env_ids):
             self.state[env_ids, d:d + 3] += lin_vel
 
     def forward(self, env_ids: np.ndarray) -> None:

@@ -1,12 +1,14 @@
 """The per-step task math as pure functions of batched tensors (no state, no Python per env).
 
-``TaskEnv.step`` makes two calls, ``pre_physics`` before the physics and ``post_physics``
-after it, and stores the results; only steps on which an env resets or starts a new chained
-motion make a third, ``events`` (all resets and new motions of the step, masked, and the
-observations again). Being pure, the functions can
-be handed to ``torch.compile`` (``EnvConfig.compile``): each step's ~400 small torch kernels,
-whose fixed per-op cost dominates a 16-env step on a CPU, then run as fused loops. The eager
-call is the same code, so both paths give the same numbers (to float rounding).
+``TaskEnv.step`` makes one call after the physics, ``step``: rewards, terminations, outcomes,
+the resets and new chained motions of the step (masked over all envs), the observations and
+what the next physics step needs besides the action (``controls``). Before the physics only
+``targets = base + scale * action`` is left. Being pure, the functions can be handed to
+``torch.compile`` (``EnvConfig.compile``): each step's ~500 small torch kernels, whose fixed
+per-op cost dominates a 16-env step on a CPU, then run as one fused loop, and the per-call
+cost of a compiled function (guards, buffers, Python glue, all cold after the physics has
+run on both cores) is paid once a step. The eager call is the same code, so both paths give
+the same numbers (to float rounding).
 """
 
 from __future__ import annotations
@@ -246,80 +248,79 @@ def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: t
     return torch.cat((pos, quat), dim=-1)
 
 
-def pre_physics(actions: torch.Tensor, step_idx: torch.Tensor, pause: torch.Tensor,
-                skill: torch.Tensor, ref_offset: torch.Tensor, ref_length: torch.Tensor,
-                ref_joint_pos: torch.Tensor, ref_root_pos: torch.Tensor,
-                ref_root_quat: torch.Tensor, default_joint_pos: torch.Tensor,
-                action_scale: torch.Tensor, encoder_bias: torch.Tensor,
-                align_rot: torch.Tensor, align_pos: torch.Tensor, align_yaw: torch.Tensor,
-                push_timer: torch.Tensor, c: StepConsts) -> dict[str, torch.Tensor]:
-    """Actions -> PD targets (residual: around the next reference frame), the pinned root's
-    substep poses (fixed root) and the push timers, in one call."""
-    action = actions.to(torch.float32).clamp(-100.0, 100.0)
-    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
-    base = ref_joint_pos[nxt] if c.residual else default_joint_pos
-    out = {"action": action, "targets": base + action_scale * action - encoder_bias}
+def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
+             c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
+    """What the next physics step needs besides the action, computed at the end of a step
+    (so that ``TaskEnv.step`` turns the policy's action into PD targets with one op): the
+    target base (the next reference frame in residual mode, else the default pose, less the
+    encoder bias), the pinned root's substep poses (fixed root) and the pushes that are due
+    (their velocity change; the timers restart)."""
+    step_idx, skill = st["step_idx"], st["skill"]
+    nxt = ref_rows(step_idx + 1, skill, tab["ref_offset"], tab["ref_length"])
+    base = tab["ref_joint"][nxt, :c.num_joints] if c.residual else tab["default_joint_pos"]
+    out = {"base": base - st["encoder_bias"]}
     if c.fixed:
-        paused = pause > 0
-        r0 = ref_rows(step_idx, skill, ref_offset, ref_length)
-        r1 = torch.where(paused, r0, nxt)
-        out["root_pose"] = root_substeps(ref_root_pos, ref_root_quat, r0, r1, align_rot,
-                                         align_pos, align_yaw, c.decimation)
+        r0 = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
+        r1 = torch.where(st["pause"] > 0, r0, nxt)
+        out["root_pose"] = root_substeps(tab["ref_root_pos"], tab["ref_root_quat"], r0, r1,
+                                         st["align_rot"], st["align_pos"], st["align_yaw"],
+                                         c.decimation)
     if c.push:
-        timer = push_timer - c.step_dt
-        out["push_timer"] = timer
-        out["push_due"] = torch.any(timer <= 0)
+        j = 4 + c.num_joints
+        due = st["push_timer"] <= 0
+        dv = (u[:, j:j + 3] * 2 - 1) * e.push_vel
+        dv = torch.cat((dv[:, :2], torch.zeros_like(dv[:, 2:])), dim=-1)
+        out["push_dv"] = torch.where(due[:, None], dv, torch.zeros_like(dv))
+        out["push_due"] = torch.any(due)
+        out["push_timer"] = torch.where(
+            due, e.push_lo + (e.push_hi - e.push_lo) * u[:, j + 3], st["push_timer"])
     return out
 
 
-def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
-                 step_idx: torch.Tensor, skill: torch.Tensor, episode_length: torch.Tensor,
-                 ref_offset: torch.Tensor, ref_length: torch.Tensor, ref_vec: torch.Tensor,
-                 ref_rot: torch.Tensor, ref_joint: torch.Tensor, align_rot: torch.Tensor,
-                 align_pos: torch.Tensor, skill_site: torch.Tensor, win_lo: torch.Tensor,
-                 win_hi: torch.Tensor, t_contact: torch.Tensor, target_pos: torch.Tensor,
-                 target_dir: torch.Tensor, target_axis: torch.Tensor,
-                 target_offset: torch.Tensor, min_dist: torch.Tensor,
-                 contact_dist: torch.Tensor, contact_seen: torch.Tensor, fallen: torch.Tensor,
-                 prev_link_pos: torch.Tensor, hold: torch.Tensor, explicit_goal: torch.Tensor,
-                 motion_start: torch.Tensor, reward_scale: torch.Tensor,
-                 action: torch.Tensor, prev_action: torch.Tensor, soft_lower: torch.Tensor,
-                 soft_upper: torch.Tensor,
-                 imitation_var: torch.Tensor, target_var: torch.Tensor,
-                 reward_weights: torch.Tensor, episode_sums: torch.Tensor,
-                 ee_body: torch.Tensor, onehot: torch.Tensor, encoder_bias: torch.Tensor,
-                 default_joint_pos: torch.Tensor, c: StepConsts) -> dict[str, torch.Tensor]:
-    """Everything between two physics calls in one function: advance the reference clock,
-    read the state, reward, track the motion's outcome, decide dones, start the pause of the
-    motions that end (chaining), and observe. ``record`` holds every env's outcome, for the
-    ``ended`` ones; ``event`` says whether any env resets or starts a new chained motion (then
-    ``TaskEnv`` does that and observes again); on most steps nothing else runs."""
-    episode_length = episode_length + 1
-    paused = pause > 0
-    pause = torch.where(paused, pause - 1, pause)
-    step_idx = torch.where(paused, step_idx, step_idx + 1)
+def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
+            action: torch.Tensor, tab: dict[str, torch.Tensor],
+            c: StepConsts) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """The step's physics result turned into task state: advance the reference clock, read
+    the state, reward, track the motion's outcome, decide dones and start the pause of the
+    motions that end (chaining). Returns the new state and the step's results (reward,
+    dones, bad, time_out, due, ended, the packed outcome ``record`` of every env)."""
+    out = dict(st)
+    episode_length = st["episode_length_buf"] + 1
+    paused = st["pause"] > 0
+    pause = torch.where(paused, st["pause"] - 1, st["pause"])
+    step_idx = torch.where(paused, st["step_idx"], st["step_idx"] + 1)
+    skill = st["skill"]
     (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
      site_pos, site_vel, contacts) = read_state(sens, joints, c.num_bodies, c.num_sites,
                                                 c.num_joints)
-    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
-    r_pos, r_rot, r_lin, r_ang = reference_world(ref_vec[rows], ref_rot[rows], align_rot,
-                                                 align_pos, c.num_bodies)
-    link_pos, link_vel, link_axis = link_state(site_pos, site_vel, site_rot, skill_site[skill])
+    out.update(joint_pos=joint_pos, joint_vel=joint_vel, body_pos=body_pos, body_quat=body_quat,
+               body_lin_vel=body_lin_vel, body_ang_vel=body_ang_vel, body_rot=body_rot,
+               site_rot=site_rot, site_pos=site_pos, site_vel=site_vel, contacts=contacts)
+    ref_length = tab["ref_length"]
+    rows = ref_rows(step_idx, skill, tab["ref_offset"], ref_length)
+    r_pos, r_rot, r_lin, r_ang = reference_world(tab["ref_vec"][rows], tab["ref_body_rot"][rows],
+                                                 st["align_rot"], st["align_pos"], c.num_bodies)
+    link_pos, link_vel, link_axis = link_state(site_pos, site_vel, site_rot,
+                                               tab["skill_site"][skill])
     t = step_idx.to(torch.float32) * c.step_dt
-    win = in_window(t, win_lo, win_hi, pause)
+    win = in_window(t, st["win_lo"], st["win_hi"], pause)
+    target_pos = st["target_pos"]
     terms, bad, rel_pos, step_dist, best = step_terms(
         body_pos, body_rot, body_lin_vel, body_ang_vel, r_pos, r_rot, r_lin, r_ang, link_pos,
-        link_vel, link_axis, prev_link_pos, target_pos, target_dir, target_axis, min_dist, win,
-        reward_scale[skill], action, prev_action, joint_pos, soft_lower, soft_upper, contacts,
-        imitation_var, target_var, ee_body, c.anchor, c.fixed, c.ee_height, c.anchor_height,
-        c.anchor_ori)
-    weighted = terms * reward_weights[:, None]
+        link_vel, link_axis, st["prev_link_pos"], target_pos, st["target_dir"],
+        st["target_axis"], st["min_dist"], win, tab["reward_scale"][skill], action,
+        st["action"], joint_pos, tab["soft_lower"], tab["soft_upper"], contacts,
+        tab["imitation_var"], tab["target_var"], tab["ee_body"], c.anchor, c.fixed,
+        c.ee_height, c.anchor_height, c.anchor_ori)
+    weighted = terms * tab["reward_weights"][:, None]
     # outcome of the current motion: the closest approach so far (from the target term) and
     # the plain distance at the contact time
     dist = torch.sqrt(torch.sum((link_pos - target_pos) ** 2, dim=-1))
-    at_contact = (t >= t_contact) & ~contact_seen & (pause == 0)
+    contact_seen = st["contact_seen"]
+    at_contact = (t >= st["t_contact"]) & ~contact_seen & (pause == 0)
     time_out = episode_length >= c.max_episode_length
     length = ref_length[skill]
+    hold, explicit_goal = st["hold"], st["explicit_goal"]
     active = (step_idx <= length - 1) & ~hold
     motion_end = (step_idx >= length - 1) & ~paused & active
     if not c.chain:
@@ -328,82 +329,53 @@ def post_physics(sens: torch.Tensor, joints: torch.Tensor, pause: torch.Tensor,
     ended = (motion_end | bad | time_out) & active
     # the outcome of each motion that ends now (completed, fell or timed out); decided: it
     # started before its window and fell or got past the window (an RSI start after the
-    # window, or a time-out inside it, decides nothing). Fresh copies: the state tensors are
-    # reset in place for the envs that restart.
-    contact_dist = torch.where(at_contact, dist, contact_dist)
-    t_start = motion_start.to(torch.float32) * c.step_dt
-    record = {"skill": skill.clone(), "target_error": best.clone(), "min_dist": best.clone(),
-              "dist_at_contact_time": contact_dist.clone(), "fallen": bad.clone(),
-              "success": (best < c.success_tol) & ~bad, "target": target_pos.clone(),
-              "decided": (t_start <= win_lo) & (bad | (t >= win_hi))}
+    # window, or a time-out inside it, decides nothing). One [N, 9] row per env (RECORD).
+    contact_dist = torch.where(at_contact, dist, st["contact_dist"])
+    t_start = st["motion_start"].to(torch.float32) * c.step_dt
+    record = torch.cat((
+        skill.to(torch.float32)[:, None], best[:, None], contact_dist[:, None],
+        bad.to(torch.float32)[:, None], ((best < c.success_tol) & ~bad).to(torch.float32)[:, None],
+        target_pos, ((t_start <= st["win_lo"]) & (bad | (t >= st["win_hi"]))).to(
+            torch.float32)[:, None]), dim=-1)
     hold = hold | (motion_end & explicit_goal)
     if c.chain:
         # a motion ended: the reference holds its last frame for a pause; when the pause is
-        # over (``due``) TaskEnv starts a new skill re-anchored to the robot
+        # over (``due``) a new skill starts re-anchored to the robot (events)
         chain = motion_end & ~dones & ~explicit_goal
         pause = torch.where(chain, c.chain_pause, pause)
         step_idx = torch.where(chain, length, step_idx)
         due = (pause == 0) & (step_idx >= length) & ~explicit_goal & ~dones
     else:
         due = torch.zeros_like(dones)
-    # observations of the state the next action is chosen in
-    actor, critic = observe(
-        body_pos, body_rot, body_lin_vel, body_ang_vel, joint_pos, joint_vel, step_idx, pause,
-        skill, ref_offset, ref_length, ref_vec, ref_rot, ref_joint, align_rot, align_pos,
-        win_lo, win_hi, t_contact, onehot, target_pos, target_dir, target_axis, target_offset,
-        encoder_bias, default_joint_pos, action, c)
-    return {
-        "episode_length": episode_length, "pause": pause, "step_idx": step_idx, "hold": hold,
-        "joint_pos": joint_pos, "joint_vel": joint_vel, "body_pos": body_pos,
-        "body_quat": body_quat, "body_lin_vel": body_lin_vel, "body_ang_vel": body_ang_vel,
-        "body_rot": body_rot, "site_rot": site_rot, "site_pos": site_pos, "site_vel": site_vel,
-        "contacts": contacts, "terms": terms, "term_means": terms.mean(dim=1),
-        "reward": weighted.sum(dim=0), "episode_sums": episode_sums + weighted,
-        "rel_pos": rel_pos, "step_dist": step_dist, "min_dist": best, "prev_link_pos": link_pos,
-        "contact_dist": contact_dist, "contact_seen": contact_seen | at_contact,
-        "fallen": fallen | bad, "bad": bad, "time_out": time_out, "dones": dones,
-        "ended": ended, "record": record, "ended_any": torch.any(ended),
-        "event": torch.any(dones | due), "due": due, "actor": actor, "critic": critic,
-    }
+    out.update(
+        episode_length_buf=episode_length, pause=pause, step_idx=step_idx, hold=hold,
+        terms=terms, term_means=terms.mean(dim=1), episode_sums=st["episode_sums"] + weighted,
+        rel_ref_pos=rel_pos, step_dist=step_dist, min_dist=best, prev_link_pos=link_pos,
+        contact_dist=contact_dist, contact_seen=contact_seen | at_contact,
+        fallen=st["fallen"] | bad, prev_action=st["action"], action=action)
+    if c.push:
+        out["push_timer"] = st["push_timer"] - c.step_dt
+    return out, {"reward": weighted.sum(dim=0), "dones": dones, "bad": bad,
+                 "time_out": time_out, "due": due, "ended": ended, "record": record}
 
 
-class Kernels:
-    """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
-    an unsupported build) falls back to its eager self once, with a warning.
-
-    Compiled graphs are specialised on their inputs' shapes and on the ``StepConsts`` values,
-    so every environment size or configuration adds a graph to each function's cache; the
-    cache limit is raised so that a long-lived worker that trains many jobs keeps compiled
-    code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
-
-    # the step's two fused calls, and the parts TaskEnv also calls alone (after resets, in
-    # set_goals, for tests and evaluation)
-    NAMES = ("pre_physics", "post_physics", "events", "read_state", "reference_world",
-             "observe")
-    RECOMPILE_LIMIT = 64
-
-    def __init__(self, compile: bool) -> None:
-        if compile:
-            cfg = torch._dynamo.config
-            cfg.recompile_limit = max(cfg.recompile_limit, self.RECOMPILE_LIMIT)
-            cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
-                                                  4 * self.RECOMPILE_LIMIT)
-        for name in self.NAMES:
-            fn = globals()[name]
-            setattr(self, name, self._compiled(name, fn) if compile else fn)
-
-    def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        compiled = torch.compile(fn, dynamic=False)
-
-        def call(*args: Any) -> Any:
-            try:
-                return compiled(*args)
-            except Exception as exc:  # noqa: BLE001 - any compiler failure: run eagerly
-                log.warning("torch.compile of %s failed (%s); running it eagerly", name, exc)
-                setattr(self, name, fn)
-                return fn(*args)
-
-        return call
+def step(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
+         action: torch.Tensor, u: torch.Tensor, tab: dict[str, torch.Tensor], c: StepConsts,
+         e: EventConsts) -> dict[str, torch.Tensor]:
+    """Everything between two physics calls in one function: ``advance``, then the resets
+    and new chained motions of the step (``events``, masked: on most steps it changes
+    nothing), the observations and the next step's ``controls``. ``flags`` (any reset, any
+    motion ended, goal blocks low, any push due) is all TaskEnv reads to decide what else
+    to do in Python."""
+    joints = state[:, tab["joint_cols"]]
+    st, x = advance(sens, joints, st, action, tab, c)
+    ev = events(sens, state, st, x["dones"], x["due"], x["bad"], tab["no_force"],
+                tab["no_force"], u, tab, c, e)
+    push_due = ev["push_due"] if c.push else torch.zeros_like(ev["goals_low"])
+    flags = torch.stack((torch.any(x["dones"]), torch.any(x["ended"]), ev["goals_low"],
+                         push_due))
+    return {**ev, "reward": x["reward"], "dones": x["dones"], "ended": x["ended"],
+            "record": x["record"], "time_outs": x["time_out"] & ~x["bad"], "flags": flags}
 
 
 # --- resets and chained motions ---------------------------------------------------------------
@@ -420,6 +392,7 @@ class EventConsts(NamedTuple):
     encoder_bias: float
     push_lo: float
     push_hi: float
+    push_vel: float
     episode_s: float
     align_body: int
 
@@ -489,7 +462,7 @@ def align_to(rob_p: torch.Tensor, rob_r: torch.Tensor, ref_p: torch.Tensor,
     return rot, t, torch.atan2(rot[:, 1, 0], rot[:, 0, 0])
 
 
-def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
+def events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
            reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
            force_skill: torch.Tensor, force_step: torch.Tensor, u: torch.Tensor,
            tab: dict[str, torch.Tensor], c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
@@ -501,7 +474,10 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
     and TaskEnv writes the matching physics state), fresh randomisation and a goal; ``due``
     envs (their pause after a motion is over) get a new skill and goal, re-anchored to the
     robot. The failures (``fail``) update the RSI bins first, and the reset envs' episode
-    reward sums are averaged (``log``) and cleared. ``u`` [N, 4 + J] holds the uniforms."""
+    reward sums are averaged (``log``) and cleared. ``u`` [N, 8 + J] holds the uniforms.
+    Returns the new state (``st``), the reset envs' reference ``rows``, the observations and
+    the next step's ``controls``."""
+    joints = state[:, tab["joint_cols"]]
     out = dict(st)
     n = reset.shape[0]
     # failure estimate per start bin (EMA, on steps with failures)
@@ -513,7 +489,7 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
     out["bin_fail"] = bin_fail
     # episode sums of the envs that reset
     r = reset.to(torch.float32)
-    out["log"] = (st["episode_sums"] * r).sum(dim=1) / r.sum().clamp(min=1) / e.episode_s
+    log = (st["episode_sums"] * r).sum(dim=1) / r.sum().clamp(min=1) / e.episode_s
     out["episode_sums"] = st["episode_sums"] * (1 - r)
     # skills and steps
     new = reset | due
@@ -526,7 +502,6 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
     out["skill"], out["step_idx"] = skill, step_idx
     out["pause"] = torch.where(reset, torch.zeros_like(st["pause"]), st["pause"])
     rows = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
-    out["rows"] = rows
     # the reset envs' state: the reference's precomputed sensor rows
     (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
      site_pos, site_vel, contacts) = read_state(
@@ -554,8 +529,8 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
     out["encoder_bias"] = torch.where(rm, bias, st["encoder_bias"])
     out["action"] = torch.where(rm, torch.zeros_like(st["action"]), st["action"])
     out["prev_action"] = torch.where(rm, torch.zeros_like(st["action"]), st["prev_action"])
-    out["episode_length"] = torch.where(reset, torch.zeros_like(st["episode_length"]),
-                                        st["episode_length"])
+    out["episode_length_buf"] = torch.where(reset, torch.zeros_like(st["episode_length_buf"]),
+                                            st["episode_length_buf"])
     out["push_timer"] = torch.where(reset, e.push_lo + (e.push_hi - e.push_lo) * u[:, 3],
                                     st["push_timer"])
     out["explicit_goal"] = st["explicit_goal"] & ~reset
@@ -570,7 +545,7 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
     out["fallen"] = st["fallen"] & ~new
     # goals
     goal, out["goal_cursor"] = take_goals(tab["goal_bank"], st["goal_cursor"], skill, new)
-    out["goals_low"] = torch.any(out["goal_cursor"] > tab["goal_bank"].shape[1] - n)
+    goals_low = torch.any(out["goal_cursor"] > tab["goal_bank"].shape[1] - n)
     fresh = goal_frame(goal, skill, align_rot, align_pos, tab["nominal_pos"], tab["t_contact0"],
                        tab["win_lo0"], tab["win_hi0"])
     for name, value in fresh.items():
@@ -578,11 +553,53 @@ def events(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor]
         out[name] = torch.where(new.view(-1, *([1] * (old.dim() - 1))), value, old)
     link_pos = link_state(site_pos, site_vel, site_rot, tab["skill_site"][skill])[0]
     out["prev_link_pos"] = torch.where(rm, link_pos, st["prev_link_pos"])
-    out["actor"], out["critic"] = observe(
+    actor, critic = observe(
         body_pos, body_rot, body_lin_vel, body_ang_vel, joint_pos, joint_vel, step_idx,
         out["pause"], skill, tab["ref_offset"], tab["ref_length"], tab["ref_vec"],
         tab["ref_body_rot"], tab["ref_joint"], align_rot, align_pos, out["win_lo"],
         out["win_hi"], out["t_contact"], tab["onehot"], out["target_pos"], out["target_dir"],
         out["target_axis"], out["target_offset"], out["encoder_bias"], tab["default_joint_pos"],
         out["action"], c)
-    return out
+    ctl = controls(out, u, tab, c, e)
+    if c.push:
+        out["push_timer"] = ctl.pop("push_timer")
+    return {"st": out, "rows": rows, "goals_low": goals_low, "log": log, "actor": actor,
+            "critic": critic, **ctl}
+
+
+class Kernels:
+    """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
+    an unsupported build) falls back to its eager self once, with a warning.
+
+    Compiled graphs are specialised on their inputs' shapes and on the ``StepConsts`` values,
+    so every environment size or configuration adds a graph to each function's cache; the
+    cache limit is raised so that a long-lived worker that trains many jobs keeps compiled
+    code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
+
+    # the step's fused call, the resets TaskEnv also makes alone (reset_all, set_goals), and
+    # the parts it calls for tests and evaluation
+    NAMES = ("step", "events", "read_state", "reference_world", "observe")
+    RECOMPILE_LIMIT = 64
+
+    def __init__(self, compile: bool) -> None:
+        if compile:
+            cfg = torch._dynamo.config
+            cfg.recompile_limit = max(cfg.recompile_limit, self.RECOMPILE_LIMIT)
+            cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
+                                                  4 * self.RECOMPILE_LIMIT)
+        for name in self.NAMES:
+            fn = globals()[name]
+            setattr(self, name, self._compiled(name, fn) if compile else fn)
+
+    def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        compiled = torch.compile(fn, dynamic=False)
+
+        def call(*args: Any) -> Any:
+            try:
+                return compiled(*args)
+            except Exception as exc:  # noqa: BLE001 - any compiler failure: run eagerly
+                log.warning("torch.compile of %s failed (%s); running it eagerly", name, exc)
+                setattr(self, name, fn)
+                return fn(*args)
+
+        return call

@@ -209,50 +209,54 @@ class TaskEnv(VecEnv):
         self.soft_lower = torch.where(lim, mid - soft * half, torch.full_like(mid, -1e9))
         self.soft_upper = torch.where(lim, mid + soft * half, torch.full_like(mid, 1e9))
 
-        # per-env buffers
+        # per-env state: one dict of tensors (``_st``, read as attributes: ``env.step_idx``),
+        # which the step's kernels take and return whole
         f32 = dict(dtype=torch.float32, device=dev)
-        self.skill = torch.zeros(n, dtype=torch.long, device=dev)
-        self.step_idx = torch.zeros(n, dtype=torch.long, device=dev)
-        self.pause = torch.zeros(n, dtype=torch.long, device=dev)
-        self.align_pos = torch.zeros(n, 3, **f32)
-        self.align_rot = torch.eye(3, **f32).repeat(n, 1, 1)  # heading-only rotations
-        self.align_yaw = torch.zeros(n, **f32)
-        self.target_pos = torch.zeros(n, 3, **f32)
-        self.target_offset = torch.zeros(n, 3, **f32)  # target - nominal, motion coordinates
-        self.target_dir = torch.zeros(n, 3, **f32)
-        self.target_axis = torch.zeros(n, 3, **f32)
-        self.t_contact = torch.zeros(n, **f32)
-        self.win_lo = torch.zeros(n, **f32)
-        self.win_hi = torch.zeros(n, **f32)
-        self.explicit_goal = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.hold = torch.zeros(n, dtype=torch.bool, device=dev)  # explicit goal, motion done
-        self.action = torch.zeros(n, J, **f32)
-        self.prev_action = torch.zeros(n, J, **f32)
-        self.encoder_bias = torch.zeros(n, J, **f32)
-        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
-        self.push_timer = torch.zeros(n, **f32)
-        # outcome of the current motion
-        self.min_dist = torch.full((n,), float("inf"), **f32)
-        self.motion_start = torch.zeros(n, dtype=torch.long, device=dev)
-        self.contact_dist = torch.full((n,), float("nan"), **f32)
-        self.contact_seen = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.fallen = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.prev_link_pos = torch.zeros(n, 3, **f32)
-        self.step_dist = torch.zeros(n, **f32)
-        # (ended mask, every env's outcome record) of the steps where motions ended
-        self.completed: list[tuple[torch.Tensor, dict[str, torch.Tensor]]] = []
+        B, S = len(bodies), len(self.sites)
+
+        def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            return torch.zeros(n, *shape, dtype=dtype, device=dev)
+
+        long, bool_ = torch.long, torch.bool
+        self._st: dict[str, torch.Tensor] = {
+            "skill": zeros(dtype=long), "step_idx": zeros(dtype=long),
+            "pause": zeros(dtype=long), "episode_length_buf": zeros(dtype=long),
+            "align_pos": zeros(3), "align_rot": torch.eye(3, **f32).repeat(n, 1, 1),
+            "align_yaw": zeros(),  # heading-only alignment of the reference (re-anchoring)
+            "target_pos": zeros(3), "target_dir": zeros(3), "target_axis": zeros(3),
+            "target_offset": zeros(3),  # target - nominal, motion coordinates
+            "t_contact": zeros(), "win_lo": zeros(), "win_hi": zeros(),
+            "explicit_goal": zeros(dtype=bool_),
+            "hold": zeros(dtype=bool_),  # explicit goal, motion done
+            "action": zeros(J), "prev_action": zeros(J), "encoder_bias": zeros(J),
+            "push_timer": zeros(),
+            # outcome of the current motion
+            "min_dist": torch.full((n,), float("inf"), **f32), "motion_start": zeros(dtype=long),
+            "contact_dist": torch.full((n,), float("nan"), **f32),
+            "contact_seen": zeros(dtype=bool_), "fallen": zeros(dtype=bool_),
+            "prev_link_pos": zeros(3), "step_dist": zeros(),
+            # the state read from the physics (kernels.read_state)
+            "joint_pos": zeros(J), "joint_vel": zeros(J), "body_pos": zeros(B, 3),
+            "body_quat": zeros(B, 4), "body_lin_vel": zeros(B, 3), "body_ang_vel": zeros(B, 3),
+            "body_rot": zeros(B, 3, 3), "site_rot": zeros(S, 3, 3), "site_pos": zeros(S, 3),
+            "site_vel": zeros(S, 3), "contacts": zeros(), "rel_ref_pos": zeros(B, 3),
+            "terms": torch.zeros(len(REWARD_TERMS), n, **f32),
+            "term_means": torch.zeros(len(REWARD_TERMS), **f32),
+            "episode_sums": torch.zeros(len(REWARD_TERMS), n, **f32),
+        }
+        # (ended mask, every env's packed outcome record) of the steps where motions ended
+        self.completed: list[tuple[torch.Tensor, torch.Tensor]] = []
         # adaptive RSI: failure-rate estimate per start bin, per skill
         bin_steps = max(1, int(round(cfg.commands.bin_s / self.step_dt)))
         self.bin_steps = bin_steps
         nb = [(int(length) + bin_steps - 1) // bin_steps for length in self.ref.length]
         self.bin_offset = torch.tensor(np.concatenate([[0], np.cumsum(nb)[:-1]]), device=dev)
         self.num_bins = torch.tensor(nb, device=dev)
-        self.bin_fail = torch.zeros(int(sum(nb)), **f32)
+        self._st["bin_fail"] = torch.zeros(int(sum(nb)), **f32)
         self._bin_skill = torch.repeat_interleave(torch.arange(len(nb), device=dev),
                                                   self.num_bins)
         self._bin_last = torch.zeros(int(sum(nb)), dtype=torch.bool, device=dev)
         self._bin_last[self.bin_offset + self.num_bins - 1] = True
-        self.episode_sums = torch.zeros(len(REWARD_TERMS), n, **f32)
         self.reward_weights = torch.tensor(
             [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
         self._extras_log: dict[str, float] = {}
@@ -284,18 +288,24 @@ class TaskEnv(VecEnv):
             adaptive_uniform=float(cfg.commands.adaptive_uniform),
             adaptive_alpha=float(cfg.commands.adaptive_alpha),
             encoder_bias=float(rc.encoder_bias), push_lo=float(rc.push_interval_s[0]),
-            push_hi=float(rc.push_interval_s[1]), episode_s=float(cfg.terminations.episode_s),
+            push_hi=float(rc.push_interval_s[1]), push_vel=float(rc.push_vel),
+            episode_s=float(cfg.terminations.episode_s),
             align_body=self.align_body)
         self._goal_block = max(self.GOAL_BLOCK, 2 * n)
         self._goal_bank = torch.zeros(self.num_skills, self._goal_block, 10, **f32)
-        self._goal_cursor = torch.full((self.num_skills,), self._goal_block, dtype=torch.long,
-                                       device=dev)
+        self._st["goal_cursor"] = torch.full((self.num_skills,), self._goal_block,
+                                             dtype=torch.long, device=dev)
         self._no_force = torch.full((n,), -1, dtype=torch.long, device=dev)
         self._ensure_goals()
         self._reference_states()
-        self._tab = self._event_tables()
-        self._terms = torch.zeros(len(REWARD_TERMS), n, **f32)
-        self.term_means = torch.zeros(len(REWARD_TERMS), **f32)
+        # the backend's sensor block and snapshot state as float64 tensors sharing its arrays
+        # (written in place by every physics step and reset): nothing to convert per step
+        lay = b.layout
+        self._sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size])
+        self._state = torch.from_numpy(b.obs_state)
+        self._tab = self._tables()
+        self._ctl: dict[str, torch.Tensor] = {}  # kernels.controls of the next step
+        self._push_due = False
 
         self._read_state()
         self.reset_all()
@@ -336,22 +346,29 @@ class TaskEnv(VecEnv):
             f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)))
         self._ref_sensors = b.sensors_of(self._ref_states, self._ref_mocap)
 
-    def _event_tables(self) -> dict[str, torch.Tensor]:
-        """The constant tensors of ``kernels.events`` (reference, bins, goals, skills)."""
-        lay, dev = self.backend.layout, self.device
+    def _tables(self) -> dict[str, torch.Tensor]:
+        """The constant tensors of the step's kernels (reference, bins, goals, skills,
+        reward settings)."""
+        lay, dev, ref = self.backend.layout, self.device, self.ref
         return {
             "bin_offset": self.bin_offset, "num_bins": self.num_bins,
             "bin_skill": self._bin_skill, "bin_last": self._bin_last,
-            "ref_offset": self.ref.offset, "ref_length": self.ref.length,
+            "ref_offset": ref.offset, "ref_length": ref.length,
             "ref_sens": torch.from_numpy(
                 self._ref_sensors[:, lay.start:lay.start + lay.size]).to(dev),
             "ref_joints": torch.from_numpy(self._ref_states[:, self._joint_cols]).to(dev),
-            "ref_body_pos": self.ref.body_pos, "ref_body_rot": self.ref.body_rot,
+            "joint_cols": torch.from_numpy(self._joint_cols).to(dev),
+            "ref_body_pos": ref.body_pos, "ref_body_rot": ref.body_rot,
+            "ref_root_pos": ref.root_pos, "ref_root_quat": ref.root_quat,
             "ref_vec": self._ref_vec, "ref_joint": self._ref_joint,
             "goal_bank": self._goal_bank, "nominal_pos": self.nominal_pos,
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
             "skill_site": self.skill_site, "onehot": self._skill_onehot,
-            "default_joint_pos": self.default_joint_pos}
+            "default_joint_pos": self.default_joint_pos, "reward_scale": self.reward_scale,
+            "soft_lower": self.soft_lower, "soft_upper": self.soft_upper,
+            "imitation_var": self._imitation_var, "target_var": self._target_var,
+            "reward_weights": self.reward_weights, "ee_body": self._ee_body,
+            "no_force": self._no_force}
 
     def _end_effector_bodies(self, model: mujoco.MjModel) -> torch.Tensor:
         """Tracked bodies that carry a foot site or an interaction site (termination check)."""
@@ -368,23 +385,38 @@ class TaskEnv(VecEnv):
 
     # --- state -------------------------------------------------------------------------------
 
+    def __getattr__(self, name: str) -> torch.Tensor:
+        """Per-env state by name (``env.step_idx``): the entries of ``_st``."""
+        st = self.__dict__.get("_st")
+        if st is not None and name in st:
+            return st[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: object) -> None:
+        st = self.__dict__.get("_st")
+        if st is not None and name in st:  # e.g. rsl-rl randomising episode_length_buf
+            st[name] = value
+        else:
+            super().__setattr__(name, value)
+
     def _t(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(a).to(device=self.device, dtype=torch.float32)
 
     def _raw_state(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The backend's sensor block and joint columns (float64, no copy of the sensors)."""
-        b, lay = self.backend, self.backend.layout
-        return (torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size]).to(self.device),
-                torch.from_numpy(b.obs_state[:, self._joint_cols]).to(self.device))
+        """The backend's sensor block and snapshot state (float64 views of its arrays)."""
+        if self.device.type == "cpu":
+            return self._sens, self._state
+        return self._sens.to(self.device), self._state.to(self.device)
 
     def _read_state(self) -> None:
         """Batched state as float32 tensors (kernels.read_state: two conversions, then views)."""
         lay = self.backend.layout
-        sens, joints = self._raw_state()
-        (self.joint_pos, self.joint_vel, self.body_pos, self.body_quat, self.body_lin_vel,
-         self.body_ang_vel, self.body_rot, self.site_rot, self.site_pos, self.site_vel,
-         self.contacts) = self._k.read_state(sens, joints, lay.num_bodies, lay.num_sites,
-                                             self.num_actions)
+        sens, state = self._raw_state()
+        names = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
+                 "body_ang_vel", "body_rot", "site_rot", "site_pos", "site_vel", "contacts")
+        values = self._k.read_state(sens, state[:, self._tab["joint_cols"]], lay.num_bodies,
+                                    lay.num_sites, self.num_actions)
+        self._st.update(zip(names, values, strict=True))
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
@@ -405,7 +437,8 @@ class TaskEnv(VecEnv):
         """Refill the goal blocks with fewer than N draws left (new i.i.d. draws, in blocks of
         at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size); the
         resets (kernels.events) take the next draws of their skill's block, in env order."""
-        low = self._goal_cursor > self._goal_block - self.num_envs
+        cursor = self._st["goal_cursor"]
+        low = cursor > self._goal_block - self.num_envs
         if not bool(low.any()):
             return
         for k in torch.nonzero(low).squeeze(-1).tolist():
@@ -413,7 +446,7 @@ class TaskEnv(VecEnv):
             block = np.concatenate((g.position, g.direction, g.axis,
                                     np.asarray(g.time_offset).reshape(-1, 1)), axis=1)
             self._goal_bank[k] = self._t(block)
-            self._goal_cursor[k] = 0
+            cursor[k] = 0
 
     def _set_goal_tensors(self, env_ids: torch.Tensor, pos: torch.Tensor, dirs: torch.Tensor,
                           axes: torch.Tensor, dt: torch.Tensor) -> None:
@@ -481,73 +514,58 @@ class TaskEnv(VecEnv):
         self._run_events(reset, torch.zeros_like(reset), torch.zeros_like(reset), force_skill,
                          force_step)
 
-    # buffers kernels.events reads and returns (key, attribute)
-    _EVENT_STATE = (
-        ("skill", "skill"), ("step_idx", "step_idx"), ("pause", "pause"),
-        ("episode_length", "episode_length_buf"), ("bin_fail", "bin_fail"),
-        ("episode_sums", "episode_sums"), ("align_rot", "align_rot"),
-        ("align_pos", "align_pos"), ("align_yaw", "align_yaw"),
-        ("encoder_bias", "encoder_bias"), ("action", "action"), ("prev_action", "prev_action"),
-        ("push_timer", "push_timer"), ("explicit_goal", "explicit_goal"), ("hold", "hold"),
-        ("motion_start", "motion_start"), ("min_dist", "min_dist"),
-        ("contact_dist", "contact_dist"), ("contact_seen", "contact_seen"),
-        ("fallen", "fallen"), ("goal_cursor", "_goal_cursor"), ("target_pos", "target_pos"),
-        ("target_dir", "target_dir"), ("target_axis", "target_axis"),
-        ("target_offset", "target_offset"), ("t_contact", "t_contact"), ("win_lo", "win_lo"),
-        ("win_hi", "win_hi"), ("prev_link_pos", "prev_link_pos"))
-    # and the state it reads back (the reset envs' rows from the reference)
-    _EVENT_READ = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
-                   "body_ang_vel", "body_rot", "site_rot", "site_pos", "site_vel", "contacts")
-
     def _run_events(self, reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
                     force_skill: torch.Tensor | None = None,
-                    force_step: torch.Tensor | None = None, log: bool = False,
-                    raw: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
-        """Resets and new chained motions (kernels.events), then the reset envs' physics
-        state (precomputed rows, no MuJoCo call) and the observations."""
-        u = torch.rand(self.num_envs, 4 + self.num_actions, generator=self.gen,
-                       device=self.device)
-        st = {key: getattr(self, attr) for key, attr in self._EVENT_STATE}
-        out = self._k.events(*(raw or self._raw_state()), st, reset, due, fail,
+                    force_step: torch.Tensor | None = None) -> None:
+        """Resets and new chained motions outside a step (kernels.events): reset_all,
+        set_goals."""
+        sens, state = self._raw_state()
+        out = self._k.events(sens, state, self._st, reset, due, fail,
                              self._no_force if force_skill is None else force_skill,
-                             self._no_force if force_step is None else force_step, u,
-                             self._tab, self._consts, self._event_consts)
-        for key, attr in self._EVENT_STATE:
-            setattr(self, attr, out[key])
-        for key in self._EVENT_READ:
-            setattr(self, key, out[key])
-        if bool(out["goals_low"]):  # keep N draws for the next call
+                             self._no_force if force_step is None else force_step,
+                             self._uniforms(), self._tab, self._consts, self._event_consts)
+        push_due = bool(out["push_due"]) if self._consts.push else False
+        self._take(out, reset, bool(reset.any()), bool(out["goals_low"]), push_due)
+
+    def _uniforms(self) -> torch.Tensor:
+        """The uniforms of one call of kernels.events / kernels.step ([N, 8 + J]: skill, start
+        bin and step, push interval, encoder bias per joint, push velocity, next interval)."""
+        return torch.rand(self.num_envs, 8 + self.num_actions, generator=self.gen,
+                          device=self.device)
+
+    def _take(self, out: dict[str, torch.Tensor], reset: torch.Tensor, any_reset: bool,
+              goals_low: bool, push_due: bool) -> None:
+        """Keep a kernel's new state, observations and next controls; write the reset envs'
+        physics state (their precomputed reference rows, no MuJoCo call); refill goals."""
+        self._st = out["st"]
+        self._ctl = out
+        self._push_due = push_due
+        if goals_low:  # keep N draws for the next call
             self._ensure_goals()
-        ids = torch.nonzero(reset).squeeze(-1)
-        if len(ids):
+        if any_reset:
+            ids = torch.nonzero(reset).squeeze(-1)
             rows = out["rows"][ids].cpu().numpy()
             self.backend.set_rows(ids.cpu().numpy(), self._ref_states[rows],
                                   self._ref_sensors[rows], self._ref_mocap[rows])
-            if log:
-                for name, value in zip(REWARD_TERMS, out["log"].tolist(), strict=True):
-                    self._extras_log[f"Episode_Reward/{name}"] = value
         self.obs = self._obs_dict(out["actor"], out["critic"])
 
     def _obs_dict(self, actor: torch.Tensor, critic: torch.Tensor) -> TensorDict:
         return TensorDict({"actor": actor, "critic": critic}, batch_size=[self.num_envs],
                           device=self.device)
 
-    def _push_interval(self, n: int) -> torch.Tensor:
-        lo, hi = self.cfg.randomization.push_interval_s
-        return lo + (hi - lo) * torch.rand(n, generator=self.gen, device=self.device)
-
     def pop_completed(self) -> dict[str, torch.Tensor] | None:
         """The outcomes of all motions finished since the last call, concatenated: env, skill,
         target_error / min_dist (the window's closest approach), dist_at_contact_time, fallen,
         success, target, decided."""
-        parts = []
-        for mask, record in self.completed:
-            ids = torch.nonzero(mask).squeeze(-1)
-            parts.append({"env": ids, **{k: v[ids] for k, v in record.items()}})
-        self.completed.clear()
-        if not parts:
+        if not self.completed:
             return None
-        return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+        ids = torch.cat([torch.nonzero(mask).squeeze(-1) for mask, _ in self.completed])
+        rec = torch.cat([record[mask] for mask, record in self.completed])
+        self.completed.clear()
+        best = rec[:, 1]
+        return {"env": ids, "skill": rec[:, 0].long(), "target_error": best, "min_dist": best,
+                "dist_at_contact_time": rec[:, 2], "fallen": rec[:, 3] > 0.5,
+                "success": rec[:, 4] > 0.5, "target": rec[:, 5:8], "decided": rec[:, 8] > 0.5}
 
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
@@ -559,75 +577,34 @@ class TaskEnv(VecEnv):
 
     @_inference
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """Two fused task calls (kernels.pre_physics / post_physics) around the physics, and
-        a third (kernels.events) only on steps on which an env resets or starts a new motion."""
-        k = self._k
-        self.prev_action = self.action
-        pre = k.pre_physics(actions.to(self.device), self.step_idx, self.pause, self.skill,
-                            self.ref.offset, self.ref.length, self.ref.joint_pos,
-                            self.ref.root_pos, self.ref.root_quat, self.default_joint_pos,
-                            self.action_scale, self.encoder_bias, self.align_rot,
-                            self.align_pos, self.align_yaw, self.push_timer, self._consts)
-        self.action = pre["action"]
-        if self._consts.push:
-            self.push_timer = pre["push_timer"]
-            if bool(pre["push_due"]):
-                self._push()
-        root_pose = pre["root_pose"].cpu().numpy() if self.fixed else None
-        self.backend.step(pre["targets"].cpu().numpy(), root_pose)
-        raw = self._raw_state()
-        post = k.post_physics(
-            *raw, self.pause, self.step_idx, self.skill, self.episode_length_buf,
-            self.ref.offset, self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint,
-            self.align_rot, self.align_pos, self.skill_site, self.win_lo, self.win_hi,
-            self.t_contact, self.target_pos, self.target_dir, self.target_axis, self.target_offset,
-            self.min_dist, self.contact_dist, self.contact_seen, self.fallen,
-            self.prev_link_pos, self.hold, self.explicit_goal, self.motion_start,
-            self.reward_scale, self.action,
-            self.prev_action, self.soft_lower, self.soft_upper, self._imitation_var,
-            self._target_var, self.reward_weights, self.episode_sums, self._ee_body,
-            self._skill_onehot, self.encoder_bias, self.default_joint_pos, self._consts)
-        for name, attr in self._POST_STATE:
-            setattr(self, attr, post[name])
-        rew, dones = post["reward"], post["dones"]
-        terminated, time_out = post["bad"], post["time_out"]
-        if bool(post["ended_any"]):  # selected when popped (pop_completed)
-            self.completed.append((post["ended"], post["record"]))
-        if bool(post["event"]):  # resets and new chained motions
-            self._run_events(dones, post["due"], terminated, log=True, raw=raw)
-        else:
-            self.obs = self._obs_dict(post["actor"], post["critic"])
-        extras = {"time_outs": time_out & ~terminated, "log": self._extras_log}
+        """One op turns the action into PD targets (around ``controls``' base), then the
+        physics, then one fused task call (kernels.step); Python only acts on its ``flags``."""
+        action = actions.to(self.device, torch.float32).clamp(-100.0, 100.0)
+        ctl = self._ctl
+        targets = torch.addcmul(ctl["base"], self.action_scale, action)
+        if self._push_due:  # kernels.controls runs the push timers
+            self.backend.add_root_velocity(None, ctl["push_dv"].cpu().numpy())
+        self.backend.step(targets.cpu().numpy(),
+                          ctl["root_pose"].cpu().numpy() if self.fixed else None)
+        sens, state = self._raw_state()
+        out = self._k.step(sens, state, self._st, action, self._uniforms(), self._tab,
+                           self._consts, self._event_consts)
+        any_reset, ended_any, goals_low, push_due = out["flags"].tolist()
+        if ended_any:  # selected when popped (pop_completed)
+            self.completed.append((out["ended"], out["record"]))
+        dones = out["dones"]
+        self._take(out, dones, any_reset, goals_low, push_due)
+        if any_reset:
+            for name, value in zip(REWARD_TERMS, out["log"].tolist(), strict=True):
+                self._extras_log[f"Episode_Reward/{name}"] = value
+        extras = {"time_outs": out["time_outs"], "log": self._extras_log}
         self._extras_log = {}
-        return self.obs, rew, dones, extras
-
-    # post_physics outputs kept as env state (output name, attribute)
-    _POST_STATE = (
-        ("episode_length", "episode_length_buf"), ("pause", "pause"), ("step_idx", "step_idx"),
-        ("hold", "hold"),
-        ("joint_pos", "joint_pos"), ("joint_vel", "joint_vel"), ("body_pos", "body_pos"),
-        ("body_quat", "body_quat"), ("body_lin_vel", "body_lin_vel"),
-        ("body_ang_vel", "body_ang_vel"), ("body_rot", "body_rot"), ("site_rot", "site_rot"),
-        ("site_pos", "site_pos"), ("site_vel", "site_vel"), ("contacts", "contacts"),
-        ("terms", "_terms"), ("term_means", "term_means"), ("episode_sums", "episode_sums"),
-        ("rel_pos", "rel_ref_pos"), ("step_dist", "step_dist"), ("min_dist", "min_dist"),
-        ("prev_link_pos", "prev_link_pos"), ("contact_dist", "contact_dist"),
-        ("contact_seen", "contact_seen"), ("fallen", "fallen"))
+        return self.obs, out["reward"], dones, extras
 
     @property
     def term_values(self) -> dict[str, torch.Tensor]:
         """This step's unweighted reward terms by name ([N] each)."""
-        return dict(zip(REWARD_TERMS, self._terms.unbind(0), strict=True))
-
-    def _push(self) -> None:
-        """Pushes that are due (their timers run in kernels.pre_physics)."""
-        due = self.push_timer <= 0
-        ids = torch.nonzero(due).squeeze(-1)
-        v = self.cfg.randomization.push_vel
-        dv = (torch.rand(len(ids), 3, generator=self.gen, device=self.device) * 2 - 1) * v
-        dv[:, 2] = 0.0
-        self.backend.add_root_velocity(ids.cpu().numpy(), dv.cpu().numpy())
-        self.push_timer[ids] = self._push_interval(len(ids))
+        return dict(zip(REWARD_TERMS, self._st["terms"].unbind(0), strict=True))
 
     # --- rewards, terminations, outcomes -----------------------------------------------------
 
