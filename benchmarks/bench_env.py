@@ -5,7 +5,8 @@ PD targets, physics, observations, rewards, terminations, resets, chaining, goal
 (a) physics alone on the same backend doing the same physics work: the states and PD targets
 of a recorded task run of the same length are replayed through MujocoBackend.step (rollout
 thread pool + state/sensor copies, nothing else). The ratio (b)/(a) is the share of the
-physics rate that the task keeps; target >= 0.7. Both run under ``torch.inference_mode``, as
+physics rate that the task keeps; target >= 0.7. (a) and (b) alternate ``--repeats`` times;
+the rates reported are the best of each, the ratio the median of the adjacent pairs' ratios. Both run under ``torch.inference_mode``, as
 the training loop (skills.train.runner) steps the env.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -110,8 +112,13 @@ def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bo
         rates["task"].append(task())
     env.close()
     phys, tsk = max(rates["physics"]), max(rates["task"])
+    # the ratio of each adjacent (physics, task) pair, which saw the same machine speed; the
+    # median of those is the figure (this machine's speed drifts by up to 2x over seconds,
+    # so the two best-ofs can come from different moments)
+    paired = sorted(t / p for p, t in zip(rates["physics"], rates["task"], strict=True))
     return {"robot": robot.name, "num_envs": n, "physics_steps_per_s": phys,
-            "task_steps_per_s": tsk, "ratio": tsk / phys}
+            "task_steps_per_s": tsk, "ratio": statistics.median(paired),
+            "ratio_of_bests": tsk / phys, "pair_ratios": paired}
 
 
 def main() -> int:
@@ -122,7 +129,8 @@ def main() -> int:
     p.add_argument("--nthread", type=int, default=0)
     p.add_argument("--json", default=None)
     p.add_argument("--repeats", type=int, default=5,
-                   help="interleaved physics/task measurements; the best of each is kept")
+                   help="interleaved physics/task measurements (rates: the best of each; "
+                        "ratio: the median of the pairs' ratios)")
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="constraint-solver caps (EnvConfig.solver_iterations/_ls_iterations; "
                         "0 0 = the robot model's own, MuJoCo's 100 / 50)")

@@ -13,6 +13,7 @@ the same numbers (to float rounding).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -182,6 +183,147 @@ class StepConsts(NamedTuple):
     ttc_clip: float
     chain_pause: int
     success_tol: float
+    num_terms: int
+
+
+# --- the per-env state, packed ----------------------------------------------------------------
+# The env's state crosses each compiled call as three [N, width] tensors (float32, int64, bool)
+# instead of ~45 named ones: a compiled call's fixed cost (guards, buffers, Python glue; cold
+# after the physics) grows with the number of tensors in and out. Inside the kernels, and as
+# ``TaskEnv`` attributes, the fields are named views. Per-env shapes use J (joints), B
+# (tracked bodies), S (interaction sites) and R (reward terms); ``terms`` and
+# ``episode_sums`` are [R, N] as views (stored env-major).
+
+F32, I64, BOOL = 0, 1, 2
+GROUP_DTYPES = (torch.float32, torch.int64, torch.bool)
+STATE_FIELDS: tuple[tuple[str, int, tuple[Any, ...]], ...] = (
+    ("align_pos", F32, (3,)), ("align_rot", F32, (3, 3)), ("align_yaw", F32, ()),
+    ("target_pos", F32, (3,)), ("target_dir", F32, (3,)), ("target_axis", F32, (3,)),
+    ("target_offset", F32, (3,)), ("t_contact", F32, ()), ("win_lo", F32, ()),
+    ("win_hi", F32, ()), ("action", F32, ("J",)), ("prev_action", F32, ("J",)),
+    ("encoder_bias", F32, ("J",)), ("push_timer", F32, ()), ("min_dist", F32, ()),
+    ("contact_dist", F32, ()), ("prev_link_pos", F32, (3,)), ("step_dist", F32, ()),
+    ("joint_pos", F32, ("J",)), ("joint_vel", F32, ("J",)), ("body_pos", F32, ("B", 3)),
+    ("body_quat", F32, ("B", 4)), ("body_lin_vel", F32, ("B", 3)),
+    ("body_ang_vel", F32, ("B", 3)), ("body_rot", F32, ("B", 3, 3)),
+    ("site_rot", F32, ("S", 3, 3)), ("site_pos", F32, ("S", 3)), ("site_vel", F32, ("S", 3)),
+    ("contacts", F32, ()), ("rel_ref_pos", F32, ("B", 3)), ("terms", F32, ("R",)),
+    ("episode_sums", F32, ("R",)),
+    ("skill", I64, ()), ("step_idx", I64, ()), ("pause", I64, ()),
+    ("episode_length_buf", I64, ()), ("motion_start", I64, ()),
+    ("explicit_goal", BOOL, ()), ("hold", BOOL, ()), ("contact_seen", BOOL, ()),
+    ("fallen", BOOL, ()),
+)
+TERM_MAJOR = ("terms", "episode_sums")  # [R, N] as views
+# state that is not per env (failure bins, goal-block cursors, the step's mean terms)
+GLOBAL_FIELDS = ("bin_fail", "goal_cursor", "term_means")
+
+
+class Field(NamedTuple):
+    name: str
+    group: int
+    start: int
+    shape: tuple[int, ...]  # per env
+
+    @property
+    def width(self) -> int:
+        w = 1
+        for d in self.shape:
+            w *= d
+        return w
+
+
+def state_layout(c: StepConsts) -> tuple[tuple[Field, ...], tuple[int, int, int]]:
+    """The fields of the packed state for these sizes, and the width of each group."""
+    return _state_layout(c.num_joints, c.num_bodies, c.num_sites, c.num_terms)
+
+
+# Layouts are plain Python data, which a compiled function would otherwise guard field by
+# field on every call (~600 guards); ``assume_constant_result`` bakes them into the graph
+# instead, keyed by arguments that are guarded (the sizes, a table layout's content key).
+@torch._dynamo.assume_constant_result
+def _state_layout(num_joints: int, num_bodies: int, num_sites: int,
+                  num_terms: int) -> tuple[tuple[Field, ...], tuple[int, int, int]]:
+    dims = {"J": num_joints, "B": num_bodies, "S": num_sites, "R": num_terms}
+    widths = [0, 0, 0]
+    fields = []
+    for name, group, shape in STATE_FIELDS:
+        f = Field(name, group, widths[group], tuple(dims.get(d, d) for d in shape))
+        fields.append(f)
+        widths[group] += f.width
+    return tuple(fields), (widths[0], widths[1], widths[2])
+
+
+def field_view(packed: tuple[torch.Tensor, ...], f: Field) -> torch.Tensor:
+    """One named field of the packed state, as a view."""
+    blk = packed[f.group]
+    n = blk.shape[0]
+    if not f.shape:
+        return blk[:, f.start]
+    v = blk[:, f.start:f.start + f.width].reshape(n, *f.shape)
+    return v.transpose(0, 1) if f.name in TERM_MAJOR else v
+
+
+def unpack(packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
+           c: StepConsts) -> dict[str, torch.Tensor]:
+    """The packed state as a dict of named views (and the global fields)."""
+    fields, _ = state_layout(c)
+    return {**{f.name: field_view(packed, f) for f in fields}, **glob}
+
+
+def pack(st: dict[str, torch.Tensor], c: StepConsts
+         ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], dict[str, torch.Tensor]]:
+    """A state dict packed again: the three group tensors and the global fields."""
+    fields, _ = state_layout(c)
+    parts: list[list[torch.Tensor]] = [[], [], []]
+    for f in fields:
+        x = st[f.name]
+        if f.name in TERM_MAJOR:
+            x = x.transpose(0, 1)
+        parts[f.group].append(x.reshape(x.shape[0], -1).to(GROUP_DTYPES[f.group]))
+    packed = (torch.cat(parts[0], dim=1), torch.cat(parts[1], dim=1),
+              torch.cat(parts[2], dim=1))
+    return packed, {k: st[k] for k in GLOBAL_FIELDS}
+
+
+# the constant tables cross a call the same way: one flat tensor per dtype, named views inside
+TABLE_DTYPES = (torch.float32, torch.float64, torch.int64, torch.bool)
+TableLayout = tuple[tuple[str, int, int, tuple[int, ...]], ...]  # name, group, start, shape
+_TABLE_LAYOUTS: dict[str, TableLayout] = {}
+
+
+def pack_tables(tab: dict[str, torch.Tensor]) -> tuple[tuple[torch.Tensor, ...], str]:
+    """Constant tensors -> one flat tensor per dtype, and the key of the layout of their
+    views (``table_layout``; the key is the layout's content hash)."""
+    parts: list[list[torch.Tensor]] = [[] for _ in TABLE_DTYPES]
+    sizes = [0] * len(TABLE_DTYPES)
+    layout = []
+    for name, t in tab.items():
+        g = TABLE_DTYPES.index(t.dtype)
+        layout.append((name, g, sizes[g], tuple(t.shape)))
+        parts[g].append(t.reshape(-1))
+        sizes[g] += t.numel()
+    flat = tuple(torch.cat(p) if p else torch.zeros(0, dtype=d)
+                 for p, d in zip(parts, TABLE_DTYPES, strict=True))
+    key = hashlib.sha1(repr(tuple(layout)).encode()).hexdigest()[:20]
+    _TABLE_LAYOUTS[key] = tuple(layout)
+    return flat, key
+
+
+@torch._dynamo.assume_constant_result
+def table_layout(key: str) -> TableLayout:
+    return _TABLE_LAYOUTS[key]
+
+
+def table_views(flat: tuple[torch.Tensor, ...], key: str) -> dict[str, torch.Tensor]:
+    """The named tables, as views of the flat tensors."""
+    out = {}
+    for name, g, start, shape in table_layout(key):
+        n = 1
+        for d in shape:
+            n *= d
+        out[name] = flat[g][start:start + n].view(shape)
+    return out
 
 
 def ref_rows(step: torch.Tensor, skill: torch.Tensor, ref_offset: torch.Tensor,
@@ -359,22 +501,30 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
                  "time_out": time_out, "due": due, "ended": ended, "record": record}
 
 
-def step(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
-         action: torch.Tensor, u: torch.Tensor, tab: dict[str, torch.Tensor], c: StepConsts,
-         e: EventConsts) -> dict[str, torch.Tensor]:
+def step(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
+         glob: dict[str, torch.Tensor], action: torch.Tensor, u: torch.Tensor,
+         tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
+         e: EventConsts) -> dict[str, Any]:
     """Everything between two physics calls in one function: ``advance``, then the resets
-    and new chained motions of the step (``events``, masked: on most steps it changes
-    nothing), the observations and the next step's ``controls``. ``flags`` (any reset, any
-    motion ended, goal blocks low, any push due) is all TaskEnv reads to decide what else
-    to do in Python."""
+    and new chained motions of the step (``apply_events``, masked: on most steps it changes
+    nothing; run eagerly, it is skipped when there are none), the observations and the next
+    step's ``controls``, on the packed state. ``flags`` (any reset, any motion ended, goal
+    blocks low, any push due) is all TaskEnv reads to decide what else to do in Python."""
+    tab = table_views(tables, tkey)
     joints = state[:, tab["joint_cols"]]
-    st, x = advance(sens, joints, st, action, tab, c)
-    ev = events(sens, state, st, x["dones"], x["due"], x["bad"], tab["no_force"],
-                tab["no_force"], u, tab, c, e)
-    push_due = ev["push_due"] if c.push else torch.zeros_like(ev["goals_low"])
-    flags = torch.stack((torch.any(x["dones"]), torch.any(x["ended"]), ev["goals_low"],
-                         push_due))
-    return {**ev, "reward": x["reward"], "dones": x["dones"], "ended": x["ended"],
+    st, x = advance(sens, joints, unpack(packed, glob, c), action, tab, c)
+    dones = x["dones"]
+    if torch.compiler.is_compiling() or bool(torch.any(dones | x["due"])):
+        ev = apply_events(sens, state, st, dones, x["due"], x["bad"], tab["no_force"],
+                          tab["no_force"], u, tab, c, e)
+        goals_low = ev["goals_low"]
+    else:
+        ev = finish(st, u, tab, c, e)
+        goals_low = torch.zeros((), dtype=torch.bool, device=dones.device)
+    ev["packed"], ev["glob"] = pack(ev.pop("st"), c)
+    push_due = ev["push_due"] if c.push else torch.zeros_like(goals_low)
+    flags = torch.stack((torch.any(dones), torch.any(x["ended"]), goals_low, push_due))
+    return {**ev, "reward": x["reward"], "dones": dones, "ended": x["ended"],
             "record": x["record"], "time_outs": x["time_out"] & ~x["bad"], "flags": flags}
 
 
@@ -462,10 +612,11 @@ def align_to(rob_p: torch.Tensor, rob_r: torch.Tensor, ref_p: torch.Tensor,
     return rot, t, torch.atan2(rot[:, 1, 0], rot[:, 0, 0])
 
 
-def events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
-           reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
-           force_skill: torch.Tensor, force_step: torch.Tensor, u: torch.Tensor,
-           tab: dict[str, torch.Tensor], c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
+def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
+                 reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
+                 force_skill: torch.Tensor, force_step: torch.Tensor, u: torch.Tensor,
+                 tab: dict[str, torch.Tensor], c: StepConsts,
+                 e: EventConsts) -> dict[str, torch.Tensor]:
     """Resets and new chained motions of one step, masked over all envs, in one call.
 
     ``reset`` envs (fell, timed out, or restarted by TaskEnv) get a skill (``force_skill``
@@ -553,23 +704,42 @@ def events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
         out[name] = torch.where(new.view(-1, *([1] * (old.dim() - 1))), value, old)
     link_pos = link_state(site_pos, site_vel, site_rot, tab["skill_site"][skill])[0]
     out["prev_link_pos"] = torch.where(rm, link_pos, st["prev_link_pos"])
+    return {**finish(out, u, tab, c, e), "rows": rows, "goals_low": goals_low, "log": log}
+
+
+def finish(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
+           c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
+    """The end of a step or of resets: the observations and the next step's controls."""
     actor, critic = observe(
-        body_pos, body_rot, body_lin_vel, body_ang_vel, joint_pos, joint_vel, step_idx,
-        out["pause"], skill, tab["ref_offset"], tab["ref_length"], tab["ref_vec"],
-        tab["ref_body_rot"], tab["ref_joint"], align_rot, align_pos, out["win_lo"],
-        out["win_hi"], out["t_contact"], tab["onehot"], out["target_pos"], out["target_dir"],
-        out["target_axis"], out["target_offset"], out["encoder_bias"], tab["default_joint_pos"],
-        out["action"], c)
-    ctl = controls(out, u, tab, c, e)
+        st["body_pos"], st["body_rot"], st["body_lin_vel"], st["body_ang_vel"],
+        st["joint_pos"], st["joint_vel"], st["step_idx"], st["pause"], st["skill"],
+        tab["ref_offset"], tab["ref_length"], tab["ref_vec"], tab["ref_body_rot"],
+        tab["ref_joint"], st["align_rot"], st["align_pos"], st["win_lo"], st["win_hi"],
+        st["t_contact"], tab["onehot"], st["target_pos"], st["target_dir"], st["target_axis"],
+        st["target_offset"], st["encoder_bias"], tab["default_joint_pos"], st["action"], c)
+    ctl = controls(st, u, tab, c, e)
     if c.push:
-        out["push_timer"] = ctl.pop("push_timer")
-    return {"st": out, "rows": rows, "goals_low": goals_low, "log": log, "actor": actor,
-            "critic": critic, **ctl}
+        st = {**st, "push_timer": ctl.pop("push_timer")}
+    return {"st": st, "actor": actor, "critic": critic, **ctl}
+
+
+def events(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
+           glob: dict[str, torch.Tensor], reset: torch.Tensor, due: torch.Tensor,
+           fail: torch.Tensor, force_skill: torch.Tensor, force_step: torch.Tensor,
+           u: torch.Tensor, tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
+           e: EventConsts) -> dict[str, Any]:
+    """``apply_events`` on the packed state (TaskEnv's resets outside a step)."""
+    tab = table_views(tables, tkey)
+    ev = apply_events(sens, state, unpack(packed, glob, c), reset, due, fail, force_skill,
+                      force_step, u, tab, c, e)
+    ev["packed"], ev["glob"] = pack(ev.pop("st"), c)
+    return ev
 
 
 class Kernels:
     """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
-    an unsupported build) falls back to its eager self once, with a warning.
+    an unsupported build) falls back to a plainer compile, then to its eager self, with a
+    warning.
 
     Compiled graphs are specialised on their inputs' shapes and on the ``StepConsts`` values,
     so every environment size or configuration adds a graph to each function's cache; the
@@ -579,6 +749,11 @@ class Kernels:
     # the step's fused call, the resets TaskEnv also makes alone (reset_all, set_goals), and
     # the parts it calls for tests and evaluation
     NAMES = ("step", "events", "read_state", "reference_world", "observe")
+    # compiled with inductor's C++ wrapper: the per-call bookkeeping of these large graphs
+    # (~60 buffers, ~150 views and checks at 16 envs) runs in C++ instead of Python, ~100 us a
+    # call less when warm, more after the physics has evicted the caches; the first compile
+    # takes ~35 s longer (then cached on disk). Without a working C++ toolchain: Python wrapper.
+    CPP_WRAPPER = ("step", "events")
     RECOMPILE_LIMIT = 64
 
     def __init__(self, compile: bool) -> None:
@@ -592,14 +767,19 @@ class Kernels:
             setattr(self, name, self._compiled(name, fn) if compile else fn)
 
     def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        compiled = torch.compile(fn, dynamic=False)
+        tries = [{"cpp_wrapper": True}, {}] if name in self.CPP_WRAPPER else [{}]
+        compiled = [torch.compile(fn, dynamic=False, options=o) for o in tries]
 
         def call(*args: Any) -> Any:
-            try:
-                return compiled(*args)
-            except Exception as exc:  # noqa: BLE001 - any compiler failure: run eagerly
-                log.warning("torch.compile of %s failed (%s); running it eagerly", name, exc)
-                setattr(self, name, fn)
-                return fn(*args)
+            while compiled:
+                try:
+                    return compiled[0](*args)
+                except Exception as exc:  # noqa: BLE001 - any compiler failure: next option
+                    log.warning("torch.compile of %s with %s failed (%s); %s", name,
+                                tries[len(tries) - len(compiled)], exc,
+                                "trying without it" if len(compiled) > 1 else "running eagerly")
+                    compiled.pop(0)
+            setattr(self, name, fn)
+            return fn(*args)
 
         return call

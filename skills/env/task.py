@@ -209,8 +209,9 @@ class TaskEnv(VecEnv):
         self.soft_lower = torch.where(lim, mid - soft * half, torch.full_like(mid, -1e9))
         self.soft_upper = torch.where(lim, mid + soft * half, torch.full_like(mid, 1e9))
 
-        # per-env state: one dict of tensors (``_st``, read as attributes: ``env.step_idx``),
-        # which the step's kernels take and return whole
+        # per-env state, named here; from the end of construction on it lives packed
+        # (kernels.STATE_FIELDS: three tensors the step's kernels take and return whole) and
+        # is read as attributes (``env.step_idx``, a view)
         f32 = dict(dtype=torch.float32, device=dev)
         B, S = len(bodies), len(self.sites)
 
@@ -218,7 +219,7 @@ class TaskEnv(VecEnv):
             return torch.zeros(n, *shape, dtype=dtype, device=dev)
 
         long, bool_ = torch.long, torch.bool
-        self._st: dict[str, torch.Tensor] = {
+        st0: dict[str, torch.Tensor] = {
             "skill": zeros(dtype=long), "step_idx": zeros(dtype=long),
             "pause": zeros(dtype=long), "episode_length_buf": zeros(dtype=long),
             "align_pos": zeros(3), "align_rot": torch.eye(3, **f32).repeat(n, 1, 1),
@@ -241,7 +242,6 @@ class TaskEnv(VecEnv):
             "body_rot": zeros(B, 3, 3), "site_rot": zeros(S, 3, 3), "site_pos": zeros(S, 3),
             "site_vel": zeros(S, 3), "contacts": zeros(), "rel_ref_pos": zeros(B, 3),
             "terms": torch.zeros(len(REWARD_TERMS), n, **f32),
-            "term_means": torch.zeros(len(REWARD_TERMS), **f32),
             "episode_sums": torch.zeros(len(REWARD_TERMS), n, **f32),
         }
         # (ended mask, every env's packed outcome record) of the steps where motions ended
@@ -252,7 +252,8 @@ class TaskEnv(VecEnv):
         nb = [(int(length) + bin_steps - 1) // bin_steps for length in self.ref.length]
         self.bin_offset = torch.tensor(np.concatenate([[0], np.cumsum(nb)[:-1]]), device=dev)
         self.num_bins = torch.tensor(nb, device=dev)
-        self._st["bin_fail"] = torch.zeros(int(sum(nb)), **f32)
+        st0["bin_fail"] = torch.zeros(int(sum(nb)), **f32)
+        st0["term_means"] = torch.zeros(len(REWARD_TERMS), **f32)
         self._bin_skill = torch.repeat_interleave(torch.arange(len(nb), device=dev),
                                                   self.num_bins)
         self._bin_last = torch.zeros(int(sum(nb)), dtype=torch.bool, device=dev)
@@ -279,7 +280,7 @@ class TaskEnv(VecEnv):
             anchor_height=tc.anchor_height, anchor_ori=tc.anchor_ori,
             ttc_clip=cfg.commands.time_to_contact_clip,
             chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),
-            success_tol=float(cfg.commands.success_tol))
+            success_tol=float(cfg.commands.success_tol), num_terms=len(REWARD_TERMS))
         self._k = Kernels(cfg.compile)
         rc = cfg.randomization
         self._event_consts = EventConsts(
@@ -293,8 +294,10 @@ class TaskEnv(VecEnv):
             align_body=self.align_body)
         self._goal_block = max(self.GOAL_BLOCK, 2 * n)
         self._goal_bank = torch.zeros(self.num_skills, self._goal_block, 10, **f32)
-        self._st["goal_cursor"] = torch.full((self.num_skills,), self._goal_block,
-                                             dtype=torch.long, device=dev)
+        st0["goal_cursor"] = torch.full((self.num_skills,), self._goal_block,
+                                        dtype=torch.long, device=dev)
+        self._packed, self._glob = kernels.pack(st0, self._consts)
+        self._fields = {f.name: f for f in kernels.state_layout(self._consts)[0]}
         self._no_force = torch.full((n,), -1, dtype=torch.long, device=dev)
         self._ensure_goals()
         self._reference_states()
@@ -303,8 +306,11 @@ class TaskEnv(VecEnv):
         lay = b.layout
         self._sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size])
         self._state = torch.from_numpy(b.obs_state)
-        self._tab = self._tables()
+        self._tables, self._table_key = kernels.pack_tables(self._table_dict())
+        self._tab = kernels.table_views(self._tables, self._table_key)
+        self._goal_bank = self._tab["goal_bank"]  # refills write into the packed tables
         self._ctl: dict[str, torch.Tensor] = {}  # kernels.controls of the next step
+        self._u_block, self._u_next = torch.zeros(0), 0
         self._push_due = False
 
         self._read_state()
@@ -346,7 +352,7 @@ class TaskEnv(VecEnv):
             f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)))
         self._ref_sensors = b.sensors_of(self._ref_states, self._ref_mocap)
 
-    def _tables(self) -> dict[str, torch.Tensor]:
+    def _table_dict(self) -> dict[str, torch.Tensor]:
         """The constant tensors of the step's kernels (reference, bins, goals, skills,
         reward settings)."""
         lay, dev, ref = self.backend.layout, self.device, self.ref
@@ -357,7 +363,7 @@ class TaskEnv(VecEnv):
             "ref_sens": torch.from_numpy(
                 self._ref_sensors[:, lay.start:lay.start + lay.size]).to(dev),
             "ref_joints": torch.from_numpy(self._ref_states[:, self._joint_cols]).to(dev),
-            "joint_cols": torch.from_numpy(self._joint_cols).to(dev),
+            "joint_cols": torch.from_numpy(self._joint_cols).to(device=dev, dtype=torch.long),
             "ref_body_pos": ref.body_pos, "ref_body_rot": ref.body_rot,
             "ref_root_pos": ref.root_pos, "ref_root_quat": ref.root_quat,
             "ref_vec": self._ref_vec, "ref_joint": self._ref_joint,
@@ -386,16 +392,26 @@ class TaskEnv(VecEnv):
     # --- state -------------------------------------------------------------------------------
 
     def __getattr__(self, name: str) -> torch.Tensor:
-        """Per-env state by name (``env.step_idx``): the entries of ``_st``."""
-        st = self.__dict__.get("_st")
-        if st is not None and name in st:
-            return st[name]
+        """The state by name (``env.step_idx``): a view of the packed state, in which
+        in-place writes land, or a global field (``bin_fail``, ``goal_cursor``,
+        ``term_means``)."""
+        d = self.__dict__
+        fields = d.get("_fields")
+        if fields is not None:
+            f = fields.get(name)
+            if f is not None:
+                return kernels.field_view(d["_packed"], f)
+            if name in d["_glob"]:
+                return d["_glob"][name]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def __setattr__(self, name: str, value: object) -> None:
-        st = self.__dict__.get("_st")
-        if st is not None and name in st:  # e.g. rsl-rl randomising episode_length_buf
-            st[name] = value
+        d = self.__dict__
+        fields = d.get("_fields")
+        if fields is not None and (name in fields or name in d["_glob"]):
+            # e.g. rsl-rl randomising episode_length_buf: written into the state in place
+            with torch.inference_mode():
+                getattr(self, name).copy_(torch.as_tensor(value))
         else:
             super().__setattr__(name, value)
 
@@ -408,6 +424,7 @@ class TaskEnv(VecEnv):
             return self._sens, self._state
         return self._sens.to(self.device), self._state.to(self.device)
 
+    @_inference
     def _read_state(self) -> None:
         """Batched state as float32 tensors (kernels.read_state: two conversions, then views)."""
         lay = self.backend.layout
@@ -416,7 +433,8 @@ class TaskEnv(VecEnv):
                  "body_ang_vel", "body_rot", "site_rot", "site_pos", "site_vel", "contacts")
         values = self._k.read_state(sens, state[:, self._tab["joint_cols"]], lay.num_bodies,
                                     lay.num_sites, self.num_actions)
-        self._st.update(zip(names, values, strict=True))
+        for name, value in zip(names, values, strict=True):
+            getattr(self, name).copy_(value)
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
@@ -437,7 +455,7 @@ class TaskEnv(VecEnv):
         """Refill the goal blocks with fewer than N draws left (new i.i.d. draws, in blocks of
         at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size); the
         resets (kernels.events) take the next draws of their skill's block, in env order."""
-        cursor = self._st["goal_cursor"]
+        cursor = self._glob["goal_cursor"]
         low = cursor > self._goal_block - self.num_envs
         if not bool(low.any()):
             return
@@ -520,24 +538,32 @@ class TaskEnv(VecEnv):
         """Resets and new chained motions outside a step (kernels.events): reset_all,
         set_goals."""
         sens, state = self._raw_state()
-        out = self._k.events(sens, state, self._st, reset, due, fail,
+        out = self._k.events(sens, state, self._packed, self._glob, reset, due, fail,
                              self._no_force if force_skill is None else force_skill,
                              self._no_force if force_step is None else force_step,
-                             self._uniforms(), self._tab, self._consts, self._event_consts)
+                             self._uniforms(), self._tables, self._table_key,
+                             self._consts, self._event_consts)
         push_due = bool(out["push_due"]) if self._consts.push else False
         self._take(out, reset, bool(reset.any()), bool(out["goals_low"]), push_due)
+
+    UNIFORM_BLOCK = 64  # calls' worth of uniforms drawn at once (one rand per 64 steps)
 
     def _uniforms(self) -> torch.Tensor:
         """The uniforms of one call of kernels.events / kernels.step ([N, 8 + J]: skill, start
         bin and step, push interval, encoder bias per joint, push velocity, next interval)."""
-        return torch.rand(self.num_envs, 8 + self.num_actions, generator=self.gen,
-                          device=self.device)
+        i = self._u_next
+        if i >= len(self._u_block):
+            self._u_block = torch.rand(self.UNIFORM_BLOCK, self.num_envs, 8 + self.num_actions,
+                                       generator=self.gen, device=self.device)
+            i = 0
+        self._u_next = i + 1
+        return self._u_block[i]
 
     def _take(self, out: dict[str, torch.Tensor], reset: torch.Tensor, any_reset: bool,
               goals_low: bool, push_due: bool) -> None:
         """Keep a kernel's new state, observations and next controls; write the reset envs'
         physics state (their precomputed reference rows, no MuJoCo call); refill goals."""
-        self._st = out["st"]
+        self._packed, self._glob = out["packed"], out["glob"]
         self._ctl = out
         self._push_due = push_due
         if goals_low:  # keep N draws for the next call
@@ -587,8 +613,8 @@ class TaskEnv(VecEnv):
         self.backend.step(targets.cpu().numpy(),
                           ctl["root_pose"].cpu().numpy() if self.fixed else None)
         sens, state = self._raw_state()
-        out = self._k.step(sens, state, self._st, action, self._uniforms(), self._tab,
-                           self._consts, self._event_consts)
+        out = self._k.step(sens, state, self._packed, self._glob, action, self._uniforms(),
+                           self._tables, self._table_key, self._consts, self._event_consts)
         any_reset, ended_any, goals_low, push_due = out["flags"].tolist()
         if ended_any:  # selected when popped (pop_completed)
             self.completed.append((out["ended"], out["record"]))
@@ -604,7 +630,7 @@ class TaskEnv(VecEnv):
     @property
     def term_values(self) -> dict[str, torch.Tensor]:
         """This step's unweighted reward terms by name ([N] each)."""
-        return dict(zip(REWARD_TERMS, self._st["terms"].unbind(0), strict=True))
+        return dict(zip(REWARD_TERMS, self.terms.unbind(0), strict=True))
 
     # --- rewards, terminations, outcomes -----------------------------------------------------
 
