@@ -6,8 +6,9 @@ PD targets, physics, observations, rewards, terminations, resets, chaining, goal
 of a recorded task run of the same length are replayed through MujocoBackend.step (rollout
 thread pool + state/sensor copies, nothing else). The ratio (b)/(a) is the share of the
 physics rate that the task keeps; target >= 0.7. (a) and (b) alternate ``--repeats`` times;
-the rates reported are the best of each, the ratio the median of the adjacent pairs' ratios. Both run under ``torch.inference_mode``, as
-the training loop (skills.train.runner) steps the env.
+the rates reported are the best of each, the ratio the median of the adjacent pairs' ratios.
+Both run under ``torch.inference_mode``, as the training loop (skills.train.runner) steps the
+env.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
     python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]

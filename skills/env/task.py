@@ -408,7 +408,7 @@ class TaskEnv(VecEnv):
     def __setattr__(self, name: str, value: object) -> None:
         d = self.__dict__
         fields = d.get("_fields")
-        if fields is not None and (name in fields or name in d["_glob"]):
+        if name[0] != "_" and fields is not None and (name in fields or name in d["_glob"]):
             # e.g. rsl-rl randomising episode_length_buf: written into the state in place
             with torch.inference_mode():
                 getattr(self, name).copy_(torch.as_tensor(value))
