@@ -501,18 +501,16 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
                  "time_out": time_out, "due": due, "ended": ended, "record": record}
 
 
-def step(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
-         glob: dict[str, torch.Tensor], action: torch.Tensor, u: torch.Tensor,
-         tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
-         e: EventConsts) -> dict[str, Any]:
+def step_named(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
+               action: torch.Tensor, u: torch.Tensor, tab: dict[str, torch.Tensor],
+               c: StepConsts, e: EventConsts) -> dict[str, Any]:
     """Everything between two physics calls in one function: ``advance``, then the resets
     and new chained motions of the step (``apply_events``, masked: on most steps it changes
     nothing; run eagerly, it is skipped when there are none), the observations and the next
-    step's ``controls``, on the packed state. ``flags`` (any reset, any motion ended, goal
-    blocks low, any push due) is all TaskEnv reads to decide what else to do in Python."""
-    tab = table_views(tables, tkey)
+    step's ``controls``. ``flags`` (any reset, any motion ended, goal blocks low, any push
+    due) is all TaskEnv reads to decide what else to do in Python."""
     joints = state[:, tab["joint_cols"]]
-    st, x = advance(sens, joints, unpack(packed, glob, c), action, tab, c)
+    st, x = advance(sens, joints, st, action, tab, c)
     dones = x["dones"]
     if torch.compiler.is_compiling() or bool(torch.any(dones | x["due"])):
         ev = apply_events(sens, state, st, dones, x["due"], x["bad"], tab["no_force"],
@@ -521,11 +519,22 @@ def step(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ..
     else:
         ev = finish(st, u, tab, c, e)
         goals_low = torch.zeros((), dtype=torch.bool, device=dones.device)
-    ev["packed"], ev["glob"] = pack(ev.pop("st"), c)
     push_due = ev["push_due"] if c.push else torch.zeros_like(goals_low)
     flags = torch.stack((torch.any(dones), torch.any(x["ended"]), goals_low, push_due))
     return {**ev, "reward": x["reward"], "dones": dones, "ended": x["ended"],
             "record": x["record"], "time_outs": x["time_out"] & ~x["bad"], "flags": flags}
+
+
+def step(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
+         glob: dict[str, torch.Tensor], action: torch.Tensor, u: torch.Tensor,
+         tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
+         e: EventConsts) -> dict[str, Any]:
+    """``step_named`` on the packed state and the flat tables: the function TaskEnv
+    compiles (run eagerly, the packing would cost more than it saves)."""
+    out = step_named(sens, state, unpack(packed, glob, c), action, u,
+                     table_views(tables, tkey), c, e)
+    out["packed"], out["glob"] = pack(out.pop("st"), c)
+    return out
 
 
 # --- resets and chained motions ---------------------------------------------------------------
@@ -728,7 +737,7 @@ def events(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, 
            fail: torch.Tensor, force_skill: torch.Tensor, force_step: torch.Tensor,
            u: torch.Tensor, tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
            e: EventConsts) -> dict[str, Any]:
-    """``apply_events`` on the packed state (TaskEnv's resets outside a step)."""
+    """``apply_events`` on the packed state (TaskEnv's resets outside a step, compiled)."""
     tab = table_views(tables, tkey)
     ev = apply_events(sens, state, unpack(packed, glob, c), reset, due, fail, force_skill,
                       force_step, u, tab, c, e)
@@ -749,6 +758,8 @@ class Kernels:
     # the step's fused call, the resets TaskEnv also makes alone (reset_all, set_goals), and
     # the parts it calls for tests and evaluation
     NAMES = ("step", "events", "read_state", "reference_world", "observe")
+    # the same on named (unpacked) state and tables, for the eager path
+    EAGER = ("step_named", "apply_events")
     # compiled with inductor's C++ wrapper: the per-call bookkeeping of these large graphs
     # (~60 buffers, ~150 views and checks at 16 envs) runs in C++ instead of Python, ~100 us a
     # call less when warm, more after the physics has evicted the caches; the first compile
@@ -762,9 +773,12 @@ class Kernels:
             cfg.recompile_limit = max(cfg.recompile_limit, self.RECOMPILE_LIMIT)
             cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
                                                   4 * self.RECOMPILE_LIMIT)
+        self.packed = compile  # TaskEnv keeps its state packed for the compiled functions
         for name in self.NAMES:
             fn = globals()[name]
             setattr(self, name, self._compiled(name, fn) if compile else fn)
+        for name in self.EAGER:
+            setattr(self, name, globals()[name])
 
     def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         tries = [{"cpp_wrapper": True}, {}] if name in self.CPP_WRAPPER else [{}]

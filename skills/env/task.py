@@ -296,8 +296,11 @@ class TaskEnv(VecEnv):
         self._goal_bank = torch.zeros(self.num_skills, self._goal_block, 10, **f32)
         st0["goal_cursor"] = torch.full((self.num_skills,), self._goal_block,
                                         dtype=torch.long, device=dev)
-        self._packed, self._glob = kernels.pack(st0, self._consts)
-        self._fields = {f.name: f for f in kernels.state_layout(self._consts)[0]}
+        if self._k.packed:
+            self._packed, self._glob = kernels.pack(st0, self._consts)
+            self._fields = {f.name: f for f in kernels.state_layout(self._consts)[0]}
+        else:
+            self._st = st0
         self._no_force = torch.full((n,), -1, dtype=torch.long, device=dev)
         self._ensure_goals()
         self._reference_states()
@@ -394,8 +397,11 @@ class TaskEnv(VecEnv):
     def __getattr__(self, name: str) -> torch.Tensor:
         """The state by name (``env.step_idx``): a view of the packed state, in which
         in-place writes land, or a global field (``bin_fail``, ``goal_cursor``,
-        ``term_means``)."""
+        ``term_means``); eagerly, the entry of the state dict."""
         d = self.__dict__
+        st = d.get("_st")
+        if st is not None and name in st:
+            return st[name]
         fields = d.get("_fields")
         if fields is not None:
             f = fields.get(name)
@@ -407,8 +413,8 @@ class TaskEnv(VecEnv):
 
     def __setattr__(self, name: str, value: object) -> None:
         d = self.__dict__
-        fields = d.get("_fields")
-        if name[0] != "_" and fields is not None and (name in fields or name in d["_glob"]):
+        if name[0] != "_" and (name in d.get("_st", ()) or name in d.get("_fields", ())
+                               or name in d.get("_glob", ())):
             # e.g. rsl-rl randomising episode_length_buf: written into the state in place
             with torch.inference_mode():
                 getattr(self, name).copy_(torch.as_tensor(value))
@@ -455,7 +461,7 @@ class TaskEnv(VecEnv):
         """Refill the goal blocks with fewer than N draws left (new i.i.d. draws, in blocks of
         at least ``GOAL_BLOCK``: the sampler costs ~1 ms a call, whatever its size); the
         resets (kernels.events) take the next draws of their skill's block, in env order."""
-        cursor = self._glob["goal_cursor"]
+        cursor = self.goal_cursor
         low = cursor > self._goal_block - self.num_envs
         if not bool(low.any()):
             return
@@ -538,11 +544,16 @@ class TaskEnv(VecEnv):
         """Resets and new chained motions outside a step (kernels.events): reset_all,
         set_goals."""
         sens, state = self._raw_state()
-        out = self._k.events(sens, state, self._packed, self._glob, reset, due, fail,
-                             self._no_force if force_skill is None else force_skill,
-                             self._no_force if force_step is None else force_step,
-                             self._uniforms(), self._tables, self._table_key,
-                             self._consts, self._event_consts)
+        k, u = self._k, self._uniforms()
+        force_skill = self._no_force if force_skill is None else force_skill
+        force_step = self._no_force if force_step is None else force_step
+        if k.packed:
+            out = k.events(sens, state, self._packed, self._glob, reset, due, fail, force_skill,
+                           force_step, u, self._tables, self._table_key, self._consts,
+                           self._event_consts)
+        else:
+            out = k.apply_events(sens, state, self._st, reset, due, fail, force_skill,
+                                 force_step, u, self._tab, self._consts, self._event_consts)
         push_due = bool(out["push_due"]) if self._consts.push else False
         self._take(out, reset, bool(reset.any()), bool(out["goals_low"]), push_due)
 
@@ -563,7 +574,10 @@ class TaskEnv(VecEnv):
               goals_low: bool, push_due: bool) -> None:
         """Keep a kernel's new state, observations and next controls; write the reset envs'
         physics state (their precomputed reference rows, no MuJoCo call); refill goals."""
-        self._packed, self._glob = out["packed"], out["glob"]
+        if self._k.packed:
+            self._packed, self._glob = out["packed"], out["glob"]
+        else:
+            self._st = out["st"]
         self._ctl = out
         self._push_due = push_due
         if goals_low:  # keep N draws for the next call
@@ -613,8 +627,13 @@ class TaskEnv(VecEnv):
         self.backend.step(targets.cpu().numpy(),
                           ctl["root_pose"].cpu().numpy() if self.fixed else None)
         sens, state = self._raw_state()
-        out = self._k.step(sens, state, self._packed, self._glob, action, self._uniforms(),
-                           self._tables, self._table_key, self._consts, self._event_consts)
+        k = self._k
+        if k.packed:
+            out = k.step(sens, state, self._packed, self._glob, action, self._uniforms(),
+                         self._tables, self._table_key, self._consts, self._event_consts)
+        else:
+            out = k.step_named(sens, state, self._st, action, self._uniforms(), self._tab,
+                               self._consts, self._event_consts)
         any_reset, ended_any, goals_low, push_due = out["flags"].tolist()
         if ended_any:  # selected when popped (pop_completed)
             self.completed.append((out["ended"], out["record"]))
