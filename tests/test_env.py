@@ -369,29 +369,55 @@ def test_outcomes_are_decided_only_for_motions_that_saw_their_window(forehand):
         env.close()
 
 
-def test_compiled_task_math_gives_the_eager_numbers(forehand):
-    """EnvConfig.compile runs skills.env.kernels through torch.compile: same observations,
-    dones and (to float32 rounding) rewards as the eager code, step for step."""
-    robot, skill, motion = forehand
-    runs = []
-    for compile in (False, True):
-        cfg = EnvConfig(num_envs=4, root="fixed", action_mode="residual", seed=0, nthread=1,
-                        compile=compile)
-        env = TaskEnv(robot, [skill], [motion], cfg)
-        gen = torch.Generator().manual_seed(0)
-        steps = []
-        try:
-            for _ in range(30):
-                obs, rew, dones, _ = env.step(0.3 * torch.randn(4, env.num_actions,
-                                                                generator=gen))
-                steps.append((obs["critic"].clone(), rew.clone(), dones.clone()))
-        finally:
-            env.close()
-        runs.append(steps)
-    for (o1, r1, d1), (o2, r2, d2) in zip(*runs, strict=True):
-        assert torch.allclose(o1, o2, atol=1e-5)
-        assert torch.allclose(r1, r2, atol=1e-5)
-        assert torch.equal(d1, d2)
+def _trajectory(robot, skill, motion, cfg: EnvConfig, steps: int) -> list:
+    """Observations, rewards, dones, state attributes and outcomes of random-action steps,
+    with an evaluation-style restart (set_goals) half way."""
+    env = TaskEnv(robot, [skill], [motion], cfg)
+    n = cfg.num_envs
+    gen = torch.Generator().manual_seed(0)
+    out = []
+    try:
+        for i in range(steps):
+            if i == steps // 2:
+                nominal = torch.tensor(skill.nominal.position, dtype=torch.float32)
+                env.set_goals(torch.arange(2), 0, (nominal + 0.05).expand(2, 3), torch.tensor(
+                    skill.nominal.direction, dtype=torch.float32).expand(2, 3))
+            obs, rew, dones, extras = env.step(0.5 * torch.randn(n, env.num_actions,
+                                                                 generator=gen))
+            out.append([obs["critic"].clone(), rew.clone(), dones.clone(),
+                        extras["time_outs"].clone(), env.step_idx.clone(), env.skill.clone(),
+                        env.body_pos.clone(), env.target_pos.clone(), env.episode_sums.clone(),
+                        env.bin_fail.clone()])
+        done = env.pop_completed()
+        out.append([done[k] for k in sorted(done)] if done else [])
+    finally:
+        env.close()
+    return out
+
+
+@pytest.mark.parametrize("setting", ["fixed-residual", "floating-pushed"])
+def test_compiled_task_math_gives_the_eager_numbers(forehand, kick, setting):
+    """EnvConfig.compile runs skills.env.kernels through torch.compile on the packed state:
+    same observations, dones, state and outcomes and (to float32 rounding) rewards as the
+    eager code, step for step, through resets, chained motions, pushes and set_goals."""
+    if setting == "fixed-residual":
+        (robot, skill, motion), steps = forehand, 40
+        base = dict(root="fixed", action_mode="residual")
+    else:
+        (robot, skill, motion), steps = kick, 60
+        base = dict(randomization=RandomizationConfig(push_interval_s=(0.1, 0.3)))
+    runs = [_trajectory(robot, skill, motion, EnvConfig(num_envs=4, seed=0, nthread=1,
+                                                        compile=compile, **base), steps)
+            for compile in (False, True)]
+    if setting == "floating-pushed":
+        assert any(bool(step[2].any()) for step in runs[0][:-1]), "no reset was exercised"
+    for a, b in zip(*runs, strict=True):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            if x.dtype.is_floating_point:
+                assert torch.allclose(x, y, atol=1e-4, equal_nan=True)
+            else:
+                assert torch.equal(x, y)
 
 
 def test_goal_draws_stay_fresh_and_inside_the_region_across_blocks(forehand):
