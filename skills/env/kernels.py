@@ -356,7 +356,7 @@ def observe(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.
             encoder_bias: torch.Tensor, default_joint_pos: torch.Tensor, action: torch.Tensor,
             c: StepConsts) -> tuple[torch.Tensor, torch.Tensor]:
     """``observations`` from the env's buffers: the reference rows of this and the next step,
-    the time to contact and the window flag (post_physics, and TaskEnv after resets)."""
+    the time to contact and the window flag (``finish``, and TaskEnv after set_goals)."""
     rows = ref_rows(step_idx, skill, ref_offset, ref_length)
     nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
     t = step_idx.to(torch.float32) * c.step_dt
