@@ -102,8 +102,9 @@ class EnvConfig:
     nthread: int = 0  # physics threads; 0 = one per CPU core
     seed: int = 0
     device: str = "cpu"
-    # torch.compile the per-step task math (skills.env.kernels): a one-off compile of ~30 s,
-    # then a fraction of the per-step task time; falls back to eager if compiling fails
+    # torch.compile the step's fused task function (skills.env.kernels): a one-off compile of
+    # 1-2 min (cached on disk), then a fraction of the per-step task time; falls back to the
+    # Python wrapper, then to eager code, if compiling fails
     compile: bool = False
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)

@@ -97,7 +97,7 @@ def export_onnx(checkpoint: str | Path, out_path: str | Path) -> Path:
     """Export the deterministic actor (normaliser included) to ONNX: input ``obs``,
     output ``actions``."""
     ckpt = load_checkpoint(checkpoint)
-    module = actor_model(ckpt).as_onnx(verbose=False)
+    module = actor_model(ckpt).as_onnx()  # rsl-rl-lib 5.5.2 dropped its verbose flag
     module.eval()
     out_path = Path(out_path)
     torch.onnx.export(module, module.get_dummy_inputs(), str(out_path), export_params=True,
