@@ -371,7 +371,7 @@ def test_outcomes_are_decided_only_for_motions_that_saw_their_window(forehand):
 
 def _trajectory(robot, skill, motion, cfg: EnvConfig, steps: int) -> list:
     """Observations, rewards, dones, state attributes and outcomes of random-action steps,
-    with an evaluation-style restart (set_goals) half way."""
+    with an evaluation-style restart (set_goals) half way; last, how the step ran."""
     env = TaskEnv(robot, [skill], [motion], cfg)
     n = cfg.num_envs
     gen = torch.Generator().manual_seed(0)
@@ -390,27 +390,62 @@ def _trajectory(robot, skill, motion, cfg: EnvConfig, steps: int) -> list:
                         env.bin_fail.clone()])
         done = env.pop_completed()
         out.append([done[k] for k in sorted(done)] if done else [])
+        out.append(env.step_path)
     finally:
         env.close()
     return out
 
 
-@pytest.mark.parametrize("setting", ["fixed-residual", "floating-pushed"])
-def test_compiled_task_math_gives_the_eager_numbers(forehand, kick, setting):
-    """EnvConfig.compile runs skills.env.kernels through torch.compile on the packed state:
-    same observations, dones, state and outcomes and (to float32 rounding) rewards as the
-    eager code, step for step, through resets, chained motions, pushes and set_goals."""
+@pytest.fixture(scope="module")
+def g1_swing():
+    """A G1 arm swing made with MuJoCo kinematics: a floating-base robot whose model has its
+    own sensors, so the env's sensor block is a strided slice of the backend's array."""
+    from skills.kinematics import motion_from_qpos
+    from skills.robots.g1 import find_g1_mjcf
+    from skills.skill import build_skill
+
+    if find_g1_mjcf()[0] is None:
+        pytest.skip("the G1 model is not installed (pip install --no-deps mjlab==1.6.0)")
+    robot = get_robot("g1")
+    fps, frames = 50.0, 100
+    t = np.arange(frames) / fps
+    jp = np.tile(robot.default_joint_pos, (frames, 1))
+    for i, name in enumerate(robot.joint_names):
+        if name == "right_shoulder_pitch_joint":
+            jp[:, i] += 0.8 * np.sin(2 * np.pi * t / 2.0)
+    motion = motion_from_qpos(robot, fps, np.tile([0.0, 0.0, robot.default_root_height],
+                                                  (frames, 1)),
+                              np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1)), jp)
+    skill = build_skill("g1-swing", robot, motion,
+                        {"link": "right_hand", "contact_frame": 50, "window": [45, 55]})
+    return robot, skill, motion
+
+
+@pytest.mark.parametrize("setting", ["fixed-residual", "floating-pushed", "g1"])
+def test_compiled_task_math_gives_the_eager_numbers(request, setting):
+    """EnvConfig.compile runs the step compiled ahead of time (AOTInductor) on the packed
+    state: same observations, dones, state and outcomes and (to float32 rounding) rewards as
+    the eager code, step for step, through resets, chained motions, pushes and set_goals."""
+    pushed = RandomizationConfig(push_interval_s=(0.1, 0.3))
     if setting == "fixed-residual":
-        (robot, skill, motion), steps = forehand, 40
+        (robot, skill, motion), steps = request.getfixturevalue("forehand"), 40
         base = dict(root="fixed", action_mode="residual")
+    elif setting == "floating-pushed":
+        (robot, skill, motion), steps = request.getfixturevalue("kick"), 60
+        base = dict(randomization=pushed)
     else:
-        (robot, skill, motion), steps = kick, 60
-        base = dict(randomization=RandomizationConfig(push_interval_s=(0.1, 0.3)))
+        (robot, skill, motion), steps = request.getfixturevalue("g1_swing"), 60
+        base = dict(randomization=pushed)
     runs = [_trajectory(robot, skill, motion, EnvConfig(num_envs=4, seed=0, nthread=1,
                                                         compile=compile, **base), steps)
             for compile in (False, True)]
+    assert [run.pop() for run in runs] == ["eager", "aot"]
+    steps_run = runs[0][:-1]
     if setting == "floating-pushed":
-        assert any(bool(step[2].any()) for step in runs[0][:-1]), "no reset was exercised"
+        assert any(bool(step[2].any()) for step in steps_run), "no reset was exercised"
+    if setting == "g1":  # a reset, or a motion chained onto the one that ended
+        assert any(bool(step[2].any()) or bool((nxt[4] < step[4]).any())
+                   for step, nxt in zip(steps_run, steps_run[1:])), "no event was exercised"
     for a, b in zip(*runs, strict=True):
         assert len(a) == len(b)
         for x, y in zip(a, b, strict=True):

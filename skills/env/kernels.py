@@ -15,10 +15,15 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
+import tempfile
+import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
+import torch.utils._pytree as pytree
 
 from skills.env import rewards as R
 from skills.env.math import (
@@ -571,8 +576,11 @@ def start_steps(skill: torch.Tensor, u_bin: torch.Tensor, u_within: torch.Tensor
     if e.adaptive:
         nxt = torch.cat((bin_fail[1:], bin_fail.new_zeros(1)))
         spread = bin_fail + 0.5 * torch.where(bin_last, torch.zeros_like(nxt), nxt)
-        fail_sum = bin_fail.new_zeros(k).index_add(0, bin_skill, bin_fail)
-        spread_sum = bin_fail.new_zeros(k).index_add(0, bin_skill, spread)
+        # per-skill sums as masked reductions, not index_add: inductor (torch 2.13) fails to
+        # generate the scatter of a few bins into K = 1 sums
+        of_skill = (bin_skill[None, :] == torch.arange(k, device=bin_skill.device)[:, None])
+        fail_sum = torch.where(of_skill, bin_fail, 0.0).sum(dim=1)
+        spread_sum = torch.where(of_skill, spread, 0.0).sum(dim=1)
         biased = (e.adaptive_uniform / nb + (1 - e.adaptive_uniform) * spread
                   / spread_sum[bin_skill].clamp(min=1e-12))
         p = torch.where(fail_sum[bin_skill] > 0, biased, p)
@@ -643,7 +651,8 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
     # failure estimate per start bin (EMA, on steps with failures)
     sk, idx = st["skill"], st["step_idx"]
     bins = tab["bin_offset"][sk] + torch.minimum(idx // e.bin_steps, tab["num_bins"][sk] - 1)
-    counts = torch.zeros_like(st["bin_fail"]).index_add(0, bins, fail.to(torch.float32))
+    in_bin = bins[:, None] == torch.arange(st["bin_fail"].shape[0], device=bins.device)
+    counts = (in_bin & fail[:, None]).sum(dim=0).to(torch.float32)  # [bins]; see start_steps
     bin_fail = torch.where(torch.any(fail), st["bin_fail"] * (1 - e.adaptive_alpha)
                            + e.adaptive_alpha * counts, st["bin_fail"])
     out["bin_fail"] = bin_fail
@@ -756,7 +765,8 @@ class Kernels:
     code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
 
     # the step's fused call, the resets TaskEnv also makes alone (reset_all, set_goals), and
-    # the parts it calls for tests and evaluation
+    # the parts it calls for tests and evaluation; on the CPU ``step`` is compiled ahead of
+    # time (``AotStep``) and these compiled functions are its fallback
     NAMES = ("step", "events", "read_state", "reference_world", "observe")
     # the same on named (unpacked) state and tables, for the eager path
     EAGER = ("step_named", "apply_events")
@@ -774,11 +784,48 @@ class Kernels:
             cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
                                                   4 * self.RECOMPILE_LIMIT)
         self.packed = compile  # TaskEnv keeps its state packed for the compiled functions
+        self._eager: set[str] = set()  # compiled functions that fell back to eager code
         for name in self.NAMES:
             fn = globals()[name]
             setattr(self, name, self._compiled(name, fn) if compile else fn)
         for name in self.EAGER:
             setattr(self, name, globals()[name])
+        if compile:
+            self._jit_step = self.step
+            self._aot: AotStep | None = None
+            self._aot_failed = False
+            self.step = self._step_ahead_of_time
+
+    @property
+    def step_path(self) -> str:
+        """How ``step`` ran (after the first one): "aot" (AOTInductor), "jit"
+        (``torch.compile``) or "eager"."""
+        if not self.packed or "step" in self._eager:
+            return "eager"
+        return "aot" if self._aot is not None else "jit"
+
+    def _step_ahead_of_time(self, sens: torch.Tensor, state: torch.Tensor,
+                            packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
+                            action: torch.Tensor, u: torch.Tensor,
+                            tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
+                            e: EventConsts) -> dict[str, Any]:
+        """``step`` through its AOTInductor build for these constants (built, or loaded from
+        the disk cache, on the first call); the just-in-time compiled ``step`` where that is
+        not possible (not on the CPU, no C++ toolchain)."""
+        aot = self._aot
+        if aot is None or not aot.serves(tkey, c, e):
+            aot = None
+            if not self._aot_failed and sens.device.type == "cpu":
+                try:
+                    aot = self._aot = AotStep((sens, state, packed, glob, action, u, tables),
+                                              tkey, c, e)
+                except Exception as exc:  # noqa: BLE001 - any export/compile failure
+                    self._aot_failed = True
+                    log.warning("ahead-of-time compile of the step failed (%s); using "
+                                "torch.compile", exc)
+            if aot is None:
+                return self._jit_step(sens, state, packed, glob, action, u, tables, tkey, c, e)
+        return aot(sens, state, packed, glob, action, u, tables)
 
     def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         tries = [{"cpp_wrapper": True}, {}] if name in self.CPP_WRAPPER else [{}]
@@ -793,7 +840,101 @@ class Kernels:
                                 tries[len(tries) - len(compiled)], exc,
                                 "trying without it" if len(compiled) > 1 else "running eagerly")
                     compiled.pop(0)
-            setattr(self, name, fn)
+            self._eager.add(name)
             return fn(*args)
 
         return call
+
+
+class AotStep:
+    """``step`` for one environment's shapes and constants, compiled ahead of time with
+    AOTInductor and called through its C++ runner with a flat list of 14 tensors.
+
+    ``torch.compile``'s call path costs ~240 us more a step on 16 envs (dynamo's cache lookup
+    and guards, the compiled region, the wrapper's bookkeeping), a third of the task's whole
+    per-step cost. The package is cached on disk (``cache_dir``), keyed by everything the
+    graph depends on: the torch version, the source of the kernels, the constants, the table
+    layout and the input shapes, so a worker builds it once per env configuration (~1 min).
+    """
+
+    def __init__(self, example: tuple[Any, ...], tkey: str, c: StepConsts,
+                 e: EventConsts) -> None:
+        self.tkey, self.c, self.e = tkey, c, e
+        glob = example[3]
+        example = (*example[:3], {k: glob[k] for k in GLOBAL_FIELDS}, *example[4:])
+        flat, in_spec = pytree.tree_flatten((example, {}))
+        path = self.cache_dir() / f"step-{self.key(flat, tkey, c, e)}.pt2"
+        if not path.is_file():
+            self._build(example, tkey, c, e, path)
+        with warnings.catch_warnings():  # torch's own spec loading warns of its deprecations
+            warnings.simplefilter("ignore", FutureWarning)
+            loader = torch._inductor.aoti_load_package(str(path)).loader
+            stored_in, stored_out = (pytree.treespec_loads(s) for s in loader.get_call_spec())
+        if stored_in != in_spec:
+            raise RuntimeError(f"the cached step {path} takes other inputs; delete it")
+        self._run = loader.run
+        self._out_spec = stored_out
+        self._strides = [t.stride() for t in flat]
+
+    @staticmethod
+    def cache_dir() -> Path:
+        from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+        return Path(os.environ.get("STUDIO_AOT_CACHE", Path(cache_dir()) / "studio_aot"))
+
+    @staticmethod
+    def key(flat: list[Any], tkey: str, c: StepConsts, e: EventConsts) -> str:
+        from skills.env import math as env_math
+
+        h = hashlib.sha256(torch.__version__.encode())
+        for module in (__file__, R.__file__, env_math.__file__):
+            h.update(Path(module).read_bytes())
+        h.update(repr((tkey, c, e)).encode())
+        h.update(repr([(tuple(t.shape), t.stride(), t.dtype) for t in flat]).encode())
+        return h.hexdigest()[:24]
+
+    @staticmethod
+    def _build(example: tuple[Any, ...], tkey: str, c: StepConsts, e: EventConsts,
+               path: Path) -> None:
+        """Export ``step`` with the constants bound, compile it, and move the package into
+        place in one rename (concurrent builders of one key leave one good file)."""
+
+        class Step(torch.nn.Module):
+            def forward(self, sens, state, packed, glob, action, u, tables):  # noqa: ANN001
+                return step(sens, state, packed, glob, action, u, tables, tkey, c, e)
+
+        def plain(x: Any) -> Any:
+            """Copies that are not inference tensors (export traces outside inference mode)
+            with the inputs' strides: the sensor and state blocks are column slices of the
+            backend's arrays, and the compiled code indexes with the strides it was built for
+            (``clone`` would make them contiguous)."""
+            return pytree.tree_map(
+                lambda t: torch.empty_strided(t.shape, t.stride(), dtype=t.dtype).copy_(t), x)
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with torch.inference_mode(False), torch.no_grad():
+            program = torch.export.export(Step(), plain(example), strict=False)
+            fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
+            os.close(fd)
+            try:
+                torch._inductor.aoti_compile_and_package(program, package_path=tmp)
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, path)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+
+    def serves(self, tkey: str, c: StepConsts, e: EventConsts) -> bool:
+        return c is self.c and e is self.e and tkey == self.tkey
+
+    def __call__(self, sens: torch.Tensor, state: torch.Tensor,
+                 packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
+                 action: torch.Tensor, u: torch.Tensor,
+                 tables: tuple[torch.Tensor, ...]) -> dict[str, Any]:
+        flat = [sens, state, *packed, *(glob[k] for k in GLOBAL_FIELDS), action, u, *tables]
+        # the runner does not check its inputs: other strides than it was built for (the
+        # sensor and state blocks are column slices) would be read wrongly
+        if [t.stride() for t in flat] != self._strides:
+            raise RuntimeError(f"step inputs have strides {[t.stride() for t in flat]}, "
+                               f"built for {self._strides}")
+        return pytree.tree_unflatten(self._run(flat), self._out_spec)

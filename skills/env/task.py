@@ -647,6 +647,11 @@ class TaskEnv(VecEnv):
         return self.obs, out["reward"], dones, extras
 
     @property
+    def step_path(self) -> str:
+        """How the fused task call runs: "aot", "jit" or "eager" (``Kernels.step_path``)."""
+        return self._k.step_path
+
+    @property
     def term_values(self) -> dict[str, torch.Tensor]:
         """This step's unweighted reward terms by name ([N] each)."""
         return dict(zip(REWARD_TERMS, self.terms.unbind(0), strict=True))
