@@ -445,7 +445,8 @@ def test_compiled_task_math_gives_the_eager_numbers(request, setting):
         assert any(bool(step[2].any()) for step in steps_run), "no reset was exercised"
     if setting == "g1":  # a reset, or a motion chained onto the one that ended
         assert any(bool(step[2].any()) or bool((nxt[4] < step[4]).any())
-                   for step, nxt in zip(steps_run, steps_run[1:])), "no event was exercised"
+                   for step, nxt in zip(steps_run[:-1], steps_run[1:], strict=True)), \
+        "no event was exercised"
     for a, b in zip(*runs, strict=True):
         assert len(a) == len(b)
         for x, y in zip(a, b, strict=True):

@@ -350,10 +350,15 @@ class TaskEnv(VecEnv):
         def f64(x: torch.Tensor) -> np.ndarray:
             return x.detach().cpu().double().numpy()
 
-        self._ref_states, self._ref_mocap = b.make_states(
+        states, mocap = b.make_states(
             f64(ref.joint_pos), f64(ref.joint_vel), f64(ref.root_pos), f64(ref.root_quat),
             f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)))
-        self._ref_sensors = b.sensors_of(self._ref_states, self._ref_mocap)
+        # one table (state | sensors | root pose), so a reset gathers its rows in one index
+        self._ref_table = np.concatenate((states, b.sensors_of(states, mocap), mocap), axis=1)
+        a, c = states.shape[1], self._ref_table.shape[1] - 7
+        self._ref_cols = (slice(0, a), slice(a, c), slice(c, None))
+        self._ref_states, self._ref_sensors, self._ref_mocap = (
+            self._ref_table[:, k] for k in self._ref_cols)
 
     def _table_dict(self) -> dict[str, torch.Tensor]:
         """The constant tensors of the step's kernels (reference, bins, goals, skills,
@@ -582,11 +587,10 @@ class TaskEnv(VecEnv):
         self._push_due = push_due
         if goals_low:  # keep N draws for the next call
             self._ensure_goals()
-        if any_reset:
-            ids = torch.nonzero(reset).squeeze(-1)
-            rows = out["rows"][ids].cpu().numpy()
-            self.backend.set_rows(ids.cpu().numpy(), self._ref_states[rows],
-                                  self._ref_sensors[rows], self._ref_mocap[rows])
+        if any_reset:  # in numpy (zero-copy views on the CPU): fewer, cheaper calls
+            ids = np.flatnonzero(reset.cpu().numpy())
+            rows = self._ref_table[out["rows"].cpu().numpy()[ids]]
+            self.backend.set_rows(ids, *(rows[:, k] for k in self._ref_cols))
         self.obs = self._obs_dict(out["actor"], out["critic"])
 
     def _obs_dict(self, actor: torch.Tensor, critic: torch.Tensor) -> TensorDict:
