@@ -3,12 +3,14 @@
 ``TaskEnv.step`` makes one call after the physics, ``step``: rewards, terminations, outcomes,
 the resets and new chained motions of the step (masked over all envs), the observations and
 what the next physics step needs besides the action (``controls``). Before the physics only
-``targets = base + scale * action`` is left. Being pure, the functions can be handed to
-``torch.compile`` (``EnvConfig.compile``): each step's ~500 small torch kernels, whose fixed
-per-op cost dominates a 16-env step on a CPU, then run as one fused loop, and the per-call
-cost of a compiled function (guards, buffers, Python glue, all cold after the physics has
-run on both cores) is paid once a step. The eager call is the same code, so both paths give
-the same numbers (to float rounding).
+``targets = base + scale * action`` is left. Being pure, the functions can be compiled
+(``EnvConfig.compile``): each step's ~500 small torch kernels, whose fixed per-op cost
+dominates a 16-env step on a CPU, then run as a few fused loops. ``step`` is compiled ahead
+of time (``AotStep``, AOTInductor), which leaves one C++ call a step; the others, and
+``step`` where that is not possible, go through ``torch.compile``, whose per-call cost
+(guards, buffers, Python glue, all cold after the physics has run on both cores) is about
+twice the kernels' own. The eager call is the same code, so every path gives the same
+numbers (to float rounding).
 """
 
 from __future__ import annotations
@@ -846,6 +848,20 @@ class Kernels:
         return call
 
 
+def _source_hash() -> str:
+    """The source this process traces the step from, read at import (a file edited later
+    must not name a package built from the code loaded before)."""
+    from skills.env import math as env_math
+
+    h = hashlib.sha256()
+    for module in (__file__, R.__file__, env_math.__file__):
+        h.update(Path(module).read_bytes())
+    return h.hexdigest()
+
+
+_SOURCE_HASH = _source_hash()
+
+
 class AotStep:
     """``step`` for one environment's shapes and constants, compiled ahead of time with
     AOTInductor and called through its C++ runner with a flat list of 14 tensors.
@@ -884,11 +900,8 @@ class AotStep:
 
     @staticmethod
     def key(flat: list[Any], tkey: str, c: StepConsts, e: EventConsts) -> str:
-        from skills.env import math as env_math
-
         h = hashlib.sha256(torch.__version__.encode())
-        for module in (__file__, R.__file__, env_math.__file__):
-            h.update(Path(module).read_bytes())
+        h.update(_SOURCE_HASH.encode())
         h.update(repr((tkey, c, e)).encode())
         h.update(repr([(tuple(t.shape), t.stride(), t.dtype) for t in flat]).encode())
         return h.hexdigest()[:24]
@@ -912,7 +925,8 @@ class AotStep:
                 lambda t: torch.empty_strided(t.shape, t.stride(), dtype=t.dtype).copy_(t), x)
 
         path.parent.mkdir(parents=True, exist_ok=True)
-        with torch.inference_mode(False), torch.no_grad():
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations
             program = torch.export.export(Step(), plain(example), strict=False)
             fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
             os.close(fd)
