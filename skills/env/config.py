@@ -102,9 +102,9 @@ class EnvConfig:
     nthread: int = 0  # physics threads; 0 = one per CPU core
     seed: int = 0
     device: str = "cpu"
-    # torch.compile the step's fused task function (skills.env.kernels): a one-off compile of
-    # 1-2 min (cached on disk), then a fraction of the per-step task time; falls back to the
-    # Python wrapper, then to eager code, if compiling fails
+    # compile the step's fused task function ahead of time (skills.env.kernels.AotStep): about
+    # a minute once per env configuration (cached on disk), then a fraction of the per-step
+    # task time; falls back to torch.compile, then to eager code, if that is not possible
     compile: bool = False
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
