@@ -12,14 +12,14 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
-COPY pyproject.toml ./
+COPY pyproject.toml constraints.txt ./
 COPY app ./app
 COPY worker ./worker
 COPY skills ./skills
 COPY storage ./storage
 RUN pip install --no-cache-dir --upgrade pip \
  && pip install --no-cache-dir torch==2.13.0 \
- && pip install --no-cache-dir . \
+ && pip install --no-cache-dir -c constraints.txt . \
  && pip install --no-cache-dir --no-deps mjlab==1.6.0
 
 VOLUME /data

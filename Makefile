@@ -6,11 +6,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: serve test install lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
 	-$(BIN)/pip install -q --no-deps mjlab==1.6.0
 	touch $(STAMP)
 
