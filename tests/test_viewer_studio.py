@@ -77,8 +77,9 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     # the offset moves the ellipsoid and its gizmo away from the contact point
     page.set_vector("Offset (m)", [0.0, 0.0, 0.1])
     wait_until(lambda: view.goal.region.offset_mean[2] == pytest.approx(0.1), 10, "offset z")
-    gizmo = np.asarray(view.goal._gizmo.position)
-    assert np.allclose(gizmo, nominal.position + [0, 0, 0.1], atol=1e-6)
+    # the gizmo moves in the same callback, just after the region is published
+    wait_until(lambda: np.allclose(np.asarray(view.goal._gizmo.position),
+                                   nominal.position + [0, 0, 0.1], atol=1e-6), 10, "gizmo moved")
     page.screenshot(shots, "goal")
 
     # library: create, see it stored with these marks and goal
