@@ -15,7 +15,7 @@ from skills.env import rewards as R
 from skills.env.config import EnvConfig, RandomizationConfig
 from skills.env.kernels import relative_reference
 from skills.env.math import mat_angle, quat_to_mat, relative_yaw, yaw_mat, yaw_quat
-from skills.env.task import REWARD_TERMS, TaskEnv
+from skills.env.task import TaskEnv
 from skills.examples.library import get_example
 from skills.robots import get_robot
 
@@ -46,53 +46,71 @@ def _unit_quats(n: int, seed: int = 0) -> torch.Tensor:
 
 
 def test_imitation_terms_are_one_at_zero_error_and_decay_as_specified():
+    """The reward terms training runs, on hand-built step contexts."""
     p = torch.randn(5, 3)
-    assert torch.allclose(R.anchor_pos(p, p, 0.3), torch.ones(5))
-    off = p + torch.tensor([0.3, 0.0, 0.0])
-    assert torch.allclose(R.anchor_pos(off, p, 0.3), torch.full((5,), math.exp(-1.0)))
     rot = quat_to_mat(_unit_quats(5))
-    assert torch.allclose(R.anchor_ori(rot, rot, 0.4), torch.ones(5), atol=1e-3)
+    ctx = {"anchor_pos": p, "ref_anchor_pos": p, "anchor_rot": rot, "ref_anchor_rot": rot}
+    assert torch.allclose(R.anchor_pos(ctx, std=0.3), torch.ones(5))
+    off = {**ctx, "anchor_pos": p + torch.tensor([0.3, 0.0, 0.0])}
+    assert torch.allclose(R.anchor_pos(off, std=0.3), torch.full((5,), math.exp(-1.0)))
+    assert torch.allclose(R.anchor_ori(ctx, std=0.4), torch.ones(5), atol=1e-3)
     # a rotation of 0.4 rad about z gives exp(-1)
     c, s = math.cos(0.4), math.sin(0.4)
     rz = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    assert torch.allclose(R.anchor_ori(rot @ rz, rot, 0.4), torch.full((5,), math.exp(-1.0)),
+    turned = {**ctx, "anchor_rot": rot @ rz}
+    assert torch.allclose(R.anchor_ori(turned, std=0.4), torch.full((5,), math.exp(-1.0)),
                           atol=1e-4)
     bp = torch.randn(4, 7, 3)
-    assert torch.allclose(R.body_pos(bp, bp, 0.3), torch.ones(4))
+    br = quat_to_mat(_unit_quats(28)).reshape(4, 7, 3, 3)
+    v = torch.randn(4, 7, 3)
+    bodies = {"body_pos": bp, "rel_ref_body_pos": bp, "body_rot": br, "rel_ref_body_rot": br,
+              "body_lin_vel": v, "ref_body_lin_vel": v, "body_ang_vel": v,
+              "ref_body_ang_vel": v + torch.tensor([0, 0, 3.14])}
+    assert torch.allclose(R.body_pos(bodies, std=0.3), torch.ones(4))
     # one body of 7 off by 0.3 m: mean squared error 0.09/7
     moved = bp.clone()
     moved[:, 2, 1] += 0.3
-    assert torch.allclose(R.body_pos(moved, bp, 0.3), torch.full((4,), math.exp(-1 / 7)))
-    br = quat_to_mat(_unit_quats(28)).reshape(4, 7, 3, 3)
-    assert torch.allclose(R.body_ori(br, br, 0.4), torch.ones(4), atol=1e-3)
-    v = torch.randn(4, 7, 3)
-    assert torch.allclose(R.body_vel(v, v, 1.0), torch.ones(4))
-    assert torch.allclose(R.body_vel(v + torch.tensor([0, 0, 3.14]), v, 3.14),
-                          torch.full((4,), math.exp(-1.0)))
+    assert torch.allclose(R.body_pos({**bodies, "body_pos": moved}, std=0.3),
+                          torch.full((4,), math.exp(-1 / 7)))
+    assert torch.allclose(R.body_ori(bodies, std=0.4), torch.ones(4), atol=1e-3)
+    assert torch.allclose(R.body_lin_vel(bodies, std=1.0), torch.ones(4))
+    assert torch.allclose(R.body_ang_vel(bodies, std=3.14), torch.full((4,), math.exp(-1.0)))
 
 
 def test_penalties_have_known_values():
     a = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
-    assert torch.allclose(R.action_rate(a, torch.zeros(2, 2)), torch.tensor([5.0, 0.0]))
-    q = torch.tensor([[0.5, -2.0], [0.0, 0.0]])
-    lo, hi = torch.tensor([-1.0, -1.0]), torch.tensor([0.25, 1.0])
-    assert torch.allclose(R.joint_limits(q, lo, hi), torch.tensor([0.25 + 1.0, 0.0]))
-    assert torch.equal(R.self_collision(torch.tensor([0.0, 1.0, 3.0])),
+    assert torch.allclose(R.action_rate({"action": a, "prev_action": torch.zeros(2, 2)}),
+                          torch.tensor([5.0, 0.0]))
+    # joint ranges [-2, 0.5] and [-1, 1]; soft 0.5 limits [-1.375, -0.125] and [-0.5, 0.5];
+    # the second joint is unlimited in the second case
+    q = torch.tensor([[0.5, -2.0], [-1.5, 3.0]])
+    ctx = {"joint_pos": q, "joint_range": torch.tensor([[-2.0, 0.5], [-1.0, 1.0]]),
+           "joint_limited": torch.tensor([True, True])}
+    assert torch.allclose(R.joint_limit(ctx, soft=0.5), torch.tensor([0.625 + 1.5,
+                                                                      0.125 + 2.5]))
+    ctx["joint_limited"] = torch.tensor([True, False])
+    assert torch.allclose(R.joint_limit(ctx, soft=0.5), torch.tensor([0.625, 0.125]))
+    assert torch.equal(R.self_collision({"self_contacts": torch.tensor([0.0, 1.0, 3.0])}),
                        torch.tensor([0.0, 1.0, 1.0]))
 
 
 def test_target_terms_are_zero_outside_the_window_and_one_on_target():
-    link = torch.tensor([[0.5, 0.0, 1.0], [0.5, 0.0, 1.0], [0.6, 0.0, 1.0]])
-    target = torch.tensor([[0.5, 0.0, 1.0], [0.5, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    inf = float("inf")
     win = torch.tensor([True, False, True])
-    out = R.target_pos(link, target, win, 0.1)
-    assert torch.allclose(out, torch.tensor([1.0, 0.0, math.exp(-1.0)]))
-    vel = torch.tensor([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
+    # on target inside the window, on target outside it, 0.1 m off inside it
+    ctx = {"min_dist": torch.tensor([inf, inf, inf]), "step_dist": torch.tensor([0.0, 0.0, 0.1]),
+           "in_window": win, "reward_scale": torch.ones(3)}
+    assert torch.allclose(R.target_pos(ctx, std=0.1),
+                          torch.tensor([1.0, 0.0, math.exp(-1.0)]))
+    # a skill's reward scale multiplies it
+    scaled = {**ctx, "reward_scale": torch.tensor([2.0, 2.0, 2.0])}
+    assert torch.allclose(R.target_pos(scaled, std=0.1), 2 * R.target_pos(ctx, std=0.1))
     d = torch.tensor([[1.0, 0.0, 0.0]]).expand(3, 3)
-    out = R.target_direction(vel, d, win, 0.5)
-    assert torch.allclose(out, torch.tensor([1.0, 0.0, math.exp(-(math.pi / 2) ** 2 / 0.25)]))
-    out = R.target_axis(d, d, win, 0.5)
-    assert torch.allclose(out, torch.tensor([1.0, 0.0, 1.0]))
+    ctx.update(link_vel=torch.tensor([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]]),
+               target_dir=d, link_axis=d, target_axis=d)
+    assert torch.allclose(R.target_dir(ctx, std=0.5),
+                          torch.tensor([1.0, 0.0, math.exp(-(math.pi / 2) ** 2 / 0.25)]))
+    assert torch.allclose(R.target_axis(ctx, std=0.5), torch.tensor([1.0, 0.0, 1.0]))
 
 
 def test_closest_approach_gain_pays_the_best_moment_once():
@@ -123,10 +141,6 @@ def test_target_distance_uses_the_path_of_a_fast_link():
     p = torch.tensor([[0.0, 0.01, 1.0], [0.0, 0.3, 0.0]])
     d = R.segment_distance(a, b, p)
     assert torch.allclose(d, torch.tensor([0.01, 0.3]), atol=1e-6)
-    win = torch.tensor([True, True])
-    assert torch.allclose(R.target_pos_from_distance(d, win, 0.3),
-                          torch.exp(-(d**2) / 0.09))
-    assert torch.all(R.target_pos_from_distance(d, ~win, 0.3) == 0.0)
 
 
 def test_rotation_helpers_match_mujoco():
@@ -171,7 +185,7 @@ def test_reset_puts_the_robot_on_its_reference_and_step_runs(kick):
         zero = torch.zeros(8, env.num_actions)
         obs, rew, dones, extras = env.step(zero)
         assert rew.shape == (8,) and torch.all(torch.isfinite(rew))
-        assert set(env.term_values) == set(REWARD_TERMS)
+        assert list(env.term_values) == list(EnvConfig().rewards)
         alive = ~dones
         assert torch.equal(env.step_idx[alive], steps0[alive] + 1)
         # imitation rewards stay close to 1 one step after a reference start
@@ -223,7 +237,7 @@ def test_target_reward_only_inside_the_window_and_explicit_goals_give_outcomes(f
         assert first[0][0] and first[0][1] < 0.05
         assert not first[2][0] and first[2][1] > 1.5
         # over the window the position term pays the closest approach once: K(min distance)
-        std = cfg.rewards.target_pos_std
+        std = cfg.rewards["target_pos"].params["std"]
         for e in range(4):
             assert float(paid[e]) == pytest.approx(math.exp(-first[e][1] ** 2 / std**2),
                                                    abs=1e-5)
@@ -243,7 +257,7 @@ def test_resets_use_the_state_mujoco_computes_for_the_reference(kick):
     robot, skill, motion = kick
     env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=8, seed=4, nthread=2))
     names = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
-             "body_ang_vel", "site_pos", "site_vel", "contacts")
+             "body_ang_vel", "site_pos", "site_lin_vel", "self_contacts")
     try:
         gen = torch.Generator().manual_seed(0)
         resets = 0
@@ -272,8 +286,8 @@ def test_chained_motion_reanchors_to_the_robot(kick):
     robot, skill, motion = kick
     cfg = EnvConfig(num_envs=2, seed=1, randomization=NO_RANDOM, nthread=1)
     cfg.terminations.episode_s = 100.0
-    cfg.terminations.anchor_height = cfg.terminations.end_effector_height = 100.0
-    cfg.terminations.anchor_ori = 100.0
+    for t in cfg.terminations.terms.values():
+        t.params["threshold"] = 100.0
     env = TaskEnv(robot, [skill], [motion], cfg)
     try:
         length = int(env.ref.length[0])

@@ -1,12 +1,12 @@
 """The ``train`` job kind: goal-conditioned PPO on a library of skills of one robot.
 
 The worker side is worker/handlers/train.py (skills.train.runner.Trainer). Every number is
-bounded and finite; reward weights are named after skills.env.config.RewardConfig fields.
+bounded and finite; reward settings are named after the declared reward terms
+(``<term>_weight``, ``<term>_<param>``: skills.env.config.reward_setting_names).
 """
 
 from __future__ import annotations
 
-from dataclasses import fields
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -75,10 +75,10 @@ class Randomization(BaseModel):
         return v
 
 
-def _reward_names() -> set[str]:
-    from skills.env.config import RewardConfig
+def _reward_names() -> list[str]:
+    from skills.env.config import default_rewards, reward_setting_names
 
-    return {f.name for f in fields(RewardConfig)}
+    return reward_setting_names(default_rewards())
 
 
 class Config(BaseModel):
@@ -111,8 +111,8 @@ class Config(BaseModel):
     success_tol: float = Field(0.1, gt=0.0, le=2.0, **_num)
     ppo: PPOSettings = Field(default_factory=PPOSettings)
     rewards: dict[str, float] = Field(
-        default_factory=dict, description="overrides of skills.env.config.RewardConfig "
-        "(weights and stds), e.g. {\"target_pos_weight\": 4.0}")
+        default_factory=dict, description="overrides of the declared reward terms' weights and "
+        "parameters (<term>_weight, <term>_<param>), e.g. {\"target_pos_weight\": 4.0}")
     randomization: Randomization = Field(default_factory=Randomization)
 
     @field_validator("rewards")
@@ -121,13 +121,13 @@ class Config(BaseModel):
         import math
 
         known = _reward_names()
-        unknown = sorted(set(v) - known)
+        unknown = sorted(set(v) - set(known))
         if unknown:
-            raise ValueError(f"unknown reward settings {unknown} (known: {sorted(known)})")
+            raise ValueError(f"unknown reward settings {unknown} (known: {known})")
         for k, x in v.items():
             if not math.isfinite(x) or abs(x) > 1000:
                 raise ValueError(f"reward setting {k} must be finite and at most 1000 in size")
-            if (k.endswith("_std") or k == "soft_joint_limit") and x <= 0:
+            if (k.endswith(("_std", "_soft")) or k == "soft_joint_limit") and x <= 0:
                 raise ValueError(f"reward setting {k} must be positive")
         return v
 

@@ -3,8 +3,8 @@
 The task (``skills.env.task``) only sees this small interface: write the state of some envs,
 set PD targets, step ``decimation`` physics steps, read batched state. Stepping uses
 ``mujoco.rollout.Rollout`` (a persistent C++ thread pool that releases the GIL); everything the
-task needs (tracked body poses and velocities, interaction-site frames, self-contacts) is read
-from sensors that ``build_model`` adds to the scene, so one call returns all of it as arrays.
+task needs is read from the sensor blocks (``skills.env.schema``) that ``build_model`` adds to
+the scene, so one call returns all of it as arrays.
 
 MuJoCo computes sensors at the start of a step, so the sensor values of the last substep belong
 to the state one substep (``sim_dt``) before the end of the control interval. The backend
@@ -15,45 +15,27 @@ the newest state internally to continue the simulation from.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from mujoco import rollout
 
+from skills.env.schema import SensorLayout, add_sensors, layout_of
 from skills.robots.base import Robot, RobotError
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-_SENS = mujoco.mjtSensor
 _OBJ = mujoco.mjtObj
 
 
-@dataclass
-class SensorLayout:
-    """Column offsets of the sensors added by ``build_model`` (after the model's own ones)."""
-
-    start: int
-    num_bodies: int
-    num_sites: int
-
-    @property
-    def body_block(self) -> int:
-        return self.num_bodies * 13  # pos 3, quat 4, lin vel 3, ang vel 3
-
-    @property
-    def size(self) -> int:
-        return self.body_block + self.num_sites * 10 + 1  # site pos 3, quat 4, lin vel 3; contacts
-
-
-def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: list[str],
+def build_model(robot: Robot, spec: mujoco.MjSpec, objects: dict[str, list],
                 root_fixed: bool = False, sim_dt: float = 0.005, solver_iterations: int = 0,
                 solver_ls_iterations: int = 0) -> tuple[mujoco.MjModel, SensorLayout]:
     """Compile the training model from a scene spec (``skills.robots.scene``, edited in place).
 
-    Adds PD position servos on the robot's joints, frame sensors on the tracked bodies and the
-    interaction sites and a self-contact counter. ``root_fixed`` makes the root a mocap body:
-    the pelvis is not simulated but placed on the reference root pose (set per substep through
-    the rollout controls), the joints below it are simulated as usual. Non-zero
+    Adds PD position servos on the robot's joints and the sensors of the env's blocks
+    (``skills.env.schema``; ``objects`` names each block's objects). ``root_fixed`` makes the
+    root a mocap body: the pelvis is not simulated but placed on the reference root pose (set
+    per substep through the rollout controls), the joints below it are simulated as usual. Non-zero
     ``solver_iterations`` / ``solver_ls_iterations`` cap the constraint solver (mjlab's tracking
     task uses 10 / 20; MuJoCo's defaults are 100 / 50).
     """
@@ -86,35 +68,15 @@ def build_model(robot: Robot, spec: mujoco.MjSpec, bodies: list[str], sites: lis
         act.ctrllimited = 0
         act.forcelimited = 1
         act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
-    for name in bodies:
+    for name in objects["body"]:
         if spec.body(name) is None:
             raise RobotError(f"robot {robot.name!r}: body {name!r} not in its model")
-    for name in sites:
+    for name in objects["site"]:
         if spec.site(name) is None:
             raise RobotError(f"robot {robot.name!r}: site {name!r} not in its model")
-    kinds = (_SENS.mjSENS_FRAMEPOS, _SENS.mjSENS_FRAMEQUAT, _SENS.mjSENS_FRAMELINVEL,
-             _SENS.mjSENS_FRAMEANGVEL)
-    first = True
-    for name in bodies:
-        for kind in kinds:
-            s = spec.add_sensor()
-            s.type, s.objtype, s.objname = kind, _OBJ.mjOBJ_XBODY, name
-            if first:
-                s.name, first = "studio_sensors_start", False
-    for name in sites:
-        for kind in kinds[:3]:
-            s = spec.add_sensor()
-            s.type, s.objtype, s.objname = kind, _OBJ.mjOBJ_SITE, name
-    s = spec.add_sensor()
-    s.type = _SENS.mjSENS_CONTACT
-    s.objtype, s.objname = _OBJ.mjOBJ_XBODY, robot.root_body
-    s.reftype, s.refname = _OBJ.mjOBJ_XBODY, robot.root_body
-    s.intprm = [1, 0, 1]  # data "found": the number of self-contacts
+    add_sensors(spec, objects)
     model = spec.compile()
-    start = int(model.sensor_adr[mujoco.mj_name2id(model, _OBJ.mjOBJ_SENSOR,
-                                                    "studio_sensors_start")])
-    layout = SensorLayout(start=start, num_bodies=len(bodies), num_sites=len(sites))
-    assert model.nsensordata == start + layout.size, (model.nsensordata, start, layout.size)
+    layout = layout_of(model, objects)
     return model, layout
 
 
@@ -172,31 +134,6 @@ class MujocoBackend:
         mujoco.mj_getState(m, self._scratch, self.state[0], STATE_SPEC)
         self.state[:] = self.state[0]
         self.obs_state[:] = self.state
-
-    # --- state access (views into the snapshot the sensors belong to) ---------------------------
-
-    def joint_pos(self) -> np.ndarray:
-        return self.obs_state[:, self._qpos0 + self.joint_qadr]
-
-    def joint_vel(self) -> np.ndarray:
-        return self.obs_state[:, self._qvel0 + self.joint_dadr]
-
-    def body_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Tracked bodies: world pos [N,B,3], quat wxyz [N,B,4], lin vel [N,B,3], ang vel."""
-        lay = self.layout
-        blk = self.sensors[:, lay.start:lay.start + lay.body_block].reshape(self.num_envs,
-                                                                           lay.num_bodies, 13)
-        return blk[..., 0:3], blk[..., 3:7], blk[..., 7:10], blk[..., 10:13]
-
-    def site_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Interaction sites: world pos [N,S,3], quat [N,S,4], lin vel [N,S,3]."""
-        lay = self.layout
-        a = lay.start + lay.body_block
-        blk = self.sensors[:, a:a + lay.num_sites * 10].reshape(self.num_envs, lay.num_sites, 10)
-        return blk[..., 0:3], blk[..., 3:7], blk[..., 7:10]
-
-    def self_contacts(self) -> np.ndarray:
-        return self.sensors[:, self.layout.start + self.layout.size - 1]
 
     # --- writing state ------------------------------------------------------------------------
 

@@ -1,57 +1,108 @@
 """Configuration dataclasses of the training environment (mjlab style: plain, typed, defaulted).
 
 Every number the task uses lives here so that a training job's config fully describes its
-environment, and a checkpoint can carry it (``to_dict``/``from_dict``) for evaluation.
+environment, and a checkpoint can carry it (``to_dict``/``from_dict``) for evaluation. The
+reward, termination, observation and outcome terms are declared here as tables
+(``skills.env.terms``): adding a term is its function and one entry.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+import copy
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, Literal
 
+from skills.env import observations, outcomes, rewards, terminations
+from skills.env.terms import (
+    ObservationTermCfg,
+    OutcomeTermCfg,
+    RewardTermCfg,
+    TermCfg,
+    TerminationTermCfg,
+    term_from_dict,
+    term_to_dict,
+)
 
-@dataclass
-class RewardConfig:
-    """Weights and widths of the reward terms (issue 4 / BeyondMimic defaults)."""
 
-    anchor_pos_weight: float = 0.5
-    anchor_pos_std: float = 0.3
-    anchor_ori_weight: float = 0.5
-    anchor_ori_std: float = 0.4
-    body_pos_weight: float = 1.0
-    body_pos_std: float = 0.3
-    body_ori_weight: float = 1.0
-    body_ori_std: float = 0.4
-    body_lin_vel_weight: float = 1.0
-    body_lin_vel_std: float = 1.0
-    body_ang_vel_weight: float = 1.0
-    body_ang_vel_std: float = 3.14
-    action_rate_weight: float = -0.1
-    joint_limit_weight: float = -10.0
-    self_collision_weight: float = -10.0
-    # target terms, active only while the phase is inside the interaction window. Position
-    # pays the window's closest approach once (rewards.closest_approach_gain), so its weights
-    # are per motion, not per frame (per frame, 10/20 over a 5-frame window plateaued at
-    # 9 cm on the fixed-root forehand); the imitation terms sum to 5 per frame.
-    target_pos_weight: float = 30.0
-    target_pos_std: float = 0.3  # coarse: gives a gradient from tens of cm away
-    target_pos_fine_weight: float = 60.0
-    target_pos_fine_std: float = 0.05  # fine: pays for the last centimetres
-    target_dir_weight: float = 1.0
-    target_dir_std: float = 0.5  # radians
-    target_axis_weight: float = 1.0
-    target_axis_std: float = 0.5  # radians
-    soft_joint_limit: float = 0.95  # fraction of the joint range before the limit penalty starts
+def default_rewards() -> dict[str, RewardTermCfg]:
+    """BeyondMimic's imitation terms and TaskNPoint's window-gated target terms.
+
+    Position pays the window's closest approach once (rewards.closest_approach_gain), so its
+    weights are per motion, not per frame (per frame, 10/20 over a 5-frame window plateaued at
+    9 cm on the fixed-root forehand); the imitation terms sum to 5 per frame."""
+    R = RewardTermCfg
+    return {
+        "anchor_pos": R(rewards.anchor_pos, {"std": 0.3}, weight=0.5),
+        "anchor_ori": R(rewards.anchor_ori, {"std": 0.4}, weight=0.5),
+        "body_pos": R(rewards.body_pos, {"std": 0.3}, weight=1.0),
+        "body_ori": R(rewards.body_ori, {"std": 0.4}, weight=1.0),
+        "body_lin_vel": R(rewards.body_lin_vel, {"std": 1.0}, weight=1.0),
+        "body_ang_vel": R(rewards.body_ang_vel, {"std": 3.14}, weight=1.0),
+        "action_rate": R(rewards.action_rate, weight=-0.1),
+        # soft: the fraction of the joint range before the limit penalty starts
+        "joint_limit": R(rewards.joint_limit, {"soft": 0.95}, weight=-10.0),
+        "self_collision": R(rewards.self_collision, weight=-10.0),
+        # coarse: a gradient from tens of cm away; fine: pays for the last centimetres
+        "target_pos": R(rewards.target_pos, {"std": 0.3}, weight=30.0),
+        "target_pos_fine": R(rewards.target_pos, {"std": 0.05}, weight=60.0),
+        "target_dir": R(rewards.target_dir, {"std": 0.5}, weight=1.0),  # radians
+        "target_axis": R(rewards.target_axis, {"std": 0.5}, weight=1.0),
+    }
+
+
+def default_terminations() -> dict[str, TerminationTermCfg]:
+    """BeyondMimic's early terminations: an end effector, the anchor's height or its tilt
+    far off the reference (the last two only with a floating base)."""
+    T = TerminationTermCfg
+    floating = ("floating",)
+    return {
+        "end_effector_height": T(terminations.end_effector_height, {"threshold": 0.25}),
+        "anchor_height": T(terminations.anchor_height, {"threshold": 0.25}, roots=floating),
+        "anchor_ori": T(terminations.anchor_ori, {"threshold": 0.8}, roots=floating),
+    }
+
+
+def default_observations() -> dict[str, dict[str, ObservationTermCfg]]:
+    """The actor's observations, and the critic's: the actor's plus privileged state."""
+    O = ObservationTermCfg  # noqa: E741 - mjlab's spelling of the term class
+    ob = observations
+    actor = {
+        "joint_pos_rel": O(ob.joint_pos_rel), "joint_vel": O(ob.joint_vel),
+        "base_ang_vel": O(ob.base_ang_vel), "projected_gravity": O(ob.projected_gravity),
+        "prev_action": O(ob.last_action), "ref_joint_pos_next": O(ob.ref_joint_pos_next),
+        "ref_joint_vel_next": O(ob.ref_joint_vel_next),
+        "ref_anchor_pos_rel": O(ob.ref_anchor_pos_rel),
+        "ref_anchor_ori_6d": O(ob.ref_anchor_ori_6d), "skill_onehot": O(ob.skill_onehot),
+        "target_pos_anchor": O(ob.target_pos_anchor),
+        "target_dir_anchor": O(ob.target_dir_anchor),
+        "target_axis_anchor": O(ob.target_axis_anchor), "target_offset": O(ob.target_offset),
+        "time_to_contact": O(ob.time_to_contact), "in_window": O(ob.in_window),
+    }
+    critic = {**actor, "body_pos_anchor": O(ob.body_pos_anchor),
+              "body_ori_6d": O(ob.body_ori_6d), "base_lin_vel": O(ob.base_lin_vel)}
+    return {"actor": actor, "critic": {k: copy.copy(v) for k, v in critic.items()}}
+
+
+def default_outcomes() -> dict[str, OutcomeTermCfg]:
+    """What each motion's record holds; ``success`` is TaskNPoint's point-target rule."""
+    C = OutcomeTermCfg
+    return {
+        "target_error": C(outcomes.target_error),
+        "dist_at_contact_time": C(outcomes.dist_at_contact_time),
+        "fallen": C(outcomes.fallen, kind="bool"),
+        # m: the link within this of the target inside the window
+        "success": C(outcomes.point_target, {"tol": 0.1}, kind="bool"),
+        "target": C(outcomes.target),
+        "decided": C(outcomes.decided, kind="bool"),
+    }
 
 
 @dataclass
 class TerminationConfig:
-    """Early terminations (BeyondMimic): anchor height/orientation or end-effector far off."""
+    """The episode length and the early terminations."""
 
-    anchor_height: float = 0.25
-    anchor_ori: float = 0.8  # |projected gravity z| difference
-    end_effector_height: float = 0.25
     episode_s: float = 10.0
+    terms: dict[str, TerminationTermCfg] = field(default_factory=default_terminations)
 
 
 @dataclass
@@ -78,7 +129,6 @@ class CommandConfig:
     chain: bool = True
     chain_pause_s: float = 0.3  # the reference holds its last frame this long, then re-anchors
     time_to_contact_clip: float = 2.0
-    success_tol: float = 0.1  # m: the link within this of the target inside the window
 
 
 @dataclass
@@ -106,8 +156,11 @@ class EnvConfig:
     # a minute once per env configuration (cached on disk), then a fraction of the per-step
     # task time; falls back to torch.compile, then to eager code, if that is not possible
     compile: bool = False
-    rewards: RewardConfig = field(default_factory=RewardConfig)
+    rewards: dict[str, RewardTermCfg] = field(default_factory=default_rewards)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    observations: dict[str, dict[str, ObservationTermCfg]] = field(
+        default_factory=default_observations)
+    outcomes: dict[str, OutcomeTermCfg] = field(default_factory=default_outcomes)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)
 
@@ -116,11 +169,100 @@ class EnvConfig:
         return self.sim_dt * self.decimation
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Plain data (term functions by ``module:name``), as checkpoints store it."""
+        return _to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EnvConfig:
-        return _from_dict(cls, d)
+        """The config of a dict from ``to_dict``, or from the code before the term tables
+        (flat ``<term>_weight`` / ``<term>_std`` rewards, termination thresholds and
+        ``commands.success_tol``: their values land in the default terms)."""
+        d = dict(d)
+        rewards = d.pop("rewards", None)
+        observations = d.pop("observations", None)
+        outcomes = d.pop("outcomes", None)
+        terms = dict(d.pop("terminations", None) or {})
+        success_tol = (d.get("commands") or {}).get("success_tol")
+        if success_tol is not None:
+            d["commands"] = {k: v for k, v in d["commands"].items() if k != "success_tol"}
+        cfg = _from_dict(cls, d)
+        if rewards is not None:
+            if all(isinstance(v, dict) for v in rewards.values()):
+                cfg.rewards = {k: term_from_dict(RewardTermCfg, v) for k, v in rewards.items()}
+            else:  # the flat form of the code before the term tables
+                apply_reward_overrides(cfg.rewards, rewards)
+        if observations is not None:
+            cfg.observations = {g: {k: term_from_dict(ObservationTermCfg, v)
+                                    for k, v in group.items()}
+                                for g, group in observations.items()}
+        if outcomes is not None:
+            cfg.outcomes = {k: term_from_dict(OutcomeTermCfg, v) for k, v in outcomes.items()}
+        if success_tol is not None:
+            cfg.outcomes["success"].params["tol"] = float(success_tol)
+        if "episode_s" in terms:
+            cfg.terminations.episode_s = float(terms.pop("episode_s"))
+        if "terms" in terms:
+            cfg.terminations.terms = {k: term_from_dict(TerminationTermCfg, v)
+                                      for k, v in terms.pop("terms").items()}
+        legacy = {"anchor_height": "anchor_height", "anchor_ori": "anchor_ori",
+                  "end_effector_height": "end_effector_height"}
+        for key in list(terms):
+            if key not in legacy:
+                raise ValueError(f"unknown TerminationConfig keys: [{key!r}]")
+            cfg.terminations.terms[legacy[key]].params["threshold"] = float(terms.pop(key))
+        return cfg
+
+
+# reward setting names of the code before the term tables that are not <term>_<param>
+_REWARD_ALIASES = {"soft_joint_limit": ("joint_limit", "soft")}
+
+
+def reward_setting_names(rewards: dict[str, RewardTermCfg]) -> list[str]:
+    """The flat override names the declared reward terms accept: ``<term>_weight`` and
+    ``<term>_<param>`` for each parameter (e.g. ``target_pos_std``)."""
+    names = []
+    for name, cfg in rewards.items():
+        names.append(f"{name}_weight")
+        names.extend(f"{name}_{p}" for p in cfg.params)
+    names.extend(a for a, (t, p) in _REWARD_ALIASES.items()
+                 if t in rewards and p in rewards[t].params)
+    return sorted(names)
+
+
+def _reward_setting(rewards: dict[str, RewardTermCfg], key: str) -> tuple[str, str]:
+    if key in _REWARD_ALIASES and _REWARD_ALIASES[key][0] in rewards:
+        return _REWARD_ALIASES[key]
+    # the longest declared term name that prefixes the key (target_pos_fine_std)
+    for name in sorted(rewards, key=len, reverse=True):
+        if key.startswith(name + "_"):
+            param = key[len(name) + 1:]
+            if param == "weight" or param in rewards[name].params:
+                return name, param
+    raise ValueError(f"unknown reward setting {key!r} (known: "
+                     f"{reward_setting_names(rewards)})")
+
+
+def apply_reward_overrides(rewards: dict[str, RewardTermCfg], values: dict[str, Any]) -> None:
+    """Set flat reward settings (``{"target_pos_weight": 4.0}``) on the declared terms, in
+    place; an unknown name is refused with the list of known ones."""
+    for key, value in values.items():
+        name, param = _reward_setting(rewards, key)
+        if param == "weight":
+            rewards[name].weight = float(value)
+        else:
+            rewards[name].params[param] = float(value)
+
+
+def _to_dict(obj: Any) -> Any:
+    if isinstance(obj, TermCfg):
+        return term_to_dict(obj)
+    if is_dataclass(obj):
+        return {f.name: _to_dict(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, dict):
+        return {k: _to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(_to_dict(v) for v in obj)
+    return obj
 
 
 def _from_dict(cls: type, d: dict[str, Any]) -> Any:

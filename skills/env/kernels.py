@@ -1,62 +1,61 @@
 """The per-step task math as pure functions of batched tensors (no state, no Python per env).
 
-``TaskEnv.step`` makes one call after the physics, ``step``: rewards, terminations, outcomes,
-the resets and new chained motions of the step (masked over all envs), the observations and
-what the next physics step needs besides the action (``controls``). Before the physics only
-``targets = base + scale * action`` is left. Being pure, the functions can be compiled
-(``EnvConfig.compile``): each step's ~500 small torch kernels, whose fixed per-op cost
-dominates a 16-env step on a CPU, then run as a few fused loops. ``step`` is compiled ahead
-of time (``AotStep``, AOTInductor), which leaves one C++ call a step; the others, and
-``step`` where that is not possible, go through ``torch.compile``, whose per-call cost
-(guards, buffers, Python glue, all cold after the physics has run on both cores) is about
-twice the kernels' own. The eager call is the same code, so every path gives the same
-numbers (to float rounding).
+``TaskEnv.step`` makes one call after the physics, ``step``: the step context, the declared
+reward / termination / outcome terms on it, the resets and new chained motions of the step
+(masked over all envs), the observation terms and what the next physics step needs besides
+the action (``controls``). Before the physics only ``targets = base + scale * action`` is left.
+The state is a dict of named tensors (``STATE_FIELDS`` and the sensor blocks' fields); the
+terms are the ``Term`` tuples of ``StepConsts``. Being pure, ``step`` can be compiled
+(``skills.env.compiled``), which packs the state into flat tensors around it: term authors
+never see that. ``docs/environment.md`` describes the context keys.
 """
 
 from __future__ import annotations
 
-import hashlib
-import logging
-import os
-import tempfile
-import warnings
-from collections.abc import Callable
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
-import torch.utils._pytree as pytree
 
-from skills.env import rewards as R
-from skills.env.math import (
-    angle_between,
-    mat_6d,
-    mm,
-    quat_mul,
-    quat_to_mat,
-    relative_yaw,
-    yaw_mat,
-)
+from skills.env.math import mm, quat_mul, quat_to_mat, relative_yaw, yaw_mat
+from skills.env.rewards import closest_approach, segment_distance
+from skills.env.schema import SensorLayout
+from skills.env.terms import Context, Term
 from skills.skill import LINK_AXIS
 
-log = logging.getLogger("studio.env")
+# (name, channels ((name, width, quat), ...), scalar) per block, and per env configuration
+# the start column and count of each block: plain data that compiled code specialises on
+BlockSpec = tuple[tuple[str, int, int, bool, tuple[tuple[str, int, bool], ...]], ...]
 
 
-def read_state(sens: torch.Tensor, joints: torch.Tensor, num_bodies: int, num_sites: int,
-               num_joints: int) -> tuple[torch.Tensor, ...]:
-    """Float64 sensor block [N, size] and joint state [N, 2J] -> float32 views:
-    joint pos/vel, body pos/quat/lin vel/ang vel/rot, site rot/pos/vel, self-contacts."""
+def block_spec(layout: SensorLayout) -> BlockSpec:
+    return tuple((lay.block.name, lay.start, lay.count, lay.block.scalar,
+                  tuple((c.name, c.width, c.quat) for c in lay.block.channels))
+                 for lay in layout.blocks)
+
+
+def read_state(sens: torch.Tensor, joints: torch.Tensor, blocks: BlockSpec,
+               num_joints: int) -> dict[str, torch.Tensor]:
+    """Float64 sensor block [N, size] and joint state [N, 2J] -> the float32 state fields
+    read from the physics: joint pos/vel and every block's channels (``schema``)."""
     n = sens.shape[0]
     sens = sens.to(torch.float32)
     joints = joints.to(torch.float32)
-    nb, ns = num_bodies, num_sites
-    body = sens[:, :nb * 13].reshape(n, nb, 13)
-    site = sens[:, nb * 13:nb * 13 + ns * 10].reshape(n, ns, 10)
-    body_quat = body[..., 3:7]
-    rot = quat_to_mat(torch.cat((body_quat, site[..., 3:7]), dim=1))
-    return (joints[:, :num_joints], joints[:, num_joints:], body[..., 0:3], body_quat,
-            body[..., 7:10], body[..., 10:13], rot[:, :nb], rot[:, nb:], site[..., 0:3],
-            site[..., 7:10], sens[:, -1])
+    out = {"joint_pos": joints[:, :num_joints], "joint_vel": joints[:, num_joints:]}
+    for name, start, count, scalar, channels in blocks:
+        width = sum(w for _, w, _ in channels)
+        blk = sens[:, start:start + count * width]
+        if scalar:
+            out[name] = blk[:, 0]
+            continue
+        blk = blk.reshape(n, count, width)
+        col = 0
+        for ch, w, quat in channels:
+            v = blk[..., col:col + w]
+            out[f"{name}_{ch}"] = v
+            if quat:
+                out[f"{name}_rot"] = quat_to_mat(v)
+            col += w
+    return out
 
 
 def reference_world(ref_vec: torch.Tensor, ref_rot: torch.Tensor, align_rot: torch.Tensor,
@@ -81,258 +80,6 @@ def relative_reference(body_pos: torch.Tensor, body_rot: torch.Tensor, ref_pos: 
     return pos, mm(dq[:, None], ref_rot)
 
 
-def step_terms(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.Tensor,
-               body_ang_vel: torch.Tensor, ref_pos: torch.Tensor, ref_rot: torch.Tensor,
-               ref_lin_vel: torch.Tensor, ref_ang_vel: torch.Tensor, link_pos: torch.Tensor,
-               link_vel: torch.Tensor, link_axis: torch.Tensor, prev_link_pos: torch.Tensor,
-               target_pos: torch.Tensor, target_dir: torch.Tensor, target_axis: torch.Tensor,
-               min_dist: torch.Tensor, win: torch.Tensor, scale: torch.Tensor,
-               action: torch.Tensor, prev_action: torch.Tensor, joint_pos: torch.Tensor,
-               soft_lower: torch.Tensor, soft_upper: torch.Tensor, contacts: torch.Tensor,
-               imitation_var: torch.Tensor, target_var: torch.Tensor, ee_body: torch.Tensor,
-               anchor: int, fixed: bool, ee_height: float, anchor_height: float,
-               anchor_ori: float) -> tuple[torch.Tensor, ...]:
-    """All reward terms as one [terms, N] tensor (REWARD_TERMS order), the errors of same-kind
-    terms stacked so that each kernel runs once for several terms, plus the early
-    terminations. Returns (terms, bad, rel_pos, step_dist, best)."""
-    a = anchor
-    rel_pos, rel_rot = relative_reference(body_pos, body_rot, ref_pos, ref_rot, a)
-    # a fast link moves several cm per policy step: use the path since the last step
-    step_dist = R.segment_distance(prev_link_pos, link_pos, target_pos)
-    body_err = R.mean_sq_error(torch.stack((body_pos, body_lin_vel, body_ang_vel)),
-                               torch.stack((rel_pos, ref_lin_vel, ref_ang_vel)))  # [3, N]
-    imitation = R.stacked_kernel(torch.stack((
-        R.sq_error(body_pos[:, a], ref_pos[:, a]),
-        R.ori_error(body_rot[:, a], ref_rot[:, a]),
-        body_err[0],
-        R.ori_error(body_rot, rel_rot).mean(dim=-1),
-        body_err[1], body_err[2])), imitation_var)
-    penalties = torch.stack((
-        R.action_rate(action, prev_action),
-        R.joint_limits(joint_pos, soft_lower, soft_upper),
-        R.self_collision(contacts)))
-    ang = angle_between(torch.stack((link_vel, link_axis)),
-                        torch.stack((target_dir, target_axis)))  # [2, N]
-    # position: the gain of the window's closest approach, coarse and fine width at once;
-    # direction and axis: every frame inside the window
-    gain, best = R.closest_approach_gain(min_dist, step_dist, win, target_var[:2])
-    target = torch.cat((gain * scale,
-                        R.stacked_kernel(ang**2, target_var[2:]) * (scale * win.float())))
-    terms = torch.cat((imitation, penalties, target))
-    bad = torch.zeros_like(win)
-    if ee_body.numel():
-        dz = torch.abs(body_pos[:, ee_body, 2] - rel_pos[:, ee_body, 2])
-        bad = bad | torch.any(dz > ee_height, dim=-1)
-    if not fixed:
-        bad = bad | (torch.abs(body_pos[:, a, 2] - ref_pos[:, a, 2]) > anchor_height)
-        # projected gravity z = -R[2, 2]
-        bad = bad | (torch.abs(body_rot[:, a, 2, 2] - ref_rot[:, a, 2, 2]) > anchor_ori)
-    return terms, bad, rel_pos, step_dist, best
-
-
-def observations(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.Tensor,
-                 body_ang_vel: torch.Tensor, ref_anchor_pos: torch.Tensor,
-                 ref_anchor_rot: torch.Tensor, align_rot: torch.Tensor,
-                 align_pos: torch.Tensor, ttc: torch.Tensor, onehot: torch.Tensor,
-                 target_pos: torch.Tensor, target_dir: torch.Tensor, target_axis: torch.Tensor,
-                 target_offset: torch.Tensor, joint_pos_rel: torch.Tensor,
-                 joint_vel: torch.Tensor, action: torch.Tensor, ref_joint_next: torch.Tensor,
-                 win: torch.Tensor, anchor: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Actor and critic observations (TaskEnv.observation_layout order)."""
-    n, a = body_pos.shape[0], anchor
-    a_p, r_a = body_pos[:, a], body_rot[:, a]
-    ref_a_p = mm(align_rot, ref_anchor_pos[:, :, None])[..., 0] + align_pos
-    ref_a_r = mm(align_rot, ref_anchor_rot)
-    # world vectors (and the tracked bodies) into the anchor frame in one matmul: v @ R
-    vecs = torch.stack((body_ang_vel[:, a], ref_a_p - a_p, target_pos - a_p, target_dir,
-                        target_axis, body_lin_vel[:, a]), dim=1)
-    vecs = mm(torch.cat((vecs, body_pos - a_p[:, None, :]), dim=1), r_a)
-    local = vecs[:, :6].reshape(n, 18)
-    actor = torch.cat((
-        joint_pos_rel,
-        joint_vel,
-        local[:, 0:3],
-        -r_a[:, 2, :],  # projected gravity R^T (0, 0, -1)
-        action,
-        ref_joint_next,
-        local[:, 3:6],
-        mat_6d(mm(r_a.transpose(1, 2), ref_a_r)),
-        onehot,
-        local[:, 6:15],
-        target_offset,
-        ttc[:, None],
-        win.float()[:, None],
-    ), dim=-1)
-    body_rel = vecs[:, 6:].reshape(n, -1)
-    body_ori = mat_6d(mm(r_a.transpose(1, 2)[:, None], body_rot)).reshape(n, -1)
-    critic = torch.cat((actor, body_rel, body_ori, local[:, 15:18]), dim=-1)
-    return actor, critic
-
-
-class StepConsts(NamedTuple):
-    """What the fused step functions need besides tensors (fixed for one environment; a
-    tuple of plain values, which a compiled graph specialises on)."""
-
-    num_bodies: int
-    num_sites: int
-    num_joints: int
-    anchor: int
-    fixed: bool
-    residual: bool
-    push: bool
-    chain: bool
-    step_dt: float
-    decimation: int
-    max_episode_length: int
-    ee_height: float
-    anchor_height: float
-    anchor_ori: float
-    ttc_clip: float
-    chain_pause: int
-    success_tol: float
-    num_terms: int
-
-
-# --- the per-env state, packed ----------------------------------------------------------------
-# The env's state crosses each compiled call as three [N, width] tensors (float32, int64, bool)
-# instead of ~45 named ones: a compiled call's fixed cost (guards, buffers, Python glue; cold
-# after the physics) grows with the number of tensors in and out. Inside the kernels, and as
-# ``TaskEnv`` attributes, the fields are named views. Per-env shapes use J (joints), B
-# (tracked bodies), S (interaction sites) and R (reward terms); ``terms`` and
-# ``episode_sums`` are [R, N] as views (stored env-major).
-
-F32, I64, BOOL = 0, 1, 2
-GROUP_DTYPES = (torch.float32, torch.int64, torch.bool)
-STATE_FIELDS: tuple[tuple[str, int, tuple[Any, ...]], ...] = (
-    ("align_pos", F32, (3,)), ("align_rot", F32, (3, 3)), ("align_yaw", F32, ()),
-    ("target_pos", F32, (3,)), ("target_dir", F32, (3,)), ("target_axis", F32, (3,)),
-    ("target_offset", F32, (3,)), ("t_contact", F32, ()), ("win_lo", F32, ()),
-    ("win_hi", F32, ()), ("action", F32, ("J",)), ("prev_action", F32, ("J",)),
-    ("encoder_bias", F32, ("J",)), ("push_timer", F32, ()), ("min_dist", F32, ()),
-    ("contact_dist", F32, ()), ("prev_link_pos", F32, (3,)), ("step_dist", F32, ()),
-    ("joint_pos", F32, ("J",)), ("joint_vel", F32, ("J",)), ("body_pos", F32, ("B", 3)),
-    ("body_quat", F32, ("B", 4)), ("body_lin_vel", F32, ("B", 3)),
-    ("body_ang_vel", F32, ("B", 3)), ("body_rot", F32, ("B", 3, 3)),
-    ("site_rot", F32, ("S", 3, 3)), ("site_pos", F32, ("S", 3)), ("site_vel", F32, ("S", 3)),
-    ("contacts", F32, ()), ("rel_ref_pos", F32, ("B", 3)), ("terms", F32, ("R",)),
-    ("episode_sums", F32, ("R",)),
-    ("skill", I64, ()), ("step_idx", I64, ()), ("pause", I64, ()),
-    ("episode_length_buf", I64, ()), ("motion_start", I64, ()),
-    ("explicit_goal", BOOL, ()), ("hold", BOOL, ()), ("contact_seen", BOOL, ()),
-    ("fallen", BOOL, ()),
-)
-TERM_MAJOR = ("terms", "episode_sums")  # [R, N] as views
-# state that is not per env (failure bins, goal-block cursors, the step's mean terms)
-GLOBAL_FIELDS = ("bin_fail", "goal_cursor", "term_means")
-
-
-class Field(NamedTuple):
-    name: str
-    group: int
-    start: int
-    shape: tuple[int, ...]  # per env
-
-    @property
-    def width(self) -> int:
-        w = 1
-        for d in self.shape:
-            w *= d
-        return w
-
-
-def state_layout(c: StepConsts) -> tuple[tuple[Field, ...], tuple[int, int, int]]:
-    """The fields of the packed state for these sizes, and the width of each group."""
-    return _state_layout(c.num_joints, c.num_bodies, c.num_sites, c.num_terms)
-
-
-# Layouts are plain Python data, which a compiled function would otherwise guard field by
-# field on every call (~600 guards); ``assume_constant_result`` bakes them into the graph
-# instead, keyed by arguments that are guarded (the sizes, a table layout's content key).
-@torch._dynamo.assume_constant_result
-def _state_layout(num_joints: int, num_bodies: int, num_sites: int,
-                  num_terms: int) -> tuple[tuple[Field, ...], tuple[int, int, int]]:
-    dims = {"J": num_joints, "B": num_bodies, "S": num_sites, "R": num_terms}
-    widths = [0, 0, 0]
-    fields = []
-    for name, group, shape in STATE_FIELDS:
-        f = Field(name, group, widths[group], tuple(dims.get(d, d) for d in shape))
-        fields.append(f)
-        widths[group] += f.width
-    return tuple(fields), (widths[0], widths[1], widths[2])
-
-
-def field_view(packed: tuple[torch.Tensor, ...], f: Field) -> torch.Tensor:
-    """One named field of the packed state, as a view."""
-    blk = packed[f.group]
-    n = blk.shape[0]
-    if not f.shape:
-        return blk[:, f.start]
-    v = blk[:, f.start:f.start + f.width].reshape(n, *f.shape)
-    return v.transpose(0, 1) if f.name in TERM_MAJOR else v
-
-
-def unpack(packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
-           c: StepConsts) -> dict[str, torch.Tensor]:
-    """The packed state as a dict of named views (and the global fields)."""
-    fields, _ = state_layout(c)
-    return {**{f.name: field_view(packed, f) for f in fields}, **glob}
-
-
-def pack(st: dict[str, torch.Tensor], c: StepConsts
-         ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], dict[str, torch.Tensor]]:
-    """A state dict packed again: the three group tensors and the global fields."""
-    fields, _ = state_layout(c)
-    parts: list[list[torch.Tensor]] = [[], [], []]
-    for f in fields:
-        x = st[f.name]
-        if f.name in TERM_MAJOR:
-            x = x.transpose(0, 1)
-        parts[f.group].append(x.reshape(x.shape[0], -1).to(GROUP_DTYPES[f.group]))
-    packed = (torch.cat(parts[0], dim=1), torch.cat(parts[1], dim=1),
-              torch.cat(parts[2], dim=1))
-    return packed, {k: st[k] for k in GLOBAL_FIELDS}
-
-
-# the constant tables cross a call the same way: one flat tensor per dtype, named views inside
-TABLE_DTYPES = (torch.float32, torch.float64, torch.int64, torch.bool)
-TableLayout = tuple[tuple[str, int, int, tuple[int, ...]], ...]  # name, group, start, shape
-_TABLE_LAYOUTS: dict[str, TableLayout] = {}
-
-
-def pack_tables(tab: dict[str, torch.Tensor]) -> tuple[tuple[torch.Tensor, ...], str]:
-    """Constant tensors -> one flat tensor per dtype, and the key of the layout of their
-    views (``table_layout``; the key is the layout's content hash)."""
-    parts: list[list[torch.Tensor]] = [[] for _ in TABLE_DTYPES]
-    sizes = [0] * len(TABLE_DTYPES)
-    layout = []
-    for name, t in tab.items():
-        g = TABLE_DTYPES.index(t.dtype)
-        layout.append((name, g, sizes[g], tuple(t.shape)))
-        parts[g].append(t.reshape(-1))
-        sizes[g] += t.numel()
-    flat = tuple(torch.cat(p) if p else torch.zeros(0, dtype=d)
-                 for p, d in zip(parts, TABLE_DTYPES, strict=True))
-    key = hashlib.sha1(repr(tuple(layout)).encode()).hexdigest()[:20]
-    _TABLE_LAYOUTS[key] = tuple(layout)
-    return flat, key
-
-
-@torch._dynamo.assume_constant_result
-def table_layout(key: str) -> TableLayout:
-    return _TABLE_LAYOUTS[key]
-
-
-def table_views(flat: tuple[torch.Tensor, ...], key: str) -> dict[str, torch.Tensor]:
-    """The named tables, as views of the flat tensors."""
-    out = {}
-    for name, g, start, shape in table_layout(key):
-        n = 1
-        for d in shape:
-            n *= d
-        out[name] = flat[g][start:start + n].view(shape)
-    return out
-
-
 def ref_rows(step: torch.Tensor, skill: torch.Tensor, ref_offset: torch.Tensor,
              ref_length: torch.Tensor) -> torch.Tensor:
     """Rows of the stacked reference for each env's skill and step (held at the last frame)."""
@@ -352,28 +99,176 @@ def link_state(site_pos: torch.Tensor, site_vel: torch.Tensor, site_rot: torch.T
     return site_pos[ar, site], site_vel[ar, site], site_rot[ar, site, :, LINK_AXIS]
 
 
-def observe(body_pos: torch.Tensor, body_rot: torch.Tensor, body_lin_vel: torch.Tensor,
-            body_ang_vel: torch.Tensor, joint_pos: torch.Tensor, joint_vel: torch.Tensor,
-            step_idx: torch.Tensor, pause: torch.Tensor, skill: torch.Tensor,
-            ref_offset: torch.Tensor, ref_length: torch.Tensor, ref_vec: torch.Tensor,
-            ref_rot: torch.Tensor, ref_joint: torch.Tensor, align_rot: torch.Tensor,
-            align_pos: torch.Tensor, win_lo: torch.Tensor, win_hi: torch.Tensor,
-            t_contact: torch.Tensor, onehot: torch.Tensor, target_pos: torch.Tensor,
-            target_dir: torch.Tensor, target_axis: torch.Tensor, target_offset: torch.Tensor,
-            encoder_bias: torch.Tensor, default_joint_pos: torch.Tensor, action: torch.Tensor,
-            c: StepConsts) -> tuple[torch.Tensor, torch.Tensor]:
-    """``observations`` from the env's buffers: the reference rows of this and the next step,
-    the time to contact and the window flag (``finish``, and TaskEnv after set_goals)."""
-    rows = ref_rows(step_idx, skill, ref_offset, ref_length)
-    nxt = ref_rows(step_idx + 1, skill, ref_offset, ref_length)
+class StepConsts(NamedTuple):
+    """What the fused step needs besides tensors (fixed for one environment; plain values and
+    the bound terms, which a compiled graph specialises on)."""
+
+    num_joints: int
+    anchor: int
+    fixed: bool
+    residual: bool
+    push: bool
+    chain: bool
+    step_dt: float
+    decimation: int
+    max_episode_length: int
+    ttc_clip: float
+    chain_pause: int
+    blocks: BlockSpec
+    rewards: tuple[Term, ...]
+    terminations: tuple[Term, ...]
+    observations: tuple[tuple[str, tuple[Term, ...]], ...]
+    outcomes: tuple[Term, ...]
+
+
+# --- the per-env state ------------------------------------------------------------------------
+# Per-env shapes use J (joints), R (reward terms) and the blocks' count symbols (B bodies,
+# S sites); ``terms`` and ``episode_sums`` are [R, N] (term-major). The sensor blocks add
+# their fields (``schema.state_fields``). The initial value is 0 unless given.
+
+F32, I64, BOOL = 0, 1, 2
+TASK_FIELDS: tuple[tuple[str, int, tuple[Any, ...], Any], ...] = (
+    ("align_pos", F32, (3,), 0.0), ("align_rot", F32, (3, 3), "eye"),
+    ("align_yaw", F32, (), 0.0),  # heading-only alignment of the reference (re-anchoring)
+    ("target_pos", F32, (3,), 0.0), ("target_dir", F32, (3,), 0.0),
+    ("target_axis", F32, (3,), 0.0),
+    ("target_offset", F32, (3,), 0.0),  # target - nominal, motion coordinates
+    ("t_contact", F32, (), 0.0), ("win_lo", F32, (), 0.0), ("win_hi", F32, (), 0.0),
+    ("action", F32, ("J",), 0.0), ("prev_action", F32, ("J",), 0.0),
+    ("encoder_bias", F32, ("J",), 0.0), ("push_timer", F32, (), 0.0),
+    # the outcome of the current motion
+    ("min_dist", F32, (), float("inf")), ("contact_dist", F32, (), float("nan")),
+    ("prev_link_pos", F32, (3,), 0.0), ("step_dist", F32, (), 0.0),
+    ("joint_pos", F32, ("J",), 0.0), ("joint_vel", F32, ("J",), 0.0),
+    ("terms", F32, ("R",), 0.0), ("episode_sums", F32, ("R",), 0.0),
+    ("skill", I64, (), 0), ("step_idx", I64, (), 0), ("pause", I64, (), 0),
+    ("episode_length_buf", I64, (), 0), ("motion_start", I64, (), 0),
+    ("explicit_goal", BOOL, (), False),
+    ("hold", BOOL, (), False),  # explicit goal, motion done
+    ("contact_seen", BOOL, (), False), ("fallen", BOOL, (), False),
+)
+TERM_MAJOR = ("terms", "episode_sums")
+# state that is not per env (failure bins, goal-block cursors, the step's mean terms)
+GLOBAL_FIELDS = ("bin_fail", "goal_cursor", "term_means")
+GROUP_DTYPES = (torch.float32, torch.int64, torch.bool)
+
+
+def state_fields(layout: SensorLayout, num_joints: int, num_terms: int
+                 ) -> tuple[tuple[str, int, tuple[int, ...], Any], ...]:
+    """Every per-env state field with its dtype group, concrete shape and initial value."""
+    from skills.env.schema import state_fields as sensor_fields
+
+    dims = {"J": num_joints, "R": num_terms}
+    out = [(name, group, tuple(dims.get(d, d) for d in shape), init)
+           for name, group, shape, init in TASK_FIELDS]
+    out.extend((name, F32, shape, 0.0) for name, shape in sensor_fields(layout))
+    return tuple(out)
+
+
+def initial_state(fields: tuple[tuple[str, int, tuple[int, ...], Any], ...], n: int,
+                  device: torch.device) -> dict[str, torch.Tensor]:
+    out = {}
+    for name, group, shape, init in fields:
+        dtype = GROUP_DTYPES[group]
+        if init == "eye":
+            t = torch.eye(shape[0], dtype=dtype, device=device).repeat(n, 1, 1)
+        else:
+            t = torch.full((n, *shape), init, dtype=dtype, device=device)
+        out[name] = t.transpose(0, 1).contiguous() if name in TERM_MAJOR else t
+    return out
+
+
+def names(terms: tuple[Term, ...]) -> list[str]:
+    return [t.name for t in terms]
+
+
+def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
+                 step_idx: torch.Tensor, pause: torch.Tensor, action: torch.Tensor,
+                 tab: dict[str, torch.Tensor], c: StepConsts) -> Context:
+    """What the reward, termination and outcome terms see after the physics: the robot state
+    read from it, the reference at the new step moved by the env's alignment (and around the
+    robot's anchor), the interaction link, the window, the target and its distances."""
+    a = c.anchor
+    skill = st["skill"]
+    rows = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
+    r_pos, r_rot, r_lin, r_ang = reference_world(tab["ref_vec"][rows], tab["ref_body_rot"][rows],
+                                                 st["align_rot"], st["align_pos"],
+                                                 robot["body_pos"].shape[1])
+    rel_pos, rel_rot = relative_reference(robot["body_pos"], robot["body_rot"], r_pos, r_rot, a)
+    link_pos, link_vel, link_axis = link_state(robot["site_pos"], robot["site_lin_vel"],
+                                               robot["site_rot"], tab["skill_site"][skill])
+    t = step_idx.to(torch.float32) * c.step_dt
+    win = in_window(t, st["win_lo"], st["win_hi"], pause)
+    # a fast link moves several cm per policy step: use the path since the last step
+    step_dist = segment_distance(st["prev_link_pos"], link_pos, st["target_pos"])
+    ctx: Context = dict(st)
+    ctx.update(robot)
+    ctx.update(
+        step_idx=step_idx, pause=pause, t=t, in_window=win, action=action,
+        prev_action=st["action"], anchor_pos=robot["body_pos"][:, a],
+        anchor_rot=robot["body_rot"][:, a], ref_body_pos=r_pos, ref_body_rot=r_rot,
+        ref_body_lin_vel=r_lin, ref_body_ang_vel=r_ang, ref_anchor_pos=r_pos[:, a],
+        ref_anchor_rot=r_rot[:, a], rel_ref_body_pos=rel_pos, rel_ref_body_rot=rel_rot,
+        link_pos=link_pos, link_vel=link_vel, link_axis=link_axis, step_dist=step_dist,
+        best=closest_approach(st["min_dist"], step_dist, win),
+        reward_scale=tab["reward_scale"][skill], joint_range=tab["joint_range"],
+        joint_limited=tab["joint_limited"], ee_body=tab["ee_body"])
+    return ctx
+
+
+def evaluate_terms(terms: tuple[Term, ...], ctx: Context) -> list[torch.Tensor]:
+    return [t(ctx) for t in terms]
+
+
+def observation_context(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
+                        c: StepConsts) -> Context:
+    """What the observation terms see: the state, the reference rows of this and the next
+    step moved by the alignment, the time to contact and the window flag."""
+    step_idx, skill = st["step_idx"], st["skill"]
+    rows = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
+    nxt = ref_rows(step_idx + 1, skill, tab["ref_offset"], tab["ref_length"])
     t = step_idx.to(torch.float32) * c.step_dt
     a = c.anchor
-    return observations(
-        body_pos, body_rot, body_lin_vel, body_ang_vel, ref_vec[rows, a], ref_rot[rows, a],
-        align_rot, align_pos, (t_contact - t).clamp(-c.ttc_clip, c.ttc_clip), onehot[skill],
-        target_pos, target_dir, target_axis, target_offset,
-        joint_pos + encoder_bias - default_joint_pos, joint_vel, action, ref_joint[nxt],
-        in_window(t, win_lo, win_hi, pause), a)
+    align_rot = st["align_rot"]
+    ref_joint = tab["ref_joint"][nxt]
+    ctx: Context = dict(st)
+    ctx.update(
+        anchor_pos=st["body_pos"][:, a], anchor_rot=st["body_rot"][:, a],
+        anchor_lin_vel=st["body_lin_vel"][:, a], anchor_ang_vel=st["body_ang_vel"][:, a],
+        ref_anchor_pos=mm(align_rot, tab["ref_vec"][rows, a][:, :, None])[..., 0]
+        + st["align_pos"],
+        ref_anchor_rot=mm(align_rot, tab["ref_body_rot"][rows, a]),
+        ref_joint_pos_next=ref_joint[:, :c.num_joints],
+        ref_joint_vel_next=ref_joint[:, c.num_joints:],
+        time_to_contact=(st["t_contact"] - t).clamp(-c.ttc_clip, c.ttc_clip),
+        in_window=in_window(t, st["win_lo"], st["win_hi"], st["pause"]),
+        skill_onehot=tab["onehot"][skill], default_joint_pos=tab["default_joint_pos"])
+    return ctx
+
+
+def observe(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
+            c: StepConsts) -> dict[str, torch.Tensor]:
+    """Every observation group: its declared terms concatenated in order (a term declared in
+    several groups under one name is computed once)."""
+    ctx = observation_context(st, tab, c)
+    done: dict[str, torch.Tensor] = {}
+    out = {}
+    for group, terms in c.observations:
+        parts = []
+        for t in terms:
+            if t.name not in done:
+                done[t.name] = t(ctx)
+            parts.append(done[t.name])
+        out[group] = torch.cat(parts, dim=-1)
+    return out
+
+
+def observation_layout(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
+                       c: StepConsts) -> dict[str, list[tuple[str, int]]]:
+    """Names and sizes of each group's blocks, in order (what checkpoints store)."""
+    ctx = observation_context(st, tab, c)
+    return {group: [(t.name, int(t(ctx).shape[-1])) for t in terms]
+            for group, terms in c.observations}
 
 
 def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: torch.Tensor,
@@ -426,48 +321,53 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
     return out
 
 
+def outcome_values(ctx: Context, bad: torch.Tensor, contact_dist: torch.Tensor,
+                   motion_start: torch.Tensor, c: StepConsts) -> list[torch.Tensor]:
+    """The declared outcomes of every env's motion as float32 [N, width] blocks; their
+    context is the step's with the fall flag, the distance at the contact time and the
+    motion's start time."""
+    ctx = {**ctx, "bad": bad, "contact_dist": contact_dist,
+           "t_start": motion_start.to(torch.float32) * c.step_dt}
+    return [v.to(torch.float32).reshape(v.shape[0], -1)
+            for v in evaluate_terms(c.outcomes, ctx)]
+
+
+def outcome_sizes(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
+                  tab: dict[str, torch.Tensor], c: StepConsts) -> list[int]:
+    """The width of each declared outcome (evaluated once on the current state)."""
+    robot = read_state(sens, joints, c.blocks, c.num_joints)
+    ctx = step_context(st, robot, st["step_idx"], st["pause"], st["action"], tab, c)
+    values = outcome_values(ctx, st["fallen"], st["contact_dist"], st["motion_start"], c)
+    return [int(v.shape[1]) for v in values]
+
+
 def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
             action: torch.Tensor, tab: dict[str, torch.Tensor],
             c: StepConsts) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
     """The step's physics result turned into task state: advance the reference clock, read
-    the state, reward, track the motion's outcome, decide dones and start the pause of the
-    motions that end (chaining). Returns the new state and the step's results (reward,
-    dones, bad, time_out, due, ended, the packed outcome ``record`` of every env)."""
-    out = dict(st)
+    the state, evaluate the declared rewards and terminations, track the motion's outcome,
+    decide dones and start the pause of the motions that end (chaining). Returns the new
+    state and the step's results (reward, dones, bad, time_out, due, ended, and the outcome
+    ``record`` of every env: skill, then the declared outcomes)."""
     episode_length = st["episode_length_buf"] + 1
     paused = st["pause"] > 0
     pause = torch.where(paused, st["pause"] - 1, st["pause"])
     step_idx = torch.where(paused, st["step_idx"], st["step_idx"] + 1)
     skill = st["skill"]
-    (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
-     site_pos, site_vel, contacts) = read_state(sens, joints, c.num_bodies, c.num_sites,
-                                                c.num_joints)
-    out.update(joint_pos=joint_pos, joint_vel=joint_vel, body_pos=body_pos, body_quat=body_quat,
-               body_lin_vel=body_lin_vel, body_ang_vel=body_ang_vel, body_rot=body_rot,
-               site_rot=site_rot, site_pos=site_pos, site_vel=site_vel, contacts=contacts)
-    ref_length = tab["ref_length"]
-    rows = ref_rows(step_idx, skill, tab["ref_offset"], ref_length)
-    r_pos, r_rot, r_lin, r_ang = reference_world(tab["ref_vec"][rows], tab["ref_body_rot"][rows],
-                                                 st["align_rot"], st["align_pos"], c.num_bodies)
-    link_pos, link_vel, link_axis = link_state(site_pos, site_vel, site_rot,
-                                               tab["skill_site"][skill])
-    t = step_idx.to(torch.float32) * c.step_dt
-    win = in_window(t, st["win_lo"], st["win_hi"], pause)
-    target_pos = st["target_pos"]
-    terms, bad, rel_pos, step_dist, best = step_terms(
-        body_pos, body_rot, body_lin_vel, body_ang_vel, r_pos, r_rot, r_lin, r_ang, link_pos,
-        link_vel, link_axis, st["prev_link_pos"], target_pos, st["target_dir"],
-        st["target_axis"], st["min_dist"], win, tab["reward_scale"][skill], action,
-        st["action"], joint_pos, tab["soft_lower"], tab["soft_upper"], contacts,
-        tab["imitation_var"], tab["target_var"], tab["ee_body"], c.anchor, c.fixed,
-        c.ee_height, c.anchor_height, c.anchor_ori)
+    robot = read_state(sens, joints, c.blocks, c.num_joints)
+    ctx = step_context(st, robot, step_idx, pause, action, tab, c)
+    terms = torch.stack(evaluate_terms(c.rewards, ctx))
     weighted = terms * tab["reward_weights"][:, None]
-    # outcome of the current motion: the closest approach so far (from the target term) and
+    bad = torch.zeros_like(ctx["in_window"])
+    for hit in evaluate_terms(c.terminations, ctx):
+        bad = bad | hit
     # the plain distance at the contact time
-    dist = torch.sqrt(torch.sum((link_pos - target_pos) ** 2, dim=-1))
+    t, target_pos, best = ctx["t"], st["target_pos"], ctx["best"]
+    dist = torch.sqrt(torch.sum((ctx["link_pos"] - target_pos) ** 2, dim=-1))
     contact_seen = st["contact_seen"]
     at_contact = (t >= st["t_contact"]) & ~contact_seen & (pause == 0)
     time_out = episode_length >= c.max_episode_length
+    ref_length = tab["ref_length"]
     length = ref_length[skill]
     hold, explicit_goal = st["hold"], st["explicit_goal"]
     active = (step_idx <= length - 1) & ~hold
@@ -476,16 +376,10 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
         time_out = time_out | (motion_end & ~explicit_goal)
     dones = bad | time_out
     ended = (motion_end | bad | time_out) & active
-    # the outcome of each motion that ends now (completed, fell or timed out); decided: it
-    # started before its window and fell or got past the window (an RSI start after the
-    # window, or a time-out inside it, decides nothing). One [N, 9] row per env (RECORD).
+    # the outcome of each motion that ends now (completed, fell or timed out)
     contact_dist = torch.where(at_contact, dist, st["contact_dist"])
-    t_start = st["motion_start"].to(torch.float32) * c.step_dt
-    record = torch.cat((
-        skill.to(torch.float32)[:, None], best[:, None], contact_dist[:, None],
-        bad.to(torch.float32)[:, None], ((best < c.success_tol) & ~bad).to(torch.float32)[:, None],
-        target_pos, ((t_start <= st["win_lo"]) & (bad | (t >= st["win_hi"]))).to(
-            torch.float32)[:, None]), dim=-1)
+    record = torch.cat([skill.to(torch.float32)[:, None]]
+                       + outcome_values(ctx, bad, contact_dist, st["motion_start"], c), dim=-1)
     hold = hold | (motion_end & explicit_goal)
     if c.chain:
         # a motion ended: the reference holds its last frame for a pause; when the pause is
@@ -496,10 +390,12 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
         due = (pause == 0) & (step_idx >= length) & ~explicit_goal & ~dones
     else:
         due = torch.zeros_like(dones)
+    out = dict(st)
+    out.update(robot)
     out.update(
         episode_length_buf=episode_length, pause=pause, step_idx=step_idx, hold=hold,
         terms=terms, term_means=terms.mean(dim=1), episode_sums=st["episode_sums"] + weighted,
-        rel_ref_pos=rel_pos, step_dist=step_dist, min_dist=best, prev_link_pos=link_pos,
+        step_dist=ctx["step_dist"], min_dist=best, prev_link_pos=ctx["link_pos"],
         contact_dist=contact_dist, contact_seen=contact_seen | at_contact,
         fallen=st["fallen"] | bad, prev_action=st["action"], action=action)
     if c.push:
@@ -508,9 +404,9 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
                  "time_out": time_out, "due": due, "ended": ended, "record": record}
 
 
-def step_named(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
-               action: torch.Tensor, u: torch.Tensor, tab: dict[str, torch.Tensor],
-               c: StepConsts, e: EventConsts) -> dict[str, Any]:
+def step(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tensor],
+         action: torch.Tensor, u: torch.Tensor, tab: dict[str, torch.Tensor],
+         c: StepConsts, e: EventConsts) -> dict[str, Any]:
     """Everything between two physics calls in one function: ``advance``, then the resets
     and new chained motions of the step (``apply_events``, masked: on most steps it changes
     nothing; run eagerly, it is skipped when there are none), the observations and the next
@@ -530,18 +426,6 @@ def step_named(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Tens
     flags = torch.stack((torch.any(dones), torch.any(x["ended"]), goals_low, push_due))
     return {**ev, "reward": x["reward"], "dones": dones, "ended": x["ended"],
             "record": x["record"], "time_outs": x["time_out"] & ~x["bad"], "flags": flags}
-
-
-def step(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
-         glob: dict[str, torch.Tensor], action: torch.Tensor, u: torch.Tensor,
-         tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
-         e: EventConsts) -> dict[str, Any]:
-    """``step_named`` on the packed state and the flat tables: the function TaskEnv
-    compiles (run eagerly, the packing would cost more than it saves)."""
-    out = step_named(sens, state, unpack(packed, glob, c), action, u,
-                     table_views(tables, tkey), c, e)
-    out["packed"], out["glob"] = pack(out.pop("st"), c)
-    return out
 
 
 # --- resets and chained motions ---------------------------------------------------------------
@@ -635,7 +519,7 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
                  reset: torch.Tensor, due: torch.Tensor, fail: torch.Tensor,
                  force_skill: torch.Tensor, force_step: torch.Tensor, u: torch.Tensor,
                  tab: dict[str, torch.Tensor], c: StepConsts,
-                 e: EventConsts) -> dict[str, torch.Tensor]:
+                 e: EventConsts) -> dict[str, Any]:
     """Resets and new chained motions of one step, masked over all envs, in one call.
 
     ``reset`` envs (fell, timed out, or restarted by TaskEnv) get a skill (``force_skill``
@@ -674,14 +558,11 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
     out["pause"] = torch.where(reset, torch.zeros_like(st["pause"]), st["pause"])
     rows = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
     # the reset envs' state: the reference's precomputed sensor rows
-    (joint_pos, joint_vel, body_pos, body_quat, body_lin_vel, body_ang_vel, body_rot, site_rot,
-     site_pos, site_vel, contacts) = read_state(
-        torch.where(reset[:, None], tab["ref_sens"][rows], sens),
-        torch.where(reset[:, None], tab["ref_joints"][rows], joints),
-        c.num_bodies, c.num_sites, c.num_joints)
-    out.update(joint_pos=joint_pos, joint_vel=joint_vel, body_pos=body_pos, body_quat=body_quat,
-               body_lin_vel=body_lin_vel, body_ang_vel=body_ang_vel, body_rot=body_rot,
-               site_rot=site_rot, site_pos=site_pos, site_vel=site_vel, contacts=contacts)
+    robot = read_state(torch.where(reset[:, None], tab["ref_sens"][rows], sens),
+                       torch.where(reset[:, None], tab["ref_joints"][rows], joints),
+                       c.blocks, c.num_joints)
+    out.update(robot)
+    body_pos, body_rot = robot["body_pos"], robot["body_rot"]
     # alignment: identity after a reset, the robot's anchor for a chained motion
     ab = e.align_body
     first = tab["ref_offset"][skill]
@@ -722,233 +603,17 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
     for name, value in fresh.items():
         old = st[name]
         out[name] = torch.where(new.view(-1, *([1] * (old.dim() - 1))), value, old)
-    link_pos = link_state(site_pos, site_vel, site_rot, tab["skill_site"][skill])[0]
+    link_pos = link_state(robot["site_pos"], robot["site_lin_vel"], robot["site_rot"],
+                          tab["skill_site"][skill])[0]
     out["prev_link_pos"] = torch.where(rm, link_pos, st["prev_link_pos"])
     return {**finish(out, u, tab, c, e), "rows": rows, "goals_low": goals_low, "log": log}
 
 
 def finish(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
-           c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
+           c: StepConsts, e: EventConsts) -> dict[str, Any]:
     """The end of a step or of resets: the observations and the next step's controls."""
-    actor, critic = observe(
-        st["body_pos"], st["body_rot"], st["body_lin_vel"], st["body_ang_vel"],
-        st["joint_pos"], st["joint_vel"], st["step_idx"], st["pause"], st["skill"],
-        tab["ref_offset"], tab["ref_length"], tab["ref_vec"], tab["ref_body_rot"],
-        tab["ref_joint"], st["align_rot"], st["align_pos"], st["win_lo"], st["win_hi"],
-        st["t_contact"], tab["onehot"], st["target_pos"], st["target_dir"], st["target_axis"],
-        st["target_offset"], st["encoder_bias"], tab["default_joint_pos"], st["action"], c)
+    obs = observe(st, tab, c)
     ctl = controls(st, u, tab, c, e)
     if c.push:
         st = {**st, "push_timer": ctl.pop("push_timer")}
-    return {"st": st, "actor": actor, "critic": critic, **ctl}
-
-
-def events(sens: torch.Tensor, state: torch.Tensor, packed: tuple[torch.Tensor, ...],
-           glob: dict[str, torch.Tensor], reset: torch.Tensor, due: torch.Tensor,
-           fail: torch.Tensor, force_skill: torch.Tensor, force_step: torch.Tensor,
-           u: torch.Tensor, tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
-           e: EventConsts) -> dict[str, Any]:
-    """``apply_events`` on the packed state (TaskEnv's resets outside a step, compiled)."""
-    tab = table_views(tables, tkey)
-    ev = apply_events(sens, state, unpack(packed, glob, c), reset, due, fail, force_skill,
-                      force_step, u, tab, c, e)
-    ev["packed"], ev["glob"] = pack(ev.pop("st"), c)
-    return ev
-
-
-class Kernels:
-    """The functions above, eager or compiled; a compiled one that fails (no C++ compiler,
-    an unsupported build) falls back to a plainer compile, then to its eager self, with a
-    warning.
-
-    Compiled graphs are specialised on their inputs' shapes and on the ``StepConsts`` values,
-    so every environment size or configuration adds a graph to each function's cache; the
-    cache limit is raised so that a long-lived worker that trains many jobs keeps compiled
-    code (dynamo's default of 8 would quietly fall back to eager after a few envs)."""
-
-    # the step's fused call, the resets TaskEnv also makes alone (reset_all, set_goals), and
-    # the parts it calls for tests and evaluation; on the CPU ``step`` is compiled ahead of
-    # time (``AotStep``) and these compiled functions are its fallback
-    NAMES = ("step", "events", "read_state", "reference_world", "observe")
-    # the same on named (unpacked) state and tables, for the eager path
-    EAGER = ("step_named", "apply_events")
-    # compiled with inductor's C++ wrapper: the per-call bookkeeping of these large graphs
-    # (~60 buffers, ~150 views and checks at 16 envs) runs in C++ instead of Python, ~100 us a
-    # call less when warm, more after the physics has evicted the caches; the first compile
-    # takes ~35 s longer (then cached on disk). Without a working C++ toolchain: Python wrapper.
-    CPP_WRAPPER = ("step", "events")
-    RECOMPILE_LIMIT = 64
-
-    def __init__(self, compile: bool) -> None:
-        if compile:
-            cfg = torch._dynamo.config
-            cfg.recompile_limit = max(cfg.recompile_limit, self.RECOMPILE_LIMIT)
-            cfg.accumulated_recompile_limit = max(cfg.accumulated_recompile_limit,
-                                                  4 * self.RECOMPILE_LIMIT)
-        self.packed = compile  # TaskEnv keeps its state packed for the compiled functions
-        self._eager: set[str] = set()  # compiled functions that fell back to eager code
-        for name in self.NAMES:
-            fn = globals()[name]
-            setattr(self, name, self._compiled(name, fn) if compile else fn)
-        for name in self.EAGER:
-            setattr(self, name, globals()[name])
-        if compile:
-            self._jit_step = self.step
-            self._aot: AotStep | None = None
-            self._aot_failed = False
-            self.step = self._step_ahead_of_time
-
-    @property
-    def step_path(self) -> str:
-        """How ``step`` ran (after the first one): "aot" (AOTInductor), "jit"
-        (``torch.compile``) or "eager"."""
-        if not self.packed or "step" in self._eager:
-            return "eager"
-        return "aot" if self._aot is not None else "jit"
-
-    def _step_ahead_of_time(self, sens: torch.Tensor, state: torch.Tensor,
-                            packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
-                            action: torch.Tensor, u: torch.Tensor,
-                            tables: tuple[torch.Tensor, ...], tkey: str, c: StepConsts,
-                            e: EventConsts) -> dict[str, Any]:
-        """``step`` through its AOTInductor build for these constants (built, or loaded from
-        the disk cache, on the first call); the just-in-time compiled ``step`` where that is
-        not possible (not on the CPU, no C++ toolchain)."""
-        aot = self._aot
-        if aot is None or not aot.serves(tkey, c, e):
-            aot = None
-            if not self._aot_failed and sens.device.type == "cpu":
-                try:
-                    aot = self._aot = AotStep((sens, state, packed, glob, action, u, tables),
-                                              tkey, c, e)
-                except Exception as exc:  # noqa: BLE001 - any export/compile failure
-                    self._aot_failed = True
-                    log.warning("ahead-of-time compile of the step failed (%s); using "
-                                "torch.compile", exc)
-            if aot is None:
-                return self._jit_step(sens, state, packed, glob, action, u, tables, tkey, c, e)
-        return aot(sens, state, packed, glob, action, u, tables)
-
-    def _compiled(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        tries = [{"cpp_wrapper": True}, {}] if name in self.CPP_WRAPPER else [{}]
-        compiled = [torch.compile(fn, dynamic=False, options=o) for o in tries]
-
-        def call(*args: Any) -> Any:
-            while compiled:
-                try:
-                    return compiled[0](*args)
-                except Exception as exc:  # noqa: BLE001 - any compiler failure: next option
-                    log.warning("torch.compile of %s with %s failed (%s); %s", name,
-                                tries[len(tries) - len(compiled)], exc,
-                                "trying without it" if len(compiled) > 1 else "running eagerly")
-                    compiled.pop(0)
-            self._eager.add(name)
-            return fn(*args)
-
-        return call
-
-
-def _source_hash() -> str:
-    """The source this process traces the step from, read at import (a file edited later
-    must not name a package built from the code loaded before)."""
-    from skills.env import math as env_math
-
-    h = hashlib.sha256()
-    for module in (__file__, R.__file__, env_math.__file__):
-        h.update(Path(module).read_bytes())
-    return h.hexdigest()
-
-
-_SOURCE_HASH = _source_hash()
-
-
-class AotStep:
-    """``step`` for one environment's shapes and constants, compiled ahead of time with
-    AOTInductor and called through its C++ runner with a flat list of 14 tensors.
-
-    ``torch.compile``'s call path costs ~240 us more a step on 16 envs (dynamo's cache lookup
-    and guards, the compiled region, the wrapper's bookkeeping), a third of the task's whole
-    per-step cost. The package is cached on disk (``cache_dir``), keyed by everything the
-    graph depends on: the torch version, the source of the kernels, the constants, the table
-    layout and the input shapes, so a worker builds it once per env configuration (~1 min).
-    """
-
-    def __init__(self, example: tuple[Any, ...], tkey: str, c: StepConsts,
-                 e: EventConsts) -> None:
-        self.tkey, self.c, self.e = tkey, c, e
-        glob = example[3]
-        example = (*example[:3], {k: glob[k] for k in GLOBAL_FIELDS}, *example[4:])
-        flat, in_spec = pytree.tree_flatten((example, {}))
-        path = self.cache_dir() / f"step-{self.key(flat, tkey, c, e)}.pt2"
-        if not path.is_file():
-            self._build(example, tkey, c, e, path)
-        with warnings.catch_warnings():  # torch's own spec loading warns of its deprecations
-            warnings.simplefilter("ignore", FutureWarning)
-            loader = torch._inductor.aoti_load_package(str(path)).loader
-            stored_in, stored_out = (pytree.treespec_loads(s) for s in loader.get_call_spec())
-        if stored_in != in_spec:
-            raise RuntimeError(f"the cached step {path} takes other inputs; delete it")
-        self._run = loader.run
-        self._out_spec = stored_out
-        self._strides = [t.stride() for t in flat]
-
-    @staticmethod
-    def cache_dir() -> Path:
-        from torch._inductor.runtime.cache_dir_utils import cache_dir
-
-        return Path(os.environ.get("STUDIO_AOT_CACHE", Path(cache_dir()) / "studio_aot"))
-
-    @staticmethod
-    def key(flat: list[Any], tkey: str, c: StepConsts, e: EventConsts) -> str:
-        h = hashlib.sha256(torch.__version__.encode())
-        h.update(_SOURCE_HASH.encode())
-        h.update(repr((tkey, c, e)).encode())
-        h.update(repr([(tuple(t.shape), t.stride(), t.dtype) for t in flat]).encode())
-        return h.hexdigest()[:24]
-
-    @staticmethod
-    def _build(example: tuple[Any, ...], tkey: str, c: StepConsts, e: EventConsts,
-               path: Path) -> None:
-        """Export ``step`` with the constants bound, compile it, and move the package into
-        place in one rename (concurrent builders of one key leave one good file)."""
-
-        class Step(torch.nn.Module):
-            def forward(self, sens, state, packed, glob, action, u, tables):  # noqa: ANN001
-                return step(sens, state, packed, glob, action, u, tables, tkey, c, e)
-
-        def plain(x: Any) -> Any:
-            """Copies that are not inference tensors (export traces outside inference mode)
-            with the inputs' strides: the sensor and state blocks are column slices of the
-            backend's arrays, and the compiled code indexes with the strides it was built for
-            (``clone`` would make them contiguous)."""
-            return pytree.tree_map(
-                lambda t: torch.empty_strided(t.shape, t.stride(), dtype=t.dtype).copy_(t), x)
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations
-            program = torch.export.export(Step(), plain(example), strict=False)
-            fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
-            os.close(fd)
-            try:
-                torch._inductor.aoti_compile_and_package(program, package_path=tmp)
-                os.chmod(tmp, 0o644)
-                os.replace(tmp, path)
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-
-    def serves(self, tkey: str, c: StepConsts, e: EventConsts) -> bool:
-        return c is self.c and e is self.e and tkey == self.tkey
-
-    def __call__(self, sens: torch.Tensor, state: torch.Tensor,
-                 packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
-                 action: torch.Tensor, u: torch.Tensor,
-                 tables: tuple[torch.Tensor, ...]) -> dict[str, Any]:
-        flat = [sens, state, *packed, *(glob[k] for k in GLOBAL_FIELDS), action, u, *tables]
-        # the runner does not check its inputs: other strides than it was built for (the
-        # sensor and state blocks are column slices) would be read wrongly
-        if [t.stride() for t in flat] != self._strides:
-            raise RuntimeError(f"step inputs have strides {[t.stride() for t in flat]}, "
-                               f"built for {self._strides}")
-        return pytree.tree_unflatten(self._run(flat), self._out_spec)
+    return {"st": st, "obs": obs, **ctl}

@@ -23,12 +23,14 @@ from tensordict import TensorDict
 
 from skills.env import kernels
 from skills.env.backend import MujocoBackend, build_model
+from skills.env.compiled import Kernels, Tables, register_state_layout
 from skills.env.config import EnvConfig
-from skills.env.kernels import EventConsts, Kernels, StepConsts
+from skills.env.kernels import EventConsts, StepConsts, block_spec
 from skills.env.math import (
     quat_apply_inverse,
     quat_to_mat,
 )
+from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
 from skills.skill import Skill
@@ -37,11 +39,6 @@ from skills.skill import Skill
 # (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
 # grad mode). Code that writes env buffers in place does so inside ``torch.inference_mode()``.
 _inference = torch.inference_mode()
-
-REWARD_TERMS = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel",
-                "body_ang_vel", "action_rate", "joint_limit", "self_collision", "target_pos",
-                "target_pos_fine", "target_dir", "target_axis")
-
 
 @dataclass
 class Reference:
@@ -180,7 +177,10 @@ class TaskEnv(VecEnv):
 
         # physics: K randomised model variants shared by the N envs
         spec = build_scene_spec(robot)
-        base_model, layout = build_model(robot, spec, bodies, self.sites, root_fixed=self.fixed,
+        # the objects of each sensor block (skills.env.schema.BLOCKS)
+        objects = {"body": bodies, "site": self.sites,
+                   "self_contacts": [(robot.root_body, robot.root_body)]}
+        base_model, layout = build_model(robot, spec, objects, root_fixed=self.fixed,
                                          sim_dt=cfg.sim_dt,
                                          solver_iterations=cfg.solver_iterations,
                                          solver_ls_iterations=cfg.solver_ls_iterations)
@@ -202,48 +202,29 @@ class TaskEnv(VecEnv):
         if cfg.action_mode == "residual":
             self.action_scale = torch.full_like(self.action_scale,
                                                 cfg.action_scale * cfg.residual_action_scale)
-        rng_ = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
-        mid, half = rng_.mean(-1), 0.5 * (rng_[:, 1] - rng_[:, 0])
-        lim = torch.as_tensor(b.joint_limited, device=dev)
-        soft = cfg.rewards.soft_joint_limit
-        self.soft_lower = torch.where(lim, mid - soft * half, torch.full_like(mid, -1e9))
-        self.soft_upper = torch.where(lim, mid + soft * half, torch.full_like(mid, 1e9))
+        self.joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
+        self.joint_limited = torch.as_tensor(b.joint_limited, device=dev)
 
-        # per-env state, named here; from the end of construction on it lives packed
-        # (kernels.STATE_FIELDS: three tensors the step's kernels take and return whole) and
-        # is read as attributes (``env.step_idx``, a view)
+        # the declared terms, bound (skills.env.terms); terminations of this root mode only
+        self.reward_terms = tuple(bind(k, t) for k, t in cfg.rewards.items())
+        self.termination_terms = tuple(bind(k, t) for k, t in cfg.terminations.terms.items()
+                                       if cfg.root in t.roots)
+        self.observation_terms = tuple((g, tuple(bind(k, t) for k, t in group.items()))
+                                       for g, group in cfg.observations.items())
+        self.outcome_terms = tuple(bind(k, t) for k, t in cfg.outcomes.items())
+        self.reward_names = [t.name for t in self.reward_terms]
+        if not self.reward_terms:
+            raise ValueError("a training environment needs at least one reward term")
+        if "actor" not in cfg.observations or "critic" not in cfg.observations:
+            raise ValueError("the observations need an 'actor' and a 'critic' group")
+
+        # per-env state: the task's fields and the sensor blocks' (kernels.state_fields),
+        # read as attributes (``env.step_idx``); packed when compiled (skills.env.compiled)
+        R = len(self.reward_terms)
+        fields = kernels.state_fields(layout, J, R)
+        self._state_key = register_state_layout(fields)
+        st0 = kernels.initial_state(fields, n, dev)
         f32 = dict(dtype=torch.float32, device=dev)
-        B, S = len(bodies), len(self.sites)
-
-        def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-            return torch.zeros(n, *shape, dtype=dtype, device=dev)
-
-        long, bool_ = torch.long, torch.bool
-        st0: dict[str, torch.Tensor] = {
-            "skill": zeros(dtype=long), "step_idx": zeros(dtype=long),
-            "pause": zeros(dtype=long), "episode_length_buf": zeros(dtype=long),
-            "align_pos": zeros(3), "align_rot": torch.eye(3, **f32).repeat(n, 1, 1),
-            "align_yaw": zeros(),  # heading-only alignment of the reference (re-anchoring)
-            "target_pos": zeros(3), "target_dir": zeros(3), "target_axis": zeros(3),
-            "target_offset": zeros(3),  # target - nominal, motion coordinates
-            "t_contact": zeros(), "win_lo": zeros(), "win_hi": zeros(),
-            "explicit_goal": zeros(dtype=bool_),
-            "hold": zeros(dtype=bool_),  # explicit goal, motion done
-            "action": zeros(J), "prev_action": zeros(J), "encoder_bias": zeros(J),
-            "push_timer": zeros(),
-            # outcome of the current motion
-            "min_dist": torch.full((n,), float("inf"), **f32), "motion_start": zeros(dtype=long),
-            "contact_dist": torch.full((n,), float("nan"), **f32),
-            "contact_seen": zeros(dtype=bool_), "fallen": zeros(dtype=bool_),
-            "prev_link_pos": zeros(3), "step_dist": zeros(),
-            # the state read from the physics (kernels.read_state)
-            "joint_pos": zeros(J), "joint_vel": zeros(J), "body_pos": zeros(B, 3),
-            "body_quat": zeros(B, 4), "body_lin_vel": zeros(B, 3), "body_ang_vel": zeros(B, 3),
-            "body_rot": zeros(B, 3, 3), "site_rot": zeros(S, 3, 3), "site_pos": zeros(S, 3),
-            "site_vel": zeros(S, 3), "contacts": zeros(), "rel_ref_pos": zeros(B, 3),
-            "terms": torch.zeros(len(REWARD_TERMS), n, **f32),
-            "episode_sums": torch.zeros(len(REWARD_TERMS), n, **f32),
-        }
         # (ended mask, every env's packed outcome record) of the steps where motions ended
         self.completed: list[tuple[torch.Tensor, torch.Tensor]] = []
         # adaptive RSI: failure-rate estimate per start bin, per skill
@@ -253,34 +234,26 @@ class TaskEnv(VecEnv):
         self.bin_offset = torch.tensor(np.concatenate([[0], np.cumsum(nb)[:-1]]), device=dev)
         self.num_bins = torch.tensor(nb, device=dev)
         st0["bin_fail"] = torch.zeros(int(sum(nb)), **f32)
-        st0["term_means"] = torch.zeros(len(REWARD_TERMS), **f32)
+        st0["term_means"] = torch.zeros(R, **f32)
         self._bin_skill = torch.repeat_interleave(torch.arange(len(nb), device=dev),
                                                   self.num_bins)
         self._bin_last = torch.zeros(int(sum(nb)), dtype=torch.bool, device=dev)
         self._bin_last[self.bin_offset + self.num_bins - 1] = True
-        self.reward_weights = torch.tensor(
-            [getattr(cfg.rewards, f"{k}_weight") * self.step_dt for k in REWARD_TERMS], **f32)
+        self.reward_weights = torch.tensor([t.weight * self.step_dt for t in self.reward_terms],
+                                           **f32)
         self._extras_log: dict[str, float] = {}
-        # per-step constants of the stacked reward terms (REWARD_TERMS order)
-        rc = cfg.rewards
-        self._imitation_var = torch.tensor([s**2 for s in (
-            rc.anchor_pos_std, rc.anchor_ori_std, rc.body_pos_std, rc.body_ori_std,
-            rc.body_lin_vel_std, rc.body_ang_vel_std)], **f32)[:, None]
-        self._target_var = torch.tensor([s**2 for s in (
-            rc.target_pos_std, rc.target_pos_fine_std, rc.target_dir_std, rc.target_axis_std)],
-            **f32)[:, None]
         self._joint_cols = np.concatenate((b._qpos0 + b.joint_qadr, b._qvel0 + b.joint_dadr))
-        tc = cfg.terminations
         self._consts = StepConsts(
-            num_bodies=len(bodies), num_sites=len(self.sites), num_joints=J, anchor=self.anchor,
-            fixed=self.fixed, residual=cfg.action_mode == "residual",
+            num_joints=J, anchor=self.anchor, fixed=self.fixed,
+            residual=cfg.action_mode == "residual",
             push=not self.fixed and cfg.randomization.push_vel > 0,
             chain=cfg.commands.chain, step_dt=self.step_dt, decimation=cfg.decimation,
-            max_episode_length=self.max_episode_length, ee_height=tc.end_effector_height,
-            anchor_height=tc.anchor_height, anchor_ori=tc.anchor_ori,
+            max_episode_length=self.max_episode_length,
             ttc_clip=cfg.commands.time_to_contact_clip,
             chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),
-            success_tol=float(cfg.commands.success_tol), num_terms=len(REWARD_TERMS))
+            blocks=block_spec(layout), rewards=self.reward_terms,
+            terminations=self.termination_terms, observations=self.observation_terms,
+            outcomes=self.outcome_terms)
         self._k = Kernels(cfg.compile)
         rc = cfg.randomization
         self._event_consts = EventConsts(
@@ -296,11 +269,7 @@ class TaskEnv(VecEnv):
         self._goal_bank = torch.zeros(self.num_skills, self._goal_block, 10, **f32)
         st0["goal_cursor"] = torch.full((self.num_skills,), self._goal_block,
                                         dtype=torch.long, device=dev)
-        if self._k.packed:
-            self._packed, self._glob = kernels.pack(st0, self._consts)
-            self._fields = {f.name: f for f in kernels.state_layout(self._consts)[0]}
-        else:
-            self._st = st0
+        self._st = st0  # packed (Kernels.state) once the tables are built
         self._no_force = torch.full((n,), -1, dtype=torch.long, device=dev)
         self._ensure_goals()
         self._reference_states()
@@ -309,15 +278,18 @@ class TaskEnv(VecEnv):
         lay = b.layout
         self._sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size])
         self._state = torch.from_numpy(b.obs_state)
-        self._tables, self._table_key = kernels.pack_tables(self._table_dict())
-        self._tab = kernels.table_views(self._tables, self._table_key)
-        self._goal_bank = self._tab["goal_bank"]  # refills write into the packed tables
+        self._tables = Tables.of(self._table_dict())
+        self._goal_bank = self._tables.views["goal_bank"]  # refills write into the tables
+        self._st = self._k.state(st0, self._state_key)
         self._ctl: dict[str, torch.Tensor] = {}  # kernels.controls of the next step
         self._u_block, self._u_next = torch.zeros(0), 0
         self._push_due = False
 
         self._read_state()
         self.reset_all()
+        self._obs_layout = kernels.observation_layout(dict(self._st), self._tables.views,
+                                                      self._consts)
+        self._outcome_layout = self._outcome_widths()
 
     # --- construction helpers ------------------------------------------------------------------
 
@@ -379,8 +351,7 @@ class TaskEnv(VecEnv):
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
             "skill_site": self.skill_site, "onehot": self._skill_onehot,
             "default_joint_pos": self.default_joint_pos, "reward_scale": self.reward_scale,
-            "soft_lower": self.soft_lower, "soft_upper": self.soft_upper,
-            "imitation_var": self._imitation_var, "target_var": self._target_var,
+            "joint_range": self.joint_range, "joint_limited": self.joint_limited,
             "reward_weights": self.reward_weights, "ee_body": self._ee_body,
             "no_force": self._no_force}
 
@@ -400,26 +371,15 @@ class TaskEnv(VecEnv):
     # --- state -------------------------------------------------------------------------------
 
     def __getattr__(self, name: str) -> torch.Tensor:
-        """The state by name (``env.step_idx``): a view of the packed state, in which
-        in-place writes land, or a global field (``bin_fail``, ``goal_cursor``,
-        ``term_means``); eagerly, the entry of the state dict."""
-        d = self.__dict__
-        st = d.get("_st")
+        """The state by name (``env.step_idx``): a view in which in-place writes land (packed
+        or not), or a global field (``bin_fail``, ``goal_cursor``, ``term_means``)."""
+        st = self.__dict__.get("_st")
         if st is not None and name in st:
             return st[name]
-        fields = d.get("_fields")
-        if fields is not None:
-            f = fields.get(name)
-            if f is not None:
-                return kernels.field_view(d["_packed"], f)
-            if name in d["_glob"]:
-                return d["_glob"][name]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def __setattr__(self, name: str, value: object) -> None:
-        d = self.__dict__
-        if name[0] != "_" and (name in d.get("_st", ()) or name in d.get("_fields", ())
-                               or name in d.get("_glob", ())):
+        if name[0] != "_" and name in self.__dict__.get("_st", ()):
             # e.g. rsl-rl randomising episode_length_buf: written into the state in place
             with torch.inference_mode():
                 getattr(self, name).copy_(torch.as_tensor(value))
@@ -437,15 +397,20 @@ class TaskEnv(VecEnv):
 
     @_inference
     def _read_state(self) -> None:
-        """Batched state as float32 tensors (kernels.read_state: two conversions, then views)."""
-        lay = self.backend.layout
+        """The state read from the physics (kernels.read_state), written into the state."""
         sens, state = self._raw_state()
-        names = ("joint_pos", "joint_vel", "body_pos", "body_quat", "body_lin_vel",
-                 "body_ang_vel", "body_rot", "site_rot", "site_pos", "site_vel", "contacts")
-        values = self._k.read_state(sens, state[:, self._tab["joint_cols"]], lay.num_bodies,
-                                    lay.num_sites, self.num_actions)
-        for name, value in zip(names, values, strict=True):
-            getattr(self, name).copy_(value)
+        values = kernels.read_state(sens, state[:, self._tables.views["joint_cols"]],
+                                    self._consts.blocks, self.num_actions)
+        for name, value in values.items():
+            self._st[name].copy_(value)
+
+    def _outcome_widths(self) -> list[tuple[str, int, str]]:
+        """Each declared outcome's name, width in the record and kind."""
+        sens, state = self._raw_state()
+        sizes = kernels.outcome_sizes(sens, state[:, self._tables.views["joint_cols"]],
+                                      dict(self._st), self._tables.views, self._consts)
+        return [(t.name, size, t.kind) for t, size in zip(self.outcome_terms, sizes,
+                                                          strict=True)]
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
@@ -453,9 +418,9 @@ class TaskEnv(VecEnv):
 
     def _ref_world(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reference at the given rows, moved by each env's alignment (re-anchoring)."""
-        pos, rot, lin, ang = self._k.reference_world(self._ref_vec[rows], self.ref.body_rot[rows],
-                                                     self.align_rot, self.align_pos,
-                                                     len(self.bodies))
+        pos, rot, lin, ang = kernels.reference_world(self._ref_vec[rows],
+                                                     self.ref.body_rot[rows], self.align_rot,
+                                                     self.align_pos, len(self.bodies))
         return {"body_pos": pos, "body_rot": rot, "body_lin_vel": lin, "body_ang_vel": ang}
 
     # --- goals -------------------------------------------------------------------------------
@@ -552,13 +517,8 @@ class TaskEnv(VecEnv):
         k, u = self._k, self._uniforms()
         force_skill = self._no_force if force_skill is None else force_skill
         force_step = self._no_force if force_step is None else force_step
-        if k.packed:
-            out = k.events(sens, state, self._packed, self._glob, reset, due, fail, force_skill,
-                           force_step, u, self._tables, self._table_key, self._consts,
-                           self._event_consts)
-        else:
-            out = k.apply_events(sens, state, self._st, reset, due, fail, force_skill,
-                                 force_step, u, self._tab, self._consts, self._event_consts)
+        out = k.events(sens, state, self._st, reset, due, fail, force_skill, force_step, u,
+                       self._tables, self._consts, self._event_consts)
         push_due = bool(out["push_due"]) if self._consts.push else False
         self._take(out, reset, bool(reset.any()), bool(out["goals_low"]), push_due)
 
@@ -579,10 +539,7 @@ class TaskEnv(VecEnv):
               goals_low: bool, push_due: bool) -> None:
         """Keep a kernel's new state, observations and next controls; write the reset envs'
         physics state (their precomputed reference rows, no MuJoCo call); refill goals."""
-        if self._k.packed:
-            self._packed, self._glob = out["packed"], out["glob"]
-        else:
-            self._st = out["st"]
+        self._st = out["st"]
         self._ctl = out
         self._push_due = push_due
         if goals_low:  # keep N draws for the next call
@@ -591,25 +548,30 @@ class TaskEnv(VecEnv):
             ids = np.flatnonzero(reset.cpu().numpy())
             rows = self._ref_table[out["rows"].cpu().numpy()[ids]]
             self.backend.set_rows(ids, *(rows[:, k] for k in self._ref_cols))
-        self.obs = self._obs_dict(out["actor"], out["critic"])
+        self.obs = self._obs_dict(out["obs"])
 
-    def _obs_dict(self, actor: torch.Tensor, critic: torch.Tensor) -> TensorDict:
-        return TensorDict({"actor": actor, "critic": critic}, batch_size=[self.num_envs],
-                          device=self.device)
+    def _obs_dict(self, groups: dict[str, torch.Tensor]) -> TensorDict:
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
     def pop_completed(self) -> dict[str, torch.Tensor] | None:
-        """The outcomes of all motions finished since the last call, concatenated: env, skill,
-        target_error / min_dist (the window's closest approach), dist_at_contact_time, fallen,
-        success, target, decided."""
+        """The outcomes of all motions finished since the last call, concatenated: env,
+        skill and every declared outcome by name (``EnvConfig.outcomes``; by default
+        target_error, the window's closest approach, also as min_dist; dist_at_contact_time,
+        fallen, success, target, decided)."""
         if not self.completed:
             return None
         ids = torch.cat([torch.nonzero(mask).squeeze(-1) for mask, _ in self.completed])
         rec = torch.cat([record[mask] for mask, record in self.completed])
         self.completed.clear()
-        best = rec[:, 1]
-        return {"env": ids, "skill": rec[:, 0].long(), "target_error": best, "min_dist": best,
-                "dist_at_contact_time": rec[:, 2], "fallen": rec[:, 3] > 0.5,
-                "success": rec[:, 4] > 0.5, "target": rec[:, 5:8], "decided": rec[:, 8] > 0.5}
+        out = {"env": ids, "skill": rec[:, 0].long()}
+        col = 1
+        for name, width, kind in self._outcome_layout:
+            v = rec[:, col] if width == 1 else rec[:, col:col + width]
+            out[name] = v > 0.5 if kind == "bool" else v
+            col += width
+        if "target_error" in out:
+            out.setdefault("min_dist", out["target_error"])
+        return out
 
     def reset_all(self) -> None:
         self._reset_envs(torch.arange(self.num_envs, device=self.device))
@@ -631,20 +593,15 @@ class TaskEnv(VecEnv):
         self.backend.step(targets.cpu().numpy(),
                           ctl["root_pose"].cpu().numpy() if self.fixed else None)
         sens, state = self._raw_state()
-        k = self._k
-        if k.packed:
-            out = k.step(sens, state, self._packed, self._glob, action, self._uniforms(),
-                         self._tables, self._table_key, self._consts, self._event_consts)
-        else:
-            out = k.step_named(sens, state, self._st, action, self._uniforms(), self._tab,
-                               self._consts, self._event_consts)
+        out = self._k.step(sens, state, self._st, action, self._uniforms(), self._tables,
+                           self._consts, self._event_consts)
         any_reset, ended_any, goals_low, push_due = out["flags"].tolist()
         if ended_any:  # selected when popped (pop_completed)
             self.completed.append((out["ended"], out["record"]))
         dones = out["dones"]
         self._take(out, dones, any_reset, goals_low, push_due)
         if any_reset:
-            for name, value in zip(REWARD_TERMS, out["log"].tolist(), strict=True):
+            for name, value in zip(self.reward_names, out["log"].tolist(), strict=True):
                 self._extras_log[f"Episode_Reward/{name}"] = value
         extras = {"time_outs": out["time_outs"], "log": self._extras_log}
         self._extras_log = {}
@@ -658,7 +615,7 @@ class TaskEnv(VecEnv):
     @property
     def term_values(self) -> dict[str, torch.Tensor]:
         """This step's unweighted reward terms by name ([N] each)."""
-        return dict(zip(REWARD_TERMS, self.terms.unbind(0), strict=True))
+        return dict(zip(self.reward_names, self.terms.unbind(0), strict=True))
 
     # --- rewards, terminations, outcomes -----------------------------------------------------
 
@@ -669,34 +626,20 @@ class TaskEnv(VecEnv):
 
     def link_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each env's interaction link: position, velocity, orientation axis (world)."""
-        return kernels.link_state(self.site_pos, self.site_vel, self.site_rot,
+        return kernels.link_state(self.site_pos, self.site_lin_vel, self.site_rot,
                                   self.skill_site[self.skill])
 
     # --- observations ------------------------------------------------------------------------
 
     @_inference
     def _observations(self) -> TensorDict:
-        actor, critic = self._k.observe(
-            self.body_pos, self.body_rot, self.body_lin_vel, self.body_ang_vel, self.joint_pos,
-            self.joint_vel, self.step_idx, self.pause, self.skill, self.ref.offset,
-            self.ref.length, self._ref_vec, self.ref.body_rot, self._ref_joint, self.align_rot,
-            self.align_pos, self.win_lo, self.win_hi, self.t_contact, self._skill_onehot,
-            self.target_pos, self.target_dir, self.target_axis, self.target_offset,
-            self.encoder_bias, self.default_joint_pos, self.action, self._consts)
-        return self._obs_dict(actor, critic)
+        return self._obs_dict(kernels.observe(dict(self._st), self._tables.views,
+                                              self._consts))
 
     def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
-        """Names and sizes of the observation blocks, in order (stored in checkpoints)."""
-        J, K, B = self.num_actions, self.num_skills, len(self.bodies)
-        actor = [("joint_pos_rel", J), ("joint_vel", J), ("base_ang_vel", 3),
-                 ("projected_gravity", 3), ("prev_action", J), ("ref_joint_pos_next", J),
-                 ("ref_joint_vel_next", J), ("ref_anchor_pos_rel", 3), ("ref_anchor_ori_6d", 6),
-                 ("skill_onehot", K), ("target_pos_anchor", 3), ("target_dir_anchor", 3),
-                 ("target_axis_anchor", 3), ("target_offset", 3), ("time_to_contact", 1),
-                 ("in_window", 1)]
-        critic = [*actor, ("body_pos_anchor", 3 * B), ("body_ori_6d", 6 * B),
-                  ("base_lin_vel", 3)]
-        return {"actor": actor, "critic": critic}
+        """Names and sizes of the observation blocks of each group, in order (derived from
+        ``EnvConfig.observations``; stored in checkpoints)."""
+        return {g: list(blocks) for g, blocks in self._obs_layout.items()}
 
     def close(self) -> None:
         self.backend.close()

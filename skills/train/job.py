@@ -11,7 +11,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from skills.env.config import EnvConfig, RandomizationConfig, RewardConfig
+from skills.env.config import EnvConfig, RandomizationConfig, apply_reward_overrides
 from skills.motion import Motion
 from skills.robots import get_robot
 from skills.skill import Skill
@@ -32,8 +32,7 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
                     solver_iterations=int(config.get("solver_iterations", 0)),
                     solver_ls_iterations=int(config.get("solver_ls_iterations", 0)),
                     device=config.get("device", "cpu"))
-    cfg.rewards = replace(RewardConfig(), **{k: float(v) for k, v in
-                                             (config.get("rewards") or {}).items()})
+    apply_reward_overrides(cfg.rewards, config.get("rewards") or {})
     rand = dict(config.get("randomization") or {})
     for k in ("push_interval_s", "foot_friction"):
         if k in rand:
@@ -41,7 +40,8 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
     cfg.randomization = replace(RandomizationConfig(), **rand)
     cfg.terminations.episode_s = float(config.get("episode_s", cfg.terminations.episode_s))
     cfg.commands.chain = bool(config.get("chain", True))
-    cfg.commands.success_tol = float(config.get("success_tol", cfg.commands.success_tol))
+    if "success_tol" in config:
+        cfg.outcomes["success"].params["tol"] = float(config["success_tol"])
     return cfg
 
 

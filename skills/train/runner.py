@@ -16,7 +16,7 @@ from typing import Any
 import torch
 
 from skills.env.config import EnvConfig
-from skills.env.task import REWARD_TERMS, TaskEnv
+from skills.env.task import TaskEnv
 from skills.motion import Motion
 from skills.robots.base import Robot
 from skills.skill import Skill
@@ -67,7 +67,7 @@ class Trainer:
         """Collect one rollout and update the policy; returns this iteration's metrics."""
         env, alg = self.env, self.alg
         t0 = time.perf_counter()
-        term_sums = torch.zeros(len(REWARD_TERMS))
+        term_sums = torch.zeros(len(env.reward_names))
         ep_lengths: list[torch.Tensor] = []
         rew_sum = 0.0
         steps = self.ppo.num_steps_per_env
@@ -89,7 +89,8 @@ class Trainer:
         self.iteration += 1
         elapsed = time.perf_counter() - t0
         metrics: dict[str, float] = {
-            f"reward/{k}": float(v) / steps for k, v in zip(REWARD_TERMS, term_sums, strict=True)}
+            f"reward/{k}": float(v) / steps
+            for k, v in zip(env.reward_names, term_sums, strict=True)}
         metrics["reward/total"] = rew_sum / steps
         done = env.pop_completed()
         if done is not None:  # training SR: only motions whose outcome was decided

@@ -1,0 +1,134 @@
+"""The env's sensor blocks: one list of specifications from which the backend's MuJoCo
+sensors, their column layout, the state fields read from them (names, shapes, views) and the
+reset rows are all generated, so a new block (say an object's pose, or hand-object contacts)
+is one entry here and the tables of its objects in ``TaskEnv``.
+
+A block senses a list of objects (bodies, sites, or pairs for contacts) with the same
+channels each; its columns are object-major (all channels of the first object, then the next).
+Channel ``c`` of block ``b`` is the state field ``b_c`` ([N, count, width], or [N] for a
+``scalar`` block); a quaternion channel also gives the rotation matrices ``b_rot``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+
+_S = mujoco.mjtSensor
+_O = mujoco.mjtObj
+
+
+@dataclass(frozen=True)
+class Channel:
+    name: str
+    sensor: int  # mujoco.mjtSensor
+    width: int
+    quat: bool = False
+
+
+@dataclass(frozen=True)
+class Block:
+    """``objtype`` (and ``reftype`` for contact pairs) name the sensed MuJoCo objects; ``dim``
+    the size symbol of their count in state shapes (B bodies, S sites)."""
+
+    name: str
+    objtype: int
+    channels: tuple[Channel, ...]
+    dim: str = ""
+    reftype: int | None = None
+    intprm: tuple[int, ...] = ()
+    scalar: bool = False  # one object, one value: a field of shape [N]
+
+    @property
+    def width(self) -> int:
+        return sum(c.width for c in self.channels)
+
+
+FRAME = (Channel("pos", _S.mjSENS_FRAMEPOS, 3), Channel("quat", _S.mjSENS_FRAMEQUAT, 4, True),
+         Channel("lin_vel", _S.mjSENS_FRAMELINVEL, 3))
+
+BLOCKS: tuple[Block, ...] = (
+    # tracked bodies: pose and velocities (BeyondMimic's body terms)
+    Block("body", _O.mjOBJ_XBODY, (*FRAME, Channel("ang_vel", _S.mjSENS_FRAMEANGVEL, 3)), "B"),
+    # interaction sites (a racket's sweet spot, a foot): the target terms' link
+    Block("site", _O.mjOBJ_SITE, FRAME, "S"),
+    # contacts of the robot with itself: data "found", the number of contacts
+    Block("self_contacts", _O.mjOBJ_XBODY, (Channel("found", _S.mjSENS_CONTACT, 1),),
+          reftype=_O.mjOBJ_XBODY, intprm=(1, 0, 1), scalar=True),
+)
+
+
+@dataclass(frozen=True)
+class BlockLayout:
+    block: Block
+    start: int  # column inside the env's sensor block
+    count: int
+
+    @property
+    def size(self) -> int:
+        return self.count * self.block.width
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    """Where the blocks' columns are: ``start`` is the first column after the model's own
+    sensors; block offsets are relative to it."""
+
+    start: int
+    blocks: tuple[BlockLayout, ...]
+
+    @property
+    def size(self) -> int:
+        return sum(b.size for b in self.blocks)
+
+    def count(self, name: str) -> int:
+        return next(b.count for b in self.blocks if b.block.name == name)
+
+
+START_SENSOR = "studio_sensors_start"
+
+
+def add_sensors(spec: mujoco.MjSpec, objects: dict[str, list]) -> None:
+    """Add every block's sensors to a scene spec; ``objects[block]`` lists its object names
+    (name pairs for a block with a ``reftype``)."""
+    first = True
+    for block in BLOCKS:
+        for obj in objects[block.name]:
+            name, ref = (obj if block.reftype is not None else (obj, None))
+            for ch in block.channels:
+                s = spec.add_sensor()
+                s.type, s.objtype, s.objname = ch.sensor, block.objtype, name
+                if ref is not None:
+                    s.reftype, s.refname = block.reftype, ref
+                if block.intprm:
+                    s.intprm = list(block.intprm)
+                if first:
+                    s.name, first = START_SENSOR, False
+
+
+def layout_of(model: mujoco.MjModel, objects: dict[str, list]) -> SensorLayout:
+    start = int(model.sensor_adr[mujoco.mj_name2id(model, _O.mjOBJ_SENSOR, START_SENSOR)])
+    blocks, col = [], 0
+    for block in BLOCKS:
+        lay = BlockLayout(block, col, len(objects[block.name]))
+        blocks.append(lay)
+        col += lay.size
+    layout = SensorLayout(start, tuple(blocks))
+    if model.nsensordata != start + layout.size:
+        raise RuntimeError(f"sensor layout mismatch: {model.nsensordata} columns, "
+                           f"{start} + {layout.size} expected")
+    return layout
+
+
+def state_fields(layout: SensorLayout) -> list[tuple[str, tuple[int, ...]]]:
+    """The float32 state fields the blocks give and their per-env shapes."""
+    out: list[tuple[str, tuple[int, ...]]] = []
+    for lay in layout.blocks:
+        b = lay.block
+        for ch in b.channels:
+            name = b.name if b.scalar else f"{b.name}_{ch.name}"
+            out.append((name, () if b.scalar else (lay.count, ch.width)))
+            if ch.quat:
+                out.append((f"{b.name}_rot", (lay.count, 3, 3)))
+    return out
