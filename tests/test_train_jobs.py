@@ -155,6 +155,11 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                 {"kind": "train", "skill_ids": [forehand_skill], "config": bad},
                 allow_nan=True), headers={"content-type": "application/json"})
             problem(r, 422)
+        # an unknown reward setting is refused with the names the declared terms accept
+        body = problem(c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
+                                            "config": _config(rewards={"no_such_term": 1.0})}),
+                       422)
+        assert "no_such_term" in str(body) and "target_pos_fine_std" in str(body)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [],
                                      "config": _config()}), 422)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [987654],

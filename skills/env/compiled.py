@@ -312,26 +312,24 @@ def _file_hash(path: Path) -> str:
 
 
 def _module_file(name: str, root: Path | None) -> Path | None:
-    """The source file of a project module: under ``root`` (a source tree holding the
-    project packages) if given, else where Python would import it from."""
-    if name.split(".")[0] not in PROJECT_PACKAGES:
-        return None
+    """A module's source file: under ``root`` (a source tree holding it) if given and found
+    there, else where Python would import it from."""
     if root is not None:
         base = root.joinpath(*name.split("."))
         for cand in (base.with_suffix(".py"), base / "__init__.py"):
             if cand.is_file():
                 return cand
-        return None
     try:
         spec = importlib.util.find_spec(name)
     except (ImportError, ValueError):
         return None
-    return Path(spec.origin) if spec is not None and spec.origin not in (None, "built-in",
-                                                                        "frozen") else None
+    if spec is None or spec.origin in (None, "built-in", "frozen"):
+        return None
+    return Path(spec.origin) if spec.origin.endswith(".py") else None
 
 
 def _imports(path: Path, module: str) -> set[str]:
-    """The project modules a source file imports (absolute and relative imports)."""
+    """The modules a source file imports (absolute and relative imports)."""
     pkg = module if path.name == "__init__.py" else module.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_bytes())):
@@ -345,14 +343,17 @@ def _imports(path: Path, module: str) -> set[str]:
                 base = ".".join([*parts, base] if base else parts)
             out.add(base)
             out.update(f"{base}.{a.name}" for a in node.names)  # submodules imported by name
-    return {m for m in out if m.split(".")[0] in PROJECT_PACKAGES}
+    return out
 
 
 def step_modules(roots: Iterable[str], root: Path | None = None) -> dict[str, Path]:
-    """Every project module the step reaches from ``roots`` (module names): the modules they
-    import, transitively, with their source files."""
+    """Every project module the step reaches from ``roots`` (module names, e.g. a term's
+    module, wherever it lives): the roots and the modules of the project's packages (and of
+    the roots' own packages) that they import, transitively, with their source files."""
+    roots = list(roots)
+    packages = set(PROJECT_PACKAGES) | {r.split(".")[0] for r in roots}
     seen: dict[str, Path] = {}
-    todo = list(roots)
+    todo = roots
     while todo:
         name = todo.pop()
         if name in seen:
@@ -361,7 +362,8 @@ def step_modules(roots: Iterable[str], root: Path | None = None) -> dict[str, Pa
         if path is None:
             continue
         seen[name] = path
-        todo.extend(_imports(path, name) - set(seen))
+        todo.extend(m for m in _imports(path, name)
+                    if m.split(".")[0] in packages and m not in seen)
     return seen
 
 
