@@ -1,4 +1,6 @@
-"""The ``studio`` command: serve, worker, token, import, train, evaluate (DESIGN.md, "CLI")."""
+"""The ``studio`` command: serve, worker, token, import, train, evaluate.
+
+The names are stable: docs/architecture.md, "CLI"."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Studio configuration from ``STUDIO_*`` environment variables (DESIGN.md, "Configuration")."""
+"""Studio configuration from ``STUDIO_*`` environment variables.
+
+See docs/architecture.md, "Configuration", and the README."""
 
 from __future__ import annotations
 

@@ -12,15 +12,22 @@ env.
 One env-step = one policy step (decimation 4 physics steps of 5 ms).
 
     python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]
-                                   [--compile]
+                                   [--compile] [--baseline COMMIT [--rounds 2]]
+
+``--baseline COMMIT`` also measures the eager task of that commit, from a git worktree of it,
+in the same run: the two versions' measurements alternate (``--rounds`` each, in separate
+processes), and each configuration reports the best task rate of each and their ratio.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -137,7 +144,13 @@ def main() -> int:
                         "0 0 = the robot model's own, MuJoCo's 100 / 50)")
     p.add_argument("--compile", action="store_true",
                    help="also measure the task with EnvConfig.compile (torch.compile)")
+    p.add_argument("--baseline", default=None, metavar="COMMIT",
+                   help="compare the eager task with this commit's (a git worktree of it)")
+    p.add_argument("--rounds", type=int, default=2,
+                   help="with --baseline: alternating runs of each version")
     args = p.parse_args()
+    if args.baseline:
+        return compare(args)
 
     import torch
 
@@ -154,6 +167,50 @@ def main() -> int:
                 print(f"{r['robot']:10s} {n:4d} envs{' compiled' if compiled else ''}  physics "
                       f"{r['physics_steps_per_s']:8.0f}/s  task {r['task_steps_per_s']:8.0f}/s  "
                       f"ratio {r['ratio']:.2f}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+def _run_version(root: Path, args: argparse.Namespace, out: Path) -> list[dict]:
+    """This script of the tree at ``root`` (eager only), in its own process."""
+    cmd = [sys.executable, str(root / "benchmarks" / "bench_env.py"), "--robots", *args.robots,
+           "--envs", *map(str, args.envs), "--steps", str(args.steps), "--repeats",
+           str(args.repeats), "--nthread", str(args.nthread), "--json", str(out)]
+    if args.solver:
+        cmd += ["--solver", *map(str, args.solver)]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    subprocess.run(cmd, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
+    return json.loads(out.read_text())
+
+
+def compare(args: argparse.Namespace) -> int:
+    """Eager env-steps/s of this tree and of ``args.baseline``, alternating, in one run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "baseline"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base),
+                        args.baseline], check=True, capture_output=True)
+        try:
+            runs: dict[str, list[list[dict]]] = {"current": [], "baseline": []}
+            for r in range(args.rounds):
+                order = ("current", "baseline") if r % 2 == 0 else ("baseline", "current")
+                for side in order:
+                    root = ROOT if side == "current" else base
+                    runs[side].append(_run_version(root, args, Path(tmp) / f"{side}{r}.json"))
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)],
+                           check=False, capture_output=True)
+    rows = []
+    for i, row in enumerate(runs["current"][0]):
+        cur = max(run[i]["task_steps_per_s"] for run in runs["current"])
+        old = max(run[i]["task_steps_per_s"] for run in runs["baseline"])
+        phys = max(run[i]["physics_steps_per_s"] for side in runs.values() for run in side)
+        rows.append({"robot": row["robot"], "num_envs": row["num_envs"], "eager": cur,
+                     "baseline_eager": old, "ratio_to_baseline": cur / old,
+                     "physics_steps_per_s": phys, "baseline": args.baseline})
+        print(f"{row['robot']:10s} {row['num_envs']:4d} envs eager  this tree {cur:8.0f}/s  "
+              f"{args.baseline[:10]} {old:8.0f}/s  ratio {cur / old:.2f}  (physics {phys:.0f}/s)",
+              flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

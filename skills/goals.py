@@ -134,7 +134,7 @@ class InteractionWindow:
 
 @dataclass
 class GoalRegion:
-    """How targets are drawn around the nominal interaction (DESIGN.md, "GoalRegion").
+    """How targets are drawn around the nominal interaction (docs/architecture.md, "Core types").
 
     ``covariance`` (3x3, symmetric positive semi-definite) overrides ``offset_std`` when given.
     ``confidence`` is the probability mass kept by the truncation ellipsoid.

@@ -1,4 +1,6 @@
-"""The Motion: one reference trajectory for one robot (DESIGN.md, "Motion", stable format).
+"""The Motion: one reference trajectory for one robot.
+
+A stable format (docs/architecture.md, "Core types").
 
 The file is a plain ``.npz`` read with ``allow_pickle=False`` so that an uploaded file can never
 execute code. Body quantities are always produced by MuJoCo's kinematics (see

@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 models: the studio's tables (DESIGN.md, "Jobs" and the REST resources).
+"""SQLAlchemy 2 models: the studio's tables (docs/architecture.md, "Jobs" and "REST API").
 
 Timestamps are naive UTC (``utcnow()``) so that SQLite and PostgreSQL compare them alike.
 Large payloads (uploads, motions, checkpoints, artifacts) live in the blob store; rows hold
@@ -122,7 +122,7 @@ class Worker(Base):
 
 
 class Job(Base):
-    """A unit of background work with a lease-based claim (DESIGN.md, "Jobs")."""
+    """A unit of background work with a lease-based claim (docs/architecture.md, "Jobs")."""
 
     __tablename__ = "jobs"
     __table_args__ = (Index("ix_jobs_status_kind_id", "status", "kind", "id"),

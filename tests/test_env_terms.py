@@ -47,9 +47,14 @@ def link_height(ctx, height: float, std: float):  # noqa: ANN001, ANN201 - a ter
 
 @term
 def link_height_obs(ctx):  # noqa: ANN001, ANN201
-    """The interaction link's height above the floor (world z of its site), [N, 1]."""
-    site = ctx["site_pos"][torch.arange(ctx["skill"].shape[0]), 0]
-    return site[:, 2:3]
+    """The first interaction site's height (world z), [N, 1]."""
+    return ctx["site_pos"][:, 0, 2:3]
+
+
+@term
+def link_high(ctx, height: float):  # noqa: ANN001, ANN201
+    """A success rule: the link above ``height`` at the motion's end, without a fall."""
+    return (ctx["link_pos"][:, 2] > height) & ~ctx["bad"]
 
 
 @term
@@ -113,6 +118,7 @@ def test_added_observation_termination_and_outcome_terms(forehand):
     # a termination that no pinned-pelvis motion can escape, and its outcome
     cfg.terminations.terms["link_below"] = TerminationTermCfg(link_below, {"height": 10.0})
     cfg.outcomes["link_top"] = OutcomeTermCfg(link_top)
+    cfg.outcomes["link_high"] = OutcomeTermCfg(link_high, {"height": -1.0}, kind="bool")
     env = TaskEnv(robot, [skill], [motion], cfg)
     try:
         layout = env.observation_layout()
@@ -126,6 +132,8 @@ def test_added_observation_termination_and_outcome_terms(forehand):
         done = env.pop_completed()
         assert done is not None and bool(done["fallen"].all())
         assert done["link_top"].shape == (4,) and torch.all(done["link_top"] < 10.0)
+        # the link is above -1 m, but a motion that fell does not succeed
+        assert done["link_high"].dtype == torch.bool and not bool(done["link_high"].any())
     finally:
         env.close()
     # in a floating-only declaration it does not apply to a pinned pelvis

@@ -1,4 +1,6 @@
-"""Bearer-token auth with roles: admin > coach; worker is separate (DESIGN.md, "REST API").
+"""Bearer-token auth with roles: admin > coach; worker is separate.
+
+The contract: docs/architecture.md, "REST API".
 
 - admin: everything, including the worker protocol;
 - coach: everything but the worker protocol;

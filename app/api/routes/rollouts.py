@@ -1,4 +1,4 @@
-"""Evaluation jobs and replayable rollouts of a checkpoint (DESIGN.md, REST API)."""
+"""Evaluation jobs and replayable rollouts of a checkpoint (docs/architecture.md, "REST API")."""
 
 from __future__ import annotations
 

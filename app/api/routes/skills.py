@@ -1,4 +1,6 @@
-"""/skills: the skill library (DESIGN.md, REST API). Bodies follow the Skill JSON layout."""
+"""/skills: the skill library (docs/architecture.md, "REST API").
+
+Bodies follow the Skill JSON layout."""
 
 from __future__ import annotations
 
