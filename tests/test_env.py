@@ -269,7 +269,11 @@ def test_resets_use_the_state_mujoco_computes_for_the_reference(kick):
             resets += len(ids)
             ours = {k: getattr(env, k).clone() for k in names}
             assert torch.equal(env.episode_length_buf[ids], torch.zeros_like(ids))
-            env.backend.forward(ids.numpy())  # MuJoCo, each env's own model variant
+            # MuJoCo's own sensors (mj_forward) in those states, each env's model variant
+            b, e = env.backend, ids.numpy()
+            b.sensors[e] = b.sensors_of(b.state[e], b.mocap_pose[e],
+                                        [b.models[v] for v in b.variant_of_env[e]])
+            b.obs_state[e] = b.state[e]
             env._read_state()
             for k in names:
                 assert torch.allclose(getattr(env, k)[ids], ours[k][ids], atol=1e-5), k

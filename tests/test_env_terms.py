@@ -219,3 +219,26 @@ def test_the_compile_cache_key_follows_every_source_the_step_reaches(forehand, t
     mine.write_text(mine.read_text() + "\n# edited\n")
     assert source_key(step_modules(roots, root=src), hashed=False) not in (installed, edited,
                                                                            helper)
+
+
+@term
+def reads_a_missing_key(ctx):  # noqa: ANN001, ANN201
+    return ctx["ball_pos"][:, 2]
+
+
+@term
+def one_value_for_all(ctx):  # noqa: ANN001, ANN201
+    return ctx["link_pos"][:, 2].sum()
+
+
+def test_a_bad_declaration_fails_when_the_env_is_built_and_names_the_term(forehand):
+    robot, skill, motion = forehand
+    for table, cfg_term, message in (
+            ("rewards", RewardTermCfg(reads_a_missing_key), "reward term 'bad'.*'ball_pos'"),
+            ("rewards", RewardTermCfg(one_value_for_all), "reward term 'bad'.*one value per"),
+            ("rewards", RewardTermCfg(link_height, {"height": 1.0}), "reward term 'bad'.*std"),
+            ("outcomes", OutcomeTermCfg(reads_a_missing_key), "outcome term 'bad'")):
+        cfg = _cfg()
+        getattr(cfg, table)["bad"] = cfg_term
+        with pytest.raises(ValueError, match=message):
+            TaskEnv(robot, [skill], [motion], cfg).close()

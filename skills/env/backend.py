@@ -197,18 +197,6 @@ class MujocoBackend:
         elif len(env_ids):
             self.state[env_ids, d:d + 3] += lin_vel
 
-    def forward(self, env_ids: np.ndarray) -> None:
-        """Recompute the sensors of some envs from their state (mj_forward, each env's own
-        model); resets use precomputed rows instead (``set_rows``)."""
-        self.sensors[env_ids] = self.sensors_of(self.state[env_ids], self.mocap_pose[env_ids],
-                                                [self._env_models[i] for i in env_ids])
-        self.obs_state[env_ids] = self.state[env_ids]
-
-    def set_variant(self, env_ids: np.ndarray, variants: np.ndarray) -> None:
-        self.variant_of_env[env_ids] = variants
-        for i, v in zip(env_ids, variants, strict=True):
-            self._env_models[i] = self.models[v]
-
     # --- stepping -----------------------------------------------------------------------------
 
     def step(self, targets: np.ndarray, root_pose: np.ndarray | None = None) -> None:

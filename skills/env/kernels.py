@@ -178,10 +178,6 @@ def initial_state(fields: tuple[tuple[str, int, tuple[int, ...], Any], ...], n: 
     return out
 
 
-def names(terms: tuple[Term, ...]) -> list[str]:
-    return [t.name for t in terms]
-
-
 def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
                  step_idx: torch.Tensor, pause: torch.Tensor, action: torch.Tensor,
                  tab: dict[str, torch.Tensor], c: StepConsts) -> Context:
@@ -332,13 +328,46 @@ def outcome_values(ctx: Context, bad: torch.Tensor, contact_dist: torch.Tensor,
             for v in evaluate_terms(c.outcomes, ctx)]
 
 
-def outcome_sizes(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
-                  tab: dict[str, torch.Tensor], c: StepConsts) -> list[int]:
-    """The width of each declared outcome (evaluated once on the current state)."""
+def _checked(kind: str, t: Term, ctx: Context, n: int) -> torch.Tensor:
+    """A term's value on a context, or a ValueError that names the term and the problem."""
+    try:
+        v = t(ctx)
+    except KeyError as exc:
+        raise ValueError(f"{kind} term {t.name!r} ({t.func.__qualname__}) reads {exc}, which "
+                         f"the {kind} context does not have (docs/environment.md)") from exc
+    except TypeError as exc:
+        raise ValueError(f"{kind} term {t.name!r}: {exc} (parameters {dict(t.params)})") from exc
+    if not isinstance(v, torch.Tensor) or v.dim() < 1 or v.shape[0] != n:
+        shape = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
+        raise ValueError(f"{kind} term {t.name!r} must return one value per env ([{n}, ...]), "
+                         f"not {shape}")
+    return v
+
+
+def check_terms(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
+                tab: dict[str, torch.Tensor], c: StepConsts) -> list[int]:
+    """Evaluate every declared term once on the current state, so that a term that reads a
+    missing key or returns the wrong shape fails when the env is built, naming the term.
+    Returns the width of each outcome (its columns in the outcome record)."""
+    n = sens.shape[0]
     robot = read_state(sens, joints, c.blocks, c.num_joints)
     ctx = step_context(st, robot, st["step_idx"], st["pause"], st["action"], tab, c)
-    values = outcome_values(ctx, st["fallen"], st["contact_dist"], st["motion_start"], c)
-    return [int(v.shape[1]) for v in values]
+    for t in c.rewards:
+        if _checked("reward", t, ctx, n).shape != (n,):
+            raise ValueError(f"reward term {t.name!r} must return [{n}]")
+    for t in c.terminations:
+        v = _checked("termination", t, ctx, n)
+        if v.shape != (n,) or v.dtype != torch.bool:
+            raise ValueError(f"termination term {t.name!r} must return [{n}] booleans")
+    ctx = {**ctx, "bad": st["fallen"], "contact_dist": st["contact_dist"],
+           "t_start": st["motion_start"].to(torch.float32) * c.step_dt}
+    widths = [int(_checked("outcome", t, ctx, n).reshape(n, -1).shape[1]) for t in c.outcomes]
+    octx = observation_context(st, tab, c)
+    for _, terms in c.observations:
+        for t in terms:
+            if _checked("observation", t, octx, n).dim() != 2:
+                raise ValueError(f"observation term {t.name!r} must return [{n}, d]")
+    return widths
 
 
 def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],

@@ -90,15 +90,6 @@ def yaw_quat(q: torch.Tensor) -> torch.Tensor:
     return torch.stack((torch.cos(yaw / 2), zero, zero, torch.sin(yaw / 2)), dim=-1)
 
 
-def quat_error_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """The rotation angle (rad) between unit quaternions a and b."""
-    dot = torch.abs(torch.sum(a * b, dim=-1)).clamp(max=1.0)
-    return 2.0 * torch.acos(dot)
-
-
-# --- rotation matrices -------------------------------------------------------------------------
-
-
 def mat_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """The rotation angle (rad) between rotation matrices a and b [..., 3, 3]."""
     tr = torch.sum(a * b, dim=(-1, -2))  # trace(a^T b)

@@ -286,10 +286,14 @@ class TaskEnv(VecEnv):
         self._push_due = False
 
         self._read_state()
+        try:
+            self._outcome_layout = self._outcome_widths()
+        except ValueError:  # a bad term declaration: nothing is left running
+            self.backend.close()
+            raise
         self.reset_all()
         self._obs_layout = kernels.observation_layout(dict(self._st), self._tables.views,
                                                       self._consts)
-        self._outcome_layout = self._outcome_widths()
 
     # --- construction helpers ------------------------------------------------------------------
 
@@ -405,10 +409,11 @@ class TaskEnv(VecEnv):
             self._st[name].copy_(value)
 
     def _outcome_widths(self) -> list[tuple[str, int, str]]:
-        """Each declared outcome's name, width in the record and kind."""
+        """Each declared outcome's name, width in the record and kind; every term is
+        evaluated once here (kernels.check_terms), so a bad declaration fails now."""
         sens, state = self._raw_state()
-        sizes = kernels.outcome_sizes(sens, state[:, self._tables.views["joint_cols"]],
-                                      dict(self._st), self._tables.views, self._consts)
+        sizes = kernels.check_terms(sens, state[:, self._tables.views["joint_cols"]],
+                                    dict(self._st), self._tables.views, self._consts)
         return [(t.name, size, t.kind) for t, size in zip(self.outcome_terms, sizes,
                                                           strict=True)]
 
