@@ -84,8 +84,8 @@ def test_penalties_have_known_values():
     # joint ranges [-2, 0.5] and [-1, 1]; soft 0.5 limits [-1.375, -0.125] and [-0.5, 0.5];
     # the second joint is unlimited in the second case
     q = torch.tensor([[0.5, -2.0], [-1.5, 3.0]])
-    ctx = {"joint_pos": q, "joint_range": torch.tensor([[-2.0, 0.5], [-1.0, 1.0]]),
-           "joint_limited": torch.tensor([True, True])}
+    ctx = {"joint_pos": q, "joint_mid": torch.tensor([-0.75, 0.0]),
+           "joint_half": torch.tensor([1.25, 1.0]), "joint_limited": torch.tensor([True, True])}
     assert torch.allclose(R.joint_limit(ctx, soft=0.5), torch.tensor([0.625 + 1.5,
                                                                       0.125 + 2.5]))
     ctx["joint_limited"] = torch.tensor([True, False])
@@ -98,8 +98,10 @@ def test_target_terms_are_zero_outside_the_window_and_one_on_target():
     inf = float("inf")
     win = torch.tensor([True, False, True])
     # on target inside the window, on target outside it, 0.1 m off inside it
-    ctx = {"min_dist": torch.tensor([inf, inf, inf]), "step_dist": torch.tensor([0.0, 0.0, 0.1]),
-           "in_window": win, "reward_scale": torch.ones(3)}
+    step_dist = torch.tensor([0.0, 0.0, 0.1])
+    ctx = {"min_dist": torch.tensor([inf, inf, inf]), "in_window": win,
+           "best": R.closest_approach(torch.tensor([inf, inf, inf]), step_dist, win),
+           "reward_scale": torch.ones(3)}
     assert torch.allclose(R.target_pos(ctx, std=0.1),
                           torch.tensor([1.0, 0.0, math.exp(-1.0)]))
     # a skill's reward scale multiplies it
@@ -121,16 +123,15 @@ def test_closest_approach_gain_pays_the_best_moment_once():
     best = torch.tensor([inf, inf])
     total = torch.zeros(2)
     for d, inside in ((0.3, True), (0.05, True), (0.2, True), (0.0, False)):
-        dist = torch.tensor([d, 0.0])
         win = torch.tensor([inside, False])
-        gain, _ = R.closest_approach_gain(best, dist, win, std**2)
+        after = R.closest_approach(best, torch.tensor([d, 0.0]), win)
+        gain = R.closest_approach_gain(best, after, std)
         assert torch.all(gain >= 0.0)
         total += gain
-        best = torch.where(win, torch.minimum(best, dist), best)
+        best = after
     assert float(total[0]) == pytest.approx(k(0.05))  # not k(0.3) + k(0.05) + k(0.2)
     assert float(total[1]) == 0.0  # on target but never inside the window: nothing
-    zero, _ = R.closest_approach_gain(torch.tensor([inf]), torch.tensor([0.0]),
-                                      torch.tensor([True]), std**2)
+    zero = R.closest_approach_gain(torch.tensor([inf]), torch.tensor([0.0]), std)
     assert float(zero[0]) == 1.0  # zero error pays 1
 
 

@@ -207,8 +207,8 @@ def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
         ref_anchor_rot=r_rot[:, a], rel_ref_body_pos=rel_pos, rel_ref_body_rot=rel_rot,
         link_pos=link_pos, link_vel=link_vel, link_axis=link_axis, step_dist=step_dist,
         best=closest_approach(st["min_dist"], step_dist, win),
-        reward_scale=tab["reward_scale"][skill], joint_range=tab["joint_range"],
-        joint_limited=tab["joint_limited"], ee_body=tab["ee_body"])
+        reward_scale=tab["reward_scale"][skill], joint_mid=tab["joint_mid"],
+        joint_half=tab["joint_half"], joint_limited=tab["joint_limited"], ee_body=tab["ee_body"])
     return ctx
 
 

@@ -15,8 +15,8 @@ from skills.env.terms import Context, term
 
 
 def kernel(err: torch.Tensor, std: float) -> torch.Tensor:
-    """exp(-err / std^2)."""
-    return torch.exp(-err / std**2)
+    """exp(-err / std^2) (two kernels: a multiply by a constant, the exponential)."""
+    return torch.exp(err * (-1.0 / std**2))
 
 
 def sq_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -48,20 +48,17 @@ def closest_approach(best_before: torch.Tensor, dist: torch.Tensor,
     return torch.where(in_window, torch.minimum(best_before, dist), best_before)
 
 
-def closest_approach_gain(best_before: torch.Tensor, dist: torch.Tensor,
-                          in_window: torch.Tensor, var: float | torch.Tensor
-                          ) -> tuple[torch.Tensor, torch.Tensor]:
-    """K(best after) - K(best before), K(d) = exp(-d^2 / var) (``var`` = std^2), the best
-    being the closest approach so far (``closest_approach``). Returns (gain, best after).
+def closest_approach_gain(best_before: torch.Tensor, best: torch.Tensor,
+                          std: float) -> torch.Tensor:
+    """K(best) - K(best before), K(d) = exp(-d^2 / std^2), ``best`` being the closest approach
+    after this step (``closest_approach``) and ``best_before`` the one before it.
 
     Summed over a window this telescopes to K(closest approach): the target is paid once, for
     the best moment, as the success rule judges it. A per-frame kernel instead also pays for
     staying near the target at the window's other frames, which bends a fast swing (the
     TaskNPoint ablation: spreading the target reward over more frames degrades targeting).
     """
-    best = closest_approach(best_before, dist, in_window)
-    gain = torch.exp(-(best**2) / var) - torch.exp(-(best_before**2) / var)
-    return gain, best
+    return kernel(best**2, std) - kernel(best_before**2, std)
 
 
 # --- imitation (BeyondMimic) --------------------------------------------------------------------
@@ -110,14 +107,10 @@ def action_rate(ctx: Context) -> torch.Tensor:
 
 @term
 def joint_limit(ctx: Context, soft: float) -> torch.Tensor:
-    """How far the joints are past ``soft`` times their range, summed (rad); unlimited joints
-    never count."""
-    rng, limited = ctx["joint_range"], ctx["joint_limited"]
-    mid, half = rng.mean(-1), 0.5 * (rng[:, 1] - rng[:, 0])
-    lower = torch.where(limited, mid - soft * half, torch.full_like(mid, -1e9))
-    upper = torch.where(limited, mid + soft * half, torch.full_like(mid, 1e9))
-    q = ctx["joint_pos"]
-    return torch.sum((lower - q).clamp(min=0.0) + (q - upper).clamp(min=0.0), dim=-1)
+    """How far the joints are past ``soft`` times their range (around its middle), summed
+    (rad); unlimited joints never count."""
+    excess = (torch.abs(ctx["joint_pos"] - ctx["joint_mid"]) - soft * ctx["joint_half"])
+    return torch.sum(torch.where(ctx["joint_limited"], excess.clamp(min=0.0), 0.0), dim=-1)
 
 
 @term
@@ -133,9 +126,7 @@ def self_collision(ctx: Context) -> torch.Tensor:
 def target_pos(ctx: Context, std: float) -> torch.Tensor:
     """The gain of the window's closest approach of the link to the target
     (``closest_approach_gain``), times the skill's reward scale."""
-    gain, _ = closest_approach_gain(ctx["min_dist"], ctx["step_dist"], ctx["in_window"],
-                                    std**2)
-    return gain * ctx["reward_scale"]
+    return closest_approach_gain(ctx["min_dist"], ctx["best"], std) * ctx["reward_scale"]
 
 
 @term

@@ -202,7 +202,9 @@ class TaskEnv(VecEnv):
         if cfg.action_mode == "residual":
             self.action_scale = torch.full_like(self.action_scale,
                                                 cfg.action_scale * cfg.residual_action_scale)
-        self.joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
+        joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
+        self.joint_mid = joint_range.mean(-1)  # the middle and half width of each range
+        self.joint_half = 0.5 * (joint_range[:, 1] - joint_range[:, 0])
         self.joint_limited = torch.as_tensor(b.joint_limited, device=dev)
 
         # the declared terms, bound (skills.env.terms); terminations of this root mode only
@@ -355,7 +357,8 @@ class TaskEnv(VecEnv):
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
             "skill_site": self.skill_site, "onehot": self._skill_onehot,
             "default_joint_pos": self.default_joint_pos, "reward_scale": self.reward_scale,
-            "joint_range": self.joint_range, "joint_limited": self.joint_limited,
+            "joint_mid": self.joint_mid, "joint_half": self.joint_half,
+            "joint_limited": self.joint_limited,
             "reward_weights": self.reward_weights, "ee_body": self._ee_body,
             "no_force": self._no_force}
 
