@@ -14,9 +14,10 @@ One env-step = one policy step (decimation 4 physics steps of 5 ms).
     python benchmarks/bench_env.py [--robots humanoid g1] [--envs 16 64 256] [--steps 200]
                                    [--compile] [--baseline COMMIT [--rounds 2]]
 
-``--baseline COMMIT`` also measures the eager task of that commit, from a git worktree of it,
-in the same run: the two versions' measurements alternate (``--rounds`` each, in separate
-processes), and each configuration reports the best task rate of each and their ratio.
+``--baseline COMMIT`` also measures that commit, from a git worktree of it, in the same run:
+the two versions' measurements alternate (``--rounds`` each, in separate processes), and each
+configuration (eager, and compiled with ``--compile``) reports the best task rate of each,
+their ratio, and each version's ratio to physics alone.
 """
 
 from __future__ import annotations
@@ -173,19 +174,21 @@ def main() -> int:
 
 
 def _run_version(root: Path, args: argparse.Namespace, out: Path) -> list[dict]:
-    """This script of the tree at ``root`` (eager only), in its own process."""
+    """This script of the tree at ``root``, in its own process."""
     cmd = [sys.executable, str(root / "benchmarks" / "bench_env.py"), "--robots", *args.robots,
            "--envs", *map(str, args.envs), "--steps", str(args.steps), "--repeats",
            str(args.repeats), "--nthread", str(args.nthread), "--json", str(out)]
     if args.solver:
         cmd += ["--solver", *map(str, args.solver)]
+    if args.compile:
+        cmd.append("--compile")
     env = {**os.environ, "PYTHONPATH": str(root)}
     subprocess.run(cmd, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
 
 
 def compare(args: argparse.Namespace) -> int:
-    """Eager env-steps/s of this tree and of ``args.baseline``, alternating, in one run."""
+    """Env-steps/s of this tree and of ``args.baseline``, alternating, in one run."""
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "baseline"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base),
@@ -202,15 +205,22 @@ def compare(args: argparse.Namespace) -> int:
                            check=False, capture_output=True)
     rows = []
     for i, row in enumerate(runs["current"][0]):
-        cur = max(run[i]["task_steps_per_s"] for run in runs["current"])
-        old = max(run[i]["task_steps_per_s"] for run in runs["baseline"])
-        phys = max(run[i]["physics_steps_per_s"] for side in runs.values() for run in side)
-        rows.append({"robot": row["robot"], "num_envs": row["num_envs"], "eager": cur,
-                     "baseline_eager": old, "ratio_to_baseline": cur / old,
-                     "physics_steps_per_s": phys, "baseline": args.baseline})
-        print(f"{row['robot']:10s} {row['num_envs']:4d} envs eager  this tree {cur:8.0f}/s  "
-              f"{args.baseline[:10]} {old:8.0f}/s  ratio {cur / old:.2f}  (physics {phys:.0f}/s)",
-              flush=True)
+        kind = "compiled" if row.get("compile") else "eager"
+        cur = [run[i] for run in runs["current"]]
+        old = [run[i] for run in runs["baseline"]]
+        best = max(r["task_steps_per_s"] for r in cur)
+        best_old = max(r["task_steps_per_s"] for r in old)
+        # each version's task/physics ratio (the median of its runs' paired ratios)
+        ratio = statistics.median(r["ratio"] for r in cur)
+        ratio_old = statistics.median(r["ratio"] for r in old)
+        rows.append({"robot": row["robot"], "num_envs": row["num_envs"], "kind": kind,
+                     "task_steps_per_s": best, "baseline_task_steps_per_s": best_old,
+                     "ratio_to_baseline": best / best_old, "ratio_to_physics": ratio,
+                     "baseline_ratio_to_physics": ratio_old, "baseline": args.baseline,
+                     "physics_steps_per_s": max(r["physics_steps_per_s"] for r in cur + old)})
+        print(f"{row['robot']:10s} {row['num_envs']:4d} envs {kind:8s} this tree {best:8.0f}/s "
+              f"(x{ratio:.2f} of physics)  {args.baseline[:10]} {best_old:8.0f}/s "
+              f"(x{ratio_old:.2f})  ratio {best / best_old:.2f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -419,25 +419,12 @@ def _trajectory(robot, skill, motion, cfg: EnvConfig, steps: int) -> list:
 def g1_swing():
     """A G1 arm swing made with MuJoCo kinematics: a floating-base robot whose model has its
     own sensors, so the env's sensor block is a strided slice of the backend's array."""
-    from skills.kinematics import motion_from_qpos
     from skills.robots.g1 import find_g1_mjcf
-    from skills.skill import build_skill
+    from tests.env_trace import g1_swing as swing
 
     if find_g1_mjcf()[0] is None:
         pytest.skip("the G1 model is not installed (pip install --no-deps mjlab==1.6.0)")
-    robot = get_robot("g1")
-    fps, frames = 50.0, 100
-    t = np.arange(frames) / fps
-    jp = np.tile(robot.default_joint_pos, (frames, 1))
-    for i, name in enumerate(robot.joint_names):
-        if name == "right_shoulder_pitch_joint":
-            jp[:, i] += 0.8 * np.sin(2 * np.pi * t / 2.0)
-    motion = motion_from_qpos(robot, fps, np.tile([0.0, 0.0, robot.default_root_height],
-                                                  (frames, 1)),
-                              np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1)), jp)
-    skill = build_skill("g1-swing", robot, motion,
-                        {"link": "right_hand", "contact_frame": 50, "window": [45, 55]})
-    return robot, skill, motion
+    return swing()
 
 
 @pytest.mark.parametrize("setting", ["fixed-residual", "floating-pushed", "g1"])

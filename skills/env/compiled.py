@@ -48,6 +48,7 @@ class Field(NamedTuple):
 
 StateLayout = tuple[tuple[Field, ...], tuple[int, int, int]]
 _STATE_LAYOUTS: dict[str, StateLayout] = {}
+_FIELDS: dict[str, dict[str, Field]] = {}  # by layout key: the fields by name
 
 
 def register_state_layout(fields: Iterable[tuple[str, int, tuple[int, ...], Any]]) -> str:
@@ -61,6 +62,7 @@ def register_state_layout(fields: Iterable[tuple[str, int, tuple[int, ...], Any]
     layout: StateLayout = (tuple(out), (widths[0], widths[1], widths[2]))
     key = hashlib.sha1(repr(layout).encode()).hexdigest()[:20]
     _STATE_LAYOUTS[key] = layout
+    _FIELDS[key] = {f.name: f for f in out}
     return key
 
 
@@ -108,7 +110,7 @@ class PackedState(Mapping[str, torch.Tensor]):
     def __init__(self, packed: tuple[torch.Tensor, ...], glob: dict[str, torch.Tensor],
                  key: str) -> None:
         self.packed, self.glob, self.key = packed, glob, key
-        self._fields = {f.name: f for f in _STATE_LAYOUTS[key][0]}
+        self._fields = _FIELDS[key]
 
     @classmethod
     def of(cls, st: dict[str, torch.Tensor], key: str) -> PackedState:
@@ -389,6 +391,27 @@ def source_key(modules: Mapping[str, Path], hashed: bool = True) -> str:
     return h.hexdigest()
 
 
+def _unflattener(spec: pytree.TreeSpec) -> Callable[[list[Any]], Any]:
+    """A function that rebuilds the outputs' nesting (dicts and tuples) from the flat list,
+    made once for a spec: ``pytree.tree_unflatten`` walks the spec generically on every call
+    (~50 us a step when the caches are cold after the physics)."""
+    template = pytree.tree_unflatten(list(range(spec.num_leaves)), spec)
+
+    def build(node: Any) -> Callable[[list[Any]], Any]:
+        if isinstance(node, dict):
+            parts = [(k, build(v)) for k, v in node.items()]
+            return lambda flat: {k: f(flat) for k, f in parts}
+        if isinstance(node, tuple | list):
+            items = [build(v) for v in node]
+            kind = type(node)
+            return lambda flat: kind(f(flat) for f in items)
+        if isinstance(node, int):
+            return lambda flat: flat[node]
+        return lambda flat: node  # a constant leaf (None)
+
+    return build(template)
+
+
 def stable_consts(c: StepConsts) -> tuple[Any, ...]:
     """The constants with each term's function by ``module:name`` (a function's repr holds
     its address, which differs from process to process)."""
@@ -432,8 +455,9 @@ class AotStep:
         if stored_in != in_spec:
             raise RuntimeError(f"the cached step {path} takes other inputs; delete it")
         self._run = loader.run
-        self._out_spec = stored_out
+        self._unflatten = _unflattener(stored_out)
         self._strides = [t.stride() for t in flat]
+        self._checked = False
 
     @staticmethod
     def cache_dir() -> Path:
@@ -491,8 +515,15 @@ class AotStep:
                  tables: tuple[torch.Tensor, ...]) -> dict[str, Any]:
         flat = [sens, state, *packed, *(glob[k] for k in GLOBAL_FIELDS), action, u, *tables]
         # the runner does not check its inputs: other strides than it was built for (the
-        # sensor and state blocks are column slices) would be read wrongly
-        if [t.stride() for t in flat] != self._strides:
-            raise RuntimeError(f"step inputs have strides {[t.stride() for t in flat]}, "
-                               f"built for {self._strides}")
-        return pytree.tree_unflatten(self._run(flat), self._out_spec)
+        # sensor and state blocks are column slices) would be read wrongly. After the first
+        # call only the action can change them: the rest are the env's own views and tables
+        # and the previous call's outputs
+        if not self._checked:
+            if [t.stride() for t in flat] != self._strides:
+                raise RuntimeError(f"step inputs have strides {[t.stride() for t in flat]}, "
+                                   f"built for {self._strides}")
+            self._checked = True
+        elif action.stride() != self._strides[-len(tables) - 2]:
+            raise RuntimeError(f"the action has strides {action.stride()}, built for "
+                               f"{self._strides[-len(tables) - 2]}")
+        return self._unflatten(self._run(flat))

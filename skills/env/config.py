@@ -187,7 +187,7 @@ class EnvConfig:
             d["commands"] = {k: v for k, v in d["commands"].items() if k != "success_tol"}
         cfg = _from_dict(cls, d)
         if rewards is not None:
-            if all(isinstance(v, dict) for v in rewards.values()):
+            if rewards and all(isinstance(v, dict) for v in rewards.values()):
                 cfg.rewards = {k: term_from_dict(RewardTermCfg, v) for k, v in rewards.items()}
             else:  # the flat form of the code before the term tables
                 apply_reward_overrides(cfg.rewards, rewards)
@@ -204,12 +204,11 @@ class EnvConfig:
         if "terms" in terms:
             cfg.terminations.terms = {k: term_from_dict(TerminationTermCfg, v)
                                       for k, v in terms.pop("terms").items()}
-        legacy = {"anchor_height": "anchor_height", "anchor_ori": "anchor_ori",
-                  "end_effector_height": "end_effector_height"}
-        for key in list(terms):
-            if key not in legacy:
+        # the earlier form: each default termination's threshold under the term's name
+        for key, value in terms.items():
+            if key not in cfg.terminations.terms:
                 raise ValueError(f"unknown TerminationConfig keys: [{key!r}]")
-            cfg.terminations.terms[legacy[key]].params["threshold"] = float(terms.pop(key))
+            cfg.terminations.terms[key].params["threshold"] = float(value)
         return cfg
 
 

@@ -284,7 +284,7 @@ class TaskEnv(VecEnv):
         self._goal_bank = self._tables.views["goal_bank"]  # refills write into the tables
         self._st = self._k.state(st0, self._state_key)
         self._ctl: dict[str, torch.Tensor] = {}  # kernels.controls of the next step
-        self._u_block, self._u_next = torch.zeros(0), 0
+        self._u_block, self._u_next = torch.zeros(0, 0, 0), 0
         self._push_due = False
 
         self._read_state()
@@ -536,7 +536,7 @@ class TaskEnv(VecEnv):
         """The uniforms of one call of kernels.events / kernels.step ([N, 8 + J]: skill, start
         bin and step, push interval, encoder bias per joint, push velocity, next interval)."""
         i = self._u_next
-        if i >= len(self._u_block):
+        if i >= self._u_block.shape[0]:
             self._u_block = torch.rand(self.UNIFORM_BLOCK, self.num_envs, 8 + self.num_actions,
                                        generator=self.gen, device=self.device)
             i = 0
