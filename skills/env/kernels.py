@@ -4,7 +4,7 @@
 reward / termination / outcome terms on it, the resets and new chained motions of the step
 (masked over all envs), the observation terms and what the next physics step needs besides
 the action (``controls``). Before the physics only ``targets = base + scale * action`` is left.
-The state is a dict of named tensors (``STATE_FIELDS`` and the sensor blocks' fields); the
+The state is a dict of named tensors (``TASK_FIELDS`` and the sensor blocks' fields); the
 terms are the ``Term`` tuples of ``StepConsts``. Being pure, ``step`` can be compiled
 (``skills.env.compiled``), which packs the state into flat tensors around it: term authors
 never see that. ``docs/environment.md`` describes the context keys.
@@ -19,6 +19,7 @@ import torch
 from skills.env.math import mm, quat_mul, quat_to_mat, relative_yaw, yaw_mat
 from skills.env.rewards import closest_approach, segment_distance
 from skills.env.schema import SensorLayout
+from skills.env.schema import state_fields as sensor_fields
 from skills.env.terms import Context, Term
 from skills.skill import LINK_AXIS
 
@@ -156,8 +157,6 @@ GROUP_DTYPES = (torch.float32, torch.int64, torch.bool)
 def state_fields(layout: SensorLayout, num_joints: int, num_terms: int
                  ) -> tuple[tuple[str, int, tuple[int, ...], Any], ...]:
     """Every per-env state field with its dtype group, concrete shape and initial value."""
-    from skills.env.schema import state_fields as sensor_fields
-
     dims = {"J": num_joints, "R": num_terms}
     out = [(name, group, tuple(dims.get(d, d) for d in shape), init)
            for name, group, shape, init in TASK_FIELDS]
