@@ -10,9 +10,9 @@ import math
 from typing import Any
 
 import mujoco
-import numpy as np
 
 from skills.robots.base import Robot, RobotError
+from skills.robots.restitution import contact_params
 
 OBJECT_BODY = "object"
 OBJECT_JOINT = "object_free"
@@ -20,27 +20,19 @@ OBJECT_GEOM = "object_geom"
 FLOOR_GEOM = "floor"
 
 
-def restitution_solref(restitution: float, stiffness: float = 20000.0) -> list[float]:
-    """MuJoCo contact solref in direct form (-stiffness, -damping) for a restitution coefficient.
-
-    A contact acts as a spring-damper on the penetration; a bounce of a damped oscillator keeps
-    exp(-zeta pi / sqrt(1 - zeta^2)) of its speed, so zeta = -ln e / sqrt(pi^2 + ln^2 e) and
-    damping = 2 zeta sqrt(stiffness). The stiffness gives ~20 ms contacts (4 steps at 5 ms);
-    the time-constant form is unstable (gains energy) at small damping ratios.
-    """
-    e = float(np.clip(restitution, 1e-3, 0.99))
-    zeta = -math.log(e) / math.sqrt(math.pi**2 + math.log(e) ** 2)
-    return [-stiffness, -2.0 * zeta * math.sqrt(stiffness)]
-
-
 def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
-                     object_pos: tuple[float, float, float] | None = None) -> mujoco.MjSpec:
+                     object_pos: tuple[float, float, float] | None = None,
+                     timestep: float | None = None) -> mujoco.MjSpec:
     """The robot plus a floor plane (z = 0) and, if given, an object with a free joint.
 
     ``object`` uses the skill layout: {"kind": "none"} | {"kind": "ball", "radius", "mass",
     "restitution"} | {"kind": "box", "size": [sx, sy, sz] (full lengths), "mass", "restitution"}.
+    The object's contacts bounce with its restitution (``skills.robots.restitution``,
+    calibrated for the scene's ``timestep``: the robot model's own unless given).
     """
     spec = mujoco.MjSpec.from_string(robot.mjcf_xml)
+    if timestep is not None:
+        spec.option.timestep = float(timestep)
     spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
     tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
@@ -58,7 +50,11 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     mass = float(object.get("mass", 0.6))
     if not (math.isfinite(mass) and mass > 0):
         raise RobotError(f"object mass must be positive, got {mass}")
-    solref = restitution_solref(float(object.get("restitution", 0.6)))
+    try:
+        solref, solimp = contact_params(float(object.get("restitution", 0.6)),
+                                        float(spec.option.timestep), int(spec.option.integrator))
+    except (TypeError, ValueError) as exc:
+        raise RobotError(f"object {exc}") from exc
     if kind == "ball":
         radius = float(object.get("radius", 0.12))
         if not (math.isfinite(radius) and radius > 0):
@@ -75,6 +71,7 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     body = spec.worldbody.add_body(name=OBJECT_BODY, pos=pos)
     body.add_freejoint(name=OBJECT_JOINT)
     body.add_geom(name=OBJECT_GEOM, type=gtype, size=size, mass=mass, solref=solref,
+                  solimp=solimp,
                   condim=6 if kind == "ball" else 3, friction=[0.8, 0.01, 0.001],
                   contype=1, conaffinity=1, priority=1, rgba=[0.9, 0.45, 0.1, 1])
     return spec
@@ -89,6 +86,7 @@ def build_scene_xml(robot: Robot, object: dict[str, Any] | None = None,
 
 
 def build_scene_model(robot: Robot, object: dict[str, Any] | None = None,
-                      object_pos: tuple[float, float, float] | None = None) -> mujoco.MjModel:
+                      object_pos: tuple[float, float, float] | None = None,
+                      timestep: float | None = None) -> mujoco.MjModel:
     """The compiled scene."""
-    return build_scene_spec(robot, object, object_pos).compile()
+    return build_scene_spec(robot, object, object_pos, timestep).compile()
