@@ -457,6 +457,7 @@ class AotStep:
         self._run = loader.run
         self._unflatten = _unflattener(stored_out)
         self._strides = [t.stride() for t in flat]
+        self._action_at = len(flat) - len(example[6]) - 2  # the action's index in ``flat``
         self._checked = False
 
     @staticmethod
@@ -523,7 +524,7 @@ class AotStep:
                 raise RuntimeError(f"step inputs have strides {[t.stride() for t in flat]}, "
                                    f"built for {self._strides}")
             self._checked = True
-        elif action.stride() != self._strides[-len(tables) - 2]:
+        elif action.stride() != self._strides[self._action_at]:
             raise RuntimeError(f"the action has strides {action.stride()}, built for "
-                               f"{self._strides[-len(tables) - 2]}")
+                               f"{self._strides[self._action_at]}")
         return self._unflatten(self._run(flat))

@@ -16,47 +16,21 @@ from typing import Any, NamedTuple
 
 import torch
 
-from skills.env.math import mm, quat_mul, quat_to_mat, relative_yaw, yaw_mat
+from skills.env.math import mm, quat_mul, relative_yaw, yaw_mat
 from skills.env.rewards import closest_approach, segment_distance
-from skills.env.schema import SensorLayout
+from skills.env.schema import BlockSpec, SensorLayout, read_blocks
 from skills.env.schema import state_fields as sensor_fields
 from skills.env.terms import Context, Term
 from skills.skill import LINK_AXIS
-
-# (name, channels ((name, width, quat), ...), scalar) per block, and per env configuration
-# the start column and count of each block: plain data that compiled code specialises on
-BlockSpec = tuple[tuple[str, int, int, bool, tuple[tuple[str, int, bool], ...]], ...]
-
-
-def block_spec(layout: SensorLayout) -> BlockSpec:
-    return tuple((lay.block.name, lay.start, lay.count, lay.block.scalar,
-                  tuple((c.name, c.width, c.quat) for c in lay.block.channels))
-                 for lay in layout.blocks)
 
 
 def read_state(sens: torch.Tensor, joints: torch.Tensor, blocks: BlockSpec,
                num_joints: int) -> dict[str, torch.Tensor]:
     """Float64 sensor block [N, size] and joint state [N, 2J] -> the float32 state fields
-    read from the physics: joint pos/vel and every block's channels (``schema``)."""
-    n = sens.shape[0]
-    sens = sens.to(torch.float32)
+    read from the physics: joint pos/vel and every sensor block's fields (``schema``)."""
     joints = joints.to(torch.float32)
-    out = {"joint_pos": joints[:, :num_joints], "joint_vel": joints[:, num_joints:]}
-    for name, start, count, scalar, channels in blocks:
-        width = sum(w for _, w, _ in channels)
-        blk = sens[:, start:start + count * width]
-        if scalar:
-            out[name] = blk[:, 0]
-            continue
-        blk = blk.reshape(n, count, width)
-        col = 0
-        for ch, w, quat in channels:
-            v = blk[..., col:col + w]
-            out[f"{name}_{ch}"] = v
-            if quat:
-                out[f"{name}_rot"] = quat_to_mat(v)
-            col += w
-    return out
+    return {"joint_pos": joints[:, :num_joints], "joint_vel": joints[:, num_joints:],
+            **read_blocks(sens.to(torch.float32), blocks)}
 
 
 def reference_world(ref_vec: torch.Tensor, ref_rot: torch.Tensor, align_rot: torch.Tensor,
@@ -258,14 +232,6 @@ def observe(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
     return out
 
 
-def observation_layout(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
-                       c: StepConsts) -> dict[str, list[tuple[str, int]]]:
-    """Names and sizes of each group's blocks, in order (what checkpoints store)."""
-    ctx = observation_context(st, tab, c)
-    return {group: [(t.name, int(t(ctx).shape[-1])) for t in terms]
-            for group, terms in c.observations}
-
-
 def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: torch.Tensor,
                   r1: torch.Tensor, align_rot: torch.Tensor, align_pos: torch.Tensor,
                   align_yaw: torch.Tensor, decimation: int) -> torch.Tensor:
@@ -316,15 +282,13 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
     return out
 
 
-def outcome_values(ctx: Context, bad: torch.Tensor, contact_dist: torch.Tensor,
-                   motion_start: torch.Tensor, c: StepConsts) -> list[torch.Tensor]:
-    """The declared outcomes of every env's motion as float32 [N, width] blocks; their
-    context is the step's with the fall flag, the distance at the contact time and the
-    motion's start time."""
-    ctx = {**ctx, "bad": bad, "contact_dist": contact_dist,
-           "t_start": motion_start.to(torch.float32) * c.step_dt}
-    return [v.to(torch.float32).reshape(v.shape[0], -1)
-            for v in evaluate_terms(c.outcomes, ctx)]
+def outcome_context(ctx: Context, bad: torch.Tensor, contact_dist: torch.Tensor,
+                    motion_start: torch.Tensor, c: StepConsts) -> Context:
+    """The outcome terms' context: the step's (extended in place) with the fall flag, the
+    distance at the contact time and the motion's start time."""
+    ctx.update(bad=bad, contact_dist=contact_dist,
+               t_start=motion_start.to(torch.float32) * c.step_dt)
+    return ctx
 
 
 def _checked(kind: str, t: Term, ctx: Context, n: int) -> torch.Tensor:
@@ -344,10 +308,12 @@ def _checked(kind: str, t: Term, ctx: Context, n: int) -> torch.Tensor:
 
 
 def check_terms(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
-                tab: dict[str, torch.Tensor], c: StepConsts) -> list[int]:
+                tab: dict[str, torch.Tensor], c: StepConsts
+                ) -> tuple[list[int], dict[str, list[tuple[str, int]]]]:
     """Evaluate every declared term once on the current state, so that a term that reads a
     missing key or returns the wrong shape fails when the env is built, naming the term.
-    Returns the width of each outcome (its columns in the outcome record)."""
+    Returns the width of each outcome (its columns in the outcome record) and the
+    observation layout (each group's term names and sizes, what checkpoints store)."""
     n = sens.shape[0]
     robot = read_state(sens, joints, c.blocks, c.num_joints)
     ctx = step_context(st, robot, st["step_idx"], st["pause"], st["action"], tab, c)
@@ -358,15 +324,18 @@ def check_terms(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Te
         v = _checked("termination", t, ctx, n)
         if v.shape != (n,) or v.dtype != torch.bool:
             raise ValueError(f"termination term {t.name!r} must return [{n}] booleans")
-    ctx = {**ctx, "bad": st["fallen"], "contact_dist": st["contact_dist"],
-           "t_start": st["motion_start"].to(torch.float32) * c.step_dt}
+    ctx = outcome_context(ctx, st["fallen"], st["contact_dist"], st["motion_start"], c)
     widths = [int(_checked("outcome", t, ctx, n).reshape(n, -1).shape[1]) for t in c.outcomes]
     octx = observation_context(st, tab, c)
-    for _, terms in c.observations:
+    layout: dict[str, list[tuple[str, int]]] = {}
+    for group, terms in c.observations:
+        layout[group] = []
         for t in terms:
-            if _checked("observation", t, octx, n).dim() != 2:
+            v = _checked("observation", t, octx, n)
+            if v.dim() != 2:
                 raise ValueError(f"observation term {t.name!r} must return [{n}, d]")
-    return widths
+            layout[group].append((t.name, int(v.shape[1])))
+    return widths, layout
 
 
 def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor],
@@ -406,8 +375,10 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
     ended = (motion_end | bad | time_out) & active
     # the outcome of each motion that ends now (completed, fell or timed out)
     contact_dist = torch.where(at_contact, dist, st["contact_dist"])
+    octx = outcome_context(ctx, bad, contact_dist, st["motion_start"], c)
     record = torch.cat([skill.to(torch.float32)[:, None]]
-                       + outcome_values(ctx, bad, contact_dist, st["motion_start"], c), dim=-1)
+                       + [v.to(torch.float32).reshape(v.shape[0], -1)
+                          for v in evaluate_terms(c.outcomes, octx)], dim=-1)
     hold = hold | (motion_end & explicit_goal)
     if c.chain:
         # a motion ended: the reference holds its last frame for a pause; when the pause is

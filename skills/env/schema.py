@@ -14,6 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import mujoco
+import torch
+
+from skills.env.math import quat_to_mat
 
 _S = mujoco.mjtSensor
 _O = mujoco.mjtObj
@@ -121,14 +124,48 @@ def layout_of(model: mujoco.MjModel, objects: dict[str, list]) -> SensorLayout:
     return layout
 
 
+# each block as plain data that compiled code specialises on: (name, start column, count,
+# scalar, channels ((name, width, quat), ...))
+BlockSpec = tuple[tuple[str, int, int, bool, tuple[tuple[str, int, bool], ...]], ...]
+
+
+def block_spec(layout: SensorLayout) -> BlockSpec:
+    return tuple((lay.block.name, lay.start, lay.count, lay.block.scalar,
+                  tuple((c.name, c.width, c.quat) for c in lay.block.channels))
+                 for lay in layout.blocks)
+
+
 def state_fields(layout: SensorLayout) -> list[tuple[str, tuple[int, ...]]]:
-    """The float32 state fields the blocks give and their per-env shapes."""
+    """The float32 state fields the blocks give (``read_blocks``) and their per-env shapes."""
     out: list[tuple[str, tuple[int, ...]]] = []
-    for lay in layout.blocks:
-        b = lay.block
-        for ch in b.channels:
-            name = b.name if b.scalar else f"{b.name}_{ch.name}"
-            out.append((name, () if b.scalar else (lay.count, ch.width)))
-            if ch.quat:
-                out.append((f"{b.name}_rot", (lay.count, 3, 3)))
+    for name, _, count, scalar, channels in block_spec(layout):
+        if scalar:
+            out.append((name, ()))
+            continue
+        for ch, width, quat in channels:
+            out.append((f"{name}_{ch}", (count, width)))
+            if quat:
+                out.append((f"{name}_rot", (count, 3, 3)))
+    return out
+
+
+def read_blocks(sens: torch.Tensor, blocks: BlockSpec) -> dict[str, torch.Tensor]:
+    """The env's sensor block [N, size] as the blocks' state fields (views, and rotation
+    matrices of the quaternion channels)."""
+    n = sens.shape[0]
+    out: dict[str, torch.Tensor] = {}
+    for name, start, count, scalar, channels in blocks:
+        width = sum(w for _, w, _ in channels)
+        blk = sens[:, start:start + count * width]
+        if scalar:
+            out[name] = blk[:, 0]
+            continue
+        blk = blk.reshape(n, count, width)
+        col = 0
+        for ch, w, quat in channels:
+            v = blk[..., col:col + w]
+            out[f"{name}_{ch}"] = v
+            if quat:
+                out[f"{name}_rot"] = quat_to_mat(v)
+            col += w
     return out

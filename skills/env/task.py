@@ -25,11 +25,12 @@ from skills.env import kernels
 from skills.env.backend import MujocoBackend, build_model
 from skills.env.compiled import Kernels, Tables, register_state_layout
 from skills.env.config import EnvConfig
-from skills.env.kernels import EventConsts, StepConsts, block_spec
+from skills.env.kernels import EventConsts, StepConsts
 from skills.env.math import (
     quat_apply_inverse,
     quat_to_mat,
 )
+from skills.env.schema import block_spec
 from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
@@ -289,13 +290,11 @@ class TaskEnv(VecEnv):
 
         self._read_state()
         try:
-            self._outcome_layout = self._outcome_widths()
+            self._check_terms()
         except ValueError:  # a bad term declaration: nothing is left running
             self.backend.close()
             raise
         self.reset_all()
-        self._obs_layout = kernels.observation_layout(dict(self._st), self._tables.views,
-                                                      self._consts)
 
     # --- construction helpers ------------------------------------------------------------------
 
@@ -411,14 +410,16 @@ class TaskEnv(VecEnv):
         for name, value in values.items():
             self._st[name].copy_(value)
 
-    def _outcome_widths(self) -> list[tuple[str, int, str]]:
-        """Each declared outcome's name, width in the record and kind; every term is
-        evaluated once here (kernels.check_terms), so a bad declaration fails now."""
+    def _check_terms(self) -> None:
+        """Evaluate every declared term once (kernels.check_terms), so that a bad declaration
+        fails now; keep each outcome's name, width in the record and kind, and the
+        observation layout."""
         sens, state = self._raw_state()
-        sizes = kernels.check_terms(sens, state[:, self._tables.views["joint_cols"]],
-                                    dict(self._st), self._tables.views, self._consts)
-        return [(t.name, size, t.kind) for t, size in zip(self.outcome_terms, sizes,
-                                                          strict=True)]
+        widths, self._obs_layout = kernels.check_terms(
+            sens, state[:, self._tables.views["joint_cols"]], dict(self._st),
+            self._tables.views, self._consts)
+        self._outcome_layout = [(t.name, w, t.kind)
+                                for t, w in zip(self.outcome_terms, widths, strict=True)]
 
     def _ref_rows(self, step: torch.Tensor | None = None) -> torch.Tensor:
         step = self.step_idx if step is None else step
