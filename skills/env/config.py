@@ -80,7 +80,7 @@ def default_observations() -> dict[str, dict[str, ObservationTermCfg]]:
     }
     critic = {**actor, "body_pos_anchor": O(ob.body_pos_anchor),
               "body_ori_6d": O(ob.body_ori_6d), "base_lin_vel": O(ob.base_lin_vel)}
-    return {"actor": actor, "critic": {k: copy.copy(v) for k, v in critic.items()}}
+    return {"actor": actor, "critic": copy.deepcopy(critic)}
 
 
 def default_outcomes() -> dict[str, OutcomeTermCfg]:

@@ -217,17 +217,17 @@ def observation_context(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor
 
 def observe(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor],
             c: StepConsts) -> dict[str, torch.Tensor]:
-    """Every observation group: its declared terms concatenated in order (a term declared in
-    several groups under one name is computed once)."""
+    """Every observation group: its declared terms concatenated in order (a term declared
+    alike in several groups, as the critic repeats the actor's, is computed once)."""
     ctx = observation_context(st, tab, c)
-    done: dict[str, torch.Tensor] = {}
+    done: dict[Term, torch.Tensor] = {}
     out = {}
     for group, terms in c.observations:
         parts = []
         for t in terms:
-            if t.name not in done:
-                done[t.name] = t(ctx)
-            parts.append(done[t.name])
+            if t not in done:
+                done[t] = t(ctx)
+            parts.append(done[t])
         out[group] = torch.cat(parts, dim=-1)
     return out
 

@@ -100,8 +100,10 @@ class Term(NamedTuple):
 
 def bind(name: str, cfg: TermCfg) -> Term:
     weight = float(getattr(cfg, "weight", 0.0))
-    return Term(name, resolve(cfg.func), tuple(sorted(cfg.params.items())), weight,
-                getattr(cfg, "kind", "float"))
+    # hashable parameters (a list from JSON becomes a tuple): the step specialises on them
+    params = tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
+                          for k, v in cfg.params.items()))
+    return Term(name, resolve(cfg.func), params, weight, getattr(cfg, "kind", "float"))
 
 
 def term_to_dict(cfg: TermCfg) -> dict[str, Any]:
