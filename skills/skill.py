@@ -41,15 +41,30 @@ class SkillError(GoalError):
     """A skill is inconsistent with its motion or robot; ``field`` names the culprit."""
 
 
+SUCCESS_RULES = {  # object success rules (SkillMimic, section 3.4) and the objects they need
+    "none": ("ball", "box"), "pickup": ("ball", "box"), "layup": ("ball",),
+    "dribble": ("ball",), "placed": ("ball", "box")}
+
+
 @dataclass
 class SkillObject:
-    """The object a skill interacts with (used by object-interaction tasks; ``none`` otherwise)."""
+    """The object a skill interacts with (``none``: a free-space skill).
+
+    ``position`` places it (motion coordinates, m) when the motion has no object channel: the
+    coach puts a ball at the foot for a kick, a box on the floor; the reference then holds it
+    there. ``success`` names the object rule an evaluation reports (``SUCCESS_RULES``) next to
+    the point target's. ``density`` (kg/m^3) may be given instead of ``mass``.
+    """
 
     kind: str = "none"
     radius: float | None = None  # ball, m
     size: list[float] | None = None  # box full extents, m
     mass: float | None = None  # kg
     restitution: float | None = None  # 0..1
+    friction: float | None = None  # sliding friction coefficient
+    position: list[float] | None = None  # motion coordinates, m
+    success: str = "none"
+    density: float | None = None  # kg/m^3, input only: becomes ``mass``
 
     def __post_init__(self) -> None:
         if self.kind not in OBJECT_KINDS:
@@ -57,10 +72,12 @@ class SkillObject:
                              f"got {self.kind!r}")
         if self.kind == "none":
             self.radius = self.size = self.mass = self.restitution = None
+            self.friction = self.position = self.density = None
+            self.success = "none"
             return
-        self.mass = _bounded(self.mass, "object.mass", 1e-3, 100.0, default=0.5)
         self.restitution = _bounded(self.restitution, "object.restitution", 0.0, 1.0,
                                     default=0.5)
+        self.friction = _bounded(self.friction, "object.friction", 0.0, 5.0, default=0.8)
         if self.kind == "ball":
             self.size = None
             self.radius = _bounded(self.radius, "object.radius", 1e-3, 1.0, default=None)
@@ -68,13 +85,38 @@ class SkillObject:
             self.radius = None
             if self.size is None:
                 raise SkillError("object.size", "is required for a box: [x, y, z] in metres")
-            try:
-                size = [float(s) for s in self.size]
-            except (TypeError, ValueError) as exc:
-                raise SkillError("object.size", "must be 3 numbers") from exc
-            if len(size) != 3 or not all(math.isfinite(s) and 1e-3 <= s <= 2.0 for s in size):
-                raise SkillError("object.size", "must be 3 numbers in [0.001, 2] m")
-            self.size = size
+            self.size = _vector(self.size, "object.size", 1e-3, 2.0)
+        if self.density is not None and self.mass is not None:
+            raise SkillError("object.density", "give either mass or density, not both")
+        if self.density is not None:
+            density = _bounded(self.density, "object.density", 1.0, 20000.0, default=None)
+            self.mass = density * self.volume
+            self.density = None
+        self.mass = _bounded(self.mass, "object.mass", 1e-3, 100.0, default=0.5)
+        if self.position is not None:
+            self.position = _vector(self.position, "object.position", -100.0, 100.0)
+        if self.success not in SUCCESS_RULES:
+            raise SkillError("object.success", f"must be one of {list(SUCCESS_RULES)}, "
+                             f"got {self.success!r}")
+        if self.kind not in SUCCESS_RULES[self.success]:
+            raise SkillError("object.success", f"rule {self.success!r} needs a "
+                             f"{' or '.join(SUCCESS_RULES[self.success])}, not a {self.kind}")
+
+    @property
+    def volume(self) -> float:
+        """m^3 (0 without an object)."""
+        if self.kind == "ball":
+            return 4.0 / 3.0 * math.pi * float(self.radius) ** 3
+        if self.kind == "box":
+            return float(np.prod(self.size))
+        return 0.0
+
+    @property
+    def half_height(self) -> float:
+        """The centre's height above the floor when the object rests on it."""
+        if self.kind == "ball":
+            return float(self.radius)
+        return 0.5 * float(self.size[2]) if self.kind == "box" else 0.0
 
     def to_dict(self) -> dict[str, Any]:
         if self.kind == "none":
@@ -84,8 +126,10 @@ class SkillObject:
             out["radius"] = self.radius
         else:
             out["size"] = list(self.size or [])
-        out["mass"] = self.mass
-        out["restitution"] = self.restitution
+        out.update(mass=self.mass, restitution=self.restitution, friction=self.friction,
+                   success=self.success)
+        if self.position is not None:
+            out["position"] = list(self.position)
         return out
 
     @classmethod
@@ -94,11 +138,27 @@ class SkillObject:
             return cls()
         if not isinstance(d, dict):
             raise SkillError("object", "must be an object with a kind")
-        unknown = set(d) - {"kind", "radius", "size", "mass", "restitution"}
+        unknown = set(d) - {"kind", "radius", "size", "mass", "density", "restitution",
+                            "friction", "position", "success"}
         if unknown:
             raise SkillError("object", f"unknown field(s) {sorted(unknown)}")
+        success = d.get("success", "none")
+        if not isinstance(success, str):
+            raise SkillError("object.success", f"must be a rule name, got {success!r}")
         return cls(kind=d.get("kind", "none"), radius=d.get("radius"), size=d.get("size"),
-                   mass=d.get("mass"), restitution=d.get("restitution"))
+                   mass=d.get("mass"), density=d.get("density"),
+                   restitution=d.get("restitution"), friction=d.get("friction"),
+                   position=d.get("position"), success=success)
+
+
+def _vector(value: Any, name: str, lo: float, hi: float) -> list[float]:
+    """Three finite numbers in [lo, hi]."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3:
+        raise SkillError(name, f"must be 3 numbers, got {value!r}")
+    out = [_number(x, name) for x in value]
+    if not all(lo <= x <= hi for x in out):
+        raise SkillError(name, f"must be 3 numbers in [{lo:g}, {hi:g}], got {out}")
+    return out
 
 
 def _bounded(value: Any, name: str, lo: float, hi: float, default: float | None) -> float:
@@ -216,6 +276,23 @@ def check_against(interaction: InteractionWindow, robot: Robot, motion: Motion) 
     interaction.check_motion(motion.num_frames)
 
 
+HAND_LINKS = ("left_hand", "right_hand")
+
+
+def check_object(obj: SkillObject, robot: Robot, motion: Motion) -> None:
+    """An object needs a robot with hands (the contact sensors and the interaction graph use
+    them) and a reference: the motion's object channel or a placement."""
+    if obj.kind == "none":
+        return
+    missing = [h for h in HAND_LINKS if h not in robot.interaction_links]
+    if missing:
+        raise SkillError("object", f"robot {robot.name!r} has no hand link(s) {missing}: "
+                         "an object skill needs both hands")
+    if not motion.has_object and obj.position is None:
+        raise SkillError("object.position", "is required: the motion has no object channel, "
+                         "so place the object (motion coordinates, at the contact frame)")
+
+
 def nominal_interaction(robot: Robot, motion: Motion,
                         interaction: InteractionWindow) -> NominalInteraction:
     """Read the link's position, velocity direction and axis off the motion at t* (MuJoCo)."""
@@ -250,6 +327,7 @@ def build_skill(name: str, robot: Robot, motion: Motion, interaction: Interactio
         goal = GoalRegion.from_dict(goal)
     if not isinstance(obj, SkillObject):
         obj = SkillObject.from_dict(obj)
+    check_object(obj, robot, motion)
     skill = Skill(name=name, robot=robot.name, interaction=interaction, goal=goal, object=obj,
                   motion_id=motion_id, reward_scale=reward_scale, id=skill_id)
     skill.nominal = nominal_interaction(robot, motion, interaction)

@@ -22,6 +22,7 @@ from mujoco import rollout
 
 from skills.env.schema import SensorLayout, add_sensors, layout_of
 from skills.robots.base import Robot, RobotError
+from skills.robots.scene import OBJECT_JOINT
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _OBJ = mujoco.mjtObj
@@ -131,6 +132,10 @@ class MujocoBackend:
         self.floating = bool(jnt >= 0 and m.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE)
         self.root_qadr = int(m.jnt_qposadr[jnt]) if self.floating else -1
         self.root_dadr = int(m.jnt_dofadr[jnt]) if self.floating else -1
+        obj = mujoco.mj_name2id(m, _OBJ.mjOBJ_JOINT, OBJECT_JOINT)
+        self.has_object = obj >= 0  # the scene's free object (skills.robots.scene)
+        self.object_qadr = int(m.jnt_qposadr[obj]) if self.has_object else -1
+        self.object_dadr = int(m.jnt_dofadr[obj]) if self.has_object else -1
         mujoco.mj_getState(m, self._scratch, self.state[0], STATE_SPEC)
         self.state[:] = self.state[0]
         self.obs_state[:] = self.state
@@ -141,9 +146,13 @@ class MujocoBackend:
                     root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None,
                     root_lin_vel: np.ndarray | None = None,
                     root_ang_vel_local: np.ndarray | None = None,
+                    object_pose: np.ndarray | None = None,
+                    object_vel_local: np.ndarray | None = None,
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Full physics states [M, nstate] (zero warm start) and root poses [M, 7] for M
-        robot states given by joint and (optional) root coordinates."""
+        robot states given by joint and (optional) root coordinates, and the object's pose
+        [M, 7] (pos, quat wxyz) and velocity [M, 6] (world linear, body-frame angular, as
+        MuJoCo's free joint holds them) where the scene has one."""
         m = len(joint_pos)
         st = np.zeros((m, self.nstate))
         st[:, self._qpos0:self._qpos0 + self.model.nq] = self.model.qpos0
@@ -159,6 +168,10 @@ class MujocoBackend:
                 st[:, q + 3:q + 7] = root_quat
                 st[:, d:d + 3] = root_lin_vel
                 st[:, d + 3:d + 6] = root_ang_vel_local
+        if self.has_object and object_pose is not None:
+            q, d = self._qpos0 + self.object_qadr, self._qvel0 + self.object_dadr
+            st[:, q:q + 7] = object_pose
+            st[:, d:d + 6] = object_vel_local
         return st, mocap
 
     def sensors_of(self, states: np.ndarray, mocap: np.ndarray,

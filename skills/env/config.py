@@ -97,6 +97,65 @@ def default_outcomes() -> dict[str, OutcomeTermCfg]:
     }
 
 
+# SkillMimic's HOI reward sensitivities: the released configuration (the default) and the
+# paper's table 6 (object position 20 and a third contact edge; ours is body-floor, which the
+# contact sensors measure, where the paper's table names a body-hands edge)
+HOI_LAMBDAS: dict[str, dict[str, float]] = {
+    "released": {"lambda_p": 20.0, "lambda_r": 20.0, "lambda_op": 1.0, "lambda_ig": 20.0,
+                 "lambda_hands": 5.0, "lambda_body": 5.0, "lambda_floor": 0.0},
+    "paper": {"lambda_p": 20.0, "lambda_r": 20.0, "lambda_op": 20.0, "lambda_ig": 20.0,
+              "lambda_hands": 5.0, "lambda_body": 5.0, "lambda_floor": 5.0},
+}
+REWARD_MODES = ("additive", "hoi")
+
+
+def hoi_rewards(variant: str = "released") -> dict[str, RewardTermCfg]:
+    """SkillMimic's multiplicative HOI reward as the only term (``HOI_LAMBDAS``)."""
+    if variant not in HOI_LAMBDAS:
+        raise ValueError(f"unknown HOI variant {variant!r} (known: {sorted(HOI_LAMBDAS)})")
+    return {"hoi": RewardTermCfg(rewards.hoi, dict(HOI_LAMBDAS[variant]), weight=5.0)}
+
+
+def object_observations() -> dict[str, dict[str, ObservationTermCfg]]:
+    """What an object adds to each group: its state and the hands' contacts; the critic also
+    sees the reference object."""
+    O = ObservationTermCfg  # noqa: E741
+    ob = observations
+    actor = {"object_state": O(ob.object_state), "hand_contacts": O(ob.hand_contacts)}
+    return {"actor": actor,
+            "critic": {**copy.deepcopy(actor), "ref_object_state": O(ob.ref_object_state)}}
+
+
+def object_outcomes() -> dict[str, OutcomeTermCfg]:
+    """The object success rules (SkillMimic, section 3.4) and object errors in each record."""
+    C = OutcomeTermCfg
+    return {
+        "pickup": C(outcomes.pickup, {"height": 1.0}, kind="bool"),
+        "layup": C(outcomes.layup, {"tol": 0.1, "root_height": 0.5}, kind="bool"),
+        "dribble": C(outcomes.dribble),
+        "placed": C(outcomes.placed, {"tol": 0.1}, kind="bool"),
+        "object_error": C(outcomes.object_error),
+        "object_max_height": C(outcomes.object_max_height),
+    }
+
+
+def with_object(cfg: EnvConfig, reward_mode: str = "additive",
+                hoi_variant: str = "released") -> EnvConfig:
+    """The config of a library with an object, changed in place: the object observations and
+    outcomes declared, SkillMimic's HOI reward in ``hoi`` mode (the additive imitation and
+    target terms otherwise), and one motion per episode (the object is reset with the robot,
+    so a chained motion would start with the object wherever the last one left it)."""
+    if reward_mode not in REWARD_MODES:
+        raise ValueError(f"unknown reward mode {reward_mode!r} (known: {list(REWARD_MODES)})")
+    if reward_mode == "hoi":
+        cfg.rewards = hoi_rewards(hoi_variant)
+    for group, terms in object_observations().items():
+        cfg.observations[group].update(terms)
+    cfg.outcomes.update(object_outcomes())
+    cfg.commands.chain = False
+    return cfg
+
+
 @dataclass
 class TerminationConfig:
     """The episode length and the early terminations."""

@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from skills.env import objects
 from skills.env.math import mm, quat_mul, relative_yaw, yaw_mat
 from skills.env.rewards import closest_approach, segment_distance
 from skills.env.schema import BlockSpec, SensorLayout, read_blocks
@@ -90,6 +91,7 @@ class StepConsts(NamedTuple):
     ttc_clip: float
     chain_pause: int
     blocks: BlockSpec
+    object: bool  # the scene has a free object (skills.env.objects)
     rewards: tuple[Term, ...]
     terminations: tuple[Term, ...]
     observations: tuple[tuple[str, tuple[Term, ...]], ...]
@@ -121,6 +123,8 @@ TASK_FIELDS: tuple[tuple[str, int, tuple[Any, ...], Any], ...] = (
     ("explicit_goal", BOOL, (), False),
     ("hold", BOOL, (), False),  # explicit goal, motion done
     ("contact_seen", BOOL, (), False), ("fallen", BOOL, (), False),
+    # the object's accumulators of the current motion (skills.env.objects.accumulate)
+    ("obj_max_z", F32, (), float("-inf")), ("obj_valid_steps", F32, (), 0.0),
 )
 TERM_MAJOR = ("terms", "episode_sums")
 # state that is not per env (failure bins, goal-block cursors, the step's mean terms)
@@ -170,9 +174,13 @@ def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
     win = in_window(t, st["win_lo"], st["win_hi"], pause)
     # a fast link moves several cm per policy step: use the path since the last step
     step_dist = segment_distance(st["prev_link_pos"], link_pos, st["target_pos"])
+    ref_joint = tab["ref_joint"][rows]
     ctx: Context = dict(st)
     ctx.update(robot)
+    if c.object:
+        ctx.update(objects.object_context(robot, rows, skill, st, tab))
     ctx.update(
+        ref_joint_pos=ref_joint[:, :c.num_joints], ref_joint_vel=ref_joint[:, c.num_joints:],
         step_idx=step_idx, pause=pause, t=t, in_window=win, action=action,
         prev_action=st["action"], anchor_pos=robot["body_pos"][:, a],
         anchor_rot=robot["body_rot"][:, a], ref_body_pos=r_pos, ref_body_rot=r_rot,
@@ -201,6 +209,8 @@ def observation_context(st: dict[str, torch.Tensor], tab: dict[str, torch.Tensor
     align_rot = st["align_rot"]
     ref_joint = tab["ref_joint"][nxt]
     ctx: Context = dict(st)
+    if c.object:
+        ctx.update(objects.object_context(st, rows, skill, st, tab))
     ctx.update(
         anchor_pos=st["body_pos"][:, a], anchor_rot=st["body_rot"][:, a],
         anchor_lin_vel=st["body_lin_vel"][:, a], anchor_ang_vel=st["body_ang_vel"][:, a],
@@ -373,6 +383,9 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
         time_out = time_out | (motion_end & ~explicit_goal)
     dones = bad | time_out
     ended = (motion_end | bad | time_out) & active
+    if c.object:  # the record below reads this step's accumulators
+        acc = objects.accumulate(st, ctx)
+        ctx.update(acc)
     # the outcome of each motion that ends now (completed, fell or timed out)
     contact_dist = torch.where(at_contact, dist, st["contact_dist"])
     octx = outcome_context(ctx, bad, contact_dist, st["motion_start"], c)
@@ -397,6 +410,8 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
         step_dist=ctx["step_dist"], min_dist=best, prev_link_pos=ctx["link_pos"],
         contact_dist=contact_dist, contact_seen=contact_seen | at_contact,
         fallen=st["fallen"] | bad, prev_action=st["action"], action=action)
+    if c.object:
+        out.update(acc)
     if c.push:
         out["push_timer"] = st["push_timer"] - c.step_dt
     return out, {"reward": weighted.sum(dim=0), "dones": dones, "bad": bad,
@@ -594,6 +609,8 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
                                       st["contact_dist"])
     out["contact_seen"] = st["contact_seen"] & ~new
     out["fallen"] = st["fallen"] & ~new
+    if c.object:
+        out.update(objects.restart(new, st))
     # goals
     goal, out["goal_cursor"] = take_goals(tab["goal_bank"], st["goal_cursor"], skill, new)
     goals_low = torch.any(out["goal_cursor"] > tab["goal_bank"].shape[1] - n)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from skills.env.math import mat_6d, mm
+from skills.env.math import mat_6d, mm, yaw_mat
 from skills.env.terms import Context, term
 
 
@@ -117,3 +117,35 @@ def body_pos_anchor(ctx: Context) -> torch.Tensor:
 def body_ori_6d(ctx: Context) -> torch.Tensor:
     r = mm(ctx["anchor_rot"].transpose(1, 2)[:, None], ctx["body_rot"])
     return mat_6d(r).reshape(r.shape[0], -1)
+
+
+# --- the object (SkillMimic's object observation, in the anchor's heading frame) -------------
+
+
+def heading_state(ctx: Context, pos: torch.Tensor, rot: torch.Tensor, lin: torch.Tensor,
+                  ang: torch.Tensor) -> torch.Tensor:
+    """A body's position (from the anchor), 6D rotation, linear and angular velocity in the
+    anchor's heading (yaw-only) frame: [N, 15]."""
+    h = yaw_mat(ctx["anchor_rot"])
+    vec = mm(torch.stack((pos - ctx["anchor_pos"], lin, ang), dim=1), h)  # rows: R_h^T v
+    return torch.cat((vec[:, 0], mat_6d(mm(h.transpose(1, 2), rot)), vec[:, 1], vec[:, 2]),
+                     dim=-1)
+
+
+@term
+def object_state(ctx: Context) -> torch.Tensor:
+    return heading_state(ctx, ctx["object_pos"], ctx["object_rot"], ctx["object_lin_vel"],
+                         ctx["object_ang_vel"])
+
+
+@term
+def ref_object_state(ctx: Context) -> torch.Tensor:
+    """The reference object now (the critic's privileged view of where it should be)."""
+    return heading_state(ctx, ctx["ref_object_pos"], ctx["ref_object_rot"],
+                         ctx["ref_object_lin_vel"], ctx["ref_object_ang_vel"])
+
+
+@term
+def hand_contacts(ctx: Context) -> torch.Tensor:
+    """Each hand touching the object (left, right)."""
+    return ctx["hand_contact"].float()

@@ -141,3 +141,72 @@ def target_axis(ctx: Context, std: float) -> torch.Tensor:
     """Alignment of the link's axis (a racket face, a foot) with the target axis."""
     ang = angle_between(ctx["link_axis"], ctx["target_axis"])
     return kernel(ang**2, std) * (ctx["reward_scale"] * ctx["in_window"].float())
+
+
+# --- human-object interaction (SkillMimic): a product of exp(-lambda * error) factors ----------
+
+
+def factor(err: torch.Tensor, lam: float) -> torch.Tensor:
+    """exp(-lambda * err): 1 at zero error; lambda 0 switches the factor off."""
+    return torch.exp(err * (-lam))
+
+
+def hoi_body(ctx: Context, lambda_p: float, lambda_r: float, lambda_pv: float = 0.0,
+             lambda_rv: float = 0.0) -> torch.Tensor:
+    """r_b: body positions (world, mean over the tracked bodies), joint angles ("DOF
+    rotations"), body velocities and joint velocities against the reference."""
+    r = factor(mean_sq_error(ctx["body_pos"], ctx["ref_body_pos"]), lambda_p)
+    r = r * factor(torch.mean((ctx["joint_pos"] - ctx["ref_joint_pos"]) ** 2, dim=-1), lambda_r)
+    if lambda_pv:
+        r = r * factor(mean_sq_error(ctx["body_lin_vel"], ctx["ref_body_lin_vel"]), lambda_pv)
+    if lambda_rv:
+        r = r * factor(torch.mean((ctx["joint_vel"] - ctx["ref_joint_vel"]) ** 2, dim=-1),
+                       lambda_rv)
+    return r
+
+
+def hoi_object(ctx: Context, lambda_op: float, lambda_or: float = 0.0,
+               lambda_opv: float = 0.0, lambda_orv: float = 0.0) -> torch.Tensor:
+    """r_o: the object's position, rotation, linear and angular velocity against the
+    reference."""
+    r = factor(sq_error(ctx["object_pos"], ctx["ref_object_pos"]), lambda_op)
+    if lambda_or:
+        r = r * factor(ori_error(ctx["object_rot"], ctx["ref_object_rot"]), lambda_or)
+    if lambda_opv:
+        r = r * factor(sq_error(ctx["object_lin_vel"], ctx["ref_object_lin_vel"]), lambda_opv)
+    if lambda_orv:
+        r = r * factor(sq_error(ctx["object_ang_vel"], ctx["ref_object_ang_vel"]), lambda_orv)
+    return r
+
+
+def hoi_interaction(ctx: Context, lambda_ig: float) -> torch.Tensor:
+    """r_ig: the interaction graph, the offsets from the tracked bodies (root included) to the
+    object, against the reference's."""
+    rel = ctx["body_pos"] - ctx["object_pos"][:, None, :]
+    ref = ctx["ref_body_pos"] - ctx["ref_object_pos"][:, None, :]
+    return factor(mean_sq_error(rel, ref), lambda_ig)
+
+
+def hoi_contact(ctx: Context, lambda_hands: float, lambda_body: float,
+                lambda_floor: float = 0.0) -> torch.Tensor:
+    """r_cg: the contact graph's edges, exp(-sum lambda_k e_k): hands-object against the
+    reference contact flag, rest of the body on the object (unwanted) and, with
+    ``lambda_floor``, the body (feet excepted) on the floor (unwanted)."""
+    err = lambda_hands * (ctx["hands_object"] != ctx["ref_contact"]).to(torch.float32)
+    err = err + lambda_body * ctx["body_object"].to(torch.float32)
+    if lambda_floor:
+        err = err + lambda_floor * ctx["body_floor"].to(torch.float32)
+    return torch.exp(-err)
+
+
+@term
+def hoi(ctx: Context, lambda_p: float, lambda_r: float, lambda_op: float, lambda_ig: float,
+        lambda_hands: float, lambda_body: float, lambda_floor: float = 0.0,
+        lambda_pv: float = 0.0, lambda_rv: float = 0.0, lambda_or: float = 0.0,
+        lambda_opv: float = 0.0, lambda_orv: float = 0.0) -> torch.Tensor:
+    """SkillMimic's HOI imitation reward r = r_b * r_o * r_ig * r_cg: no factor can be traded
+    for another (a body imitated well with the ball dropped earns little)."""
+    return (hoi_body(ctx, lambda_p, lambda_r, lambda_pv, lambda_rv)
+            * hoi_object(ctx, lambda_op, lambda_or, lambda_opv, lambda_orv)
+            * hoi_interaction(ctx, lambda_ig)
+            * hoi_contact(ctx, lambda_hands, lambda_body, lambda_floor))

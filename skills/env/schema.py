@@ -3,8 +3,10 @@ sensors, their column layout, the state fields read from them (names, shapes, vi
 reset rows are all generated, so a new block (say an object's pose, or hand-object contacts)
 is one entry here and the tables of its objects in ``TaskEnv``.
 
-A block senses a list of objects (bodies, sites, or pairs for contacts) with the same
-channels each; its columns are object-major (all channels of the first object, then the next).
+A block senses a list of objects (bodies, sites, or pairs for contacts, each side the block's
+type or a typed ``(mjtObj, name)``) with the same channels each; its columns are object-major
+(all channels of the first object, then the next). A block with no objects in a scene (the
+object blocks of a scene without an object) has no columns and no fields.
 Channel ``c`` of block ``b`` is the state field ``b_c`` ([N, count, width], or [N] for a
 ``scalar`` block); a quaternion channel also gives the rotation matrices ``b_rot``.
 """
@@ -51,15 +53,26 @@ class Block:
 FRAME = (Channel("pos", _S.mjSENS_FRAMEPOS, 3), Channel("quat", _S.mjSENS_FRAMEQUAT, 4, True),
          Channel("lin_vel", _S.mjSENS_FRAMELINVEL, 3))
 
+FOUND = (Channel("found", _S.mjSENS_CONTACT, 1),)  # data "found": the number of contacts
+BODY_FRAME = (*FRAME, Channel("ang_vel", _S.mjSENS_FRAMEANGVEL, 3))
+
 BLOCKS: tuple[Block, ...] = (
     # tracked bodies: pose and velocities (BeyondMimic's body terms)
-    Block("body", _O.mjOBJ_XBODY, (*FRAME, Channel("ang_vel", _S.mjSENS_FRAMEANGVEL, 3)), "B"),
+    Block("body", _O.mjOBJ_XBODY, BODY_FRAME, "B"),
     # interaction sites (a racket's sweet spot, a foot): the target terms' link
     Block("site", _O.mjOBJ_SITE, FRAME, "S"),
-    # contacts of the robot with itself: data "found", the number of contacts
-    Block("self_contacts", _O.mjOBJ_XBODY, (Channel("found", _S.mjSENS_CONTACT, 1),),
-          reftype=_O.mjOBJ_XBODY, intprm=(1, 0, 1), scalar=True),
+    # contacts of the robot (its root's subtree) with itself
+    Block("self_contacts", _O.mjOBJ_XBODY, FOUND, reftype=_O.mjOBJ_XBODY, intprm=(1, 0, 1),
+          scalar=True),
+    # the free object (a ball, a box), if the scene has one: its pose and velocities
+    Block("object", _O.mjOBJ_XBODY, BODY_FRAME, "O"),
+    # contact counts of typed pairs ((objtype, name), (reftype, name)): hands, body and
+    # floor against the object, body and feet against the floor (``CONTACT_PAIRS``)
+    Block("contacts", _O.mjOBJ_XBODY, FOUND, "P", reftype=_O.mjOBJ_GEOM, intprm=(1, 0, 1)),
 )
+# the pairs of the "contacts" block, in order (TaskEnv names their MuJoCo objects)
+CONTACT_PAIRS = ("left_hand_object", "right_hand_object", "robot_object", "object_floor",
+                 "robot_floor", "left_foot_floor", "right_foot_floor")
 
 
 @dataclass(frozen=True)
@@ -86,7 +99,8 @@ class SensorLayout:
         return sum(b.size for b in self.blocks)
 
     def count(self, name: str) -> int:
-        return next(b.count for b in self.blocks if b.block.name == name)
+        """The block's number of objects (0: not in this scene)."""
+        return next((b.count for b in self.blocks if b.block.name == name), 0)
 
 
 START_SENSOR = "studio_sensors_start"
@@ -97,13 +111,15 @@ def add_sensors(spec: mujoco.MjSpec, objects: dict[str, list]) -> None:
     (name pairs for a block with a ``reftype``)."""
     first = True
     for block in BLOCKS:
-        for obj in objects[block.name]:
+        for obj in objects.get(block.name, ()):
             name, ref = (obj if block.reftype is not None else (obj, None))
+            objtype, name = name if isinstance(name, tuple) else (block.objtype, name)
             for ch in block.channels:
                 s = spec.add_sensor()
-                s.type, s.objtype, s.objname = ch.sensor, block.objtype, name
+                s.type, s.objtype, s.objname = ch.sensor, objtype, name
                 if ref is not None:
-                    s.reftype, s.refname = block.reftype, ref
+                    s.reftype, s.refname = ref if isinstance(ref, tuple) else (block.reftype,
+                                                                                ref)
                 if block.intprm:
                     s.intprm = list(block.intprm)
                 if first:
@@ -114,6 +130,8 @@ def layout_of(model: mujoco.MjModel, objects: dict[str, list]) -> SensorLayout:
     start = int(model.sensor_adr[mujoco.mj_name2id(model, _O.mjOBJ_SENSOR, START_SENSOR)])
     blocks, col = [], 0
     for block in BLOCKS:
+        if not objects.get(block.name):  # a block without objects has no fields
+            continue
         lay = BlockLayout(block, col, len(objects[block.name]))
         blocks.append(lay)
         col += lay.size

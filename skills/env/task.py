@@ -34,7 +34,8 @@ from skills.env.schema import block_spec
 from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
-from skills.skill import Skill
+from skills.robots.scene import FLOOR_GEOM, OBJECT_BODY, OBJECT_GEOM, build_scene_spec
+from skills.skill import Skill, SkillObject
 
 # Every entry point runs in inference mode, so that all env tensors are inference tensors
 # (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
@@ -78,6 +79,69 @@ def _interp_quat(q: np.ndarray, f: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+PARK = np.array([50.0, 0.0, 0.0])  # where a skill without the object keeps it, at rest
+
+
+def library_object(skills: list[Skill]) -> SkillObject | None:
+    """The one object of a library's scene (None: free-space skills only). Skills with an
+    object must share its kind and size; the others park it out of reach."""
+    found = [s for s in skills if s.object.kind != "none"]
+    if not found:
+        return None
+    first = found[0]
+    shape = (first.object.kind, first.object.radius, first.object.size)
+    for s in found[1:]:
+        if (s.object.kind, s.object.radius, s.object.size) != shape:
+            raise ValueError(f"skills {first.name!r} and {s.name!r} have different objects "
+                             f"({first.object.to_dict()} vs {s.object.to_dict()}): a library "
+                             "trained together simulates one object")
+    return first.object
+
+
+@dataclass
+class ObjectReference:
+    """Every skill's reference object at the policy rate, stacked like ``Reference``."""
+
+    pos: np.ndarray  # [T, 3]
+    quat: np.ndarray  # [T, 4] wxyz
+    lin_vel: np.ndarray  # [T, 3] world
+    ang_vel: np.ndarray  # [T, 3] world
+    contact: np.ndarray  # [T] the hands touch it (the demo's flag, or the window)
+
+
+def resample_object(skills: list[Skill], motions: list[Motion], step_dt: float,
+                    half_height: float) -> ObjectReference:
+    """The object channel of each motion resampled like the body (``resample_reference``);
+    a placed object (``SkillObject.position``) held still; a skill without the object keeps it
+    parked. The contact flag is the motion's first contact channel, else "inside the
+    interaction window"."""
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("pos", "quat", "lin_vel", "ang_vel",
+                                                          "contact")}
+    for skill, motion in zip(skills, motions, strict=True):
+        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
+        f = np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
+        zero = np.zeros((n, 3))
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        obj = skill.object
+        if obj.kind != "none" and motion.has_object:
+            pos = _interp(motion.object_pos, f)
+            if motion.object_quat is not None:
+                quat = _interp_quat(motion.object_quat, f)
+            lin = zero if motion.object_lin_vel is None else _interp(motion.object_lin_vel, f)
+            ang = zero if motion.object_ang_vel is None else _interp(motion.object_ang_vel, f)
+        else:
+            place = PARK + [0, 0, half_height] if obj.kind == "none" else obj.position
+            pos, lin, ang = np.tile(place, (n, 1)), zero, zero
+        if obj.kind != "none" and motion.contact is not None and motion.contact.shape[1]:
+            contact = _interp(motion.contact[:, 0], f) > 0.5
+        else:
+            lo, hi = skill.interaction.window
+            contact = (f >= lo) & (f <= hi) & (obj.kind != "none")
+        for k, v in zip(parts, (pos, quat, lin, ang, contact.astype(np.float64)), strict=True):
+            parts[k].append(v)
+    return ObjectReference(**{k: np.concatenate(v) for k, v in parts.items()})
+
+
 def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
                        device: str) -> Reference:
     """Linear (positions) / normalised-lerp (quaternions) resampling to the policy rate."""
@@ -119,8 +183,6 @@ class TaskEnv(VecEnv):
     @_inference
     def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
                  cfg: EnvConfig | None = None):
-        from skills.robots.scene import build_scene_spec  # robots engineer's scene builder
-
         self.cfg = cfg = cfg or EnvConfig()
         if not skills:
             raise ValueError("a training environment needs at least one skill")
@@ -177,10 +239,16 @@ class TaskEnv(VecEnv):
         self.reward_scale = torch.tensor([s.reward_scale for s in skills], device=dev)
 
         # physics: K randomised model variants shared by the N envs
-        spec = build_scene_spec(robot)
+        self.object = library_object(skills)
+        spec = build_scene_spec(robot, None if self.object is None else self.object.to_dict(),
+                                timestep=cfg.sim_dt)
         # the objects of each sensor block (skills.env.schema.BLOCKS)
         objects = {"body": bodies, "site": self.sites,
                    "self_contacts": [(robot.root_body, robot.root_body)]}
+        if self.object is not None:
+            objects.update(object=[OBJECT_BODY], contacts=self._contact_pairs(spec))
+            self.obj_ref = resample_object(skills, motions, self.step_dt,
+                                           self.object.half_height)
         base_model, layout = build_model(robot, spec, objects, root_fixed=self.fixed,
                                          sim_dt=cfg.sim_dt,
                                          solver_iterations=cfg.solver_iterations,
@@ -254,7 +322,8 @@ class TaskEnv(VecEnv):
             max_episode_length=self.max_episode_length,
             ttc_clip=cfg.commands.time_to_contact_clip,
             chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),
-            blocks=block_spec(layout), rewards=self.reward_terms,
+            blocks=block_spec(layout), object=self.object is not None,
+            rewards=self.reward_terms,
             terminations=self.termination_terms, observations=self.observation_terms,
             outcomes=self.outcome_terms)
         self._k = Kernels(cfg.compile)
@@ -298,6 +367,31 @@ class TaskEnv(VecEnv):
 
     # --- construction helpers ------------------------------------------------------------------
 
+    def _contact_pairs(self, spec: mujoco.MjSpec) -> list[tuple[tuple[int, str], ...]]:
+        """The "contacts" block's pairs (``schema.CONTACT_PAIRS``): the hands' and the whole
+        robot's subtrees and the floor against the object, the robot and each foot against
+        the floor. A hand or foot is the body that carries its site."""
+        o = mujoco.mjtObj
+        robot = self.robot
+
+        def site_body(site: str) -> str:
+            s = spec.site(site)
+            if s is None:
+                raise RobotError(f"robot {robot.name!r}: site {site!r} not in its model")
+            return s.parent.name
+
+        hands = [site_body(robot.interaction_links[h]) for h in ("left_hand", "right_hand")]
+        feet = [site_body(f) for f in robot.foot_sites]
+        if len(feet) != 2:
+            raise RobotError(f"robot {robot.name!r}: an object scene needs two foot sites, "
+                             f"has {robot.foot_sites}")
+        sub = o.mjOBJ_XBODY  # a body's subtree
+        geom = o.mjOBJ_GEOM
+        obj, floor = (geom, OBJECT_GEOM), (geom, FLOOR_GEOM)
+        root = (sub, robot.root_body)
+        return [((sub, hands[0]), obj), ((sub, hands[1]), obj), (root, obj), (obj, floor),
+                (root, floor), ((sub, feet[0]), floor), ((sub, feet[1]), floor)]
+
     def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
         """Model copies with randomised anchor centre of mass and foot friction."""
         rc = self.cfg.randomization
@@ -327,9 +421,17 @@ class TaskEnv(VecEnv):
         def f64(x: torch.Tensor) -> np.ndarray:
             return x.detach().cpu().double().numpy()
 
+        pose = vel = None
+        if self.object is not None:
+            o = self.obj_ref
+            pose = np.concatenate((o.pos, o.quat), axis=1)
+            vel = np.concatenate((o.lin_vel, quat_apply_inverse(
+                torch.as_tensor(o.quat, dtype=torch.float64),
+                torch.as_tensor(o.ang_vel, dtype=torch.float64)).numpy()), axis=1)
         states, mocap = b.make_states(
             f64(ref.joint_pos), f64(ref.joint_vel), f64(ref.root_pos), f64(ref.root_quat),
-            f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)))
+            f64(ref.root_lin_vel), f64(quat_apply_inverse(ref.root_quat, ref.root_ang_vel)),
+            pose, vel)
         # one table (state | sensors | root pose), so a reset gathers its rows in one index
         self._ref_table = np.concatenate((states, b.sensors_of(states, mocap), mocap), axis=1)
         a, c = states.shape[1], self._ref_table.shape[1] - 7
@@ -359,7 +461,21 @@ class TaskEnv(VecEnv):
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,
             "reward_weights": self.reward_weights, "ee_body": self._ee_body,
-            "no_force": self._no_force}
+            "no_force": self._no_force, **self._object_tables()}
+
+    def _object_tables(self) -> dict[str, torch.Tensor]:
+        """The reference object (skills.env.objects): position and velocities stacked
+        [T, 3, 3], rotations, the contact flag, and each skill's apex height and end
+        position (the success rules' references)."""
+        if self.object is None:
+            return {}
+        o, ref = self.obj_ref, self.ref
+        vec = self._t(np.stack((o.pos, o.lin_vel, o.ang_vel), axis=1))
+        last = ref.offset + ref.length - 1
+        apex = torch.stack([vec[int(a):int(a + n), 0, 2].max()
+                            for a, n in zip(ref.offset, ref.length, strict=True)])
+        return {"ref_obj_vec": vec, "ref_obj_rot": quat_to_mat(self._t(o.quat)),
+                "ref_contact": self._t(o.contact), "obj_apex": apex, "obj_end": vec[last, 0]}
 
     def _end_effector_bodies(self, model: mujoco.MjModel) -> torch.Tensor:
         """Tracked bodies that carry a foot site or an interaction site (termination check)."""

@@ -26,7 +26,8 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     """The robot plus a floor plane (z = 0) and, if given, an object with a free joint.
 
     ``object`` uses the skill layout: {"kind": "none"} | {"kind": "ball", "radius", "mass",
-    "restitution"} | {"kind": "box", "size": [sx, sy, sz] (full lengths), "mass", "restitution"}.
+    "restitution", "friction"} | {"kind": "box", "size": [sx, sy, sz] (full lengths), "mass",
+    "restitution", "friction"}.
     The object's contacts bounce with its restitution (``skills.robots.restitution``,
     calibrated for the scene's ``timestep``: the robot model's own unless given).
     """
@@ -55,6 +56,9 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
                                         float(spec.option.timestep), int(spec.option.integrator))
     except (TypeError, ValueError) as exc:
         raise RobotError(f"object {exc}") from exc
+    friction = float(object.get("friction", 0.8))
+    if not (math.isfinite(friction) and friction >= 0):
+        raise RobotError(f"object friction must be non-negative, got {friction}")
     if kind == "ball":
         radius = float(object.get("radius", 0.12))
         if not (math.isfinite(radius) and radius > 0):
@@ -72,7 +76,7 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     body.add_freejoint(name=OBJECT_JOINT)
     body.add_geom(name=OBJECT_GEOM, type=gtype, size=size, mass=mass, solref=solref,
                   solimp=solimp,
-                  condim=6 if kind == "ball" else 3, friction=[0.8, 0.01, 0.001],
+                  condim=6 if kind == "ball" else 3, friction=[friction, 0.01, 0.001],
                   contype=1, conaffinity=1, priority=1, rgba=[0.9, 0.45, 0.1, 1])
     return spec
 
