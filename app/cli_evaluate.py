@@ -32,6 +32,17 @@ def summary(report: dict[str, Any], out: TextIO) -> None:
               f"{report['fall_rate']:6.2f}\n")
 
 
+def sweep_summary(result: dict[str, Any], out: TextIO) -> None:
+    """The robustness table: one line per property, factor and skill."""
+    out.write(f"{'property':12} {'factor':>6} {'skill':24} {'rule':8} {'rule SR':>7} "
+              f"{'SR':>5}\n")
+    for r in result.get("rows", []):
+        rule = r.get("object_success_rate")
+        out.write(f"{r['property']:12} {r['factor']:6.2f} {r['skill'][:24]:24} "
+                  f"{r['rule']:8} {'-' if rule is None else f'{rule:.2f}':>7} "
+                  f"{r['sr']:5.2f}\n")
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     with _client(args) as c:
         body: dict[str, Any] = {}
@@ -43,6 +54,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 body[key] = value
         if args.randomize:
             body["randomize"] = True
+        if args.sweep:
+            body["mode"] = "sweep"
         r = c.post(f"checkpoints/{args.checkpoint}/evaluate", json=body)
         _fail(r)
         job = r.json()
@@ -52,7 +65,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             return 0
         job = follow(c, job["id"], sys.stderr, args.poll)
         if job["status"] == "succeeded" and job.get("result"):
-            summary(job["result"], sys.stderr)
+            (sweep_summary if args.sweep else summary)(job["result"], sys.stderr)
         print(json.dumps({"id": job["id"], "status": job["status"],
                           "result": job.get("result")}))
         return 0 if job["status"] == "succeeded" else 1
@@ -75,6 +88,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--num-envs", dest="num_envs", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--randomize", action="store_true", help="keep pushes etc. on")
+    p.add_argument("--sweep", action="store_true", help="robustness sweep: replay under "
+                   "scaled ball radius, density and restitution (sweep.csv artifact)")
     p.add_argument("--no-follow", action="store_true", help="submit and exit")
     p.add_argument("--poll", type=float, default=1.0, help="seconds between updates")
     p.set_defaults(func=cmd_evaluate)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ import torch
 
 from skills.goals import GoalTargets
 from skills.motion import Motion
-from skills.skill import Skill
+from skills.skill import Skill, SkillObject
 
 Policy = Callable[[Any], torch.Tensor]
 
@@ -50,11 +50,13 @@ def actor_obs(obs: Any) -> Any:
 
 def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], num_envs: int,
                randomize: bool = False, seed: int = 0, nthread: int = 0,
+               object_change: tuple[str, float] | None = None,
                ) -> tuple[Any, Policy, list[Skill]]:
     """The trained policy, its skills and an environment built exactly as in training.
 
     The skill order (and so the skill-id observation) is the checkpoint's; ``motion_of`` gives
     the Motion of a motion id. Randomisation is switched off unless ``randomize``.
+    ``object_change`` (property, factor) scales the skills' object (``scaled_object``).
     """
     from skills.env.task import TaskEnv
     from skills.robots import get_robot
@@ -65,6 +67,9 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
     skills = [Skill.from_dict(d) for d in meta.get("skills", [])]
     if not skills:
         raise ValueError("the checkpoint lists no skills")
+    if object_change is not None:
+        skills = [replace(s, object=scaled_object(s.object, *object_change))
+                  if s.object.kind != "none" else s for s in skills]
     motions = []
     for sk in skills:
         if sk.motion_id is None:
@@ -147,7 +152,7 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
                             "finished": False})
                 continue
             err = float(r["target_error"])
-            out.append({
+            out.append({**_object_outcome(env.skills[k], r),
                 "target": targets.position[lo + e].tolist(),
                 "direction": targets.direction[lo + e].tolist(),
                 "time_offset_s": float(targets.time_offset[lo + e]),
@@ -160,6 +165,20 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
             })
             if record and e == 0:
                 out[-1]["frames"] = frames
+    return out
+
+
+def _object_outcome(skill: Skill, r: dict[str, torch.Tensor]) -> dict[str, Any]:
+    """An object skill's outcome: its success rule's value (a bool, or the dribble's share of
+    valid frames), the object's final error and highest point."""
+    if skill.object.kind == "none" or "object_error" not in r:
+        return {}
+    out: dict[str, Any] = {"object_error_m": float(r["object_error"]),
+                           "object_max_height_m": float(r["object_max_height"])}
+    rule = skill.object.success
+    if rule != "none":
+        v = r[rule]
+        out["rule_success"] = bool(v) if v.dtype == torch.bool else float(v)
     return out
 
 
@@ -178,6 +197,9 @@ def _frame(env: Any) -> dict[str, Any]:
         i = env.bodies.index(root) if root in env.bodies else 0
         frame["root_pos"] = env.body_pos[0, i].tolist()
         frame["root_quat"] = env.body_quat[0, i].tolist()
+    if getattr(env, "object", None) is not None:
+        frame["object_pos"] = env.object_pos[0, 0].tolist()
+        frame["object_quat"] = env.object_quat[0, 0].tolist()
     return frame
 
 
@@ -189,7 +211,9 @@ def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
     errs = np.array([o["error_m"] for o in outcomes if o.get("error_m") is not None])
     imit = np.array([o["imitation_error_m"] for o in outcomes if "imitation_error_m" in o])
     n = max(1, len(outcomes))
-    return {
+    rules = [float(o["rule_success"]) for o in outcomes if "rule_success" in o]
+    obj = {"object_success_rate": float(np.mean(rules))} if rules else {}
+    return {**obj,
         "episodes": len(outcomes),
         "success_rate": float(np.sum(hits)) / n,
         "target_error_mean_m": float(errs.mean()) if errs.size else None,
@@ -215,6 +239,8 @@ def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
         skill = skills[k]
         res: dict[str, Any] = {"skill_id": skill.id, "name": skill.name,
                                "link": skill.interaction.link}
+        if skill.object.success != "none":
+            res["object_rule"] = skill.object.success
         for r, (label, widen) in enumerate((("goal", 1.0), ("wide", cfg.widen))):
             targets = skill.sample_goals(cfg.episodes, rng, widen=widen)
             outcomes = run_targets(env, policy, k, targets, cfg.lead_s, cancelled)
@@ -239,8 +265,114 @@ def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
         "target_error_mean_m": overall["target_error_mean_m"],
         "target_error_p90_m": overall["target_error_p90_m"],
         "fall_rate": overall["fall_rate"], "imitation_error_m": overall["imitation_error_m"],
+        **({"object_success_rate": overall["object_success_rate"]}
+           if "object_success_rate" in overall else {}),
         "skills": per_skill,
     }
+
+
+# --- robustness sweeps (SkillMimic, table 2) ----------------------------------------------------
+
+SWEEP_FACTORS: dict[str, tuple[float, ...]] = {
+    "radius": (0.5, 0.7, 0.9, 1.1, 1.3, 1.5),
+    "density": (0.1, 0.4, 0.7, 2.0, 3.0, 4.0),
+    "restitution": (0.6, 0.8, 1.2, 1.4, 1.6, 1.8),
+}
+
+
+def scaled_object(obj: SkillObject, prop: str, factor: float) -> SkillObject:
+    """The object with one property scaled: the radius (a ball; a box's size) at its mass,
+    the density (so the mass) at its size, or the restitution (capped at 1, where a bounce
+    keeps all its speed)."""
+    d = obj.to_dict()
+    if prop == "radius":
+        if obj.kind == "ball":
+            d["radius"] = float(obj.radius) * factor
+        else:
+            d["size"] = [float(x) * factor for x in obj.size or []]
+    elif prop == "density":
+        d["mass"] = float(obj.mass) * factor
+    elif prop == "restitution":
+        d["restitution"] = min(1.0, float(obj.restitution) * factor)
+    else:
+        raise ValueError(f"unknown sweep property {prop!r} (known: {list(SWEEP_FACTORS)})")
+    return SkillObject.from_dict(d)
+
+
+def sweep(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], cfg: EvalConfig,
+          factors: dict[str, tuple[float, ...]] | None = None, indices: list[int] | None = None,
+          progress: Callable[[float, str], None] | None = None,
+          cancelled: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Replay a checkpoint under scaled object properties, one factor at a time: for each
+    property and factor, an environment with the changed object, ``cfg.episodes`` goal-region
+    targets per object skill, and the skills' object success rate (their rule) and SR.
+    Factor 1 (the trained object) is the baseline row."""
+    factors = SWEEP_FACTORS if factors is None else factors
+    for prop in factors:
+        if prop not in SWEEP_FACTORS:
+            raise ValueError(f"unknown sweep property {prop!r} (known: {list(SWEEP_FACTORS)})")
+    runs = [("baseline", 1.0)] + [(p, float(f)) for p, fs in factors.items() for f in fs]
+    rows: list[dict[str, Any]] = []
+    for i, (prop, factor) in enumerate(runs):
+        env, policy, skills = policy_env(
+            checkpoint_path, motion_of, cfg.num_envs, cfg.randomize, cfg.seed,
+            object_change=None if prop == "baseline" else (prop, factor))
+        try:
+            chosen = [k for k in (range(len(skills)) if indices is None else indices)
+                      if skills[k].object.kind != "none"]
+            if not chosen:
+                raise ValueError("the checkpoint's skills have no object to sweep")
+            one = EvalConfig(**{**cfg.__dict__, "widen": 1.0})
+            res = _goal_only(env, policy, skills, one, chosen, cancelled)
+        finally:
+            env.close()
+        obj = env.object
+        for r in res:
+            rows.append({"property": prop, "factor": factor, "skill_id": r["skill_id"],
+                         "skill": r["name"], "rule": r.get("object_rule", "none"),
+                         "object_success_rate": r.get("object_success_rate"),
+                         "sr": r["success_rate"], "fall_rate": r["fall_rate"],
+                         "radius": obj.radius, "size": obj.size, "mass": obj.mass,
+                         "restitution": obj.restitution})
+        if progress is not None:
+            progress((i + 1) / len(runs), f"{prop} x{factor:g} done")
+    return {"factors": {p: list(f) for p, f in factors.items()},
+            "episodes_per_value": cfg.episodes, "rows": rows}
+
+
+def _goal_only(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
+               chosen: list[int], cancelled: Callable[[], bool] | None
+               ) -> list[dict[str, Any]]:
+    """Per chosen skill: the goal-region episodes' summary (no GSR pass)."""
+    rng = np.random.default_rng(cfg.seed)
+    out = []
+    for k in chosen:
+        skill = skills[k]
+        targets = skill.sample_goals(cfg.episodes, rng)
+        summary = _summary(run_targets(env, policy, k, targets, cfg.lead_s, cancelled),
+                           cfg.tolerance_m)
+        res = {"skill_id": skill.id, "name": skill.name, **summary}
+        if skill.object.success != "none":
+            res["object_rule"] = skill.object.success
+        out.append(res)
+    return out
+
+
+SWEEP_COLUMNS = ("property", "factor", "skill_id", "skill", "rule", "object_success_rate",
+                 "sr", "fall_rate", "radius", "mass", "restitution")
+
+
+def sweep_csv(result: dict[str, Any]) -> str:
+    """The sweep's rows as CSV (one row per property, factor and skill)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(SWEEP_COLUMNS)
+    for row in result["rows"]:
+        w.writerow(["" if row.get(c) is None else row.get(c) for c in SWEEP_COLUMNS])
+    return buf.getvalue()
 
 
 def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
@@ -276,7 +408,11 @@ def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
                                             "time_offset_s": float(dt[0])},
         "contact_time_s": float(nom.time_s + dt[0]),
         "outcome": {k: out.get(k) for k in ("success", "error_m", "min_dist_m", "fallen",
-                                            "imitation_error_m", "finished")},
+                                            "imitation_error_m", "finished", "rule_success",
+                                            "object_error_m", "object_max_height_m")
+                    if k in out or k in ("success", "error_m", "min_dist_m", "fallen",
+                                         "imitation_error_m", "finished")},
+        "object": skill.object.to_dict(),
         "joint_names": list(env.robot.joint_names),
         "frames": frames,
     }

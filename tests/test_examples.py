@@ -1,7 +1,9 @@
 """The bundled example library: plausible, planted, balanced motions and valid skills.
 
 Everything here is real: the motions come from keyframes through MuJoCo kinematics, and the
-checks read foot boxes, the centre of mass and the link path from MuJoCo. Runs in about 4 s.
+checks read foot boxes, the centre of mass, the link path and (for the ball clips) the signed
+distances between hands and ball from MuJoCo, and simulate the released ball in the skill's
+scene. Runs in about 8 s.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from skills.goals import GoalError
 from skills.kinematics import link_trajectory, qpos_trajectory, robot_model
 from skills.motion import Motion
 from skills.robots import get_robot
+from skills.robots.scene import OBJECT_BODY, OBJECT_GEOM, OBJECT_JOINT, build_scene_model
 from skills.skill import build_skill
 
 
@@ -153,3 +156,202 @@ def test_install_examples_into_an_empty_library(tmp_path) -> None:
             assert motion.robot == item["robot"] and item["nominal"]["frame"] == \
                 item["interaction"]["contact_frame"]
     db.dispose()
+
+
+# --- the ball clips ------------------------------------------------------------------------------
+
+BALL_EXAMPLES = [ex.name for ex in EXAMPLES if ex.obj is not None]
+G = 9.81
+
+
+def test_the_library_has_the_two_ball_clips() -> None:
+    assert BALL_EXAMPLES == ["example-ball-pickup", "example-ball-bounce-catch"]
+
+
+def _ball_scene(ex, motion):
+    """The skill's scene, the robot's qpos per frame, the hand sites and hand/ball geoms."""
+    robot = get_robot(ex.robot)
+    model = build_scene_model(robot, ex.obj)
+    data = mujoco.MjData(model)
+    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                           motion.joint_pos.astype(float))
+    sites = [model.site(robot.interaction_links[f"{s}_hand"]).id for s in ("left", "right")]
+    hands = [[model.geom(f"{s}_hand_geom").id] for s in ("left", "right")]
+    return robot, model, data, qpos, sites, hands
+
+
+def _place(model, data, qpos, ball_pos, ball_quat) -> None:
+    adr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
+    data.qpos[:qpos.shape[0]] = qpos
+    data.qpos[adr:adr + 3] = ball_pos
+    data.qpos[adr + 3:adr + 7] = ball_quat
+    mujoco.mj_kinematics(model, data)
+
+
+@pytest.mark.parametrize("name", BALL_EXAMPLES)
+def test_ball_clip_is_a_valid_object_skill(built, name: str) -> None:
+    ex = get_example(name)
+    motion, skill = built[name]
+    robot = get_robot(ex.robot)
+    motion.validate(robot.joint_names)
+    T = motion.num_frames
+    for arr, width in ((motion.object_pos, 3), (motion.object_quat, 4),
+                       (motion.object_lin_vel, 3), (motion.object_ang_vel, 3),
+                       (motion.contact, 1)):
+        assert arr is not None and arr.shape == (T, width)
+    assert set(np.unique(motion.contact)) == {0.0, 1.0}
+    assert motion.meta["contact_channels"] == ["hand_ball"]
+    assert motion.meta["object"]["kind"] == "ball" and motion.meta["object"]["radius"] == 0.12
+    again = Motion.load(io.BytesIO(motion.to_bytes()), robot.joint_names)
+    np.testing.assert_allclose(again.object_pos, motion.object_pos)
+    # the skill: both hands, a ball of the meta's size, the rule that fits the clip
+    assert skill.object.kind == "ball" and skill.object.radius == pytest.approx(0.12)
+    assert skill.object.mass == pytest.approx(0.6)
+    assert skill.object.restitution == pytest.approx(0.8)
+    assert skill.object.success == ("pickup" if "pickup" in name else "none")
+    assert skill.interaction.link == "right_hand"
+    rebuilt = build_skill(name, robot, motion, skill.interaction.to_dict(), goal=ex.goal,
+                          obj=skill.object.to_dict())
+    assert rebuilt.to_dict() == skill.to_dict()
+    # the decisive contact: the hands close on the ball at the contact frame
+    t = skill.interaction.contact_frame
+    assert motion.contact[t, 0] == 1.0 and motion.contact[t - 1, 0] == 0.0
+    first, last = skill.interaction.window
+    assert first < t < last
+    ball = motion.object_pos[t].astype(float)
+    assert np.linalg.norm(skill.nominal.position - ball) < 0.12 + 0.05
+    assert skill.nominal.position[1] < ball[1] - 0.12, "the right hand, on the ball's right side"
+
+
+@pytest.mark.parametrize("name", BALL_EXAMPLES)
+def test_held_ball_sits_between_the_palms_on_their_surface(built, name: str) -> None:
+    """On contact frames each hand's box is on the ball (MuJoCo signed distance within
+    [-1, 1.5] cm) and the centre is the midpoint of the hands; off them no hand is inside it,
+    and the ball never enters the rest of the body."""
+    ex = get_example(name)
+    motion, _ = built[name]
+    robot, model, data, qpos, sites, hands = _ball_scene(ex, motion)
+    ball_geom = model.geom(OBJECT_GEOM).id
+    not_body = (0, model.body(OBJECT_BODY).id)  # the world (floor) and the ball
+    body = [g for g in range(model.ngeom) if model.geom_bodyid[g] not in not_body
+            and all(g not in h for h in hands)]
+    held = motion.contact[:, 0] > 0.5
+    gaps, offsets, body_gap = np.zeros((motion.num_frames, 2)), [], np.inf
+    for t in range(motion.num_frames):
+        _place(model, data, qpos[t], motion.object_pos[t], motion.object_quat[t])
+        for i, geoms in enumerate(hands):
+            gaps[t, i] = min(mujoco.mj_geomDistance(model, data, g, ball_geom, 1.0, None)
+                             for g in geoms)
+        body_gap = min(body_gap, *(mujoco.mj_geomDistance(model, data, g, ball_geom, 1.0, None)
+                                   for g in body))
+        if held[t]:
+            mid = 0.5 * (data.site_xpos[sites[0]] + data.site_xpos[sites[1]])
+            offsets.append(motion.object_pos[t] - mid)
+    assert gaps[held].min() >= -0.01 and gaps[held].max() <= 0.015, gaps[held]
+    assert np.abs(gaps[held]).max() < 1e-3, "the palms touch the ball"
+    assert gaps[~held].min() > -1e-4, "a free hand goes into the ball"
+    assert np.abs(np.array(offsets)).max() < 1e-4, "the held ball is not between the palms"
+    assert body_gap > 0.0, "the ball goes into the body"
+
+
+def test_pickup_ball_rests_on_the_floor_then_is_held_above_1m(built) -> None:
+    motion, skill = built["example-ball-pickup"]
+    pos, vel = motion.object_pos.astype(float), motion.object_lin_vel.astype(float)
+    grasp = skill.interaction.contact_frame
+    np.testing.assert_allclose(pos[:grasp + 1], np.tile(pos[0], (grasp + 1, 1)), atol=1e-6)
+    assert pos[0, 2] == pytest.approx(0.12, abs=1e-5), "resting on the floor (z = radius)"
+    assert pos[0, 0] > 0.3, "in front of the feet"
+    assert np.abs(vel[:grasp]).max() < 1e-6 and np.abs(motion.object_ang_vel[:grasp]).max() == 0
+    assert motion.contact[:grasp, 0].max() == 0.0 and motion.contact[grasp:, 0].min() == 1.0
+    assert pos[-1, 2] > 1.0, "ends at chest height"
+    last = int(0.5 * motion.fps)
+    assert pos[-last:, 2].min() > 1.0
+    assert np.abs(pos[-last:] - pos[-1]).max() < 1e-6, "held still for the last 0.5 s"
+
+
+def test_bounce_ball_falls_bounces_once_with_its_restitution_and_is_caught(built) -> None:
+    motion, skill = built["example-ball-bounce-catch"]
+    dt = 1.0 / motion.fps
+    pos, vel = motion.object_pos.astype(float), motion.object_lin_vel.astype(float)
+    held = motion.contact[:, 0] > 0.5
+    release = int(np.argmin(held))
+    catch = skill.interaction.contact_frame
+    assert held[:release].all() and not held[release:catch].any() and held[catch:].all()
+    assert pos[0, 2] > 1.0 and pos[-1, 2] > 1.0, "held at chest height before and after"
+    free = np.arange(release, catch)
+    # off contact the ball is ballistic: -g vertically, nothing horizontally, except across
+    # the one frame pair where it bounces (v_z turns from down to up)
+    bounce = [t for t in free[:-1] if vel[t, 2] < -0.5 and vel[t + 1, 2] > 0.5]
+    assert len(bounce) == 1, "one bounce"
+    b = bounce[0]
+    mids = [t for t in free[1:-1] if t not in (b, b + 1)]
+    acc = (pos[np.add(mids, 1)] - 2 * pos[mids] + pos[np.subtract(mids, 1)]) / dt**2
+    np.testing.assert_allclose(acc[:, 2], -G, atol=0.05)
+    np.testing.assert_allclose(acc[:, :2], 0.0, atol=0.05)
+    acc_v = (vel[np.add(mids, 1)] - vel[np.subtract(mids, 1)]) / (2 * dt)
+    np.testing.assert_allclose(acc_v[:, 2], -G, atol=0.02)
+    assert pos[free, 2].min() >= 0.12 - 1e-5, "never below the floor"
+    # the bounce: from the last frame before it, the parabola reaches z = r at tau; the
+    # rebound speed there, read back from the first frame after it, is e times the impact's
+    z0, v0 = pos[b, 2] - 0.12, vel[b, 2]
+    tau = (v0 + np.sqrt(v0**2 + 2 * G * z0)) / G
+    assert 0 < tau < dt
+    v_in = v0 - G * tau
+    v_out = vel[b + 1, 2] + G * (dt - tau)
+    assert v_out / -v_in == pytest.approx(0.8, abs=0.01)
+    rise = dt - tau
+    assert pos[b + 1, 2] == pytest.approx(0.12 + v_out * rise - 0.5 * G * rise**2, abs=1e-4)
+    # caught at the top of the rebound (still rising a frame before): the hands meet the ball
+    assert 0.0 < vel[catch - 1, 2] <= G * dt + 1e-3
+    assert np.abs(pos[catch] - pos[catch - 1]).max() < 0.01
+    assert np.abs(vel[catch]).max() < 0.1, "a soft catch: the hands take the ball at rest"
+
+
+def test_released_ball_flies_as_mujoco_simulates_it(built) -> None:
+    """The scene's own ball, dropped from the release state, follows the reference flight."""
+    ex = get_example("example-ball-bounce-catch")
+    motion, skill = built[ex.name]
+    model = build_scene_model(get_robot(ex.robot), ex.obj)
+    data = mujoco.MjData(model)
+    adr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
+    dof = model.jnt_dofadr[model.joint(OBJECT_JOINT).id]
+    release = int(np.argmin(motion.contact[:, 0] > 0.5)) - 1
+    away = model.qpos0[:adr].copy()
+    away[0] = 20.0  # the robot out of the way
+    data.qpos[:adr] = away
+    data.qpos[adr:adr + 3] = motion.object_pos[release]
+    data.qpos[adr + 3:adr + 7] = motion.object_quat[release]
+    data.qvel[dof:dof + 3] = motion.object_lin_vel[release]
+    steps = int(round(1.0 / motion.fps / model.opt.timestep))
+    err = []
+    for t in range(release + 1, skill.interaction.contact_frame + 1):
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+            data.qpos[:adr], data.qvel[:dof] = away, 0.0
+        err.append(np.abs(data.qpos[adr:adr + 3] - motion.object_pos[t]).max())
+    assert max(err) < 0.02, max(err)
+
+
+@pytest.mark.parametrize("name", BALL_EXAMPLES)
+def test_ball_clip_feet_stay_planted(built, name: str) -> None:
+    ex = get_example(name)
+    motion, _ = built[name]
+    robot = get_robot(ex.robot)
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                           motion.joint_pos.astype(float))
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    feet, lowest = [], []
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for geom in ("left_foot_geom", "right_foot_geom"):
+            g = model.geom(geom).id
+            corners = data.geom_xpos[g] + (signs * model.geom_size[g]) @ \
+                data.geom_xmat[g].reshape(3, 3).T
+            feet.append(corners)
+            lowest.append(corners[:, 2].min())
+    feet = np.array(feet).reshape(motion.num_frames, 2, 8, 3)
+    assert np.linalg.norm(feet - feet[0], axis=-1).max() < 0.01, "a foot slides"
+    assert min(lowest) > -0.005 and max(lowest) < 0.005, "a foot leaves or enters the floor"

@@ -7,9 +7,9 @@ was trained on, since the policy knows skills by their index in that library.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
@@ -34,6 +34,24 @@ class Config(BaseModel):
     num_envs: int = Field(32, ge=1, le=1024)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     randomize: bool = Field(False, description="keep pushes and other randomisation on")
+    mode: Literal["standard", "sweep"] = Field(
+        "standard", description="'sweep': replay under scaled object properties, one at a "
+        "time (SkillMimic's robustness table): the object success rate per value")
+    sweep: dict[Literal["radius", "density", "restitution"], list[float]] | None = Field(
+        None, description="sweep mode: the factors per property (default: radius x0.5-1.5, "
+        "density x0.1-4, restitution x0.6-1.8)")
+
+    @field_validator("sweep")
+    @classmethod
+    def _factors(cls, v: dict[str, list[float]] | None) -> dict[str, list[float]] | None:
+        if v is None:
+            return v
+        for prop, factors in v.items():
+            if not 1 <= len(factors) <= 20:
+                raise ValueError(f"{prop}: give 1 to 20 factors")
+            if any(not 0.01 <= f <= 100 for f in factors):
+                raise ValueError(f"{prop}: factors must be in [0.01, 100]")
+        return v
 
 
 def checkpoint_skill_ids(session: Session, checkpoint: Checkpoint) -> list[int] | None:
@@ -54,6 +72,13 @@ def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> Non
     for sid in skill_ids:
         if session.get(Skill, sid) is None:
             raise Unprocessable(f"skill_ids: skill {sid} does not exist")
+    if config.get("mode") == "sweep":
+        ids = skill_ids or checkpoint_skill_ids(session, ckpt) or []
+        rows = [session.get(Skill, sid) for sid in ids]
+        if ids and not any(r is not None and (r.object or {}).get("kind", "none") != "none"
+                           for r in rows):
+            raise Unprocessable("mode: a sweep scales the object, and none of the skills "
+                                f"{ids} has one")
     trained = checkpoint_skill_ids(session, ckpt)
     if trained:
         extra = [s for s in skill_ids if s not in trained]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
@@ -75,10 +75,10 @@ class Randomization(BaseModel):
         return v
 
 
-def _reward_names() -> list[str]:
-    from skills.env.config import default_rewards, reward_setting_names
+def _reward_names(mode: str = "additive") -> list[str]:
+    from skills.env.config import default_rewards, hoi_rewards, reward_setting_names
 
-    return reward_setting_names(default_rewards())
+    return reward_setting_names(hoi_rewards() if mode == "hoi" else default_rewards())
 
 
 class Config(BaseModel):
@@ -109,6 +109,12 @@ class Config(BaseModel):
     compile: bool = Field(False, description="torch.compile the per-step task math (a one-off "
                           "compile of ~30 s; worth it for long runs)")
     success_tol: float = Field(0.1, gt=0.0, le=2.0, **_num)
+    reward_mode: Literal["additive", "hoi"] = Field(
+        "additive", description="skills with an object: 'additive' (imitation + window-gated "
+        "target terms) or 'hoi' (SkillMimic's multiplicative interaction reward)")
+    hoi_variant: Literal["released", "paper"] = Field(
+        "released", description="the HOI reward's sensitivities: SkillMimic's released "
+        "configuration or the paper's table")
     ppo: PPOSettings = Field(default_factory=PPOSettings)
     rewards: dict[str, float] = Field(
         default_factory=dict, description="overrides of the declared reward terms' weights and "
@@ -117,10 +123,10 @@ class Config(BaseModel):
 
     @field_validator("rewards")
     @classmethod
-    def _rewards(cls, v: dict[str, float]) -> dict[str, float]:
+    def _rewards(cls, v: dict[str, float], info: ValidationInfo) -> dict[str, float]:
         import math
 
-        known = _reward_names()
+        known = _reward_names(info.data.get("reward_mode", "additive"))
         unknown = sorted(set(v) - set(known))
         if unknown:
             raise ValueError(f"unknown reward settings {unknown} (known: {known})")
@@ -153,10 +159,12 @@ def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> Non
         raise Unprocessable(f"unknown robot {config['robot']!r} (known: {', '.join(robots)})")
     if not robot["available"]:
         raise Unprocessable(f"robot {config['robot']!r} is not available: {robot['reason']}")
+    objects = 0
     for sid in skill_ids:
         skill = session.get(Skill, sid)
         if skill is None:
             raise Unprocessable(f"skill {sid} does not exist")
+        objects += (skill.object or {}).get("kind", "none") != "none"
         if skill.robot != config["robot"]:
             raise Unprocessable(f"skill {sid} ({skill.name!r}) is for robot {skill.robot!r}, "
                                 f"not {config['robot']!r}")
@@ -164,3 +172,6 @@ def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> Non
             raise Unprocessable(f"skill {sid} has no nominal interaction")
         if session.get(Motion, skill.motion_id) is None:
             raise Unprocessable(f"skill {sid}: motion {skill.motion_id} does not exist")
+    if config.get("reward_mode") == "hoi" and not objects:
+        raise Unprocessable("reward_mode: 'hoi' rewards the interaction with an object, and "
+                            f"none of the skills {skill_ids} has one")

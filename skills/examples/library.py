@@ -1,40 +1,35 @@
-"""The bundled example library: a forehand racket strike and a kick, keyframed by this project.
+"""The bundled example library: a forehand racket strike, a kick, a ball pickup and a ball
+bounce-and-catch, keyframed by this project.
 
-So that a new user can train and replay without uploading anything. Both are authored as
+So that a new user can train and replay without uploading anything. All are authored as
 joint-angle keys for the studio humanoid (x forward, y left, z up; hip/knee/ankle pitch positive
 backwards/flexed/toes-down, shoulder pitch negative forwards, right-side roll negative outwards)
-and turned into Motions by MuJoCo through ``skills.kinematics.motion_from_qpos``.
+and turned into Motions by MuJoCo through ``skills.kinematics.motion_from_qpos``. The two ball
+clips add a ball whose channels follow from the hands and from ballistics (``ball``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from skills.examples.keyframes import Key, keyed_motion
+from skills.examples.ball import (
+    BALL,
+    GRAVITY,
+    BallClip,
+    Grip,
+    ball_motion,
+    fit_keys,
+    held_centre,
+)
+from skills.examples.keyframes import Key, flat_feet, keyed_motion
 from skills.motion import Motion
 from skills.robots import get_robot
+from skills.robots.base import Robot
 from skills.skill import Skill, build_skill
 
 FPS = 50.0
-
-
-def flat_feet(names: list[str], q: np.ndarray, stance: list[str]) -> np.ndarray:
-    """Keep each planted foot level: ankle pitch = -(hip + knee), ankle roll = -hip roll.
-
-    Exact with the pelvis upright and no hip yaw up to the pitch/roll commutator (~ pitch x roll,
-    under 3 mm at the heel for these clips).
-    """
-    q = q.copy()
-    col = {n: i for i, n in enumerate(names)}
-    for side in ("left", "right"):
-        planted = np.array([s in (side, "both") for s in stance])
-        hip, knee = q[:, col[f"{side}_hip_pitch"]], q[:, col[f"{side}_knee"]]
-        q[planted, col[f"{side}_ankle_pitch"]] = -(hip + knee)[planted]
-        q[planted, col[f"{side}_ankle_roll"]] = -q[planted, col[f"{side}_hip_roll"]]
-    return q
 
 
 def _legs(hip: float, knee: float, side: str = "both") -> dict[str, float]:
@@ -128,6 +123,94 @@ KICK_KEYS = [
 ]
 
 
+# --- ball pickup and bounce-and-catch (humanoid, both hands) ----------------------------------
+
+def _arms(pitch: float, elbow: float, wrist: float) -> dict[str, float]:
+    """Both arms alike in the sagittal plane (the shoulder roll closes the hands: ``ball``)."""
+    return {f"{s}_{j}": v for s in ("left", "right")
+            for j, v in (("shoulder_pitch", pitch), ("elbow", elbow), ("wrist_pitch", wrist))}
+
+
+BALL_BASE: dict[str, float] = {**_legs(-0.1, 0.2)}
+# standing with the ball in front of the lower chest, elbows bent, palms on its sides
+CHEST = {**_legs(-0.1, 0.2), "waist_pitch": -0.05, **_arms(-0.25, 1.2, -0.4)}
+# deep squat, pelvis and trunk leaning forwards (centre of mass over the feet), arms straight
+# down to a ball on the floor in front of the toes
+GRASP = {**_legs(-1.9, 1.9), "waist_pitch": 0.74, **_arms(-1.47, 0.22, 0.32)}
+GRASP_PITCH = 0.47
+PICKUP_GRASP_S = 1.7
+PICKUP_KEYS = [
+    Key(0.0),
+    Key(0.3),
+    # bending down, hands forwards and open above the ball
+    Key(1.0, {**_legs(-1.3, 1.4), "waist_pitch": 0.5, **_arms(-1.3, 0.4, 0.2)}, root_pitch=0.3),
+    Key(1.45, GRASP, root_pitch=GRASP_PITCH),  # palms either side of the ball, open
+    Key(PICKUP_GRASP_S, GRASP, root_pitch=GRASP_PITCH),  # closed on it
+    # standing up with the ball, bringing it to the chest
+    Key(2.15, {**_legs(-1.0, 1.2), "waist_pitch": 0.4, **_arms(-1.0, 0.9, 0.0)},
+        root_pitch=0.25),
+    Key(2.7, CHEST),
+    Key(3.3, CHEST),
+]
+PICKUP_GRIP = [Grip(0.0, None), Grip(0.3, None), Grip(1.0, 0.08), Grip(1.45, 0.04),
+               Grip(PICKUP_GRASP_S, 0.0), Grip(3.3, 0.0)]
+
+
+# both clips hold the ball at the chest at the height whose drop rebounds to its apex
+# ``FLIGHT_S`` after the release: the bounce-and-catch drops it from there
+RELEASE_S = 0.6
+FLIGHT_S = 0.82  # release to catch: fall and rebound at restitution e take (1 + e) sqrt(2h/g)
+CATCH_S = RELEASE_S + FLIGHT_S
+
+
+def _drop(clip: BallClip) -> float:
+    """How far the ball's centre falls to the floor for its bounce to peak ``FLIGHT_S`` after
+    the release: the height of the chest hold above z = radius."""
+    return 0.5 * GRAVITY * (FLIGHT_S / (1.0 + clip.restitution)) ** 2
+
+
+def pickup_clip(robot: Robot) -> BallClip:
+    """The pickup, its grasp pose fitted so that the hands close on a ball resting on the
+    floor, its chest pose so that it ends at the chest height of the bounce-and-catch."""
+    clip = BallClip(base=BALL_BASE, keys=PICKUP_KEYS, grip=PICKUP_GRIP,
+                    holds=[(PICKUP_GRASP_S, PICKUP_KEYS[-1].time_s)])
+    clip = fit_keys(robot, clip, [3, 4], ["shoulder_pitch"], PICKUP_GRASP_S, {2: clip.radius})
+    return fit_keys(robot, clip, [6, 7], ["shoulder_pitch"], PICKUP_KEYS[-1].time_s,
+                    {2: clip.radius + _drop(clip)})
+
+
+# drop from the chest, one bounce, catch at the top of the rebound, back to the chest
+# squatting a little and leaning, hands lower in front of the body
+CATCH = {**_legs(-0.9, 1.0), "waist_pitch": 0.3, **_arms(-0.9, 0.3, 0.2)}
+CATCH_PITCH = 0.3
+BOUNCE_KEYS = [
+    Key(0.0, CHEST),
+    Key(RELEASE_S, CHEST),
+    Key(1.0, {**_legs(-0.5, 0.6), "waist_pitch": 0.15, **_arms(-0.6, 0.8, -0.1)},
+        root_pitch=0.15),
+    Key(CATCH_S - 0.16, CATCH, root_pitch=CATCH_PITCH),  # waiting, palms open
+    Key(CATCH_S, CATCH, root_pitch=CATCH_PITCH),  # closed on the ball at its apex
+    Key(1.9, {**_legs(-0.5, 0.6), "waist_pitch": 0.15, **_arms(-0.6, 1.0, -0.2)},
+        root_pitch=0.15),
+    Key(2.35, CHEST),
+    Key(2.9, CHEST),
+]
+BOUNCE_GRIP = [Grip(0.0, 0.0), Grip(RELEASE_S, 0.0), Grip(RELEASE_S + 0.12, 0.06),
+               Grip(CATCH_S - 0.12, 0.05), Grip(CATCH_S, 0.0), Grip(2.9, 0.0)]
+
+
+def bounce_catch_clip(robot: Robot) -> BallClip:
+    """The bounce-and-catch: the chest pose fitted to the drop height whose bounce peaks
+    ``FLIGHT_S`` after the release, the catch pose to that peak."""
+    clip = BallClip(base=BALL_BASE, keys=BOUNCE_KEYS, grip=BOUNCE_GRIP,
+                    holds=[(0.0, RELEASE_S), (CATCH_S, BOUNCE_KEYS[-1].time_s)])
+    r, e, drop = clip.radius, clip.restitution, _drop(clip)
+    clip = fit_keys(robot, clip, [0, 1, 6, 7], ["shoulder_pitch"], RELEASE_S, {2: r + drop})
+    release = held_centre(robot, clip, RELEASE_S)
+    return fit_keys(robot, clip, [3, 4], ["shoulder_pitch", "elbow"], CATCH_S,
+                    {0: float(release[0]), 2: r + e**2 * drop})
+
+
 @dataclass
 class Example:
     """One bundled skill: how to build its motion and the skill fields around it."""
@@ -141,12 +224,16 @@ class Example:
     half_window: int  # frames either side of the contact frame
     goal: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    obj: dict[str, Any] | None = None  # the skill's object (``SkillObject`` layout)
+    ball: Callable[[Robot], BallClip] | None = None  # a ball clip: its keys fitted to the ball
 
     def motion(self) -> Motion:
         robot = get_robot(self.robot)
-        return keyed_motion(robot, self.base, self.keys, FPS,
-                            meta={"source": "skills.examples", "example": self.name,
-                                  "description": self.description}, feet=flat_feet)
+        meta = {"source": "skills.examples", "example": self.name,
+                "description": self.description}
+        if self.ball is not None:
+            return ball_motion(robot, self.ball(robot), FPS, meta)
+        return keyed_motion(robot, self.base, self.keys, FPS, meta=meta, feet=flat_feet)
 
     @property
     def contact_frame(self) -> int:
@@ -160,7 +247,7 @@ class Example:
     def skill(self, motion: Motion | None = None, motion_id: int | None = None) -> Skill:
         motion = motion if motion is not None else self.motion()
         return build_skill(self.name, get_robot(self.robot), motion, self.interaction(),
-                           goal=self.goal, motion_id=motion_id)
+                           goal=self.goal, obj=self.obj, motion_id=motion_id)
 
 
 EXAMPLES: list[Example] = [
@@ -175,6 +262,22 @@ EXAMPLES: list[Example] = [
         base=KICK_BASE, keys=KICK_KEYS, contact_s=KICK_CONTACT_S, half_window=2,
         goal={"offset_std": [0.06, 0.06, 0.03], "cone_deg": 10.0, "time_jitter_s": 0.04},
         description="keyframed right-foot kick: weight shift, backswing, strike, return",
+    ),
+    Example(
+        name="example-ball-pickup", robot="humanoid", link="right_hand",
+        base=BALL_BASE, keys=PICKUP_KEYS, contact_s=PICKUP_GRASP_S, half_window=5,
+        goal={"offset_std": [0.05, 0.05, 0.01], "cone_deg": 15.0, "time_jitter_s": 0.05},
+        obj={**BALL, "success": "pickup"}, ball=pickup_clip,
+        description="keyframed two-hand ball pickup: squat, grasp the ball on the floor, "
+                    "stand up holding it at the chest",
+    ),
+    Example(
+        name="example-ball-bounce-catch", robot="humanoid", link="right_hand",
+        base=BALL_BASE, keys=BOUNCE_KEYS, contact_s=CATCH_S, half_window=5,
+        goal={"offset_std": [0.04, 0.04, 0.04], "cone_deg": 15.0, "time_jitter_s": 0.04},
+        obj={**BALL, "success": "none"}, ball=bounce_catch_clip,
+        description="keyframed two-hand bounce and catch: drop the ball from the chest, "
+                    "catch it at the top of its bounce, back to the chest",
     ),
 ]
 

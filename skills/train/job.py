@@ -11,7 +11,12 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from skills.env.config import EnvConfig, RandomizationConfig, apply_reward_overrides
+from skills.env.config import (
+    EnvConfig,
+    RandomizationConfig,
+    apply_reward_overrides,
+    with_object,
+)
 from skills.motion import Motion
 from skills.robots import get_robot
 from skills.skill import Skill
@@ -21,7 +26,10 @@ from skills.train.runner import Trainer
 PPO_FIELDS = {f.name for f in fields(PPOConfig)}
 
 
-def env_config(config: dict[str, Any]) -> EnvConfig:
+def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> EnvConfig:
+    """The env of a train config; a library with an object gets the object's terms
+    (``with_object``: observations, success rules, the ``reward_mode``) before the config's
+    reward overrides apply to whichever terms that declares."""
     cfg = EnvConfig(num_envs=int(config.get("num_envs", 64)), seed=int(config.get("seed", 0)),
                     root=config.get("root", "floating"),
                     action_mode=config.get("action_mode", "default"),
@@ -32,7 +40,6 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
                     solver_iterations=int(config.get("solver_iterations", 0)),
                     solver_ls_iterations=int(config.get("solver_ls_iterations", 0)),
                     device=config.get("device", "cpu"))
-    apply_reward_overrides(cfg.rewards, config.get("rewards") or {})
     rand = dict(config.get("randomization") or {})
     for k in ("push_interval_s", "foot_friction"):
         if k in rand:
@@ -40,6 +47,12 @@ def env_config(config: dict[str, Any]) -> EnvConfig:
     cfg.randomization = replace(RandomizationConfig(), **rand)
     cfg.terminations.episode_s = float(config.get("episode_s", cfg.terminations.episode_s))
     cfg.commands.chain = bool(config.get("chain", True))
+    if any(s.object.kind != "none" for s in skills or []):
+        with_object(cfg, config.get("reward_mode", "additive"),
+                    config.get("hoi_variant", "released"))
+    elif config.get("reward_mode", "additive") == "hoi":
+        raise ValueError("reward_mode 'hoi' needs skills with an object")
+    apply_reward_overrides(cfg.rewards, config.get("rewards") or {})
     if "success_tol" in config:
         cfg.outcomes["success"].params["tol"] = float(config["success_tol"])
     return cfg
@@ -58,7 +71,7 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
     """Train to ``config["iterations"]``; checkpoint every ``checkpoint_interval`` and at the
     end (also when ``on_iteration`` asks to stop, so no finished iteration is lost)."""
     robot = get_robot(config["robot"])
-    trainer = Trainer(robot, skills, motions, env_config(config), ppo_config(config))
+    trainer = Trainer(robot, skills, motions, env_config(config, skills), ppo_config(config))
     try:
         start = trainer.resume(resume_from) if resume_from is not None else 0
         total = int(config["iterations"])

@@ -13,7 +13,7 @@ KIND = "evaluate"
 
 
 def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
-    from skills.evaluate import EvalConfig, evaluate, policy_env
+    from skills.evaluate import evaluate, policy_env
     from skills.motion import Motion, MotionError
     from skills.train.checkpoint import CheckpointError
     from worker.context import JobFailed
@@ -30,6 +30,8 @@ def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
             cache[motion_id] = Motion.load(dest)
         return cache[motion_id]
 
+    if cfg.get("mode") == "sweep":
+        return _sweep(ctx, path, motion_of)
     try:
         env, policy, skills = policy_env(path, motion_of, num_envs=int(cfg.get("num_envs", 32)),
                                          randomize=bool(cfg.get("randomize", False)),
@@ -45,11 +47,7 @@ def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
             indices = [ids.index(s) for s in ctx.skill_ids]
         else:
             indices = list(range(len(skills)))
-        ecfg = EvalConfig(episodes=int(cfg.get("episodes", 32)),
-                          tolerance_m=float(cfg.get("tolerance_m", 0.1)),
-                          widen=float(cfg.get("widen", 2.0)), lead_s=float(cfg.get("lead_s", 1.0)),
-                          num_envs=int(cfg.get("num_envs", 32)), seed=int(cfg.get("seed", 0)),
-                          randomize=bool(cfg.get("randomize", False)))
+        ecfg = _eval_config(cfg)
         try:
             report = evaluate(env, policy, skills, ecfg, progress=ctx.progress,
                               cancelled=ctx.cancelled, indices=indices)
@@ -66,3 +64,52 @@ def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
                               "target_error_mean_m": report["target_error_mean_m"]})
     ctx.progress(1.0, f"SR {report['sr']:.2f}, GSR {report['gsr']:.2f}")
     return report
+
+
+def _eval_config(cfg: dict[str, Any]):  # type: ignore[no-untyped-def]
+    from skills.evaluate import EvalConfig
+
+    return EvalConfig(episodes=int(cfg.get("episodes", 32)),
+                      tolerance_m=float(cfg.get("tolerance_m", 0.1)),
+                      widen=float(cfg.get("widen", 2.0)), lead_s=float(cfg.get("lead_s", 1.0)),
+                      num_envs=int(cfg.get("num_envs", 32)), seed=int(cfg.get("seed", 0)),
+                      randomize=bool(cfg.get("randomize", False)))
+
+
+def _sweep(ctx, path, motion_of) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
+    """Sweep mode: the robustness table as the result, sweep.json and sweep.csv artifacts."""
+    from skills.evaluate import SWEEP_FACTORS, sweep, sweep_csv
+    from skills.motion import MotionError
+    from skills.train.checkpoint import CheckpointError, load_policy
+    from worker.context import JobFailed
+
+    cfg = ctx.config
+    cid = int(cfg["checkpoint_id"])
+    factors = {k: tuple(v) for k, v in (cfg.get("sweep") or SWEEP_FACTORS).items()}
+    indices = None
+    if ctx.skill_ids:
+        try:
+            policy, _ = load_policy(path)
+        except CheckpointError as exc:
+            raise JobFailed(f"cannot evaluate checkpoint {cid}: {exc}") from exc
+        ids = [d.get("id") for d in getattr(policy, "meta", {}).get("skills", [])]
+        missing = [s for s in ctx.skill_ids if s not in ids]
+        if missing:
+            raise JobFailed(f"checkpoint {cid} was not trained on skills {missing}")
+        indices = [ids.index(s) for s in ctx.skill_ids]
+    try:
+        result = sweep(path, motion_of, _eval_config(cfg), factors, indices,
+                       progress=ctx.progress, cancelled=ctx.cancelled)
+    except InterruptedError:
+        return {"cancelled": True}
+    except (CheckpointError, MotionError, ValueError) as exc:
+        raise JobFailed(f"cannot sweep checkpoint {cid}: {exc}") from exc
+    result["checkpoint_id"] = cid
+    out = ctx.workdir / "sweep.json"
+    out.write_text(json.dumps(result))
+    ctx.upload_artifact(out, "report", "sweep.json", meta={"checkpoint_id": cid})
+    table = ctx.workdir / "sweep.csv"
+    table.write_text(sweep_csv(result))
+    ctx.upload_artifact(table, "report", "sweep.csv", meta={"checkpoint_id": cid})
+    ctx.progress(1.0, f"sweep of {len(result['rows'])} rows done")
+    return result

@@ -44,7 +44,13 @@ class ObjectIn(BaseModel):
     radius: float | None = None
     size: list[float] | None = None
     mass: float | None = None
+    density: float | None = Field(None, description="kg/m^3, instead of mass")
     restitution: float | None = None
+    friction: float | None = None
+    position: list[float] | None = Field(None, description="where the coach placed it "
+                                         "(motion coordinates, m), for a motion without an "
+                                         "object channel")
+    success: str = Field("none", examples=["none", "pickup", "layup", "dribble", "placed"])
 
 
 class SkillCreate(BaseModel):
