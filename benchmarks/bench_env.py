@@ -61,24 +61,37 @@ def demo_skill(robot_name: str):
     return robot, skill, motion
 
 
+def example_skill(name: str):
+    """A bundled example (e.g. ``example-ball-pickup``: the scene then has its ball)."""
+    from skills.examples.library import get_example
+    from skills.robots import get_robot
+
+    ex = get_example(name)
+    motion = ex.motion()
+    return get_robot(ex.robot), ex.skill(motion), motion
+
+
 def measure(robot, skill, motion, n: int, steps: int, nthread: int,
             compile: bool = False, solver: tuple[int, int] | None = None,
-            repeats: int = 5) -> dict:
+            repeats: int = 5, reward_mode: str = "additive") -> dict:
     import torch
 
     with torch.inference_mode():  # as the training loop steps the env
-        return _measure(robot, skill, motion, n, steps, nthread, compile, solver, repeats)
+        return _measure(robot, skill, motion, n, steps, nthread, compile, solver, repeats,
+                        reward_mode)
 
 
 def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bool,
-             solver: tuple[int, int] | None, repeats: int) -> dict:
+             solver: tuple[int, int] | None, repeats: int, reward_mode: str) -> dict:
     import numpy as np
     import torch
 
-    from skills.env.config import EnvConfig
+    from skills.env.config import EnvConfig, with_object
     from skills.env.task import TaskEnv
 
     cfg = EnvConfig(num_envs=n, seed=0, nthread=nthread, compile=compile)
+    if skill.object.kind != "none":  # the object's terms, as a train job declares them
+        with_object(cfg, reward_mode)
     if solver is not None:
         cfg.solver_iterations, cfg.solver_ls_iterations = solver
     env = TaskEnv(robot, [skill], [motion], cfg)
@@ -125,7 +138,8 @@ def _measure(robot, skill, motion, n: int, steps: int, nthread: int, compile: bo
     # median of those is the figure (this machine's speed drifts by up to 2x over seconds,
     # so the two best-ofs can come from different moments)
     paired = sorted(t / p for p, t in zip(rates["physics"], rates["task"], strict=True))
-    return {"robot": robot.name, "num_envs": n, "physics_steps_per_s": phys,
+    return {"robot": robot.name, "skill": skill.name, "object": skill.object.kind,
+            "num_envs": n, "physics_steps_per_s": phys,
             "task_steps_per_s": tsk, "ratio": statistics.median(paired),
             "ratio_of_bests": tsk / phys, "pair_ratios": paired}
 
@@ -149,6 +163,11 @@ def main() -> int:
                    help="compare the eager task with this commit's (a git worktree of it)")
     p.add_argument("--rounds", type=int, default=2,
                    help="with --baseline: alternating runs of each version")
+    p.add_argument("--example", default=None, metavar="NAME",
+                   help="a bundled example skill instead of the arm swing (its robot; e.g. "
+                        "example-ball-pickup: the scene with its ball, physics alone too)")
+    p.add_argument("--reward-mode", default="additive", choices=["additive", "hoi"],
+                   help="with an object skill: the reward mode")
     args = p.parse_args()
     if args.baseline:
         return compare(args)
@@ -157,12 +176,12 @@ def main() -> int:
 
     torch.set_num_threads(1)  # as in training: the physics pool owns the cores
     rows = []
-    for name in args.robots:
-        robot, skill, motion = demo_skill(name)
+    for name in ([None] if args.example else args.robots):
+        robot, skill, motion = example_skill(args.example) if args.example else demo_skill(name)
         for n in args.envs:
             for compiled in ((False, True) if args.compile else (False,)):
                 r = measure(robot, skill, motion, n, args.steps, args.nthread, compiled,
-                            args.solver, args.repeats)
+                            args.solver, args.repeats, args.reward_mode)
                 r["compile"] = compiled
                 rows.append(r)
                 print(f"{r['robot']:10s} {n:4d} envs{' compiled' if compiled else ''}  physics "

@@ -2,7 +2,10 @@
 
 Tasks (the bundled examples): ``forehand`` = fixed-root racket strike (target: SR >= 0.8 and
 mean target error < 5 cm within 15 min on 2 cores); ``kick`` = floating-base kick (target: the
-robot survives on average >= 80 % of its motion within 60 min). Training runs until the budget
+robot survives on average >= 80 % of its motion within 60 min); ball skills with the ball
+simulated: ``pickup`` (the bundled pickup), ``ballplay-pickup`` and ``ballplay-layup`` (the
+shared BallPlay-M clips imported onto the humanoid; target: the pickup rule's success rate
+>= 0.5 within 60 min), in the HOI reward mode by default. Training runs until the budget
 is spent; the final policy is then evaluated deterministically (skills.evaluate) on targets
 from the goal region. Writes metrics JSON and a PNG of the curves to --out.
 
@@ -23,7 +26,38 @@ sys.path.insert(0, str(ROOT))
 TASKS = {
     "forehand": {"example": "example-forehand", "root": "fixed"},
     "kick": {"example": "example-kick", "root": "floating"},
+    # ball skills (target: the pickup rule's success rate >= 0.5 within 60 min on 2 cores)
+    "pickup": {"example": "example-ball-pickup", "root": "fixed"},
+    "ballplay-pickup": {"clip": "001_007pickle_pick_000.pt", "root": "fixed",
+                        "success": "pickup"},
+    "ballplay-layup": {"clip": "031_015pickle_layup_001_001.pt", "root": "fixed",
+                       "success": "layup"},
 }
+
+
+def ballplay_skill(clip: str, success: str):
+    """A BallPlay-M clip of the shared data imported onto the humanoid as a coach would:
+    the importer's motion, its ball, and the window around the first hand-ball contact."""
+    import os
+
+    import numpy as np
+
+    from skills.importers import import_motion_file
+    from skills.robots import get_robot
+    from skills.skill import build_skill
+
+    data = Path(os.environ.get("STUDIO_SHARED_DATA", ROOT.parent / "shared" / "data"))
+    motion = import_motion_file(data / "ballplay" / clip, "ballplay_pt", "humanoid").motion
+    on = np.flatnonzero(motion.contact[:, 0] > 0.5)
+    first = int(on[0]) if len(on) else motion.num_frames // 2
+    half = max(2, int(round(0.1 * motion.fps)))
+    window = [max(0, first - half), min(motion.num_frames - 1, first + half)]
+    robot = get_robot("humanoid")
+    obj = {**motion.meta["object"], "mass": 0.6, "restitution": 0.8, "success": success}
+    skill = build_skill(f"ballplay-{clip.split('_')[2]}", robot, motion,
+                        {"link": "right_hand", "contact_frame": first, "window": window},
+                        obj=obj)
+    return robot, skill, motion
 
 
 def survival(env, policy, episodes: int) -> float:
@@ -69,13 +103,17 @@ def main() -> int:
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
+    p.add_argument("--reward-mode", choices=["additive", "hoi"], default="hoi",
+                   help="object skills: the reward mode (EnvConfig via with_object)")
+    p.add_argument("--root", choices=["fixed", "floating"], default=None,
+                   help="override the task's root mode")
     p.add_argument("--tag", default="", help="suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     args = p.parse_args()
 
     import torch
 
-    from skills.env.config import EnvConfig
+    from skills.env.config import EnvConfig, with_object
     from skills.evaluate import EvalConfig, evaluate
     from skills.examples.library import get_example
     from skills.robots import get_robot
@@ -84,12 +122,17 @@ def main() -> int:
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
-    ex = get_example(task["example"])
-    motion = ex.motion()
-    skill = ex.skill(motion)
-    robot = get_robot(ex.robot)
-    cfg = EnvConfig(num_envs=args.num_envs, root=task["root"], action_mode=args.action_mode,
-                    seed=args.seed, compile=args.compile)
+    if "clip" in task:
+        robot, skill, motion = ballplay_skill(task["clip"], task["success"])
+    else:
+        ex = get_example(task["example"])
+        motion = ex.motion()
+        skill = ex.skill(motion)
+        robot = get_robot(ex.robot)
+    cfg = EnvConfig(num_envs=args.num_envs, root=args.root or task["root"],
+                    action_mode=args.action_mode, seed=args.seed, compile=args.compile)
+    if skill.object.kind != "none":
+        with_object(cfg, args.reward_mode)
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
     if args.solver is not None:
@@ -113,6 +156,7 @@ def main() -> int:
         history.append(m)
         if trainer.iteration % 10 == 0:
             print(f"it {trainer.iteration} {m['wall_s']:.0f}s SR {m.get('success_rate', 0):.2f}"
+                  f" rule {m.get('object_success_rate', float('nan')):.2f}"
                   f" err {m.get('target_error_m', float('nan')):.3f} fall "
                   f"{m.get('fall_rate', float('nan')):.2f} steps/s {m['env_steps_per_s']:.0f}",
                   flush=True)
@@ -138,6 +182,9 @@ def main() -> int:
         "eval_target_error_mean_m": report["target_error_mean_m"],
         "eval_target_error_p90_m": report["target_error_p90_m"],
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
+        "eval_object_success_rate": report.get("object_success_rate"),
+        "object_rule": skill.object.success, "reward_mode": args.reward_mode,
+        "root": cfg.root,
         "mean_env_steps_per_s": sum(h["env_steps_per_s"] for h in history) / max(1, len(history)),
         "torch_threads": torch.get_num_threads(),
         "residual_action_scale": cfg.residual_action_scale, "compile": cfg.compile,
@@ -161,11 +208,18 @@ def main() -> int:
     ax[1].plot(w, [100 * h.get("target_error_m", float("nan")) for h in history])
     ax[1].set_title("target error at contact (cm)")
     ax[2].plot(w, [h.get("fall_rate", float("nan")) for h in history], label="fall rate")
-    ax[2].plot(w, [h["reward/body_pos"] for h in history], label="body pos reward")
+    main_reward = "reward/hoi" if "reward/hoi" in history[-1] else "reward/body_pos"
+    ax[2].plot(w, [h.get(main_reward, float("nan")) for h in history], label=main_reward)
+    if skill.object.success != "none":
+        ax[0].plot(w, [h.get("object_success_rate", float("nan")) for h in history],
+                   label=f"{skill.object.success} rule")
+        ax[0].legend()
     ax[2].legend()
     for a in ax:
         a.set_xlabel("wall-clock minutes")
-    fig.suptitle(f"{tag}: eval SR {summary['eval_sr']:.2f}, err "
+    rule = summary["eval_object_success_rate"]
+    rule_text = "" if rule is None else f"{skill.object.success} {rule:.2f}, "
+    fig.suptitle(f"{tag}: {rule_text}eval SR {summary['eval_sr']:.2f}, err "
                  f"{100 * (summary['eval_target_error_mean_m'] or float('nan')):.1f} cm, "
                  f"survival {surv:.2f}")
     fig.tight_layout()

@@ -265,11 +265,20 @@ class Skill:
 # --- building a skill from its motion ----------------------------------------------------------
 
 
-def check_against(interaction: InteractionWindow, robot: Robot, motion: Motion) -> None:
-    """Refuse a window outside the motion, a link the robot lacks, or a motion of another robot."""
+OBJECT_LINK = "object"  # the interaction "link" of a skill whose target is on its object
+
+
+def check_against(interaction: InteractionWindow, robot: Robot, motion: Motion,
+                  obj: SkillObject | None = None) -> None:
+    """Refuse a window outside the motion, a link the robot lacks (``object`` only with an
+    object), or a motion of another robot."""
     if motion.robot != robot.name:
         raise SkillError("robot", f"the motion is for robot {motion.robot!r}, not {robot.name!r}")
-    if interaction.link not in robot.interaction_links:
+    if interaction.link == OBJECT_LINK:
+        if obj is None or obj.kind == "none":
+            raise SkillError("interaction.link", "'object' targets the skill's object, and "
+                             "this skill has none")
+    elif interaction.link not in robot.interaction_links:
         have = ", ".join(sorted(robot.interaction_links)) or "none"
         raise SkillError("interaction.link",
                          f"robot {robot.name!r} has no link {interaction.link!r} (has: {have})")
@@ -293,13 +302,35 @@ def check_object(obj: SkillObject, robot: Robot, motion: Motion) -> None:
                          "so place the object (motion coordinates, at the contact frame)")
 
 
-def nominal_interaction(robot: Robot, motion: Motion,
-                        interaction: InteractionWindow) -> NominalInteraction:
-    """Read the link's position, velocity direction and axis off the motion at t* (MuJoCo)."""
+def object_trajectory(motion: Motion, obj: SkillObject
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos [T,3], rotmat [T,3,3], lin_vel [T,3]) of the object in the reference: its channel,
+    or the coach's placement held still."""
+    from scipy.spatial.transform import Rotation
+
+    T = motion.num_frames
+    if motion.has_object:
+        pos = np.asarray(motion.object_pos, dtype=np.float64)
+        quat = (np.tile([1.0, 0, 0, 0], (T, 1)) if motion.object_quat is None
+                else np.asarray(motion.object_quat, dtype=np.float64))
+        vel = (np.gradient(pos, 1.0 / motion.fps, axis=0) if motion.object_lin_vel is None
+               else np.asarray(motion.object_lin_vel, dtype=np.float64))
+        return pos, Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix(), vel
+    pos = np.tile(np.asarray(obj.position, dtype=np.float64), (T, 1))
+    return pos, np.tile(np.eye(3), (T, 1, 1)), np.zeros((T, 3))
+
+
+def nominal_interaction(robot: Robot, motion: Motion, interaction: InteractionWindow,
+                        obj: SkillObject | None = None) -> NominalInteraction:
+    """Read the link's (or the object's) position, velocity direction and axis off the motion
+    at t* (MuJoCo kinematics for a link)."""
     from skills.kinematics import link_trajectory  # robots engineer's module, MuJoCo based
 
-    check_against(interaction, robot, motion)
-    pos, rotmat, lin_vel = link_trajectory(robot, motion, interaction.link)
+    check_against(interaction, robot, motion, obj)
+    if interaction.link == OBJECT_LINK:
+        pos, rotmat, lin_vel = object_trajectory(motion, obj)
+    else:
+        pos, rotmat, lin_vel = link_trajectory(robot, motion, interaction.link)
     t = interaction.contact_frame
     v = np.asarray(lin_vel[t], dtype=np.float64)
     speed = float(np.linalg.norm(v))
@@ -330,5 +361,5 @@ def build_skill(name: str, robot: Robot, motion: Motion, interaction: Interactio
     check_object(obj, robot, motion)
     skill = Skill(name=name, robot=robot.name, interaction=interaction, goal=goal, object=obj,
                   motion_id=motion_id, reward_scale=reward_scale, id=skill_id)
-    skill.nominal = nominal_interaction(robot, motion, interaction)
+    skill.nominal = nominal_interaction(robot, motion, interaction, obj)
     return skill

@@ -423,3 +423,26 @@ def test_density_sets_the_mass(kick):
     assert skill.object.mass == pytest.approx(1000.0 * 4 / 3 * math.pi * 0.11**3)
     assert "density" not in skill.object.to_dict()
     assert OBJECT_BODY == "object"
+
+
+def test_target_terms_can_target_the_object(kick):
+    """An ``object`` link: the nominal interaction is the ball's at the contact frame and the
+    env's link is the simulated ball, so the target terms pay for where the ball goes."""
+    ex, robot, _ = kick
+    motion = _tracked_motion(kick)
+    inter = {**ex.interaction(), "link": "object"}
+    skill = build_skill("ball-target", robot, motion, inter, obj=BALL)
+    f = inter["contact_frame"]
+    assert np.allclose(skill.nominal.position, motion.object_pos[f], atol=1e-6)
+    assert np.allclose(skill.nominal.direction, motion.object_lin_vel[f]
+                       / np.linalg.norm(motion.object_lin_vel[f]), atol=1e-5)
+    env = _env(robot, [skill], [motion], n=2)
+    try:
+        env.step(torch.zeros(2, env.num_actions))
+        pos, vel, _ = env.link_state()
+        assert torch.allclose(pos, env.object_pos[:, 0]) and torch.allclose(
+            vel, env.object_lin_vel[:, 0])
+    finally:
+        env.close()
+    with pytest.raises(SkillError, match="has none"):
+        build_skill("no-ball", robot, motion, inter)

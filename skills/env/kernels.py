@@ -75,6 +75,21 @@ def link_state(site_pos: torch.Tensor, site_vel: torch.Tensor, site_rot: torch.T
     return site_pos[ar, site], site_vel[ar, site], site_rot[ar, site, :, LINK_AXIS]
 
 
+def skill_link(state: dict[str, torch.Tensor], skill: torch.Tensor,
+               tab: dict[str, torch.Tensor], with_object: bool
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each env's interaction link: its skill's site or, for a skill whose link is the object
+    (``skills.skill.OBJECT_LINK``: a target for the ball, say its apex), the object."""
+    pos, vel, axis = link_state(state["site_pos"], state["site_lin_vel"], state["site_rot"],
+                                tab["skill_site"][skill])
+    if not with_object:
+        return pos, vel, axis
+    on = tab["link_is_object"][skill][:, None]
+    return (torch.where(on, state["object_pos"][:, 0], pos),
+            torch.where(on, state["object_lin_vel"][:, 0], vel),
+            torch.where(on, state["object_rot"][:, 0, :, LINK_AXIS], axis))
+
+
 class StepConsts(NamedTuple):
     """What the fused step needs besides tensors (fixed for one environment; plain values and
     the bound terms, which a compiled graph specialises on)."""
@@ -168,8 +183,7 @@ def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
                                                  st["align_rot"], st["align_pos"],
                                                  robot["body_pos"].shape[1])
     rel_pos, rel_rot = relative_reference(robot["body_pos"], robot["body_rot"], r_pos, r_rot, a)
-    link_pos, link_vel, link_axis = link_state(robot["site_pos"], robot["site_lin_vel"],
-                                               robot["site_rot"], tab["skill_site"][skill])
+    link_pos, link_vel, link_axis = skill_link(robot, skill, tab, c.object)
     t = step_idx.to(torch.float32) * c.step_dt
     win = in_window(t, st["win_lo"], st["win_hi"], pause)
     # a fast link moves several cm per policy step: use the path since the last step
@@ -619,8 +633,7 @@ def apply_events(sens: torch.Tensor, state: torch.Tensor, st: dict[str, torch.Te
     for name, value in fresh.items():
         old = st[name]
         out[name] = torch.where(new.view(-1, *([1] * (old.dim() - 1))), value, old)
-    link_pos = link_state(robot["site_pos"], robot["site_lin_vel"], robot["site_rot"],
-                          tab["skill_site"][skill])[0]
+    link_pos = skill_link(robot, skill, tab, c.object)[0]
     out["prev_link_pos"] = torch.where(rm, link_pos, st["prev_link_pos"])
     return {**finish(out, u, tab, c, e), "rows": rows, "goals_low": goals_low, "log": log}
 

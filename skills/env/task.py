@@ -35,7 +35,7 @@ from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
 from skills.robots.scene import FLOOR_GEOM, OBJECT_BODY, OBJECT_GEOM, build_scene_spec
-from skills.skill import Skill, SkillObject
+from skills.skill import OBJECT_LINK, Skill, SkillObject
 
 # Every entry point runs in inference mode, so that all env tensors are inference tensors
 # (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
@@ -214,10 +214,16 @@ class TaskEnv(VecEnv):
             bodies.append(robot.anchor_body)
         self.bodies = bodies
         self.anchor = bodies.index(robot.anchor_body)
-        links = sorted({s.interaction.link for s in skills})
+        # the sites of the skills' links (the object link is the object's body; a library of
+        # object links only still senses one site, so that the site fields exist)
+        links = sorted({s.interaction.link for s in skills} - {OBJECT_LINK}) or \
+            [next(iter(robot.interaction_links))]
         self.sites = [robot.interaction_links[lk] for lk in links]
-        self.skill_site = torch.tensor([links.index(s.interaction.link) for s in skills],
+        self.skill_site = torch.tensor([links.index(s.interaction.link)
+                                        if s.interaction.link in links else 0 for s in skills],
                                        device=dev)
+        self.link_is_object = torch.tensor([s.interaction.link == OBJECT_LINK for s in skills],
+                                           device=dev)
 
         # reference (resampled to the policy rate) and per-skill window/target data
         self.ref = resample_reference(motions, bodies, self.step_dt, cfg.device)
@@ -456,7 +462,8 @@ class TaskEnv(VecEnv):
             "ref_vec": self._ref_vec, "ref_joint": self._ref_joint,
             "goal_bank": self._goal_bank, "nominal_pos": self.nominal_pos,
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
-            "skill_site": self.skill_site, "onehot": self._skill_onehot,
+            "skill_site": self.skill_site, "link_is_object": self.link_is_object,
+            "onehot": self._skill_onehot,
             "default_joint_pos": self.default_joint_pos, "reward_scale": self.reward_scale,
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,
@@ -751,8 +758,8 @@ class TaskEnv(VecEnv):
 
     def link_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Each env's interaction link: position, velocity, orientation axis (world)."""
-        return kernels.link_state(self.site_pos, self.site_lin_vel, self.site_rot,
-                                  self.skill_site[self.skill])
+        return kernels.skill_link(self._st, self.skill, self._tables.views,
+                                  self.object is not None)
 
     # --- observations ------------------------------------------------------------------------
 

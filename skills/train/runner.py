@@ -26,6 +26,20 @@ from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
 
+def rule_values(done: dict[str, torch.Tensor], rules: list[str]) -> torch.Tensor:
+    """Each completed motion's object success rule (its skill's ``object.success``) as a
+    float: 1/0 for a bool rule, the share for ``dribble``; nan where the skill has none."""
+    skill = done["skill"]
+    out = torch.full(skill.shape, float("nan"))
+    for name in set(rules) - {"none"}:
+        if name not in done:
+            continue
+        ids = torch.tensor([k for k, r in enumerate(rules) if r == name])
+        mine = torch.isin(skill.cpu(), ids)
+        out[mine] = done[name].cpu().float()[mine]
+    return out
+
+
 def trim_recent(batches: list[dict[str, torch.Tensor]], keep: int
                 ) -> list[dict[str, torch.Tensor]]:
     """Drop the oldest batches of motion outcomes that the newest ``keep`` do not need; the
@@ -58,6 +72,7 @@ class Trainer:
         self.alg = self.runner.alg
         self.iteration = 0  # iterations completed
         self._recent: list[dict[str, torch.Tensor]] = []
+        self._rules = [s.object.success for s in skills]  # each skill's object success rule
         self._obs = self.env.get_observations()
         self.alg.train_mode()
 
@@ -106,6 +121,10 @@ class Trainer:
             err = torch.cat([d["target_error"] for d in self._recent])[-RECENT_OUTCOMES:]
             metrics["success_rate"] = float(succ.float().mean())
             metrics["fall_rate"] = float(fell.float().mean())
+            rule = torch.cat([rule_values(d, self._rules) for d in self._recent])
+            rule = rule[torch.isfinite(rule)][-RECENT_OUTCOMES:]
+            if len(rule):  # object skills: the rate of each motion's own success rule
+                metrics["object_success_rate"] = float(rule.mean())
             err = err[torch.isfinite(err)]
             if len(err):
                 metrics["target_error_m"] = float(err.mean())
