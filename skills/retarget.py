@@ -7,6 +7,13 @@ default pose. Joint limits (mink.ConfigurationLimit) are hard constraints; each 
 warm-starts from the last and may move at most the joint velocity limit (mink.VelocityLimit).
 Feet are kept on and above the floor: heel/toe targets never go below the robot's sole, and a
 frame whose feet still dip below z = 0 is lifted.
+
+With a ball (``BallContact``, e.g. from a BallPlay-M clip) the IK model also holds the ball as
+a mocap sphere placed at the scaled ball position each frame: a collision-avoidance limit keeps
+the hand geoms out of it on every frame, and on contact frames a ``BallSurfaceTask`` per
+touching hand drives the signed hand-ball distance to zero, so the hand's surface (not its
+centre) rests on the ball's surface. A hand the moving ball ends up inside is pushed out to the
+surface, and a frame that still ends with one inside gets a few extra IK steps.
 """
 
 from __future__ import annotations
@@ -50,6 +57,12 @@ class RetargetConfig:
     costs: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_COSTS))
     pelvis_orientation_cost: float = 2.0
     torso_orientation_cost: float = 1.0
+    # Levenberg-Marquardt term of those two tasks. On bent-over poses their upright targets
+    # conflict with the keypoints, a large-residual case where plain Gauss-Newton steps
+    # oscillate (the G1's elbows and wrists flip by ~0.13 rad every frame of a pick-up) and
+    # carry a hand into a ball. None: 1.0 when retargeting with a ball, else 0 (the tuning
+    # the video path and its tests were measured with).
+    orientation_lm_damping: float | None = None
     posture_cost: float = 0.05
     first_frame_iterations: int = 60
     iterations: int = 3  # per frame after the first (warm-started)
@@ -65,6 +78,11 @@ class RetargetConfig:
     floor_limit: bool = True  # feet may not pass below the floor (mink collision limit)
     self_collision_limit: bool = True  # forearms/hands stay out of the trunk, shins apart
     self_margin_m: float = 0.02  # kept between those pairs (absorbs linearisation jumps)
+    ball_contact_cost: float = 50.0  # hand surface onto the ball surface on contact frames
+    ball_contact_gap_m: float = 0.0  # signed hand-ball distance aimed for on contact frames
+    ball_margin_m: float = 0.0  # the hands keep at least this far from the ball (collision limit)
+    ball_settle_iterations: int = 3  # extra steps on a frame that ends with a hand in the ball
+    ball_tolerance_m: float = 0.002  # penetration that needs no extra step
 
 
 @dataclass
@@ -87,7 +105,34 @@ class Solved:
         return self.origin + self.scale * (np.asarray(points) - self.origin)
 
 
+@dataclass
+class BallContact:
+    """A ball the hands handle: it must never be inside a hand, and touching hands rest on it.
+
+    In the track's coordinates; ``solve`` scales it with the human.
+    """
+
+    centre: np.ndarray  # [T, 3] ball centre per frame
+    radius: float
+    touching: np.ndarray  # [T, 2] bool: left / right hand on the ball (contact frames only)
+
+    def validate(self, num_frames: int) -> None:
+        """Refuse shapes that do not match the track (a programming error, said plainly)."""
+        if self.centre.shape != (num_frames, 3) or self.touching.shape != (num_frames, 2):
+            raise KeypointError(f"ball track shapes {self.centre.shape} / {self.touching.shape}"
+                                f" do not match the track's {num_frames} frames")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise KeypointError(f"ball radius must be positive, got {self.radius}")
+        if not np.all(np.isfinite(self.centre)):
+            raise KeypointError("the ball track has NaN or infinite positions")
+
+
+HAND_SIDES = ("left", "right")
+BALL_BODY = "retarget_ball"
+BALL_GEOM = "retarget_ball_geom"
+
 _floor_models: dict[str, mujoco.MjModel] = {}
+_ball_models: dict[tuple[str, float], mujoco.MjModel] = {}
 
 
 def floor_model(robot: Robot) -> mujoco.MjModel:
@@ -98,6 +143,92 @@ def floor_model(robot: Robot) -> mujoco.MjModel:
     if key not in _floor_models:
         _floor_models[key] = build_scene_model(robot)
     return _floor_models[key]
+
+
+def ball_model(robot: Robot, radius: float) -> mujoco.MjModel:
+    """The floor model plus a mocap sphere of ``radius`` (cached; a few radii per robot).
+
+    The sphere is added last, so every robot and floor geom id, and the qpos layout, are those
+    of ``floor_model``; being a mocap body it adds no degree of freedom to the IK.
+    """
+    from skills.robots.scene import build_scene_spec
+
+    key = (robot.name + str(hash(robot.mjcf_xml)), round(float(radius), 5))
+    if key not in _ball_models:
+        if len(_ball_models) >= 16:
+            _ball_models.pop(next(iter(_ball_models)))
+        spec = build_scene_spec(robot)
+        body = spec.worldbody.add_body(name=BALL_BODY, mocap=True, pos=[0, 0, -10])
+        body.add_geom(name=BALL_GEOM, type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                      size=[key[1], 0, 0], contype=1, conaffinity=1, rgba=[0.9, 0.45, 0.1, 1])
+        _ball_models[key] = spec.compile()
+    return _ball_models[key]
+
+
+def hand_geoms(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
+    """Collision geoms of each hand (the body carrying the robot's ``{side}_hand`` site)."""
+    out = {}
+    for side in HAND_SIDES:
+        site = robot.interaction_links.get(f"{side}_hand")
+        if site is None:
+            out[side] = []
+            continue
+        body = int(model.site_bodyid[model.site(site).id])
+        out[side] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
+                     and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    return out
+
+
+def hand_ball_distance(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int],
+                       ball_geom: int, distmax: float = 1.0) -> tuple[float, int, np.ndarray]:
+    """Signed distance (MuJoCo, negative = inside) from the nearest of ``geoms`` to the ball,
+    that geom (-1 if none within ``distmax``) and its point nearest to the ball's centre."""
+    best, best_g, point, buf = distmax, -1, np.zeros(3), np.zeros(6)
+    for g in geoms:
+        d = mujoco.mj_geomDistance(model, data, g, ball_geom, distmax, buf)
+        if d < best:
+            best, best_g, point = d, g, buf[:3].copy()
+    return float(best), best_g, point
+
+
+class BallSurfaceTask(mink.Task):
+    """Drives the signed distance between one hand's geoms and the ball sphere to ``gap``.
+
+    A position task on the hand centre cannot know how thick the hand is or how it is turned;
+    the distance itself can: for a sphere of centre c and radius R it is |p - c| - R with p the
+    hand point nearest to c (MuJoCo's fromto, inside the ball or not), so its Jacobian is
+    u^T J_p with u = (p - c) / |p - c|. The ball is a mocap body: it does not move with q.
+    """
+
+    def __init__(self, geoms: list[int], ball_geom: int, cost: float, gap: float = 0.0):
+        super().__init__(cost=np.array([float(cost)]), gain=1.0)
+        self.geoms = list(geoms)
+        self.ball_geom = ball_geom
+        self.gap = float(gap)
+
+    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
+        """Error [1] and Jacobian [1, nv] from one distance query."""
+        model, data = configuration.model, configuration.data
+        d, g, p = hand_ball_distance(model, data, self.geoms, self.ball_geom)
+        u = p - data.geom_xpos[self.ball_geom]
+        n = float(np.linalg.norm(u))
+        row = np.zeros((1, model.nv))
+        if g >= 0 and n >= 1e-9:  # else out of range, or the ball's centre inside the hand
+            jac = np.zeros((3, model.nv))
+            mujoco.mj_jac(model, data, jac, None, p, int(model.geom_bodyid[g]))
+            row[0] = (u / n) @ jac
+        return np.array([d - self.gap]), row
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[0]
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[1]
+
+    def compute_qp_residual(self, configuration: mink.Configuration
+                            ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The solver's fused path, with a single distance query."""
+        return self._weighted_residual(*self._linearise(configuration))
 
 
 def _virtual_keypoints(track: KeypointTrack) -> tuple[dict[str, np.ndarray],
@@ -281,17 +412,22 @@ def lock_stance(spos: dict[str, np.ndarray], good: np.ndarray, fps: float, heigh
 
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
           progress: Callable[[float], None] | None = None,
-          overrides: dict[str, np.ndarray] | None = None) -> Solved:
+          overrides: dict[str, np.ndarray] | None = None,
+          ball: BallContact | None = None) -> Solved:
     """IK over the whole track; returns the qpos trajectory and the quality report.
 
     ``overrides`` replaces (virtual) keypoint positions [T,3] on the frames where they are
     finite, in the track's coordinates: e.g. hands placed on a ball's surface during contact.
+    ``ball`` adds the ball to the IK (scaled with the human): no hand enters it, and the
+    touching hands' surfaces are pulled onto its surface.
     """
     cfg = config or RetargetConfig()
     track.validate()
     T = track.num_frames
     if T < 2:
         raise KeypointError(f"a keypoint track needs at least 2 frames, got {T}")
+    if ball is not None:
+        ball.validate(T)
     model = floor_model(robot)  # the robot plus the floor (same qpos layout), for the floor limit
     pos, conf = _virtual_keypoints(track)
     for k, arr in (overrides or {}).items():
@@ -312,6 +448,8 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     first = int(np.argmax(good))
     origin = np.array([*pos["mid_hip"][first, :2], 0.0])
     spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
+    if ball is not None:  # same robot/floor geom ids and qpos layout, plus the mocap ball
+        model = ball_model(robot, ball.radius * scale)
     ref = default_pose_points(robot, used)
     stance_frames = 0
     if cfg.lock_stance_feet:
@@ -323,10 +461,13 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     for k in used:
         tasks[k] = mink.FrameTask(kmap[k], _frame_kind(model, kmap[k]),
                                   position_cost=cfg.costs[k], orientation_cost=0.0)
+    lm = cfg.orientation_lm_damping
+    if lm is None:
+        lm = 1.0 if ball is not None else 0.0
     pelvis_task = mink.FrameTask(robot.root_body, "body", position_cost=0.0,
-                                 orientation_cost=cfg.pelvis_orientation_cost)
+                                 orientation_cost=cfg.pelvis_orientation_cost, lm_damping=lm)
     torso_task = mink.FrameTask(robot.anchor_body, "body", position_cost=0.0,
-                                orientation_cost=cfg.torso_orientation_cost)
+                                orientation_cost=cfg.torso_orientation_cost, lm_damping=lm)
     posture = mink.PostureTask(model, cost=cfg.posture_cost)
     q_default = model.qpos0.copy()
     q_default[2] = robot.default_root_height
@@ -411,6 +552,28 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             collision_detection_distance=0.1))
     fallback = [conf_limit] + ([floor_limit] if foot_geoms and cfg.floor_limit else [])
     relaxed = 0
+    ball_tasks: dict[int, BallSurfaceTask] = {}
+    ball_relaxed, ball_task_frames = 0, 0
+    ball_limit: mink.CollisionAvoidanceLimit | None = None
+    ball_geom = -1
+    if ball is not None:
+        ball_geom = model.geom(BALL_GEOM).id
+        ball_mocap = int(model.body_mocapid[model.body(BALL_BODY).id])
+        ball_s = origin + scale * (np.asarray(ball.centre, dtype=np.float64) - origin)
+        hands = hand_geoms(model, robot)
+        all_hand = [g for side in HAND_SIDES for g in hands[side]]
+        if all_hand:
+            # detection distance: more than a hand moves in one IK step, so none jumps inside
+            ball_limit = mink.CollisionAvoidanceLimit(
+                model, geom_pairs=[(all_hand, [ball_geom])],
+                minimum_distance_from_collisions=cfg.ball_margin_m,
+                collision_detection_distance=0.15)
+            conf_limit_list.append(ball_limit)
+            fallback.append(ball_limit)
+        ball_tasks = {i: BallSurfaceTask(hands[side], ball_geom, cfg.ball_contact_cost,
+                                         cfg.ball_contact_gap_m)
+                      for i, side in enumerate(HAND_SIDES) if hands[side]}
+    no_ball = [lim for lim in fallback if lim is not ball_limit]
     # contact lock: a robot sole that touched the floor on the previous frame stays where it
     # was while the human's ankle moves slowly (the foot is planted, not sliding)
     sole_geoms = {s_: [g for g in foot_geoms if model.geom_bodyid[g] ==
@@ -428,11 +591,66 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     planted: dict[str, np.ndarray] = {}
     locked_frames = 0
     lifted = 0
+    settled, pushed = 0, 0
+
+    def ik_step(active: list, step: float, limits: list, is_first: bool) -> None:
+        """One IK iteration in place; falls back to fewer limits when the QP has no solution."""
+        nonlocal relaxed, ball_relaxed, pushed
+        tasks = list(active)
+        for task in ball_tasks.values():  # a hand inside the ball is pushed out to its surface
+            if task not in tasks and hand_ball_distance(model, config_ik.data, task.geoms,
+                                                        ball_geom, 0.05)[0] < 0.0:
+                tasks.append(task)
+                pushed += 1
+        try:
+            vel = mink.solve_ik(config_ik, tasks, step, cfg.solver, damping=cfg.damping,
+                                limits=limits)
+        except mink.exceptions.NoSolutionFound:
+            # the targets put a limb inside the body and the self-collision limit cannot
+            # be met this step: solve without it (reported as a relaxed frame)
+            relaxed += 1
+            lim = fallback if is_first else [*fallback, vel_limit]
+            try:
+                vel = mink.solve_ik(config_ik, tasks, step, cfg.solver, damping=cfg.damping,
+                                    limits=lim)
+            except mink.exceptions.NoSolutionFound:
+                if ball is None:
+                    raise
+                # the ball moved into a hand faster than the joints may move it out
+                ball_relaxed += 1
+                lim = no_ball if is_first else [*no_ball, vel_limit]
+                vel = mink.solve_ik(config_ik, tasks, step, cfg.solver, damping=cfg.damping,
+                                    limits=lim)
+        config_ik.integrate_inplace(vel, step)
+
+    def ball_penetration() -> float:
+        """Deepest hand inside the ball now (0 when none is)."""
+        d = [hand_ball_distance(model, config_ik.data, task.geoms, ball_geom, 0.05)[0]
+             for task in ball_tasks.values()]
+        return max(0.0, -min(d, default=0.0))
+
+    def lift_feet() -> bool:
+        """Lift the whole robot out of a residual floor dip the floor limit let through."""
+        low = lowest_point(model, config_ik.data, foot_geoms) if foot_geoms else 0.0
+        if low >= -1e-4:
+            return False
+        q_up = config_ik.q.copy()
+        q_up[2] -= low
+        config_ik.update(q_up)
+        return True
+
     for t in range(T):
         if not good[t] and t > 0:
             qpos[t] = qpos[t - 1]
             continue
         active = frame_targets(t)
+        if ball is not None:
+            config_ik.data.mocap_pos[ball_mocap] = ball_s[t]
+            config_ik.update()
+            for i, task in ball_tasks.items():
+                if ball.touching[t, i]:
+                    active.append(task)
+                    ball_task_frames += 1
         if cfg.lock_stance_feet and t > first:
             for s_, task in lock_tasks.items():
                 if s_ in planted and ankle_speed[s_][t] < cfg.stance_speed_mps:
@@ -443,23 +661,19 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         limits = conf_limit_list if t == first else [*conf_limit_list, vel_limit]
         step = dt if t == first else dt / n_iter
         for _ in range(n_iter):
-            try:
-                vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
-                                    limits=limits)
-            except mink.exceptions.NoSolutionFound:
-                # the targets put a limb inside the body and the self-collision limit cannot
-                # be met this step: solve without it (reported as a relaxed frame)
-                relaxed += 1
-                lim = fallback if t == first else [*fallback, vel_limit]
-                vel = mink.solve_ik(config_ik, active, step, cfg.solver, damping=cfg.damping,
-                                    limits=lim)
-            config_ik.integrate_inplace(vel, step)
-        q_t = config_ik.q.copy()
-        low = lowest_point(model, config_ik.data, foot_geoms) if foot_geoms else 0.0
-        if low < -1e-4:  # a residual dip the floor limit let through: lift the whole robot
-            q_t[2] -= low
-            config_ik.update(q_t)
+            ik_step(active, step, limits, t == first)
+        # the ball is moved, not driven: one it carried into a hand, or lifting the whole
+        # robot out of the floor, can leave a hand inside it; settle with a few more steps
+        was_lifted = False
+        for _ in range(cfg.ball_settle_iterations if ball_tasks else 0):
+            was_lifted |= lift_feet()
+            if ball_penetration() <= cfg.ball_tolerance_m:
+                break
+            settled += 1
+            ik_step(active, step, limits, t == first)
+        if lift_feet() or was_lifted:
             lifted += 1
+        q_t = config_ik.q.copy()
         qpos[t] = q_t
         planted = {}
         for s_ in robot.foot_sites:
@@ -471,6 +685,10 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         qpos[:first] = qpos[first]
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
                             foot_geoms, good)
+    if ball is not None:
+        report.update(ball_contact_hand_frames=ball_task_frames,
+                      ball_limit_relaxed_steps=ball_relaxed, ball_push_out_steps=pushed,
+                      ball_settle_steps=settled)
     report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
                   human_stance_frames=stance_frames, foot_lock_frames=locked_frames,
                   self_collision_relaxed_steps=relaxed, self_collision_pairs=len(self_pairs),

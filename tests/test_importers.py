@@ -12,7 +12,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from skills.importers import import_motion_file
-from skills.importers.ballplay import hand_ball_gap
+from skills.importers.ballplay import hand_ball_gap, hand_ball_gaps
 from skills.kinematics import resample, robot_model
 from skills.motion import MotionError
 from skills.robots import get_robot
@@ -100,11 +100,7 @@ def test_ballplay_onto_humanoid(clip):
     np.testing.assert_allclose(motion.object_pos, expected, atol=0.02)
     assert np.array_equal(motion.contact[:, 0] > 0.5, raw[:, 336] > 0.5)
     assert motion.meta["object"]["kind"] == "ball"
-    # hands within a few centimetres of the ball on contact frames
-    gap = hand_ball_gap(robot, motion, report["ball_radius_m"])
-    on = raw[:, 336] > 0.5
-    assert np.mean(np.abs(gap[on])) < 0.03
-    assert np.percentile(np.abs(gap[on]), 90) < 0.05
+    check_hands_on_ball(robot, motion, report, raw)
     assert report["joint_limit_violations"] == 0
     model = robot_model(robot)
     jids = [model.joint(n).id for n in robot.joint_names]
@@ -112,6 +108,23 @@ def test_ballplay_onto_humanoid(clip):
     assert np.all(motion.joint_pos <= model.jnt_range[jids, 1] + 1e-5)
     assert report["foot_penetration_max_mm"] < 1.0
     assert report["mean_keypoint_error_m"] < 0.05
+
+
+def check_hands_on_ball(robot, motion, report: dict, raw: np.ndarray) -> None:
+    """Hands on the ball's surface, not in it: the report's figures, re-measured with MuJoCo."""
+    assert report["warnings"] == []
+    # the brief: mean |gap| of the touching hands under 1.5 cm on contact frames, no hand geom
+    # more than 1 cm inside the ball on any frame
+    assert report["hand_ball_gap_contact_mean_m"] < 0.015
+    assert 0.0 <= report["hand_ball_penetration_max_m"] < 0.01
+    assert report["hand_ball_gap_contact_max_m"] >= report["hand_ball_gap_contact_mean_m"]
+    gaps = hand_ball_gaps(robot, motion, report["ball_radius_m"])
+    assert report["hand_ball_penetration_max_m"] == pytest.approx(max(0.0, -gaps.min()))
+    # the nearer hand on every contact frame, measured independently of the touching rule
+    on = raw[:, 336] > 0.5
+    nearer = hand_ball_gap(robot, motion, report["ball_radius_m"])
+    assert np.mean(np.abs(nearer[on])) < 0.015
+    assert report["ball_contact_hand_frames"] >= on.sum()
 
 
 def test_npz_round_trip_and_robot_check(tmp_path):
@@ -207,14 +220,45 @@ def test_general_refusals(tmp_path):
         import_motion_file(p, "npz", "humanoid", fps=1e-300)  # a unit mistake, not a motion
 
 
-def test_ballplay_onto_g1():
+@pytest.mark.parametrize("clip", [PICK, LAYUP], ids=["pick", "layup"])
+def test_ballplay_onto_g1(clip):
     need_g1()
-    need_data(PICK)
-    result = import_motion_file(PICK, "ballplay_pt", "g1")
+    need_data(clip)
+    raw = torch.load(clip, map_location="cpu", weights_only=True).numpy()
+    result = import_motion_file(clip, "ballplay_pt", "g1")
     rep = result.report
     assert result.motion.robot == "g1" and result.motion.has_object
     assert 0.6 < rep["scale"] < 0.95  # the G1 is a smaller human
     assert rep["joint_limit_violations"] == 0
     assert rep["foot_penetration_max_mm"] < 1.0
-    assert rep["hand_ball_gap_contact_mean_m"] < 0.04
+    check_hands_on_ball(get_robot("g1"), result.motion, rep, raw)
     assert rep["mean_keypoint_error_m"] < 0.06
+
+
+def test_ballplay_motionless_ball_or_no_contact_imports_with_a_warning(tmp_path):
+    """An untracked (motionless) ball or a clip without contact frames still imports; the
+    report says what is wrong instead of giving hand-ball figures that mean nothing."""
+    need_data(PICK)
+    raw = torch.load(PICK, map_location="cpu", weights_only=True)[150:230].clone()
+    assert (raw[:, 336] > 0.5).any()  # the slice has the pick-up's contact frames
+    still = raw.clone()
+    still[:, 324:327] = still[0, 324:327]  # the ball stays where it lay on the floor
+    torch.save(still, tmp_path / "still.pt")
+    rep = import_motion_file(tmp_path / "still.pt", "ballplay_pt", "humanoid").report
+    assert len(rep["warnings"]) == 1 and "ball never moves" in rep["warnings"][0]
+    assert rep["ball_contact_hand_frames"] == 0  # nothing is pulled onto an untracked ball
+    assert rep["hand_ball_penetration_max_m"] < 0.01  # but the hands still stay out of it
+    none = raw.clone()
+    none[:, 336] = 0.0
+    torch.save(none, tmp_path / "none.pt")
+    result = import_motion_file(tmp_path / "none.pt", "ballplay_pt", "humanoid")
+    rep = result.report
+    assert len(rep["warnings"]) == 1 and "no hand-ball contact frames" in rep["warnings"][0]
+    assert rep["contact_frames"] == 0 and "hand_ball_gap_contact_mean_m" not in rep
+    assert rep["hand_ball_penetration_max_m"] < 0.01
+    assert result.motion.num_frames == 80 and result.motion.has_object
+    both = still.clone()
+    both[:, 336] = 0.0
+    torch.save(both, tmp_path / "both.pt")
+    rep = import_motion_file(tmp_path / "both.pt", "ballplay_pt", "humanoid").report
+    assert len(rep["warnings"]) == 2

@@ -1,15 +1,30 @@
-"""Retargeting keypoints onto robots with mink: round trip, constraints, refusals."""
+"""Retargeting keypoints onto robots with mink: round trip, constraints, refusals, and a
+ball the hands touch but never enter."""
 
 from __future__ import annotations
 
 import os
 
+import mink
+import mujoco
 import numpy as np
 import pytest
 
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import qpos_trajectory, robot_model, site_positions
-from skills.retarget import RetargetConfig, retarget
+from skills.retarget import (
+    BALL_GEOM,
+    HAND_SIDES,
+    BallContact,
+    BallSurfaceTask,
+    RetargetConfig,
+    ball_model,
+    floor_model,
+    hand_ball_distance,
+    hand_geoms,
+    retarget,
+    solve,
+)
 from skills.robots import get_robot
 from skills.robots.g1 import find_g1_mjcf
 from tests.test_kinematics import swing_motion
@@ -148,3 +163,86 @@ def test_foot_height_above_floor_is_mujocos():
         data.qpos[2] += 0.05
         mujoco.mj_kinematics(model, data)
         assert lowest_point(model, data, geoms) == pytest.approx(base + 0.05, abs=1e-6)
+
+
+def _gaps_on_ball_model(robot, solved, ball: np.ndarray, radius: float) -> np.ndarray:
+    """[T,2] signed hand-ball distances of a solved track, re-measured with MuJoCo."""
+    model = ball_model(robot, radius * solved.scale)
+    data = mujoco.MjData(model)
+    hands = hand_geoms(model, robot)
+    centre = solved.transform(ball)
+    out = np.zeros((len(ball), 2))
+    for t in range(len(ball)):
+        data.qpos[:] = solved.qpos[t]
+        data.mocap_pos[0] = centre[t]
+        mujoco.mj_kinematics(model, data)
+        for i, side in enumerate(HAND_SIDES):
+            out[t, i] = hand_ball_distance(model, data, hands[side], model.geom(BALL_GEOM).id)[0]
+    return out
+
+
+def test_ball_surface_task_jacobian_is_the_distance_derivative():
+    """The contact task's Jacobian matches finite differences of MuJoCo's signed distance,
+    outside the ball and inside it (the case the push-out relies on)."""
+    for name in ["humanoid"] + (["g1"] if find_g1_mjcf()[0] is not None else []):
+        robot = get_robot(name)
+        model = ball_model(robot, 0.12)
+        plain = floor_model(robot)
+        # the ball comes last: robot and floor geom ids are the floor model's
+        assert model.ngeom == plain.ngeom + 1 and model.nq == plain.nq
+        assert model.geom(BALL_GEOM).id == plain.ngeom
+        task = BallSurfaceTask(hand_geoms(model, robot)["right"], model.geom(BALL_GEOM).id,
+                               cost=1.0)
+        conf = mink.Configuration(model)
+        q = model.key_qpos[0].copy() if model.nkey else model.qpos0.copy()
+        conf.update(q)
+        hand = conf.data.site_xpos[model.site(robot.interaction_links["right_hand"]).id]
+        rng = np.random.default_rng(1)
+        for offset in (0.16, 0.12):  # ball centre this far from the palm site: apart / inside
+            conf.data.mocap_pos[0] = hand + np.array([0.0, -offset, 0.02])
+            conf.update(q)
+            e0 = task.compute_error(conf)[0]
+            assert (e0 < 0) == (offset == 0.12), (name, offset, e0)
+            J = task.compute_jacobian(conf)
+            for _ in range(3):
+                v = rng.normal(size=model.nv)
+                eps = 1e-6
+                q2 = q.copy()
+                mujoco.mj_integratePos(model, q2, v, eps)
+                conf.update(q2)
+                fd = (task.compute_error(conf)[0] - e0) / eps
+                conf.update(q)
+                assert fd == pytest.approx(float(J[0] @ v), rel=1e-3, abs=1e-5), name
+
+
+def test_ball_contact_keeps_hand_out_of_and_on_the_ball():
+    """A ball placed where the hand's keypoints are: without it in the IK the hand sinks in,
+    with it the hand stays out, and on contact frames its surface sits on the ball's."""
+    robot = get_robot("humanoid")
+    motion = swing_motion(robot, fps=30.0, seconds=1.0)
+    track = keypoints_of(robot, motion)
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    T = track.num_frames
+    ball = np.zeros((T, 3))
+    for t in range(T):  # 9 cm off the palm, along its normal: the 12 cm ball swallows the hand
+        data.qpos[:] = q[t]
+        mujoco.mj_kinematics(model, data)
+        geom = model.geom("right_hand_geom").id
+        ball[t] = data.geom_xpos[geom] + 0.09 * data.geom_xmat[geom].reshape(3, 3)[:, 1]
+    touching = np.zeros((T, 2), dtype=bool)
+    touching[T // 2:, 1] = True  # the right hand holds it for the second half
+    free = solve(track, robot)
+    gaps_free = _gaps_on_ball_model(robot, free, ball, 0.12)
+    assert gaps_free[:, 1].min() < -0.02  # the test is meaningful: the hand goes in
+    solved = solve(track, robot, ball=BallContact(centre=ball, radius=0.12, touching=touching))
+    gaps = _gaps_on_ball_model(robot, solved, ball, 0.12)
+    assert gaps.min() > -0.005  # penetration under 5 mm on every frame, both hands
+    assert np.abs(gaps[touching]).mean() < 0.005  # on contact frames: on the surface
+    rep = solved.report
+    assert rep["ball_contact_hand_frames"] == int(touching.sum())
+    assert rep["joint_limit_violations"] == 0 and rep["foot_penetration_max_mm"] < 1.0
+    with pytest.raises(KeypointError, match="do not match the track"):
+        solve(track, robot, ball=BallContact(centre=ball[:3], radius=0.12, touching=touching))

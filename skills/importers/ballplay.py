@@ -2,7 +2,10 @@
 
 The human's body positions become a keypoint track that is retargeted onto the robot; the
 ball track (scaled with the human) and the hand-ball contact flag become the motion's object
-and contact channels.
+and contact channels. The retargeter holds the ball as a geom: hands never enter it, and on
+contact frames the touching hands' surfaces are pulled onto its surface. The report gives the
+hand-ball gap (signed MuJoCo distance between hand geoms and ball) on contact frames and
+``warnings`` for clips whose ball or contact channel carries no information.
 """
 
 from __future__ import annotations
@@ -17,13 +20,14 @@ from skills.importers import MIN_FRAMES, ImportResult
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import MotionError
-from skills.retarget import solve
+from skills.retarget import HAND_SIDES, BallContact, hand_ball_distance, hand_geoms, solve
 from skills.robots.base import Robot
 
 COLUMNS = 337
 NUM_BODIES = 53
 BALL_RADIUS = 0.12
 DEFAULT_FPS = 60.0
+MOTIONLESS_BALL_M = 0.01  # a ball track spanning less than this was not tracked
 # mocap_humanoid.xml bodies in document order (the order of columns 165..323)
 MOCAP_BODIES = [
     "Pelvis", "L_Hip", "L_Knee", "L_Ankle", "L_Toe", "R_Hip", "R_Knee", "R_Ankle", "R_Toe",
@@ -75,65 +79,135 @@ def keypoints_from_clip(arr: np.ndarray, fps: float) -> KeypointTrack:
                          confidence=np.ones((T, len(names))), detected=np.ones(T, dtype=bool))
 
 
-def hand_overrides(track: KeypointTrack, ball: np.ndarray, contact: np.ndarray,
-                   reach: float = 0.12, palm_offset: float = 0.045) -> dict[str, np.ndarray]:
-    """Hand-centre targets on the ball's surface for the hands touching it on contact frames.
+def hand_centres(track: KeypointTrack) -> dict[str, np.ndarray]:
+    """[T,3] mocap hand centre per side (wrist and knuckles: the back of the hand)."""
+    return {side: sum(track.get(f"{side}_{p}").astype(np.float64)
+                      for p in ("wrist", "index", "pinky")) / 3 for side in HAND_SIDES}
 
-    The mocap hand centre (wrist and knuckles) sits on the back of the hand, several cm off the
-    ball; the robot's hand link is its palm. A hand within ``reach`` of the ball surface on a
-    contact frame is placed at radius + ``palm_offset`` (about half a hand thickness plus the
-    palm box corners) from the centre, towards the human hand.
+
+def touching_hands(track: KeypointTrack, ball: np.ndarray, contact: np.ndarray,
+                   reach: float = 0.12) -> np.ndarray:
+    """[T,2] (left, right): which hands touch the ball, only on contact frames.
+
+    The flag says the ball is touched, not by which hand: a hand whose mocap centre is within
+    ``reach`` of the ball's surface touches it (both when a ball is carried in two hands), and
+    on a contact frame with neither that close, the nearer hand does.
+    """
+    centres = hand_centres(track)
+    dist = np.stack([np.linalg.norm(centres[s] - ball, axis=1) - BALL_RADIUS
+                     for s in HAND_SIDES], axis=1)
+    on = np.asarray(contact, dtype=float) > 0.5
+    touch = (dist < reach) & on[:, None]
+    nearest = np.zeros_like(touch)
+    nearest[np.arange(len(dist)), np.argmin(dist, axis=1)] = True
+    return touch | (nearest & on[:, None] & ~touch.any(axis=1, keepdims=True))
+
+
+def hand_overrides(track: KeypointTrack, ball: np.ndarray, touching: np.ndarray,
+                   palm_offset: float = 0.045) -> dict[str, np.ndarray]:
+    """Hand-centre targets beside the ball for the touching hands (``touching_hands``).
+
+    They say where on the ball a hand goes (towards the human hand, at radius + ``palm_offset``
+    from the centre); how close it gets is the retargeter's ball contact task's job, which
+    puts the hand's surface on the ball's whatever the robot hand's thickness.
     """
     out = {}
-    for side in ("left", "right"):
-        parts = [track.get(f"{side}_{p}").astype(np.float64) for p in ("wrist", "index", "pinky")]
-        centre = sum(parts) / 3
+    for i, (side, centre) in enumerate(hand_centres(track).items()):
         offset = centre - ball
         dist = np.linalg.norm(offset, axis=1)
-        touch = (contact > 0.5) & (dist - BALL_RADIUS < reach)
+        touch = touching[:, i] & (dist > 1e-6)
         target = np.full_like(centre, np.nan)
-        unit = offset[touch] / dist[touch, None]
-        target[touch] = ball[touch] + unit * (BALL_RADIUS + palm_offset)
+        target[touch] = ball[touch] + offset[touch] / dist[touch, None] * (BALL_RADIUS
+                                                                           + palm_offset)
         out[f"{side}_hand"] = target
     return out
 
 
-def hand_ball_gap(robot: Robot, motion, radius: float) -> np.ndarray | None:
-    """[T] distance from the ball's surface to the nearer hand's collision geometry (MuJoCo)."""
+def hand_ball_gaps(robot: Robot, motion, radius: float) -> np.ndarray | None:
+    """[T,2] signed distance (m, negative = inside, capped at 1 m) from each hand's collision
+    geoms (left, right) to the ball of ``radius`` at the motion's object position, by MuJoCo.
+
+    Measured on the finished motion, not inside the IK, so the report shows what is stored.
+    None when the robot has no hand geoms; a hand without geoms reads +inf.
+    """
     from skills.kinematics import qpos_trajectory
     from skills.robots.scene import OBJECT_GEOM, build_scene_model
 
     model = build_scene_model(robot, {"kind": "ball", "radius": radius, "mass": 0.6})
     data = mujoco.MjData(model)
-    hand_bodies = {int(model.site_bodyid[model.site(robot.interaction_links[k]).id])
-                   for k in ("left_hand", "right_hand") if k in robot.interaction_links}
-    geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in hand_bodies
-             and (model.geom_contype[g] or model.geom_conaffinity[g])]
-    if not geoms:
+    hands = hand_geoms(model, robot)
+    if not any(hands.values()):
         return None
     ball_geom = model.geom(OBJECT_GEOM).id
     ball_adr = model.jnt_qposadr[model.joint("object_free").id]
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
-    gaps = np.zeros(motion.num_frames)
+    gaps = np.full((motion.num_frames, 2), np.inf)
     for t in range(motion.num_frames):
         data.qpos[:q.shape[1]] = q[t]
         data.qpos[ball_adr:ball_adr + 3] = motion.object_pos[t]
         data.qpos[ball_adr + 3:ball_adr + 7] = [1, 0, 0, 0]
         mujoco.mj_kinematics(model, data)
-        gaps[t] = min(mujoco.mj_geomDistance(model, data, g, ball_geom, 1.0, None)
-                      for g in geoms)
+        for i, side in enumerate(HAND_SIDES):
+            if hands[side]:
+                gaps[t, i] = hand_ball_distance(model, data, hands[side], ball_geom)[0]
     return gaps
 
 
+def hand_ball_gap(robot: Robot, motion, radius: float) -> np.ndarray | None:
+    """[T] signed distance from the ball's surface to the nearer hand's collision geoms."""
+    gaps = hand_ball_gaps(robot, motion, radius)
+    return None if gaps is None else gaps.min(axis=1)
+
+
+def gap_figures(gaps: np.ndarray, touching: np.ndarray) -> dict[str, float]:
+    """Report figures: |gap| of the touching hands on contact frames, worst penetration.
+
+    Every (contact frame, touching hand) is one sample, so a two-handed carry counts both
+    hands. Penetration is over all frames and both hands: a hand inside the ball is wrong
+    whether or not the clip flags contact.
+    """
+    out = {"hand_ball_penetration_max_m": float(max(0.0, -float(np.min(gaps))))}
+    on = np.abs(gaps[touching & np.isfinite(gaps)])
+    if on.size:
+        out.update(hand_ball_gap_contact_mean_m=float(on.mean()),
+                   hand_ball_gap_contact_max_m=float(on.max()))
+    return out
+
+
+def ball_extent(ball: np.ndarray) -> float:
+    """Largest per-axis range of the ball track (m): near 0 for a ball that was not tracked."""
+    return float(np.ptp(ball, axis=0).max())
+
+
+def clip_warnings(ball: np.ndarray, contact: np.ndarray) -> list[str]:
+    """What makes a clip's hand-ball figures meaningless, in words for the import report."""
+    out = []
+    extent = ball_extent(ball)
+    if extent < MOTIONLESS_BALL_M:
+        out.append(f"the ball never moves (its track spans {extent * 100:.2f} cm, under "
+                   f"{MOTIONLESS_BALL_M * 100:.0f} cm): it was probably not tracked, so the "
+                   "hands are not pulled onto it (they are still kept out of it)")
+    if not (np.asarray(contact) > 0.5).any():
+        out.append("the clip has no hand-ball contact frames (column 336 is 0 throughout): "
+                   "no hand is put on the ball and there is no contact gap to report")
+    return out
+
+
 def import_ballplay(path: Path, robot: Robot, fps: float | None) -> ImportResult:
+    """Retarget the clip's human onto ``robot`` with its hands on (never in) the ball."""
     arr = load_tensor(path)
     rate = float(fps) if fps is not None else DEFAULT_FPS
     track = keypoints_from_clip(arr, rate)
     ball_raw = arr[:, 324:327]
     contact = (arr[:, 336:337] > 0.5).astype(np.float64)
+    warnings = clip_warnings(ball_raw, contact[:, 0])
+    touching = touching_hands(track, ball_raw, contact[:, 0])
+    # an untracked ball is not where the hands are: avoid it, but do not pull hands onto it
+    pull = touching if ball_extent(ball_raw) >= MOTIONLESS_BALL_M else np.zeros_like(touching)
     try:
-        solved = solve(track, robot, overrides=hand_overrides(track, ball_raw, contact[:, 0]))
+        solved = solve(track, robot, overrides=hand_overrides(track, ball_raw, pull),
+                       ball=BallContact(centre=ball_raw, radius=BALL_RADIUS, touching=pull))
     except KeypointError as exc:
         raise MotionError(f"cannot retarget the clip: {exc}") from exc
     ball = solved.transform(ball_raw)
@@ -143,18 +217,16 @@ def import_ballplay(path: Path, robot: Robot, fps: float | None) -> ImportResult
     q = solved.qpos
     report = dict(solved.report)
     report.update(format="ballplay_pt", ball_radius_m=BALL_RADIUS * solved.scale,
-                  contact_frames=int(contact.sum()), ball_max_height_m=float(ball[:, 2].max()))
+                  contact_frames=int(contact.sum()), ball_max_height_m=float(ball[:, 2].max()),
+                  warnings=warnings)
     motion = motion_from_qpos(
         robot, rate, q[:, :3], q[:, 3:7], q[:, jq], object_pos=ball, object_quat=ball_quat,
         contact=contact,
         meta={"source": Path(path).name, "format": "ballplay_pt", "object": {
             "kind": "ball", "radius": BALL_RADIUS * solved.scale},
             "contact_channels": ["hand_ball"], "scale": solved.scale})
-    gap = hand_ball_gap(robot, motion, BALL_RADIUS * solved.scale)
-    if gap is not None and contact.any():
-        on = gap[contact[:, 0] > 0]
-        report.update(hand_ball_gap_contact_mean_m=float(np.mean(np.abs(on))),
-                      hand_ball_gap_contact_max_m=float(np.max(np.abs(on))),
-                      hand_ball_penetration_max_m=float(max(0.0, -on.min())))
+    gaps = hand_ball_gaps(robot, motion, BALL_RADIUS * solved.scale)
+    if gaps is not None:
+        report.update(gap_figures(gaps, touching))
     motion = motion.with_meta(report=report)
     return ImportResult(motion=motion, report=report)
