@@ -446,3 +446,24 @@ def test_target_terms_can_target_the_object(kick):
         env.close()
     with pytest.raises(SkillError, match="has none"):
         build_skill("no-ball", robot, motion, inter)
+
+
+def test_a_train_config_declares_the_object_terms(kick):
+    from skills.train.job import env_config
+
+    skill = _placed_skill(kick)
+    cfg = env_config({"reward_mode": "hoi", "hoi_variant": "paper",
+                      "rewards": {"hoi_lambda_op": 10.0}}, [skill])
+    assert list(cfg.rewards) == ["hoi"]
+    assert cfg.rewards["hoi"].params["lambda_op"] == 10.0  # the override, on the paper's
+    assert cfg.rewards["hoi"].params["lambda_floor"] == 5.0
+    assert "object_state" in cfg.observations["actor"]
+    assert "ref_object_state" in cfg.observations["critic"]
+    assert {"pickup", "layup", "dribble", "placed"} <= set(cfg.outcomes)
+    assert cfg.commands.chain is False
+    additive = env_config({}, [skill])
+    assert "target_pos" in additive.rewards and "object_state" in additive.observations["actor"]
+    with pytest.raises(ValueError, match="unknown reward setting"):
+        env_config({"rewards": {"hoi_lambda_op": 1.0}}, [skill])  # not declared in additive
+    with pytest.raises(ValueError, match="needs skills with an object"):
+        env_config({"reward_mode": "hoi"}, [])

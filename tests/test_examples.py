@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from skills.examples import EXAMPLES, get_example
+from skills.examples.library import SQUEEZE
 from skills.goals import GoalError
 from skills.kinematics import link_trajectory, qpos_trajectory, robot_model
 from skills.motion import Motion
@@ -226,8 +227,9 @@ def test_ball_clip_is_a_valid_object_skill(built, name: str) -> None:
 @pytest.mark.parametrize("name", BALL_EXAMPLES)
 def test_held_ball_sits_between_the_palms_on_their_surface(built, name: str) -> None:
     """On contact frames each hand's box is on the ball (MuJoCo signed distance within
-    [-1, 1.5] cm) and the centre is the midpoint of the hands; off them no hand is inside it,
-    and the ball never enters the rest of the body."""
+    [-1, 1.5] cm, the pickup's pressing ``SQUEEZE`` into it) and the centre is the midpoint
+    of the hands; off them no hand is inside it, and the ball never enters the rest of the
+    body."""
     ex = get_example(name)
     motion, _ = built[name]
     robot, model, data, qpos, sites, hands = _ball_scene(ex, motion)
@@ -248,7 +250,11 @@ def test_held_ball_sits_between_the_palms_on_their_surface(built, name: str) -> 
             mid = 0.5 * (data.site_xpos[sites[0]] + data.site_xpos[sites[1]])
             offsets.append(motion.object_pos[t] - mid)
     assert gaps[held].min() >= -0.01 and gaps[held].max() <= 0.015, gaps[held]
-    assert np.abs(gaps[held]).max() < 1e-3, "the palms touch the ball"
+    # holding, the palms press up to the library's squeeze into the ball (a grip that
+    # friction can carry), and all of it for most of the hold
+    squeeze = SQUEEZE if name == "example-ball-pickup" else 0.0
+    assert gaps[held].max() < 1e-3 and gaps[held].min() > squeeze - 1e-3, "the palms grip"
+    assert np.mean(np.abs(gaps[held] - squeeze) < 1e-3) > 0.7, "the palms squeeze the ball"
     assert gaps[~held].min() > -1e-4, "a free hand goes into the ball"
     assert np.abs(np.array(offsets)).max() < 1e-4, "the held ball is not between the palms"
     assert body_gap > 0.0, "the ball goes into the body"

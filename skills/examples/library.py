@@ -152,8 +152,14 @@ PICKUP_KEYS = [
     Key(2.7, CHEST),
     Key(3.3, CHEST),
 ]
+# holding, the palms press this far into the ball, as hands do: the tracking servos then
+# push on it and friction carries it (a hold at gap 0 has no normal force: the simulated
+# ball slips out of a policy that tracks the reference exactly)
+SQUEEZE = -0.008
+SQUEEZE_S = 0.1  # from touching to the full squeeze (and back before a release)
 PICKUP_GRIP = [Grip(0.0, None), Grip(0.3, None), Grip(1.0, 0.08), Grip(1.45, 0.04),
-               Grip(PICKUP_GRASP_S, 0.0), Grip(3.3, 0.0)]
+               Grip(PICKUP_GRASP_S, 0.0), Grip(PICKUP_GRASP_S + SQUEEZE_S, SQUEEZE),
+               Grip(3.3, SQUEEZE)]
 
 
 # both clips hold the ball at the chest at the height whose drop rebounds to its apex
@@ -195,6 +201,8 @@ BOUNCE_KEYS = [
     Key(2.35, CHEST),
     Key(2.9, CHEST),
 ]
+# (the palms touch the ball without the pickup's squeeze: opening a squeeze before the release
+# moves the hands' midpoint, which throws the ball off the catch)
 BOUNCE_GRIP = [Grip(0.0, 0.0), Grip(RELEASE_S, 0.0), Grip(RELEASE_S + 0.12, 0.06),
                Grip(CATCH_S - 0.12, 0.05), Grip(CATCH_S, 0.0), Grip(2.9, 0.0)]
 
