@@ -62,3 +62,23 @@ def test_a_checkpoint_of_the_earlier_code_drives_its_environment_as_before(recor
     got = checkpoint_trace(CHECKPOINT)
     for key in ("checkpoint/actions", "checkpoint/reward"):
         _close(key, got[key], recorded[key])
+
+
+def test_a_checkpoint_of_the_earlier_code_still_evaluates_and_replays():
+    """A checkpoint written before objects existed (no object terms, flat reward settings)
+    evaluates (SR, GSR, no object figures) and replays through today's code."""
+    from skills.evaluate import EvalConfig, evaluate, policy_env, rollout
+    from skills.examples.library import get_example
+
+    ex = get_example("example-forehand")
+    env, policy, skills = policy_env(CHECKPOINT, lambda _id: ex.motion(), num_envs=2, nthread=1)
+    try:
+        assert env.object is None
+        report = evaluate(env, policy, skills, EvalConfig(episodes=2, num_envs=2))
+        assert 0.0 <= report["sr"] <= 1.0 and len(report["skills"][0]["outcomes"]) == 2
+        assert "object_success_rate" not in report
+        replay = rollout(env, policy, 0, skills[0], None)
+        assert replay["frames"] and "object_pos" not in replay["frames"][0]
+        assert replay["object"] == {"kind": "none"}
+    finally:
+        env.close()
