@@ -53,7 +53,7 @@ def ballplay_skill(clip: str, success: str):
     half = max(2, int(round(0.1 * motion.fps)))
     window = [max(0, first - half), min(motion.num_frames - 1, first + half)]
     robot = get_robot("humanoid")
-    obj = {**motion.meta["object"], "mass": 0.6, "restitution": 0.8, "success": success}
+    obj = {**motion.meta["object"], "success": success}
     skill = build_skill(f"ballplay-{clip.split('_')[2]}", robot, motion,
                         {"link": "right_hand", "contact_frame": first, "window": window},
                         obj=obj)

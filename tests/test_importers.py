@@ -17,6 +17,7 @@ from skills.kinematics import resample, robot_model
 from skills.motion import MotionError
 from skills.robots import get_robot
 from skills.robots.g1 import find_g1_mjcf
+from skills.skill import SkillObject
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("STUDIO_SHARED_DATA", REPO.parent / "shared" / "data"))
@@ -100,6 +101,10 @@ def test_ballplay_onto_humanoid(clip):
     np.testing.assert_allclose(motion.object_pos, expected, atol=0.02)
     assert np.array_equal(motion.contact[:, 0] > 0.5, raw[:, 336] > 0.5)
     assert motion.meta["object"]["kind"] == "ball"
+    # a skill built on the import gets a basketball and the rule the clip's name suggests
+    obj = SkillObject.from_dict(motion.meta["object"])
+    assert obj.mass == 0.6 and obj.restitution == 0.8
+    assert obj.success == ("pickup" if clip == PICK else "layup")
     check_hands_on_ball(robot, motion, report, raw)
     assert report["joint_limit_violations"] == 0
     model = robot_model(robot)

@@ -194,6 +194,24 @@ def clip_warnings(ball: np.ndarray, contact: np.ndarray) -> list[str]:
     return out
 
 
+# a basketball: 0.6 kg; SkillMimic's ball bounces with restitution about 0.8
+BALL_MASS = 0.6
+BALL_RESTITUTION = 0.8
+# BallPlay-M names a clip after its skill (001_007pickle_pick_000, ..._layup_...): the success
+# rule a coach would pick for it (``skills.skill.SUCCESS_RULES``)
+_RULE_OF_NAME = (("pick", "pickup"), ("layup", "layup"), ("shot", "layup"),
+                 ("dribble", "dribble"), ("drib", "dribble"))
+
+
+def success_rule(name: str) -> str:
+    """The object success rule a clip's name suggests ("none" if it names no known skill)."""
+    words = name.lower().replace("-", "_").replace(".", "_").split("_")
+    for key, rule in _RULE_OF_NAME:
+        if any(w.startswith(key) for w in words):
+            return rule
+    return "none"
+
+
 def import_ballplay(path: Path, robot: Robot, fps: float | None) -> ImportResult:
     """Retarget the clip's human onto ``robot`` with its hands on (never in) the ball."""
     arr = load_tensor(path)
@@ -223,7 +241,8 @@ def import_ballplay(path: Path, robot: Robot, fps: float | None) -> ImportResult
         robot, rate, q[:, :3], q[:, 3:7], q[:, jq], object_pos=ball, object_quat=ball_quat,
         contact=contact,
         meta={"source": Path(path).name, "format": "ballplay_pt", "object": {
-            "kind": "ball", "radius": BALL_RADIUS * solved.scale},
+            "kind": "ball", "radius": BALL_RADIUS * solved.scale, "mass": BALL_MASS,
+            "restitution": BALL_RESTITUTION, "success": success_rule(Path(path).name)},
             "contact_channels": ["hand_ball"], "scale": solved.scale})
     gaps = hand_ball_gaps(robot, motion, BALL_RADIUS * solved.scale)
     if gaps is not None:
