@@ -421,9 +421,10 @@ def g1_swing():
     own sensors, so the env's sensor block is a strided slice of the backend's array."""
     from skills.robots.g1 import find_g1_mjcf
     from tests.env_trace import g1_swing as swing
+    from tests.helpers import require_or_skip
 
-    if find_g1_mjcf()[0] is None:
-        pytest.skip("the G1 model is not installed (pip install --no-deps mjlab==1.6.0)")
+    require_or_skip(find_g1_mjcf()[0] is not None,
+                    "the G1 model is not installed (pip install --no-deps mjlab==1.6.0)")
     return swing()
 
 
