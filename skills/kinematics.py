@@ -95,7 +95,7 @@ def _site_or_body(model: mujoco.MjModel, name: str) -> tuple[int, int]:
     raise MotionError(f"the model has no site or body {name!r}")
 
 
-def _quat_derivatives(quat: np.ndarray, fps: float) -> np.ndarray:
+def quat_angular_velocity(quat: np.ndarray, fps: float) -> np.ndarray:
     """World-frame angular velocity of a [T,4] wxyz quaternion track, central differences."""
     rot = Rotation.from_quat(quat[:, [1, 2, 3, 0]])
     T = len(quat)
@@ -169,7 +169,7 @@ def motion_from_qpos(robot: Robot, fps: float, root_pos: np.ndarray, root_quat: 
         if object_lin_vel is None:
             object_lin_vel = np.gradient(object_pos, 1.0 / fps, axis=0)
         if object_ang_vel is None:
-            object_ang_vel = _quat_derivatives(object_quat, fps)
+            object_ang_vel = quat_angular_velocity(object_quat, fps)
         extra.update(object_pos=object_pos, object_quat=object_quat,
                      object_lin_vel=np.asarray(object_lin_vel),
                      object_ang_vel=np.asarray(object_ang_vel))

@@ -43,7 +43,12 @@ from skills.examples.keyframes import (
     plant_root,
     root_pitch_track,
 )
-from skills.kinematics import motion_from_qpos, qpos_trajectory, robot_model
+from skills.kinematics import (
+    motion_from_qpos,
+    qpos_trajectory,
+    quat_angular_velocity,
+    robot_model,
+)
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
 from skills.robots.scene import OBJECT_BODY, OBJECT_GEOM, OBJECT_JOINT, build_scene_model
@@ -306,18 +311,6 @@ def ballistic(p0: np.ndarray, v0: np.ndarray, dt: np.ndarray, radius: float,
     return pos, vel, bounces
 
 
-def _angular_velocity(quat: np.ndarray, fps: float) -> np.ndarray:
-    """[T, 3] world angular velocity of a wxyz track (central differences, one-sided at ends)."""
-    rot = Rotation.from_quat(quat[:, [1, 2, 3, 0]])
-    T = len(quat)
-    out = np.zeros((T, 3))
-    for t in range(T):
-        a, b = max(t - 1, 0), min(t + 1, T - 1)
-        if a != b:
-            out[t] = (rot[b] * rot[a].inv()).as_rotvec() * fps / (b - a)
-    return out
-
-
 def ball_motion(robot: Robot, clip: BallClip, fps: float, meta: dict) -> Motion:
     """The clip's Motion with its object channels (ball pose and velocities) and the hand-ball
     contact channel (1 while held)."""
@@ -362,12 +355,12 @@ def ball_motion(robot: Robot, clip: BallClip, fps: float, meta: dict) -> Motion:
         rot[a:b + 1] = turned.as_quat()[:, [3, 0, 1, 2]]
         if b > a:
             vel[a:b + 1] = np.gradient(pos[a:b + 1], 1.0 / fps, axis=0)
-            ang[a:b + 1] = _angular_velocity(rot[a:b + 1], fps)
+            ang[a:b + 1] = quat_angular_velocity(rot[a:b + 1], fps)
         contact[a:b + 1] = 1.0
         end = holds[n + 1][0] if n + 1 < len(holds) else T - 1
         if end > b:  # in flight from the release state
             v0 = (pos[b] - pos[b - 1]) * fps if b > a else np.zeros(3)
-            w0 = _angular_velocity(rot[max(b - 1, a):b + 1], fps)[-1] if b > a else np.zeros(3)
+            w0 = quat_angular_velocity(rot[max(b - 1, a):b + 1], fps)[-1] if b > a else np.zeros(3)
             span = np.arange(1, end - b + 1) / fps
             p, v, hit = ballistic(pos[b], v0, span, clip.radius, clip.restitution)
             pos[b + 1:end + 1], vel[b + 1:end + 1] = p, v
