@@ -307,6 +307,18 @@ def test_each_hoi_factor_is_one_at_zero_error_and_falls_with_error():
     assert float(R.hoi(bad_obj, **LAMBDAS)[0]) < 0.01
 
 
+def test_additive_object_terms():
+    ctx = _hoi_ctx()
+    assert torch.allclose(R.object_pos(ctx, std=0.3), torch.ones(4))
+    off = {**ctx, "object_pos": ctx["object_pos"] + torch.tensor([0.3, 0.0, 0.0])}
+    assert torch.allclose(R.object_pos(off, std=0.3), torch.full((4,), math.exp(-1.0)))
+    assert torch.equal(R.object_contact(ctx), torch.ones(4))
+    missed = {**ctx, "hands_object": ~ctx["hands_object"]}
+    assert torch.equal(R.object_contact(missed), torch.zeros(4))
+    bumped = {**ctx, "body_object": torch.tensor([True, False, False, False])}
+    assert torch.equal(R.object_contact(bumped), torch.tensor([0.0, 1.0, 1.0, 1.0]))
+
+
 def test_hoi_mode_trains_on_the_product_alone(kick):
     skill = _placed_skill(kick)
     _, robot, motion = kick
@@ -462,7 +474,8 @@ def test_a_train_config_declares_the_object_terms(kick):
     assert {"pickup", "layup", "dribble", "placed"} <= set(cfg.outcomes)
     assert cfg.commands.chain is False
     additive = env_config({}, [skill])
-    assert "target_pos" in additive.rewards and "object_state" in additive.observations["actor"]
+    assert {"target_pos", "object_pos", "object_contact"} <= set(additive.rewards)
+    assert "object_state" in additive.observations["actor"]
     with pytest.raises(ValueError, match="unknown reward setting"):
         env_config({"rewards": {"hoi_lambda_op": 1.0}}, [skill])  # not declared in additive
     with pytest.raises(ValueError, match="needs skills with an object"):

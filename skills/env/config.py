@@ -116,6 +116,14 @@ def hoi_rewards(variant: str = "released") -> dict[str, RewardTermCfg]:
     return {"hoi": RewardTermCfg(rewards.hoi, dict(HOI_LAMBDAS[variant]), weight=5.0)}
 
 
+def object_rewards() -> dict[str, RewardTermCfg]:
+    """What an object adds to the additive mode: tracking the reference object, and its
+    contact flag (weights beside the imitation terms' 5 per frame)."""
+    R = RewardTermCfg
+    return {"object_pos": R(rewards.object_pos, {"std": 0.3}, weight=3.0),
+            "object_contact": R(rewards.object_contact, weight=1.0)}
+
+
 def object_observations() -> dict[str, dict[str, ObservationTermCfg]]:
     """What an object adds to each group: its state and the hands' contacts; the critic also
     sees the reference object."""
@@ -142,13 +150,16 @@ def object_outcomes() -> dict[str, OutcomeTermCfg]:
 def with_object(cfg: EnvConfig, reward_mode: str = "additive",
                 hoi_variant: str = "released") -> EnvConfig:
     """The config of a library with an object, changed in place: the object observations and
-    outcomes declared, SkillMimic's HOI reward in ``hoi`` mode (the additive imitation and
-    target terms otherwise), and one motion per episode (the object is reset with the robot,
-    so a chained motion would start with the object wherever the last one left it)."""
+    outcomes declared, SkillMimic's HOI reward in ``hoi`` mode (otherwise the additive
+    imitation and target terms and ``object_rewards``), and one motion per episode (the
+    object is reset with the robot, so a chained motion would start with the object wherever
+    the last one left it)."""
     if reward_mode not in REWARD_MODES:
         raise ValueError(f"unknown reward mode {reward_mode!r} (known: {list(REWARD_MODES)})")
     if reward_mode == "hoi":
         cfg.rewards = hoi_rewards(hoi_variant)
+    else:
+        cfg.rewards.update(object_rewards())
     for group, terms in object_observations().items():
         cfg.observations[group].update(terms)
     cfg.outcomes.update(object_outcomes())

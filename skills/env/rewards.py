@@ -143,6 +143,22 @@ def target_axis(ctx: Context, std: float) -> torch.Tensor:
     return kernel(ang**2, std) * (ctx["reward_scale"] * ctx["in_window"].float())
 
 
+# --- the object, additively (imitation of the reference object and its contacts) ------------
+
+
+@term
+def object_pos(ctx: Context, std: float) -> torch.Tensor:
+    """The object's position against the reference object's."""
+    return kernel(sq_error(ctx["object_pos"], ctx["ref_object_pos"]), std)
+
+
+@term
+def object_contact(ctx: Context) -> torch.Tensor:
+    """1 where the hands touch the object exactly when the reference's do (and the rest of
+    the body does not touch it)."""
+    return ((ctx["hands_object"] == ctx["ref_contact"]) & ~ctx["body_object"]).float()
+
+
 # --- human-object interaction (SkillMimic): a product of exp(-lambda * error) factors ----------
 
 
