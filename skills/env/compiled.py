@@ -394,22 +394,25 @@ def source_key(modules: Mapping[str, Path], hashed: bool = True) -> str:
 def _unflattener(spec: pytree.TreeSpec) -> Callable[[list[Any]], Any]:
     """A function that rebuilds the outputs' nesting (dicts and tuples) from the flat list,
     made once for a spec: ``pytree.tree_unflatten`` walks the spec generically on every call
-    (~50 us a step when the caches are cold after the physics)."""
+    (~50 us a step when the caches are cold after the physics), nested closures still make a
+    call per node; this is one expression, compiled once (the spec's keys are the step's own
+    output names, written with ``repr``)."""
     template = pytree.tree_unflatten(list(range(spec.num_leaves)), spec)
 
-    def build(node: Any) -> Callable[[list[Any]], Any]:
+    def expr(node: Any) -> str:
         if isinstance(node, dict):
-            parts = [(k, build(v)) for k, v in node.items()]
-            return lambda flat: {k: f(flat) for k, f in parts}
-        if isinstance(node, tuple | list):
-            items = [build(v) for v in node]
-            kind = type(node)
-            return lambda flat: kind(f(flat) for f in items)
+            return "{" + ", ".join(f"{k!r}: {expr(v)}" for k, v in node.items()) + "}"
+        if isinstance(node, tuple):
+            return "(" + "".join(f"{expr(v)}, " for v in node) + ")"
+        if isinstance(node, list):
+            return "[" + ", ".join(expr(v) for v in node) + "]"
         if isinstance(node, int):
-            return lambda flat: flat[node]
-        return lambda flat: node  # a constant leaf (None)
+            return f"flat[{node}]"
+        if node is None:
+            return "None"
+        raise TypeError(f"cannot rebuild an output leaf {node!r}")
 
-    return build(template)
+    return eval(f"lambda flat: {expr(template)}", {})  # noqa: S307 - our own spec, above
 
 
 def stable_consts(c: StepConsts) -> tuple[Any, ...]:

@@ -13,7 +13,10 @@ The class satisfies rsl-rl-lib's ``VecEnv`` (observation groups ``actor`` and ``
 from __future__ import annotations
 
 import copy
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -40,7 +43,21 @@ from skills.skill import OBJECT_LINK, Skill, SkillObject
 # Every entry point runs in inference mode, so that all env tensors are inference tensors
 # (no autograd bookkeeping per op, and one compiled variant of each kernel whatever the caller's
 # grad mode). Code that writes env buffers in place does so inside ``torch.inference_mode()``.
-_inference = torch.inference_mode()
+
+
+def _inference(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run ``fn`` in inference mode; entering it costs ~10 us a call, so not when the caller
+    already is in it (the trainer steps the env inside inference mode)."""
+
+    @functools.wraps(fn)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        if torch.is_inference_mode_enabled():
+            return fn(*args, **kwargs)
+        with torch.inference_mode():
+            return fn(*args, **kwargs)
+
+    return call
+
 
 @dataclass
 class Reference:
@@ -356,11 +373,15 @@ class TaskEnv(VecEnv):
         lay = b.layout
         self._sens = torch.from_numpy(b.sensors[:, lay.start:lay.start + lay.size])
         self._state = torch.from_numpy(b.obs_state)
+        self._cpu = self.device.type == "cpu"
+        self._raw = (self._sens, self._state)
+        self._action_scale_np = self.action_scale.cpu().double().numpy()
         self._tables = Tables.of(self._table_dict())
         self._goal_bank = self._tables.views["goal_bank"]  # refills write into the tables
         self._st = self._k.state(st0, self._state_key)
         self._ctl: dict[str, torch.Tensor] = {}  # kernels.controls of the next step
-        self._u_block, self._u_next = torch.zeros(0, 0, 0), 0
+        self._u_views: tuple[torch.Tensor, ...] = ()
+        self._u_next = 0
         self._push_due = False
 
         self._read_state()
@@ -520,8 +541,8 @@ class TaskEnv(VecEnv):
 
     def _raw_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The backend's sensor block and snapshot state (float64 views of its arrays)."""
-        if self.device.type == "cpu":
-            return self._sens, self._state
+        if self._cpu:
+            return self._raw
         return self._sens.to(self.device), self._state.to(self.device)
 
     @_inference
@@ -660,12 +681,12 @@ class TaskEnv(VecEnv):
         """The uniforms of one call of kernels.events / kernels.step ([N, 8 + J]: skill, start
         bin and step, push interval, encoder bias per joint, push velocity, next interval)."""
         i = self._u_next
-        if i >= self._u_block.shape[0]:
-            self._u_block = torch.rand(self.UNIFORM_BLOCK, self.num_envs, 8 + self.num_actions,
-                                       generator=self.gen, device=self.device)
+        if i >= len(self._u_views):
+            self._u_views = torch.rand(self.UNIFORM_BLOCK, self.num_envs, 8 + self.num_actions,
+                                       generator=self.gen, device=self.device).unbind(0)
             i = 0
         self._u_next = i + 1
-        return self._u_block[i]
+        return self._u_views[i]
 
     def _take(self, out: dict[str, torch.Tensor], reset: torch.Tensor, any_reset: bool,
               goals_low: bool, push_due: bool) -> None:
@@ -717,13 +738,21 @@ class TaskEnv(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """One op turns the action into PD targets (around ``controls``' base), then the
         physics, then one fused task call (kernels.step); Python only acts on its ``flags``."""
-        action = actions.to(self.device, torch.float32).clamp(-100.0, 100.0)
         ctl = self._ctl
-        targets = torch.addcmul(ctl["base"], self.action_scale, action)
+        if self._cpu:  # in numpy: two small array ops instead of four torch calls
+            a = actions.detach()
+            act = np.clip((a if a.dtype == torch.float32 else a.float()).numpy(), -100.0, 100.0)
+            # base + scale * action rounded once to float32, as torch.addcmul's fused
+            # multiply-add (the float64 product is exact): the same targets to the last bit
+            targets = (ctl["base"].numpy() + self._action_scale_np * act.astype(np.float64)
+                       ).astype(np.float32)
+            action = torch.from_numpy(act)  # a new array: the state keeps it as the action
+        else:
+            action = actions.to(self.device, torch.float32).clamp(-100.0, 100.0)
+            targets = torch.addcmul(ctl["base"], self.action_scale, action).cpu().numpy()
         if self._push_due:  # kernels.controls runs the push timers
             self.backend.add_root_velocity(None, ctl["push_dv"].cpu().numpy())
-        self.backend.step(targets.cpu().numpy(),
-                          ctl["root_pose"].cpu().numpy() if self.fixed else None)
+        self.backend.step(targets, ctl["root_pose"].cpu().numpy() if self.fixed else None)
         sens, state = self._raw_state()
         out = self._k.step(sens, state, self._st, action, self._uniforms(), self._tables,
                            self._consts, self._event_consts)
