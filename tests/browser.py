@@ -23,6 +23,9 @@ CHROMIUM_ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]
 REPO = Path(__file__).resolve().parents[1]
+# viser's client sends GUI edits through one sender per panel, throttled to 50 ms, that keeps
+# only the latest message: an edit of a second field within 50 ms of the first replaces it
+SETTLE_MS = 120
 OUTPUT = REPO / "test-output"
 
 
@@ -125,6 +128,7 @@ class ViserPage:
         box = self.row(label).locator("input:not([type=hidden])").last
         box.fill(str(value))
         box.press("Enter")
+        self.settle()
 
     def set_vector(self, label: str, values: list[float]) -> None:
         """Type each component of a vector field (viser's Vector2/Vector3 inputs)."""
@@ -133,11 +137,13 @@ class ViserPage:
             box = boxes.nth(i)
             box.fill(str(v))
             box.press("Enter")
+        self.settle()
 
     def set_text(self, label: str, value: str) -> None:
         box = self.row(label).locator("input, textarea").first
         box.fill(value)
         box.press("Enter")
+        self.settle()
 
     def value(self, label: str) -> str:
         return self.row(label).locator("input:not([type=hidden])").last.input_value()
@@ -146,11 +152,17 @@ class ViserPage:
         """Pick ``option`` in a dropdown (Mantine Select)."""
         self.row(label).locator("input:not([type=hidden])").first.click()
         self.page.get_by_role("option", name=option, exact=True).first.click()
+        self.settle()
 
     def checkbox(self, label: str, checked: bool) -> None:
         box = self.row(label).locator("input[type=checkbox]").first
         if box.is_checked() != checked:
             box.click()
+            self.settle()
+
+    def settle(self) -> None:
+        """Let viser's throttled sender deliver this edit before the next one (SETTLE_MS)."""
+        self.page.wait_for_timeout(SETTLE_MS)
 
     def upload(self, label: str, path: Path) -> None:
         """Feed a file to viser's upload button (its hidden <input type=file>)."""

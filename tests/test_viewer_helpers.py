@@ -1,8 +1,10 @@
-"""The viewer's small pure helpers: plot grouping, evaluation table, warnings, colours, poses."""
+"""The viewer's small pure helpers: plot grouping, evaluation table, warnings, colours, poses,
+contact runs and strips, object shapes and placement, the sweep table and curves."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from app.viewer.panels.goal import ellipsoid_pose
@@ -59,3 +61,93 @@ def test_ellipsoid_pose_is_a_rotation_onto_the_axes():
     r = Rotation.from_quat([x, y, z, w]).as_matrix()
     for i in range(3):  # each principal axis maps onto itself up to sign
         assert abs(abs(r[:, i] @ axes[:, i]) - 1.0) < 1e-9
+
+
+def test_contact_runs_default_run_and_suggested_window():
+    from app.viewer.objects import contact_runs, default_run, runs_text, suggest_window
+
+    flags = np.zeros(40, dtype=bool)
+    flags[0:5] = flags[20:31] = flags[39] = True
+    runs = contact_runs(flags)
+    assert runs == [(0, 4), (20, 30), (39, 39)]
+    assert runs_text(runs) == "0-4, 20-30, 39"
+    assert contact_runs(np.zeros(5, dtype=bool)) == [] and contact_runs(None) == []
+    assert default_run(runs) == 1  # a run from frame 0 is an object already held
+    assert default_run([(0, 3)]) == 0
+    assert suggest_window(runs[1], 40, 5) == (20, (15, 25))
+    assert suggest_window(runs[2], 40, 5) == (39, (34, 39))  # clipped to the motion
+    assert suggest_window((2, 9), 40, 5) == (2, (0, 7))
+
+
+def test_contact_strip_marks_runs_window_and_frame():
+    from app.viewer.objects import CONTACT_COLOR, strip_html
+
+    flags = np.zeros(10, dtype=bool)
+    flags[5:8] = True
+    html = strip_html(flags, frame=6, window=(4, 8), contact_frame=5)
+    assert 'data-contact-runs="5-7"' in html and 'data-window="4-8"' in html
+    assert 'data-frame="6"' in html and "frame 6: contact" in html
+    assert f"{CONTACT_COLOR} 50.000%" in html and f"{CONTACT_COLOR} 80.000%" in html
+    assert "frames none" in strip_html(np.zeros(3, dtype=bool))
+
+
+def test_object_shapes_and_placement():
+    from app.viewer.objects import object_shape, placed_position
+
+    assert object_shape({"kind": "none"}, {"kind": "ball", "radius": 0.2}) == {
+        "kind": "ball", "radius": 0.2}  # the motion's meta when the fields say none
+    assert object_shape({"kind": "box", "size": [0.1, 0.2, 0.3]}) == {
+        "kind": "box", "size": [0.1, 0.2, 0.3]}
+    assert object_shape(None) is None and object_shape({"kind": "none"}) is None
+    ball, box = {"kind": "ball", "radius": 0.11}, {"kind": "box", "size": [0.4, 0.4, 0.3]}
+    assert placed_position([0.3, -0.1, 0.05], "right_foot", ball) == [0.3, -0.1, 0.11]
+    assert placed_position([0.3, -0.1, 0.9], "right_hand", ball) == [0.3, -0.1, 0.9]
+    assert placed_position([0.3, -0.1, 0.9], "right_hand", box) == [0.3, -0.1, 0.15]
+
+
+def test_success_options_follow_the_object_kind():
+    from app.viewer.panels.objectfields import success_options
+
+    assert success_options("ball") == ("none", "pickup", "layup", "dribble", "placed")
+    assert success_options("box") == ("none", "pickup", "placed")
+    assert success_options("none") == ("none",)
+
+
+SWEEP = {"episodes_per_value": 2, "rows": [
+    {"property": "baseline", "factor": 1.0, "skill": "pickup", "rule": "pickup",
+     "object_success_rate": 0.5, "sr": 1.0},
+    {"property": "radius", "factor": 0.5, "skill": "pickup", "rule": "pickup",
+     "object_success_rate": 0.0, "sr": 0.5},
+    {"property": "radius", "factor": 1.5, "skill": "pickup", "rule": "pickup",
+     "object_success_rate": None, "sr": 0.25},
+    {"property": "density", "factor": 2.0, "skill": "pickup", "rule": "pickup",
+     "object_success_rate": 1.0, "sr": 0.75}]}
+
+
+def test_sweep_table_series_and_factors():
+    from app.viewer.panels.sweep import parse_factors, sweep_series, sweep_table
+
+    lines = sweep_table(SWEEP).splitlines()
+    assert lines[0] == "| property | factor | skill | rule | rule success rate | SR |"
+    assert lines[2] == "| baseline | 1 | pickup | pickup | 0.500 | 1.000 |"
+    assert lines[4] == "| radius | 1.5 | pickup | pickup | - | 0.250 |"
+    xs, series = sweep_series(SWEEP)
+    assert xs.tolist() == [0.5, 1.0, 1.5, 2.0]
+    assert set(series) == {"radius rule", "radius SR", "density rule", "density SR"}
+    assert np.allclose(series["radius SR"], [0.5, 1.0, 0.25, np.nan], equal_nan=True)
+    assert np.allclose(series["density rule"], [np.nan, 0.5, np.nan, 1.0], equal_nan=True)
+    assert parse_factors("0.5, 0.9 1.2", "radius") == [0.5, 0.9, 1.2]
+    assert parse_factors("  ", "radius") == []
+    with pytest.raises(ValueError, match="radius factors: 'x' is not a number"):
+        parse_factors("0.5, x", "radius")
+
+
+def test_object_outcome_words():
+    from app.viewer.panels.replay import object_outcome
+
+    r = {"object": {"kind": "ball", "success": "pickup"},
+         "outcome": {"rule_success": False, "object_error_m": 0.1234}}
+    assert object_outcome(r) == ["pickup rule missed", "ball error 0.123 m"]
+    r = {"object": {"kind": "ball", "success": "dribble"}, "outcome": {"rule_success": 0.4}}
+    assert object_outcome(r) == ["dribble rule 0.40"]
+    assert object_outcome({"object": {"kind": "none"}, "outcome": {}}) == []

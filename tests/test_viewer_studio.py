@@ -10,22 +10,18 @@ import numpy as np
 import pytest
 
 from tests.browser import browser, shots, wait_until  # noqa: F401  (pytest fixtures)
-from tests.viewer_env import add_motion, make_env, swing_motion
+from tests.viewer_env import (  # noqa: F401  (env, served: pytest fixtures)
+    add_motion,
+    env,
+    make_env,
+    only_view,
+    swing_motion,
+)
 
 pytestmark = pytest.mark.browser
 
 
-@pytest.fixture
-def env(tmp_path, monkeypatch):
-    yield from make_env(tmp_path, monkeypatch)
-
-
-def only_view(env):
-    views = wait_until(lambda: list(env.studio.views.values()), 20, "the tab to connect")
-    return views[-1]
-
-
-def stored_skills(env):
+def stored_skills(env):  # noqa: F811
     from app.viewer import data
 
     with env.db.session() as s:

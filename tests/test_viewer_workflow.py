@@ -15,25 +15,16 @@ import pytest
 
 from tests.browser import browser, shots, wait_until  # noqa: F401  (pytest fixtures)
 from tests.helpers import require_or_skip, shared_file
-from tests.viewer_env import install_examples, serve_studio
+from tests.viewer_env import (  # noqa: F401  (env, served: pytest fixtures)
+    install_examples,
+    rest,
+    serve_studio,
+    served,
+)
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 DANCER = "video/dancer_600x600_20fps.mp4"
-
-
-@pytest.fixture
-def served(tmp_path):
-    s = serve_studio(tmp_path / "studio-data", workers=1)
-    yield s
-    s.stop()
-
-
-def rest(served, path):
-    with served.client() as c:
-        r = c.get(path)
-        assert r.status_code == 200, r.text
-        return r.json()
 
 
 def test_workflow_end_to_end(served, browser, shots):  # noqa: F811

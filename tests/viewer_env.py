@@ -173,3 +173,36 @@ def install_examples(served: ServedStudio) -> list[dict[str, Any]]:
             return install(s, BlobStore(served.data_dir / "blobs"))
     finally:
         db.dispose()
+
+
+# --- shared fixtures and helpers of the viewer tests --------------------------------------------
+
+
+@pytest.fixture
+def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[StudioEnv]:
+    """An in-process studio (viewer and service layer) on a fresh SQLite database."""
+    yield from make_env(tmp_path, monkeypatch)
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[ServedStudio]:
+    """A real ``studio serve`` with one worker."""
+    s = serve_studio(tmp_path / "studio-data", workers=1)
+    yield s
+    s.stop()
+
+
+def only_view(env: StudioEnv) -> Any:
+    """The viewer of the one browser tab connected to ``env``."""
+    from tests.browser import wait_until
+
+    views = wait_until(lambda: list(env.studio.views.values()), 20, "the tab to connect")
+    return views[-1]
+
+
+def rest(served: ServedStudio, path: str) -> Any:
+    """GET ``path`` on the served studio's API; it must answer 200."""
+    with served.client() as c:
+        r = c.get(path)
+        assert r.status_code == 200, r.text
+        return r.json()

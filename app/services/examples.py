@@ -1,8 +1,11 @@
 """Install the bundled example library (skills/examples) into an empty studio.
 
 ``studio serve`` calls ``install_examples`` on start: when no skill exists yet, the keyframed
-forehand and kick are generated (MuJoCo kinematics, about a second) and stored as Motion rows
-plus Skill rows, so that a new user can train and replay without uploading anything.
+forehand and kick and the two ball clips (a two-hand pickup, a bounce-and-catch: their motions
+carry the ball's object channel and the hand-ball contact channel, their skills a ball) are
+generated (MuJoCo kinematics, a few seconds) and stored as Motion rows plus Skill rows, so that
+a new user can train and replay without uploading anything, and the studio can show the ball
+and the contact strip, and suggest the window from contact.
 """
 
 from __future__ import annotations

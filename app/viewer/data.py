@@ -55,6 +55,19 @@ def list_checkpoints(session: Session, job_id: int) -> list[dict[str, Any]]:
     return [ck_service.checkpoint_to_dict(r) for r in rows]
 
 
+def job_artifacts(session: Session, job_id: int, kind: str | None = None
+                  ) -> list[dict[str, Any]]:
+    """A job's artifacts (e.g. an evaluation's sweep.csv), as GET /jobs/{id}/artifacts."""
+    rows, _ = ck_service.list_artifacts(session, job_id=job_id, kind=kind, limit=200)
+    return [ck_service.artifact_to_dict(r) for r in rows]
+
+
+def artifact_bytes(session: Session, settings: Any, artifact_id: int) -> bytes:
+    """An artifact's file, as GET /artifacts/{id}/file."""
+    row = ck_service.get_artifact(session, artifact_id)
+    return blob_path(settings, row.blob_sha).read_bytes()
+
+
 def blob_path(settings: Any, sha: str) -> Path:
     return BlobStore(settings.blob_dir).path(sha)
 
@@ -126,11 +139,12 @@ def run_rollout(session_scope: Any, settings: Any, checkpoint_id: int, skill_id:
 
 
 def replay_arrays(out: dict[str, Any]) -> dict[str, Any]:
-    """A stored rollout (frame dicts) as per-frame arrays: root pose, joints, link path, time."""
+    """A stored rollout (frame dicts) as per-frame arrays: root pose, joints, link path, time,
+    and the simulated object's pose when the skill has one."""
     frames = out.get("frames") or []
     if not frames:
         raise ValueError("the rollout recorded no frames")
-    return {
+    arrays = {
         **{k: v for k, v in out.items() if k != "frames"},
         "root_pos": [f["root_pos"] for f in frames],
         "root_quat": [f["root_quat"] for f in frames],
@@ -139,3 +153,7 @@ def replay_arrays(out: dict[str, Any]) -> dict[str, Any]:
         "t": [f.get("t", i / float(out.get("fps") or 50.0)) for i, f in enumerate(frames)],
         "target_position": (out.get("target") or {}).get("position"),
     }
+    if all("object_pos" in f for f in frames):  # a skill with an object: the simulated one
+        arrays["object_pos"] = [f["object_pos"] for f in frames]
+        arrays["object_quat"] = [f.get("object_quat", [1.0, 0.0, 0.0, 0.0]) for f in frames]
+    return arrays

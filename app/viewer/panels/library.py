@@ -1,7 +1,8 @@
 """Library: create, rename, edit and delete skills, with warnings where a skill is incomplete.
 
 Writes go through ``app.services.skills`` (the same functions as POST/PATCH/DELETE /skills), so
-the browser and the REST API can never disagree about what a valid skill is.
+the browser and the REST API can never disagree about what a valid skill is. A skill is the
+Mark panel's marks and object (Mark > Object) and the Goal panel's region.
 """
 
 from __future__ import annotations
@@ -32,6 +33,16 @@ def skill_warnings(d: dict[str, Any], robots_ok: set[str] | None = None) -> list
     if robots_ok is not None and d.get("robot") not in robots_ok:
         out.append(f"robot {d.get('robot')!r} is not available here")
     return out
+
+
+def object_label(d: dict[str, Any]) -> str:
+    """The library table's object column: kind and success rule, "-" for none."""
+    obj = d.get("object") or {}
+    kind = obj.get("kind", "none")
+    if kind == "none":
+        return "-"
+    rule = obj.get("success", "none")
+    return kind if rule == "none" else f"{kind} ({rule})"
 
 
 def label(d: dict[str, Any]) -> str:
@@ -72,12 +83,13 @@ class LibraryPanel:
         if not skills:
             self.table.content = "The library is empty."
             return
-        lines = ["| id | name | robot | link | window | warnings |", "|---|---|---|---|---|---|"]
+        lines = ["| id | name | robot | link | window | warnings | object |",
+                 "|---|---|---|---|---|---|---|"]
         for d in skills:
             inter = d.get("interaction") or {}
             warn = "; ".join(skill_warnings(d)) or "ok"
             lines.append(f"| {d['id']} | {d['name']} | {d['robot']} | {inter.get('link', '')} "
-                         f"| {inter.get('window', '')} | {warn} |")
+                         f"| {inter.get('window', '')} | {warn} | {object_label(d)} |")
         self.table.content = "\n".join(lines)
 
     def _payload(self) -> dict[str, Any]:
@@ -87,7 +99,8 @@ class LibraryPanel:
         inter = v.mark.interaction_dict()
         if inter is None:
             raise ValueError("the interaction window is not valid: see the Mark panel")
-        return {"motion_id": v.motion_id, "interaction": inter, "goal": v.goal.goal_dict()}
+        return {"motion_id": v.motion_id, "interaction": inter, "goal": v.goal.goal_dict(),
+                "object": v.mark.objects.object_dict()}
 
     def _create(self, _e: Any) -> None:
         payload = {"name": self.name.value, **self._payload()}
@@ -112,6 +125,7 @@ class LibraryPanel:
         v.skill_id = d["id"]
         self.name.value = d["name"]
         v.mark.load(d["interaction"])
+        v.mark.objects.load(d.get("object"))
         v.goal.load(d["goal"])
 
     def _save(self, _e: Any) -> None:

@@ -2,8 +2,11 @@
 
 The rollout is the same simulated episode as POST /checkpoints/{id}/rollouts (run in a
 background thread, never on viser's event loop); the robot replays it next to a translucent
-reference ghost playing the skill's motion, with the target and the link's path. An
-evaluation is an ``evaluate`` job whose result table is shown when it finishes.
+reference ghost playing the skill's motion, with the target and the link's path. A skill with
+an object replays the simulated object from the rollout's frames, and the reference object
+(the motion's object channel, or the coach's placement) beside the ghost, as dim as the ghost.
+An evaluation is an ``evaluate`` job whose result table is shown when it finishes; the
+robustness sweep (``sweep``) is an evaluate job too.
 """
 
 from __future__ import annotations
@@ -14,11 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from app.services import jobs as jobs_service
 from app.viewer import data
+from app.viewer.objects import ObjectNode, meta_object, object_shape
+from app.viewer.panels.sweep import SweepSection, queue_evaluation
 from app.viewer.scene import MotionPlayer, RobotScene
 
 NONE = "(none)"
+GHOST_COLOR = (120, 200, 255)
+GHOST_OPACITY = 0.3
+SIM_OBJECT_COLOR = (235, 120, 30)
 
 
 class ReplayPanel:
@@ -37,7 +44,9 @@ class ReplayPanel:
         self.evaluate = gui.add_button("Evaluate checkpoint")
         self.episodes = gui.add_number("Episodes", initial_value=8, min=1, max=1000, step=1)
         self.eval_md = gui.add_markdown("")
+        self.sweep = SweepSection(view, self)
         self.job.on_update(g(lambda _e: self._fill_checkpoints()))
+        self.checkpoint.on_update(g(lambda _e: self.sweep.on_snapshot(view.studio.snapshot)))
         self.skill.on_update(g(lambda _e: self._skill_changed()))
         self.target.on_update(g(lambda _e: self._target_typed()))
         self.sample.on_click(g(self._sample))
@@ -52,6 +61,10 @@ class ReplayPanel:
         self._nodes: list[Any] = []
         self._robot: RobotScene | None = None
         self._ghost: RobotScene | None = None
+        self._sim_object: ObjectNode | None = None  # the simulated object of the rollout
+        self._ref_object: ObjectNode | None = None  # the reference object beside the ghost
+        self._shapes: tuple[dict[str, Any] | None, dict[str, Any] | None] = (None, None)
+        self._generation = 0  # bumped by hide(): an older playback thread stops drawing
         self._rollout: dict[str, Any] | None = None
         self._syncing = False
         self._rng = np.random.default_rng(1)
@@ -73,6 +86,7 @@ class ReplayPanel:
             self.skill.value = cur_skill
         self._fill_checkpoints()
         self._show_evaluation(snap)
+        self.sweep.on_snapshot(snap)
 
     def _fill_checkpoints(self) -> None:
         j = self._jobs.get(self.job.value)
@@ -83,10 +97,17 @@ class ReplayPanel:
         if cur in self._cks:
             self.checkpoint.value = cur
 
-    def _need(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        ck = self._cks.get(self.checkpoint.value)
+    def current_checkpoint(self) -> dict[str, Any] | None:
+        return self._cks.get(self.checkpoint.value)
+
+    def selected_checkpoint(self) -> dict[str, Any]:
+        ck = self.current_checkpoint()
         if ck is None:
             raise ValueError("choose a training job and one of its checkpoints first")
+        return ck
+
+    def _need(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        ck = self.selected_checkpoint()
         sk = self._skills.get(self.skill.value)
         if sk is None:
             raise ValueError("choose the skill to replay")
@@ -157,6 +178,7 @@ class ReplayPanel:
                 parts.append(f"{name} {float(out[key]):.3f} m")
         if rollout.get("contact_time_s") is not None:
             parts.append(f"contact at {float(rollout['contact_time_s']):.2f} s")
+        parts += object_outcome(rollout)
         if out.get("fallen"):
             parts.append("fell")
         self.outcome.content = (f"Rollout of checkpoint #{checkpoint_id} on "
@@ -174,26 +196,23 @@ class ReplayPanel:
                               np.asarray(r["joint_pos"]), r["joint_names"],
                               fps=float(r.get("fps") or 50.0))
         ghost_player = None
+        motion = None
         if skill is not None:
             with v.studio.session() as s:
                 motion = data.load_motion(s, skill["motion_id"])
             ghost_player = MotionPlayer.from_motion(assets.model, motion)
+        obj = r.get("object") or (skill or {}).get("object")
         scene = v.client.scene
         v.playing = False
         with v.client.atomic():
-            for node in self._nodes:
-                node.remove()
-            self._nodes = []
-            if self._robot is not None:
-                self._robot.remove()
-            if self._ghost is not None:
-                self._ghost.remove()
+            self.hide()
             v.show_editing(False)
             v.frame_camera(r["root_pos"])
             self._robot = RobotScene(scene, v.client.atomic, assets.model, name="/replay/robot",
                                      geoms=assets.geoms)
             self._ghost = RobotScene(scene, v.client.atomic, assets.model, name="/replay/ghost",
-                                     geoms=assets.geoms, color=(120, 200, 255), opacity=0.3)
+                                     geoms=assets.geoms, color=GHOST_COLOR, opacity=GHOST_OPACITY)
+            self._add_objects(scene, obj, r, motion)
             tgt = np.asarray(r.get("target_position") or self.target.value, dtype=np.float64)
             self._nodes.append(scene.add_icosphere("/replay/target", radius=0.04,
                                                    color=(230, 30, 30), position=tgt))
@@ -204,23 +223,63 @@ class ReplayPanel:
                                                            (255, 140, 0), thickness=0.01))
         fps = float(r.get("fps") or 50.0)
         times = np.asarray(r.get("t") or np.arange(player.num_frames) / fps, dtype=np.float64)
-        threading.Thread(target=v.guard(self._play), args=(player, ghost_player, fps, times),
-                         daemon=True).start()
+        threading.Thread(target=v.guard(self._play),
+                         args=(player, ghost_player, fps, times, r, obj, motion,
+                               self._generation), daemon=True).start()
+
+    def _add_objects(self, scene: Any, obj: dict[str, Any] | None, r: dict[str, Any],
+                     motion: Any) -> None:
+        """The simulated object (from the rollout's frames) and, if the reference has one,
+        the reference object next to the ghost."""
+        shape = object_shape(obj)
+        if shape is not None and r.get("object_pos"):
+            self._sim_object = ObjectNode(scene, "/replay/object", SIM_OBJECT_COLOR)
+        ref_shape = object_shape(obj, meta_object(motion) if motion is not None else None)
+        placed = (obj or {}).get("position")
+        if ref_shape is not None and motion is not None and (motion.has_object or placed):
+            self._ref_object = ObjectNode(scene, "/replay/ghost_object", GHOST_COLOR,
+                                          opacity=GHOST_OPACITY)
+        self._shapes = (shape, ref_shape)
+
+    def _show_objects(self, t: int, r: dict[str, Any], obj: dict[str, Any] | None,
+                      motion: Any, ref_frame: int) -> None:
+        shape, ref_shape = self._shapes
+        sim, ref = self._sim_object, self._ref_object
+        if sim is not None:
+            sim.show(shape, r["object_pos"][t], r["object_quat"][t])
+        if ref is not None and motion is not None:
+            if motion.has_object:
+                k = int(np.clip(ref_frame, 0, motion.num_frames - 1))
+                quat = None if motion.object_quat is None else motion.object_quat[k]
+                ref.show(ref_shape, motion.object_pos[k], quat)
+            else:
+                ref.show(ref_shape, (obj or {})["position"])
 
     def _play(self, player: MotionPlayer, ghost: MotionPlayer | None, fps: float,
-              times: np.ndarray) -> None:
-        """Replay at the policy rate; the ghost shows the reference at the same motion time."""
+              times: np.ndarray, r: dict[str, Any] | None = None,
+              obj: dict[str, Any] | None = None, motion: Any = None,
+              generation: int | None = None) -> None:
+        """Replay at the policy rate; the ghost (and the reference object) shows the reference
+        at the same motion time, the simulated object moves with the robot. Stops when the
+        replay is hidden or replaced (``generation``)."""
         for t in range(player.num_frames):
             if self.view.closed.is_set():
                 return
+            if generation is not None and generation != self._generation:
+                return
             player.show(self._robot, t)
+            ref_frame = int(round(times[t] * ghost.fps)) if ghost is not None else t
             if ghost is not None:
-                ghost.show(self._ghost, int(round(times[t] * ghost.fps)))
+                ghost.show(self._ghost, ref_frame)
+            if r is not None:
+                with self.view.client.atomic():
+                    self._show_objects(t, r, obj, motion, ref_frame)
             time.sleep(1.0 / fps)
         self.played_frames = player.num_frames
 
     def hide(self) -> None:
         """Back to editing: remove the replayed robot, its ghost, target and path."""
+        self._generation += 1
         for node in self._nodes:
             node.remove()
         self._nodes = []
@@ -228,24 +287,18 @@ class ReplayPanel:
             if robot is not None:
                 robot.remove()
         self._robot = self._ghost = None
+        for node in (self._sim_object, self._ref_object):
+            if node is not None:
+                node.remove()
+        self._sim_object = self._ref_object = None
 
     # --- evaluation --------------------------------------------------------------------------
 
     def _evaluate(self, _e: Any) -> None:
         ck, sk = self._need()
-        v = self.view
-        from app.services import rollouts as rollouts_service
-
         body = {"skill_ids": [sk["id"]], "episodes": int(self.episodes.value),
                 "num_envs": min(8, int(self.episodes.value))}
-        with v.studio.session() as s:
-            job = rollouts_service.evaluate_checkpoint(s, v.studio.kinds(), ck["id"], body,
-                                                       v.studio.max_attempts)
-            out = jobs_service.job_dict(s, job)
-        self._eval_job = out["id"]
-        v.studio.refresh()
-        v.notify("Evaluation queued", f"job #{out['id']}: checkpoint #{ck['id']}",
-                 color="green")
+        self._eval_job = queue_evaluation(self.view, ck["id"], body, "Evaluation queued")
 
     def _show_evaluation(self, snap: Any) -> None:
         if self._eval_job is None:
@@ -259,6 +312,23 @@ class ReplayPanel:
                                     + (f" · {job['error']}" if job.get("error") else ""))
             return
         self.eval_md.content = evaluation_table(job.get("result") or {})
+
+
+def object_outcome(rollout: dict[str, Any]) -> list[str]:
+    """The rollout's object results in the coach's words: its rule, the object's error."""
+    out = rollout.get("outcome") or {}
+    obj = rollout.get("object") or {}
+    parts = []
+    rule = obj.get("success", "none")
+    value = out.get("rule_success")
+    if rule != "none" and value is not None:
+        if isinstance(value, bool):
+            parts.append(f"{rule} rule {'met' if value else 'missed'}")
+        else:
+            parts.append(f"{rule} rule {float(value):.2f}")
+    if out.get("object_error_m") is not None:
+        parts.append(f"{obj.get('kind', 'object')} error {float(out['object_error_m']):.3f} m")
+    return parts
 
 
 EVAL_COLUMNS = (("sr", "SR"), ("gsr", "GSR"), ("target_error_mean_m", "target error (m)"),

@@ -1,10 +1,17 @@
-"""Scrub: timeline, play/pause, frame step and speed; video frame, skeleton and robot in step."""
+"""Scrub: timeline, play/pause, frame step and speed; video frame, skeleton and robot in step.
+
+A motion with a contact channel (``contact[:, 0]``: the hands touch the object) shows it as a
+strip under the timeline, with the current frame marked; the reference object itself is drawn
+by the Mark panel's Object folder, which follows the same frame.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
+
+from app.viewer.objects import contact_flags, strip_html
 
 CONF_LOW = (230, 60, 50)  # keypoints the pose model was unsure of are red ...
 CONF_HIGH = (40, 200, 80)  # ... sure ones green
@@ -33,6 +40,9 @@ class ScrubPanel:
         self.timeline = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0,
                                        disabled=True)
         self.timeline.on_update(g(self._timeline))
+        self.strip = gui.add_html("", visible=False)
+        self.flags: np.ndarray | None = None
+        self._strip_label = "Contact"
         buttons = gui.add_button_group("Playback", options=("Play", "Pause", "Step -1",
                                                             "Step +1"))
         buttons.on_click(g(self._button))
@@ -78,6 +88,11 @@ class ScrubPanel:
         finally:
             self._syncing = False
         self.image.visible = v.frames is not None
+        self.flags = contact_flags(v.motion)
+        names = (v.motion.meta or {}).get("contact_channels")
+        named = isinstance(names, list) and names and isinstance(names[0], str)
+        self._strip_label = f"Contact ({names[0]})" if named else "Contact"
+        self.strip.visible = self.flags is not None
         for handle in (self._skeleton, self._joints):
             if handle is not None:
                 handle.remove()
@@ -99,6 +114,8 @@ class ScrubPanel:
                      f"mean confidence {float(np.mean(conf)):.2f}")
             self._draw_skeleton(k)
         self.info.content = text
+        if self.flags is not None:
+            self.strip.content = strip_html(self.flags, frame=t, label=self._strip_label)
         img = v.video_frame(t)
         if img is not None:
             self.image.image = img
