@@ -23,6 +23,7 @@ from app.viewer.objects import (
 )
 from app.viewer.panels.objectfields import ObjectFields
 from skills.goals import InteractionWindow
+from skills.skill import OBJECT_LINK
 
 PATH_COLOR = (255, 170, 0)
 VEL_COLOR = (220, 40, 40)
@@ -77,6 +78,8 @@ class MarkPanel:
     def on_motion(self) -> None:
         v = self.view
         links = list(v.assets.robot.interaction_links)
+        if v.motion.has_object:  # a target on the object itself (a ball's apex)
+            links.append(OBJECT_LINK)
         T = v.motion.num_frames
         self._syncing = True
         try:
@@ -226,7 +229,7 @@ class MarkPanel:
     def _update(self) -> None:
         """Validate the marks (errors shown in the panel) and redraw the overlays."""
         from skills.kinematics import link_trajectory
-        from skills.skill import nominal_interaction
+        from skills.skill import SkillObject, nominal_interaction, object_trajectory
 
         v = self.view
         if v.motion is None or self.link.disabled:
@@ -236,10 +239,14 @@ class MarkPanel:
             self.interaction = InteractionWindow(link=str(self.link.value),
                                                  contact_frame=int(self.contact.value),
                                                  window=(first, last))
+            obj = SkillObject.from_dict(self.objects.object_dict())
             if self.path is None:
-                pos, _rot, _vel = link_trajectory(v.assets.robot, v.motion, self.interaction.link)
+                pos, _rot, _vel = (object_trajectory(v.motion, obj)
+                                   if self.interaction.link == OBJECT_LINK
+                                   else link_trajectory(v.assets.robot, v.motion,
+                                                        self.interaction.link))
                 self.path = np.asarray(pos, dtype=np.float64)
-            self.nominal = nominal_interaction(v.assets.robot, v.motion, self.interaction)
+            self.nominal = nominal_interaction(v.assets.robot, v.motion, self.interaction, obj)
         except ValueError as exc:
             self.interaction = None
             self.nominal = None
