@@ -205,7 +205,8 @@ def test_skill_json_round_trip_and_refusals() -> None:
         "interaction": {"link": "racket_sweet_spot", "contact_frame": 40, "window": [30, 50]},
         "goal": {"offset_mean": [0, 0, 0], "offset_std": [0.1, 0.1, 0.1], "covariance": None,
                  "confidence": 0.95, "cone_deg": 15.0, "time_jitter_s": 0.05},
-        "object": {"kind": "ball", "radius": 0.033, "mass": 0.057, "restitution": 0.75},
+        "object": {"kind": "ball", "radius": 0.033, "mass": 0.057, "restitution": 0.75,
+                   "friction": 0.8, "success": "none"},
         "nominal": {"position": [0.4, -0.3, 1.0], "direction": [0, 1, 0], "axis": [1, 0, 0],
                     "time_s": 0.8, "frame": 40, "speed": 12.0},
         "reward_scale": 1.0,
@@ -213,6 +214,9 @@ def test_skill_json_round_trip_and_refusals() -> None:
     skill = Skill.from_dict(d)
     assert skill.to_dict() == d
     assert Skill.from_dict(skill.to_dict()).to_dict() == d
+    # a stored skill of the code before friction and success rules reads with their defaults
+    old = {**d, "object": {"kind": "ball", "radius": 0.033, "mass": 0.057, "restitution": 0.75}}
+    assert Skill.from_dict(old).to_dict() == d
     assert len(skill.sample_goals(5, np.random.default_rng(0))) == 5
     wide = skill.sample_goals(20_000, np.random.default_rng(0), widen=2.0)
     assert np.abs(wide.position - skill.nominal.position).max() > 0.3  # twice as wide
