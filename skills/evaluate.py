@@ -226,22 +226,24 @@ def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
 def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
              progress: Callable[[float, str], None] | None = None,
              cancelled: Callable[[], bool] | None = None,
-             indices: list[int] | None = None) -> dict[str, Any]:
+             indices: list[int] | None = None, wide: bool = True) -> dict[str, Any]:
     """SR/GSR, errors and per-target outcomes for the skills of ``env`` (``skills`` in the env's
-    order; ``indices`` picks some of them, default all)."""
+    order; ``indices`` picks some of them, default all; ``wide`` False skips the GSR region,
+    whose figures are then None)."""
     rng = np.random.default_rng(cfg.seed)
     per_skill = []
     all_goal: list[dict[str, Any]] = []
     all_wide: list[dict[str, Any]] = []
     chosen = list(range(len(skills))) if indices is None else list(indices)
-    total = 2 * len(chosen)
+    regions = (("goal", 1.0), ("wide", cfg.widen)) if wide else (("goal", 1.0),)
+    total = len(regions) * len(chosen)
     for n_done, k in enumerate(chosen):
         skill = skills[k]
         res: dict[str, Any] = {"skill_id": skill.id, "name": skill.name,
                                "link": skill.interaction.link}
         if skill.object.success != "none":
             res["object_rule"] = skill.object.success
-        for r, (label, widen) in enumerate((("goal", 1.0), ("wide", cfg.widen))):
+        for r, (label, widen) in enumerate(regions):
             targets = skill.sample_goals(cfg.episodes, rng, widen=widen)
             outcomes = run_targets(env, policy, k, targets, cfg.lead_s, cancelled)
             summary = _summary(outcomes, cfg.tolerance_m)
@@ -255,13 +257,14 @@ def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
                 res["wide"] = {**summary, "outcomes": outcomes}
                 all_wide += outcomes
             if progress is not None:
-                progress((2 * n_done + r + 1) / total, f"{skill.name}: {label} targets done")
+                progress((len(regions) * n_done + r + 1) / total,
+                         f"{skill.name}: {label} targets done")
         per_skill.append(res)
     overall = _summary(all_goal, cfg.tolerance_m)
-    wide = _summary(all_wide, cfg.tolerance_m)
+    gsr = _summary(all_wide, cfg.tolerance_m)["success_rate"] if wide else None
     return {
         "tolerance_m": cfg.tolerance_m, "episodes_per_skill": cfg.episodes, "widen": cfg.widen,
-        "sr": overall["success_rate"], "gsr": wide["success_rate"],
+        "sr": overall["success_rate"], "gsr": gsr,
         "target_error_mean_m": overall["target_error_mean_m"],
         "target_error_p90_m": overall["target_error_p90_m"],
         "fall_rate": overall["fall_rate"], "imitation_error_m": overall["imitation_error_m"],
@@ -322,8 +325,8 @@ def sweep(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], cfg: 
                       if skills[k].object.kind != "none"]
             if not chosen:
                 raise ValueError("the checkpoint's skills have no object to sweep")
-            one = EvalConfig(**{**cfg.__dict__, "widen": 1.0})
-            res = _goal_only(env, policy, skills, one, chosen, cancelled)
+            res = evaluate(env, policy, skills, cfg, cancelled=cancelled, indices=chosen,
+                           wide=False)["skills"]
         finally:
             env.close()
         obj = env.object
@@ -338,24 +341,6 @@ def sweep(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], cfg: 
             progress((i + 1) / len(runs), f"{prop} x{factor:g} done")
     return {"factors": {p: list(f) for p, f in factors.items()},
             "episodes_per_value": cfg.episodes, "rows": rows}
-
-
-def _goal_only(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
-               chosen: list[int], cancelled: Callable[[], bool] | None
-               ) -> list[dict[str, Any]]:
-    """Per chosen skill: the goal-region episodes' summary (no GSR pass)."""
-    rng = np.random.default_rng(cfg.seed)
-    out = []
-    for k in chosen:
-        skill = skills[k]
-        targets = skill.sample_goals(cfg.episodes, rng)
-        summary = _summary(run_targets(env, policy, k, targets, cfg.lead_s, cancelled),
-                           cfg.tolerance_m)
-        res = {"skill_id": skill.id, "name": skill.name, **summary}
-        if skill.object.success != "none":
-            res["object_rule"] = skill.object.success
-        out.append(res)
-    return out
 
 
 SWEEP_COLUMNS = ("property", "factor", "skill_id", "skill", "rule", "object_success_rate",
@@ -407,11 +392,10 @@ def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
                                             "direction": direction[0].tolist(),
                                             "time_offset_s": float(dt[0])},
         "contact_time_s": float(nom.time_s + dt[0]),
-        "outcome": {k: out.get(k) for k in ("success", "error_m", "min_dist_m", "fallen",
-                                            "imitation_error_m", "finished", "rule_success",
-                                            "object_error_m", "object_max_height_m")
-                    if k in out or k in ("success", "error_m", "min_dist_m", "fallen",
-                                         "imitation_error_m", "finished")},
+        "outcome": {**{k: out.get(k) for k in ("success", "error_m", "min_dist_m", "fallen",
+                                               "imitation_error_m", "finished")},
+                    **{k: out[k] for k in ("rule_success", "object_error_m",
+                                           "object_max_height_m") if k in out}},
         "object": skill.object.to_dict(),
         "joint_names": list(env.robot.joint_names),
         "frames": frames,
