@@ -480,3 +480,22 @@ def test_a_train_config_declares_the_object_terms(kick):
         env_config({"rewards": {"hoi_lambda_op": 1.0}}, [skill])  # not declared in additive
     with pytest.raises(ValueError, match="needs skills with an object"):
         env_config({"reward_mode": "hoi"}, [])
+
+
+def test_tracking_the_pickup_from_its_grasp_carries_the_ball_up() -> None:
+    """The bundled pickup's grip is physical: a floating-base robot that only tracks the
+    reference (zero residual) from the frame its palms close lifts the simulated ball above
+    the pickup rule's 1 m (a grip without the squeeze leaves it on the floor)."""
+    ex = get_example("example-ball-pickup")
+    robot = get_robot(ex.robot)
+    motion = ex.motion()
+    skill = ex.skill(motion)
+    env = _env(robot, [skill], [motion], n=1, action_mode="residual")
+    grasp = int(round(ex.contact_s / env.step_dt))
+    env.set_goals(torch.tensor([0]), 0, torch.tensor([skill.nominal.position]).float(),
+                  torch.tensor([skill.nominal.direction]).float(), start_step=grasp)
+    top = 0.0
+    for _ in range(int(1.5 / env.step_dt)):
+        env.step(torch.zeros(1, env.num_actions))
+        top = max(top, float(env.object_pos[0, 0, 2]))
+    assert top > 1.0, f"the ball rose to {top:.2f} m only"

@@ -227,7 +227,7 @@ def test_ball_clip_is_a_valid_object_skill(built, name: str) -> None:
 @pytest.mark.parametrize("name", BALL_EXAMPLES)
 def test_held_ball_sits_between_the_palms_on_their_surface(built, name: str) -> None:
     """On contact frames each hand's box is on the ball (MuJoCo signed distance within
-    [-1, 1.5] cm, the pickup's pressing ``SQUEEZE`` into it) and the centre is the midpoint
+    [SQUEEZE, 1.5] cm: the pickup presses ``SQUEEZE`` into it) and the centre is the midpoint
     of the hands; off them no hand is inside it, and the ball never enters the rest of the
     body."""
     ex = get_example(name)
@@ -249,7 +249,7 @@ def test_held_ball_sits_between_the_palms_on_their_surface(built, name: str) -> 
         if held[t]:
             mid = 0.5 * (data.site_xpos[sites[0]] + data.site_xpos[sites[1]])
             offsets.append(motion.object_pos[t] - mid)
-    assert gaps[held].min() >= -0.01 and gaps[held].max() <= 0.015, gaps[held]
+    assert gaps[held].min() >= SQUEEZE - 1e-3 and gaps[held].max() <= 0.015, gaps[held]
     # holding, the palms press up to the library's squeeze into the ball (a grip that
     # friction can carry), and all of it for most of the hold
     squeeze = SQUEEZE if name == "example-ball-pickup" else 0.0

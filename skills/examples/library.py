@@ -153,9 +153,10 @@ PICKUP_KEYS = [
     Key(3.3, CHEST),
 ]
 # holding, the palms press this far into the ball, as hands do: the tracking servos then
-# push on it and friction carries it (a hold at gap 0 has no normal force: the simulated
-# ball slips out of a policy that tracks the reference exactly)
-SQUEEZE = -0.008
+# push on it and friction carries it. A hold at gap 0 has no normal force, and at -8 mm the
+# compliant wrists leave ~6 N per palm: the ball slips out of a robot that tracks the
+# reference exactly (it tops out at 0.6 m); at -25 mm the same tracking lifts it above 1 m
+SQUEEZE = -0.025
 SQUEEZE_S = 0.1  # from touching to the full squeeze (and back before a release)
 PICKUP_GRIP = [Grip(0.0, None), Grip(0.3, None), Grip(1.0, 0.08), Grip(1.45, 0.04),
                Grip(PICKUP_GRASP_S, 0.0), Grip(PICKUP_GRASP_S + SQUEEZE_S, SQUEEZE),
