@@ -43,6 +43,19 @@ def sweep_summary(result: dict[str, Any], out: TextIO) -> None:
                   f"{r['sr']:5.2f}\n")
 
 
+def throws_summary(result: dict[str, Any], out: TextIO) -> None:
+    """Hit rate, chosen skills, misses by reason, prediction error by time to contact."""
+    out.write(f"throws {result['throws']}  hit rate {result['hit_rate']:.2f}  SR "
+              f"{result['sr']:.2f}  contact error {_cm(result['contact_error_mean_m'])}  "
+              f"falls {result['fall_rate']:.2f}\n")
+    out.write("chosen: " + ", ".join(f"{k} {v}" for k, v in result["chosen"].items()) + "\n")
+    out.write("misses: " + ", ".join(f"{k} {v}" for k, v in result["misses"].items()) + "\n")
+    for b in result["prediction_error_by_ttc"]:
+        if b["n"]:
+            out.write(f"  time to contact {b['ttc_from_s']:.1f}-{b['ttc_to_s']:.1f} s: "
+                      f"prediction error {_cm(b['mean_m'])} (n {b['n']})\n")
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     with _client(args) as c:
         body: dict[str, Any] = {}
@@ -56,6 +69,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             body["randomize"] = True
         if args.sweep:
             body["mode"] = "sweep"
+        if args.throws is not None:
+            body["mode"] = "throws"
+            throws: dict[str, Any] = {"throws": args.throws, "bounce": args.bounce}
+            if args.speed:
+                throws["speed"] = args.speed
+            if args.distance:
+                throws["distance"] = args.distance
+            body["throws"] = throws
         r = c.post(f"checkpoints/{args.checkpoint}/evaluate", json=body)
         _fail(r)
         job = r.json()
@@ -65,7 +86,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             return 0
         job = follow(c, job["id"], sys.stderr, args.poll)
         if job["status"] == "succeeded" and job.get("result"):
-            (sweep_summary if args.sweep else summary)(job["result"], sys.stderr)
+            show = throws_summary if args.throws is not None else \
+                sweep_summary if args.sweep else summary
+            show(job["result"], sys.stderr)
         print(json.dumps({"id": job["id"], "status": job["status"],
                           "result": job.get("result")}))
         return 0 if job["status"] == "succeeded" else 1
@@ -90,6 +113,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--randomize", action="store_true", help="keep pushes etc. on")
     p.add_argument("--sweep", action="store_true", help="robustness sweep: replay under "
                    "scaled ball radius, density and restitution (sweep.csv artifact)")
+    p.add_argument("--throws", type=int, default=None, metavar="N",
+                   help="throw N balls at the library (the planner picks and times the "
+                   "skill): hit rate, misses by reason (throws.json artifact)")
+    p.add_argument("--speed", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
+                   help="throws: launch speed range, m/s (default 3 6)")
+    p.add_argument("--distance", type=float, nargs=2, metavar=("NEAR", "FAR"), default=None,
+                   help="throws: launcher distance range, m (default 1.5 3)")
+    p.add_argument("--bounce", action="store_true", help="throws: bounce once on the way")
     p.add_argument("--no-follow", action="store_true", help="submit and exit")
     p.add_argument("--poll", type=float, default=1.0, help="seconds between updates")
     p.set_defaults(func=cmd_evaluate)

@@ -51,12 +51,16 @@ def actor_obs(obs: Any) -> Any:
 def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], num_envs: int,
                randomize: bool = False, seed: int = 0, nthread: int = 0,
                object_change: tuple[str, float] | None = None,
+               scene_object: dict[str, Any] | None = None, link_contacts: bool = False,
                ) -> tuple[Any, Policy, list[Skill]]:
     """The trained policy, its skills and an environment built exactly as in training.
 
     The skill order (and so the skill-id observation) is the checkpoint's; ``motion_of`` gives
     the Motion of a motion id. Randomisation is switched off unless ``randomize``.
     ``object_change`` (property, factor) scales the skills' object (``scaled_object``).
+    ``scene_object`` puts a free object in the scene of a library without one and
+    ``link_contacts`` senses the skill links against it (``EnvConfig``): the throws of
+    ``skills.throws``, which run eager (a short batch does not repay a compile).
     """
     from skills.env.task import TaskEnv
     from skills.robots import get_robot
@@ -78,6 +82,9 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
     env_cfg.num_envs = int(num_envs)
     env_cfg.seed = int(seed)
     env_cfg.nthread = int(nthread)
+    if scene_object is not None or link_contacts:
+        env_cfg.scene_object, env_cfg.link_contacts = scene_object, link_contacts
+        env_cfg.compile = False
     if not randomize:
         rc = env_cfg.randomization
         rc.push_vel = 0.0

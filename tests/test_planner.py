@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -146,8 +148,22 @@ def test_the_calibrated_bounce_is_the_simulations() -> None:
     pred = model.bounce(vin)
     assert np.allclose(pred[:2], vout[:2], atol=0.15)
     assert abs(pred[2] - vout[2]) < 0.2
-    # a rigid ideal sphere would keep 5/7 of it: the simulation keeps less
-    assert model.roll_ratio < 0.6
+
+
+
+@pytest.mark.parametrize("ball", [BALL, {"kind": "ball", "radius": 0.0335, "mass": 0.058,
+                                         "restitution": 0.75, "friction": 0.6}])
+def test_an_oblique_bounce_gains_no_energy(ball) -> None:
+    """At every calibrated speed and angle the ball leaves the floor slower than it came and
+    its normal ratio stays near the restitution (the floor's friction once fed the normal: a
+    tennis ball at 6.6 m/s and twice that along the floor left 2.4 times faster upwards)."""
+    model = calibrated(ball, 0.005)
+    for vn, slope, e, keep in model.table:
+        if vn >= 1.0:  # slower (a 5 cm drop) the contact's damping takes more
+            assert abs(e - ball["restitution"]) < 0.1, (vn, slope, e)
+        speed_in = vn * math.hypot(1.0, slope)
+        speed_out = vn * math.hypot(e, slope * keep)
+        assert speed_out <= speed_in + 1e-9, (vn, slope)
 
 
 def test_the_closest_approach_is_exact() -> None:

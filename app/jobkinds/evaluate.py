@@ -34,12 +34,29 @@ class Config(BaseModel):
     num_envs: int = Field(32, ge=1, le=1024)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     randomize: bool = Field(False, description="keep pushes and other randomisation on")
-    mode: Literal["standard", "sweep"] = Field(
+    mode: Literal["standard", "sweep", "throws"] = Field(
         "standard", description="'sweep': replay under scaled object properties, one at a "
-        "time (SkillMimic's robustness table): the object success rate per value")
+        "time (SkillMimic's robustness table): the object success rate per value; 'throws': "
+        "balls thrown at the library, the planner choosing and timing the skill: hit rate, "
+        "contact error, chosen skills, prediction error, why each miss happened")
     sweep: dict[Literal["radius", "density", "restitution"], list[float]] | None = Field(
         None, description="sweep mode: the factors per property (default: radius x0.5-1.5, "
         "density x0.1-4, restitution x0.6-1.8)")
+
+    throws: dict[str, Any] | None = Field(
+        None, description="throws mode: the distribution (skills.throws.ThrowConfig: throws, "
+        "speed, distance, height, lateral, aim ('region' | 'launcher'), elevation_deg, "
+        "azimuth_deg, bounce, bounce_at, ball, tracker {rate_hz, noise_m, latency_s, dropout}, "
+        "lead_s, tolerance_m); default: 20 throws at 3-6 m/s aimed into the goal regions")
+
+    @field_validator("throws")
+    @classmethod
+    def _throws(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
+        if v is None:
+            return v
+        from skills.throws import ThrowConfig
+
+        return ThrowConfig.from_dict(v).to_dict()  # ValueError names the field: a 422
 
     @field_validator("sweep")
     @classmethod

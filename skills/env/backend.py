@@ -199,6 +199,22 @@ class MujocoBackend:
         if self.mocap:
             self.mocap_pose[env_ids] = mocap
 
+    def set_object(self, env_ids: np.ndarray, pose: np.ndarray, vel: np.ndarray) -> None:
+        """Put the free object of some envs in a state: ``pose`` [M, 7] (position, quat wxyz),
+        ``vel`` [M, 6] (world linear, local angular: MuJoCo's free joint)."""
+        if not self.has_object:
+            raise RuntimeError("this scene has no object")
+        q, d = self._qpos0 + self.object_qadr, self._qvel0 + self.object_dadr
+        for arr in (self.state, self.obs_state):
+            arr[env_ids, q:q + 7] = pose
+            arr[env_ids, d:d + 6] = vel
+
+    def substep_object_pos(self) -> np.ndarray:
+        """The object's position [N, decimation, 3] after each physics step of the last
+        ``step`` (a tracker samples it faster than the policy runs)."""
+        q = self._qpos0 + self.object_qadr
+        return self._out_state[:, :, q:q + 3]
+
     def add_root_velocity(self, env_ids: np.ndarray | None, lin_vel: np.ndarray) -> None:
         """A push: add a world-frame linear velocity to the base of some envs (None: all,
         ``lin_vel`` [N, 3] with zero rows for the envs not pushed)."""

@@ -226,6 +226,12 @@ class EnvConfig:
     # a minute once per env configuration (cached on disk), then a fraction of the per-step
     # task time; falls back to torch.compile, then to eager code, if that is not possible
     compile: bool = False
+    # a free object in the scene of a library that has none (its skills park it): the
+    # incoming ball of a throw evaluation (``skills.throws``), ``SkillObject`` layout
+    scene_object: dict[str, Any] | None = None
+    # sense each skill link's subtree against the object too (the "contacts" block gets one
+    # pair per link after ``schema.CONTACT_PAIRS``): a throw's hit is the link's contact
+    link_contacts: bool = False
     rewards: dict[str, RewardTermCfg] = field(default_factory=default_rewards)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     observations: dict[str, dict[str, ObservationTermCfg]] = field(

@@ -259,10 +259,14 @@ class TaskEnv(VecEnv):
         self.t_contact0 = torch.tensor([s.nominal.time_s for s in skills], device=dev)
         self.nominal_pos = torch.tensor(np.array([s.nominal.position for s in skills]),
                                         dtype=torch.float32, device=dev)
+        self.nominal_axis = torch.tensor(np.array([s.nominal.axis for s in skills]),
+                                         dtype=torch.float32, device=dev)
         self.reward_scale = torch.tensor([s.reward_scale for s in skills], device=dev)
 
         # physics: K randomised model variants shared by the N envs
         self.object = library_object(skills)
+        if self.object is None and cfg.scene_object is not None:
+            self.object = SkillObject.from_dict(cfg.scene_object)
         spec = build_scene_spec(robot, None if self.object is None else self.object.to_dict(),
                                 timestep=cfg.sim_dt)
         # the objects of each sensor block (skills.env.schema.BLOCKS)
@@ -416,8 +420,11 @@ class TaskEnv(VecEnv):
         geom = o.mjOBJ_GEOM
         obj, floor = (geom, OBJECT_GEOM), (geom, FLOOR_GEOM)
         root = (sub, robot.root_body)
-        return [((sub, hands[0]), obj), ((sub, hands[1]), obj), (root, obj), (obj, floor),
-                (root, floor), ((sub, feet[0]), floor), ((sub, feet[1]), floor)]
+        pairs = [((sub, hands[0]), obj), ((sub, hands[1]), obj), (root, obj), (obj, floor),
+                 (root, floor), ((sub, feet[0]), floor), ((sub, feet[1]), floor)]
+        if self.cfg.link_contacts:  # then each sensed site's body subtree, ``self.sites`` order
+            pairs += [((sub, site_body(site)), obj) for site in self.sites]
+        return pairs
 
     def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
         """Model copies with randomised anchor centre of mass and foot friction."""
@@ -636,6 +643,44 @@ class TaskEnv(VecEnv):
         self._read_state()
         self.prev_link_pos[env_ids] = self.link_state()[0][env_ids]
         self.obs = self._observations()
+
+    @_inference
+    def update_goals(self, env_ids: torch.Tensor, target_pos: torch.Tensor,
+                     target_dir: torch.Tensor, time_offset: torch.Tensor,
+                     target_axis: torch.Tensor | None = None) -> None:
+        """Move the targets of running episodes without restarting them (a planner following
+        an incoming ball: motion coordinates, like ``set_goals``)."""
+        env_ids = torch.as_tensor(env_ids, dtype=torch.long, device=self.device)
+        if target_axis is None:
+            target_axis = self.nominal_axis[self.skill[env_ids]]
+        f32 = {"dtype": torch.float32, "device": self.device}
+        self._set_goal_tensors(env_ids, torch.as_tensor(target_pos, **f32),
+                               torch.as_tensor(target_dir, **f32),
+                               torch.as_tensor(target_axis, **f32),
+                               torch.as_tensor(time_offset, **f32))
+        self.obs = self._observations()
+
+    def set_object_state(self, env_ids: np.ndarray, pos: np.ndarray, lin_vel: np.ndarray,
+                         ) -> None:
+        """Put the scene's object of some envs at ``pos`` [M, 3] moving at ``lin_vel`` [M, 3]
+        (world), upright and without spin: a ball handed over from a flight simulated before
+        the episode."""
+        ids = np.asarray(env_ids, dtype=np.int64)
+        pose = np.zeros((len(ids), 7))
+        pose[:, :3], pose[:, 3] = pos, 1.0
+        vel = np.zeros((len(ids), 6))
+        vel[:, :3] = lin_vel
+        self.backend.set_object(ids, pose, vel)
+
+    def link_contact_columns(self) -> np.ndarray:
+        """The sensor columns [S] (``backend`` sensor rows) counting each sensed site's body
+        subtree against the object (``EnvConfig.link_contacts``), in ``self.sites`` order."""
+        lay = self.backend.layout
+        block = next((b for b in lay.blocks if b.block.name == "contacts"), None)
+        if block is None or not self.cfg.link_contacts:
+            raise RuntimeError("this env senses no link contacts (EnvConfig.link_contacts)")
+        first = lay.start + block.start + block.count - len(self.sites)
+        return first + np.arange(len(self.sites))
 
     # --- resets ------------------------------------------------------------------------------
 

@@ -17,7 +17,7 @@ from functools import cached_property, lru_cache
 import mujoco
 import numpy as np
 
-from skills.robots.restitution import contact_params
+from skills.robots.scene import OBJECT_GEOM, build_object_scene
 
 GRAVITY = 9.81
 SETTLE_SPEED = 0.3  # m/s: a rebound slower than this ends the bouncing (the ball then rolls)
@@ -36,9 +36,10 @@ class BallModel:
     roll_ratio: float = 5.0 / 7.0
     gravity: float = GRAVITY
     floor_z: float = 0.0
-    # measured bounces (``calibrated``): incoming normal speed -> (normal ratio, tangential
-    # ratio); empty: ``restitution`` and ``roll_ratio`` at every speed
-    table: tuple[tuple[float, float, float], ...] = ()
+    # measured bounces (``calibrated``): rows (incoming normal speed, tangential / normal
+    # speed, normal ratio, tangential ratio) on a grid; empty: ``restitution`` and
+    # ``roll_ratio`` at every speed
+    table: tuple[tuple[float, float, float, float], ...] = ()
 
     @property
     def rest_z(self) -> float:
@@ -46,35 +47,53 @@ class BallModel:
         return self.floor_z + self.radius
 
     def bounce(self, vel: np.ndarray) -> np.ndarray:
-        """The velocity just after a floor bounce of a ball arriving with ``vel`` (no spin):
-        friction takes mu (1 + e) |v_n| of the tangential speed while it slides, and it stops
-        sliding at ``roll_ratio`` of it."""
+        """The velocity just after a floor bounce of a ball arriving with ``vel`` (no spin): the
+        measured ratios where the model has a table; else friction takes mu (1 + e) |v_n| of
+        the tangential speed while it slides, and it stops sliding at ``roll_ratio`` of it."""
         return np.array(self.bounce_xyz(float(vel[0]), float(vel[1]), float(vel[2])))
 
     def bounce_xyz(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
         """``bounce`` on plain floats (the predictor's inner loop)."""
         vn = abs(vz)
-        e, keep = self.ratios(vn)
         speed = math.hypot(vx, vy)
+        e, keep = self.ratios(vn, speed / vn if vn > 1e-9 else 0.0)
         if speed < 1e-9:
             return 0.0, 0.0, e * vn
+        if self.table:  # measured on the simulation's ball: sliding and rolling included
+            return vx * keep, vy * keep, e * vn
         loss = min(self.friction * (1.0 + e) * vn, (1.0 - keep) * speed)
         f = 1.0 - loss / speed
         return vx * f, vy * f, e * vn
 
-    def ratios(self, vn: float) -> tuple[float, float]:
+    def ratios(self, vn: float, slope: float = 1.0) -> tuple[float, float]:
         """(normal, tangential) velocity ratios of a bounce arriving at normal speed ``vn``
-        (linear between the table's speeds, constant beyond them)."""
-        tab = self.table
-        if not tab:
+        with ``slope`` = tangential / normal speed (bilinear on the table's grid, clamped at
+        its edges)."""
+        if not self.table:
             return self.restitution, self.roll_ratio
-        if vn <= tab[0][0]:
-            return tab[0][1], tab[0][2]
-        for (v0, e0, k0), (v1, e1, k1) in zip(tab[:-1], tab[1:], strict=True):
-            if vn <= v1:
-                w = (vn - v0) / (v1 - v0)
-                return e0 + w * (e1 - e0), k0 + w * (k1 - k0)
-        return tab[-1][1], tab[-1][2]
+        speeds = sorted({r[0] for r in self.table})
+        slopes = sorted({r[1] for r in self.table})
+        cell = {(r[0], r[1]): (r[2], r[3]) for r in self.table}
+        i, wi = _bracket(speeds, vn)
+        j, wj = _bracket(slopes, slope)
+        out = []
+        for k in range(2):
+            a = (1 - wj) * cell[speeds[i], slopes[j]][k] + wj * cell[speeds[i], slopes[j + 1]][k]
+            b = (1 - wj) * cell[speeds[i + 1], slopes[j]][k] + \
+                wj * cell[speeds[i + 1], slopes[j + 1]][k]
+            out.append((1 - wi) * a + wi * b)
+        return out[0], out[1]
+
+
+def _bracket(grid: list[float], x: float) -> tuple[int, float]:
+    """The cell [grid[i], grid[i + 1]] holding ``x`` and its weight (clamped to the grid)."""
+    if len(grid) == 1:
+        return 0, 0.0
+    x = min(max(x, grid[0]), grid[-1])
+    for i in range(len(grid) - 1):
+        if x <= grid[i + 1]:
+            return i, (x - grid[i]) / (grid[i + 1] - grid[i])
+    return len(grid) - 2, 1.0
 
 
 class Flight:
@@ -219,35 +238,19 @@ def predict(pos: np.ndarray, vel: np.ndarray, t: float, model: BallModel,
     return Flight(segs)
 
 
-CALIBRATION_SPEEDS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)  # m/s, normal
+CALIBRATION_SPEEDS = (0.5, 1.0, 2.0, 4.0, 6.0, 8.0, 10.0)  # m/s, normal
+CALIBRATION_SLOPES = (0.0, 0.5, 1.0, 2.0, 4.0)  # tangential / normal speed
 CALIBRATION_PHASES = 4  # impact points spread over one step (the bounce depends on it)
 
 
-def _bounce_scene(radius: float, mass: float, restitution: float, friction: float,
-                  timestep: float, integrator: int) -> mujoco.MjModel:
-    """A floor and the scene's ball with the contact parameters of ``skills.robots.scene``."""
-    solref, solimp = contact_params(restitution, timestep, integrator)
-    spec = mujoco.MjSpec()
-    spec.option.timestep = timestep
-    spec.option.integrator = integrator
-    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1],
-                            friction=[1.0, 0.02, 0.01], condim=3)
-    body = spec.worldbody.add_body(pos=[0, 0, radius])
-    body.add_freejoint()
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], mass=mass,
-                  solref=solref, solimp=solimp, priority=1, condim=6,
-                  friction=[friction, 0.01, 0.001])
-    return spec.compile()
-
-
-def _one_bounce(model: mujoco.MjModel, data: mujoco.MjData, vn: float, gap: float
-                ) -> tuple[float, float]:
-    """Throw the ball at the floor from ``gap`` above it, normal and tangential speed ``vn``,
-    no spin: (normal ratio, tangential ratio) at the end of the contact."""
+def _one_bounce(model: mujoco.MjModel, data: mujoco.MjData, vn: float, slope: float,
+                gap: float) -> tuple[float, float]:
+    """Throw the ball at the floor from ``gap`` above it, normal speed ``vn``, tangential
+    ``slope * vn``, no spin: (normal ratio, tangential ratio) at the end of the contact."""
     mujoco.mj_resetData(model, data)
-    data.qpos[2] = model.geom_size[1, 0] + gap
-    data.qvel[0], data.qvel[2] = vn, -vn
-    touched, vin = False, np.array([vn, 0.0, -vn])
+    data.qpos[2] = model.geom_size[model.geom(OBJECT_GEOM).id, 0] + gap
+    data.qvel[0], data.qvel[2] = slope * vn, -vn
+    touched, vin = False, np.array([slope * vn, 0.0, -vn])
     for _ in range(4000):
         before = data.qvel[:3].copy()
         mujoco.mj_step(model, data)
@@ -255,22 +258,29 @@ def _one_bounce(model: mujoco.MjModel, data: mujoco.MjData, vn: float, gap: floa
             touched, vin = True, before
         if touched and data.ncon == 0:
             break
-    return float(data.qvel[2] / -vin[2]), float(data.qvel[0] / vin[0])
+    keep = float(data.qvel[0] / vin[0]) if abs(vin[0]) > 1e-9 else 1.0
+    return float(data.qvel[2] / -vin[2]), keep
 
 
 @lru_cache(maxsize=64)
 def _bounce_table(radius: float, mass: float, restitution: float, friction: float,
-                  timestep: float, integrator: int) -> tuple[tuple[float, float, float], ...]:
-    """The simulation's ball bouncing at 45 degrees at each of ``CALIBRATION_SPEEDS``, the
-    ratios averaged over impact phases within a step."""
-    model = _bounce_scene(radius, mass, restitution, friction, timestep, integrator)
+                  timestep: float, integrator: int
+                  ) -> tuple[tuple[float, float, float, float], ...]:
+    """The simulation's ball (``build_object_scene``: the robot scene's floor and ball)
+    bouncing at each of ``CALIBRATION_SPEEDS`` x ``CALIBRATION_SLOPES``, the ratios averaged
+    over impact phases within a step."""
+    ball = {"kind": "ball", "radius": radius, "mass": mass, "restitution": restitution,
+            "friction": friction}
+    model = build_object_scene(ball, timestep, integrator)
     data = mujoco.MjData(model)
     rows = []
     for vn in CALIBRATION_SPEEDS:
-        got = [_one_bounce(model, data, vn, 0.01 + vn * timestep * k / CALIBRATION_PHASES)
-               for k in range(CALIBRATION_PHASES)]
-        e, kt = np.mean(got, axis=0)
-        rows.append((float(vn), float(e), float(kt)))
+        for slope in CALIBRATION_SLOPES:
+            got = [_one_bounce(model, data, vn, slope,
+                               0.01 + vn * timestep * k / CALIBRATION_PHASES)
+                   for k in range(CALIBRATION_PHASES)]
+            e, kt = np.mean(got, axis=0)
+            rows.append((float(vn), float(slope), float(e), float(kt)))
     return tuple(rows)
 
 
@@ -278,12 +288,11 @@ def calibrated(obj: dict, timestep: float = 0.005,
                integrator: int = int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)) -> BallModel:
     """The ball model of a skill object (``SkillObject.to_dict`` layout) as the simulation
     bounces it: its radius and friction, and the normal and tangential ratios of the scene's
-    ball bouncing at each speed (MuJoCo's soft contact keeps ~0.45 of the tangential speed,
-    not a rigid sphere's 5/7)."""
+    ball bouncing at each speed and angle."""
     radius = float(obj.get("radius", 0.12))
     e = float(obj.get("restitution", 0.8))
     mu = float(obj.get("friction", 0.8))
     mass = float(obj.get("mass") or 0.6)
     table = _bounce_table(radius, mass, e, mu, float(timestep), int(integrator))
     return BallModel(radius=radius, restitution=e, friction=mu,
-                     roll_ratio=float(np.mean([r[2] for r in table])), table=table)
+                     roll_ratio=float(np.mean([r[3] for r in table if r[1] > 0])), table=table)

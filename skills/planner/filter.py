@@ -12,7 +12,7 @@ is off (a bounce it did not see coming) and the filter restarts its velocity. Ea
 the time it was captured, not the time it arrived, so a tracker's latency is the planner's to
 predict across (``BallFilter.flight``). When the ball
 reaches the floor between two fixes the mean follows the bounce of the ball model and the
-velocity covariance grows by ``bounce_vel_std``.
+covariance grows by ``bounce_pos_std`` and ``bounce_vel_std``.
 """
 
 from __future__ import annotations
@@ -33,8 +33,10 @@ class FilterConfig:
     accel_psd: float = 0.002  # m^2/s^3, white-noise acceleration (spin, drag: unmodelled)
     init_vel_std: float = 10.0  # m/s: nothing known of the velocity before the second fix
     bounce_vel_std: float = 0.5  # m/s added at a bounce (its timing and the floor vary)
+    bounce_pos_std: float = 0.01  # m added at a bounce (the contact lasts a step or two)
     gate: float = 6.0  # Mahalanobis distance above which a fix is an outlier
     reseed_after: int = 3  # outliers in a row mean the model is off (a missed bounce): reseed
+    settled_vel_std: float = 0.1  # m/s: below this on every axis a plan may rely on it
 
 
 class BallFilter:
@@ -64,6 +66,12 @@ class BallFilter:
         return self.fixes >= 2
 
     @property
+    def settled(self) -> bool:
+        """The velocity is known well enough to plan on (``settled_vel_std``): a choice
+        locked on the first few fixes' velocity could be a metre off."""
+        return self.ready and max(self.vv) < self.cfg.settled_vel_std ** 2
+
+    @property
     def position(self) -> np.ndarray:
         return self.x[:3].copy()
 
@@ -88,7 +96,7 @@ class BallFilter:
         g = m.gravity
         px, py, pz, vx, vy, vz = self.x.tolist()
         hit = hit_time(pz, vz, g, m.rest_z) if pz > m.rest_z - 0.05 else math.inf
-        extra = 0.0
+        extra = extra_p = 0.0
         bp = bv = (1.0, 1.0, 1.0)
         if hit < dt and vz - g * hit < 0:
             vin = (vx, vy, vz - g * hit)
@@ -101,10 +109,11 @@ class BallFilter:
             bv = tuple(o / i if abs(i) > 1e-9 else 0.0 for o, i in zip(out, vin, strict=True))
             bp = (1.0, 1.0, -1.0)
             extra = self.cfg.bounce_vel_std ** 2
+            extra_p = self.cfg.bounce_pos_std ** 2
         else:
             self.x[:] = (px + vx * dt, py + vy * dt, pz + vz * dt - 0.5 * g * dt * dt,
                          vx, vy, vz - g * dt)
-        q3, q2, q1 = q * dt ** 3 / 3.0, q * dt * dt / 2.0, q * dt + extra
+        q3, q2, q1 = q * dt ** 3 / 3.0 + extra_p, q * dt * dt / 2.0, q * dt + extra
         pp, pv, vv = self.pp, self.pv, self.vv
         for i in range(3):
             a, b = bp[i], bv[i]

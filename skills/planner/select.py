@@ -67,12 +67,13 @@ class SkillOption:
     def of(cls, skill: Skill, origin: np.ndarray | None = None, lead_s: float = 1.0
            ) -> SkillOption:
         """A skill placed with its motion's frame at ``origin`` (a translation: the robot
-        stands where the demonstration did, shifted)."""
+        stands where the demonstration did, shifted). c_a is the centre of its goal region:
+        the nominal contact, moved by the region's mean offset if it has one."""
         shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         region = confidence_region(skill.nominal.position, skill.goal)
         region = ConfidenceRegion(centre=region.centre + shift, axes=region.axes,
                                   radii=region.radii)
-        return cls(name=skill.name, contact=np.asarray(skill.nominal.position) + shift,
+        return cls(name=skill.name, contact=region.centre.copy(),
                    lead_s=lead_time(skill, lead_s), region=region)
 
 

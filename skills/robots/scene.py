@@ -18,6 +18,7 @@ OBJECT_BODY = "object"
 OBJECT_JOINT = "object_free"
 OBJECT_GEOM = "object_geom"
 FLOOR_GEOM = "floor"
+FLOOR_FRICTION_REF = [0.02, 1.0]  # the object-floor pair's friction rows: MuJoCo's default
 
 
 def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
@@ -34,6 +35,13 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     spec = mujoco.MjSpec.from_string(robot.mjcf_xml)
     if timestep is not None:
         spec.option.timestep = float(timestep)
+    add_floor(spec)
+    add_object(spec, object, object_pos)
+    return spec
+
+
+def add_floor(spec: mujoco.MjSpec) -> None:
+    """The floor plane at z = 0 (with its texture and a light)."""
     spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
     tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
@@ -45,9 +53,15 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
                             size=[0, 0, 0.05], material="grid", contype=1, conaffinity=1,
                             condim=3, friction=[1.0, 0.02, 0.01])
     spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], castshadow=False)
+
+
+def add_object(spec: mujoco.MjSpec, object: dict[str, Any] | None,
+               object_pos: tuple[float, float, float] | None = None) -> None:
+    """The object (if any, kind not "none") as a free body; its contacts bounce with its
+    restitution at the spec's timestep."""
     kind = (object or {}).get("kind", "none")
     if kind == "none":
-        return spec
+        return
     mass = float(object.get("mass", 0.6))
     if not (math.isfinite(mass) and mass > 0):
         raise RobotError(f"object mass must be positive, got {mass}")
@@ -74,11 +88,19 @@ def build_scene_spec(robot: Robot, object: dict[str, Any] | None = None,
     pos = list(object_pos) if object_pos is not None else [0.6, 0.0, half_h]
     body = spec.worldbody.add_body(name=OBJECT_BODY, pos=pos)
     body.add_freejoint(name=OBJECT_JOINT)
+    condim = 6 if kind == "ball" else 3
     body.add_geom(name=OBJECT_GEOM, type=gtype, size=size, mass=mass, solref=solref,
-                  solimp=solimp,
-                  condim=6 if kind == "ball" else 3, friction=[friction, 0.01, 0.001],
+                  solimp=solimp, condim=condim, friction=[friction, 0.01, 0.001],
                   contype=1, conaffinity=1, priority=1, rgba=[0.9, 0.45, 0.1, 1])
-    return spec
+    # The floor contact is an explicit pair: its normal bounces with the restitution, its
+    # friction is damped (solreffriction, which needs elliptic cones). With the bouncy
+    # reference on the friction rows too, an oblique bounce gained energy: a tennis ball
+    # arriving at 6.6 m/s, twice as fast along the floor, left it 2.4 times faster upwards.
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.add_pair(name="object_floor", geomname1=OBJECT_GEOM, geomname2=FLOOR_GEOM,
+                  condim=condim, solref=solref, solimp=solimp, solreffriction=FLOOR_FRICTION_REF,
+                  friction=[friction, friction, 0.01, 0.001, 0.001])
+    spec.add_exclude(bodyname1="world", bodyname2=OBJECT_BODY)
 
 
 def build_scene_xml(robot: Robot, object: dict[str, Any] | None = None,
@@ -94,3 +116,16 @@ def build_scene_model(robot: Robot, object: dict[str, Any] | None = None,
                       timestep: float | None = None) -> mujoco.MjModel:
     """The compiled scene."""
     return build_scene_spec(robot, object, object_pos, timestep).compile()
+
+
+def build_object_scene(object: dict[str, Any], timestep: float,
+                       integrator: int = int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
+                       object_pos: tuple[float, float, float] | None = None) -> mujoco.MjModel:
+    """The floor and the object alone, with the robot scene's parameters: a ball's flight
+    before a robot is in play (the throws of ``skills.throws``) costs microseconds a step."""
+    spec = mujoco.MjSpec()
+    spec.option.timestep = float(timestep)
+    spec.option.integrator = integrator
+    add_floor(spec)
+    add_object(spec, object, object_pos)
+    return spec.compile()

@@ -1,7 +1,8 @@
 """Worker side of the ``evaluate`` job: download the checkpoint and motions, run the episodes.
 
 The report (skills/evaluate.py) is the job's result and is uploaded as a ``report`` artifact
-(evaluation.json). Progress moves per skill and region; cancel stops between episodes.
+(evaluation.json); a sweep uploads sweep.json and sweep.csv, throws (skills/throws.py)
+throws.json. Progress moves per skill and region; cancel stops between episodes.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ def run(ctx) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
 
     if cfg.get("mode") == "sweep":
         return _sweep(ctx, path, motion_of)
+    if cfg.get("mode") == "throws":
+        return _throws(ctx, path, motion_of)
     try:
         env, policy, skills = policy_env(path, motion_of, num_envs=int(cfg.get("num_envs", 32)),
                                          randomize=bool(cfg.get("randomize", False)),
@@ -76,27 +79,67 @@ def _eval_config(cfg: dict[str, Any]):  # type: ignore[no-untyped-def]
                       randomize=bool(cfg.get("randomize", False)))
 
 
+def _indices(ctx, path, cid: int) -> list[int] | None:  # type: ignore[no-untyped-def]
+    """The checkpoint's skill indices of the job's skill ids (None: all)."""
+    from skills.train.checkpoint import CheckpointError, load_policy
+    from worker.context import JobFailed
+
+    if not ctx.skill_ids:
+        return None
+    try:
+        policy, _ = load_policy(path)
+    except CheckpointError as exc:
+        raise JobFailed(f"cannot evaluate checkpoint {cid}: {exc}") from exc
+    ids = [d.get("id") for d in getattr(policy, "meta", {}).get("skills", [])]
+    missing = [s for s in ctx.skill_ids if s not in ids]
+    if missing:
+        raise JobFailed(f"checkpoint {cid} was not trained on skills {missing}")
+    return [ids.index(s) for s in ctx.skill_ids]
+
+
+def _throws(ctx, path, motion_of) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
+    """Throws mode: the summary and outcomes as the result, throws.json (with the first
+    throw's replay) as the artifact."""
+    from skills.motion import MotionError
+    from skills.throws import ThrowConfig, evaluate_throws
+    from skills.train.checkpoint import CheckpointError
+    from worker.context import JobFailed
+
+    cfg = ctx.config
+    cid = int(cfg["checkpoint_id"])
+    tcfg = ThrowConfig.from_dict(cfg.get("throws") or {})
+    tcfg.num_envs = min(int(cfg.get("num_envs", 16)), tcfg.throws)
+    tcfg.seed = int(cfg.get("seed", tcfg.seed))
+    indices = _indices(ctx, path, cid)
+    try:
+        result = evaluate_throws(path, motion_of, tcfg, record=1, indices=indices,
+                                 progress=ctx.progress, cancelled=ctx.cancelled)
+    except InterruptedError:
+        return {"cancelled": True}
+    except (CheckpointError, MotionError, ValueError) as exc:
+        raise JobFailed(f"cannot throw at checkpoint {cid}: {exc}") from exc
+    result["checkpoint_id"] = cid
+    out = ctx.workdir / "throws.json"
+    out.write_text(json.dumps(result))
+    ctx.upload_artifact(out, "report", "throws.json",
+                        meta={"checkpoint_id": cid, "hit_rate": result["hit_rate"]})
+    for o in result["outcomes"]:  # the replay stays in the artifact
+        o.pop("replay", None)
+    ctx.progress(1.0, f"hit rate {result['hit_rate']:.2f} over {result['throws']} throws")
+    return result
+
+
 def _sweep(ctx, path, motion_of) -> dict[str, Any] | None:  # type: ignore[no-untyped-def]
     """Sweep mode: the robustness table as the result, sweep.json and sweep.csv artifacts."""
     from skills.evaluate import SWEEP_FACTORS, sweep, sweep_csv
     from skills.motion import MotionError
-    from skills.train.checkpoint import CheckpointError, load_policy
+    from skills.train.checkpoint import CheckpointError
     from worker.context import JobFailed
 
     cfg = ctx.config
     cid = int(cfg["checkpoint_id"])
     factors = {k: tuple(v) for k, v in (cfg.get("sweep") or SWEEP_FACTORS).items()}
-    indices = None
-    if ctx.skill_ids:
-        try:
-            policy, _ = load_policy(path)
-        except CheckpointError as exc:
-            raise JobFailed(f"cannot evaluate checkpoint {cid}: {exc}") from exc
-        ids = [d.get("id") for d in getattr(policy, "meta", {}).get("skills", [])]
-        missing = [s for s in ctx.skill_ids if s not in ids]
-        if missing:
-            raise JobFailed(f"checkpoint {cid} was not trained on skills {missing}")
-        indices = [ids.index(s) for s in ctx.skill_ids]
+    indices = _indices(ctx, path, cid)
     try:
         result = sweep(path, motion_of, _eval_config(cfg), factors, indices,
                        progress=ctx.progress, cancelled=ctx.cancelled)

@@ -6,7 +6,7 @@ reference ghost playing the skill's motion, with the target and the link's path.
 an object replays the simulated object from the rollout's frames, and the reference object
 (the motion's object channel, or the coach's placement) beside the ghost, as dim as the ghost.
 An evaluation is an ``evaluate`` job whose result table is shown when it finishes; the
-robustness sweep (``sweep``) is an evaluate job too.
+robustness sweep (``sweep``) and the throws (``throw``) are evaluate jobs too.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import numpy as np
 from app.viewer import data
 from app.viewer.objects import ObjectNode, meta_object, object_shape
 from app.viewer.panels.sweep import SweepSection, queue_evaluation
+from app.viewer.panels.throw import ThrowSection
 from app.viewer.scene import MotionPlayer, RobotScene
 
 NONE = "(none)"
@@ -45,8 +46,9 @@ class ReplayPanel:
         self.episodes = gui.add_number("Episodes", initial_value=8, min=1, max=1000, step=1)
         self.eval_md = gui.add_markdown("")
         self.sweep = SweepSection(view, self)
+        self.throws = ThrowSection(view, self)
         self.job.on_update(g(lambda _e: self._fill_checkpoints()))
-        self.checkpoint.on_update(g(lambda _e: self.sweep.on_snapshot(view.studio.snapshot)))
+        self.checkpoint.on_update(g(lambda _e: self._checkpoint_changed()))
         self.skill.on_update(g(lambda _e: self._skill_changed()))
         self.target.on_update(g(lambda _e: self._target_typed()))
         self.sample.on_click(g(self._sample))
@@ -87,6 +89,11 @@ class ReplayPanel:
         self._fill_checkpoints()
         self._show_evaluation(snap)
         self.sweep.on_snapshot(snap)
+        self.throws.on_snapshot(snap)
+
+    def _checkpoint_changed(self) -> None:
+        self.sweep.on_snapshot(self.view.studio.snapshot)
+        self.throws.on_snapshot(self.view.studio.snapshot)
 
     def _fill_checkpoints(self) -> None:
         j = self._jobs.get(self.job.value)
@@ -278,7 +285,9 @@ class ReplayPanel:
         self.played_frames = player.num_frames
 
     def hide(self) -> None:
-        """Back to editing: remove the replayed robot, its ghost, target and path."""
+        """Back to editing: remove the replayed robot, its ghost, target and path (and a
+        replayed throw)."""
+        self.throws.hide()
         self._generation += 1
         for node in self._nodes:
             node.remove()
