@@ -33,8 +33,7 @@ def run(ckpt: Path, throws: int, speed: tuple[float, float], bounce: bool, num_e
     from skills.planner.ballistics import calibrated
     from skills.robots import get_robot
     from skills.skill import Skill
-    from skills.throws import BALL, ThrowConfig, TrackerConfig, draw_launches, run_throws, \
-        summarize
+    from skills.throws import BALL, ThrowConfig, TrackerConfig, draw_launches, run_throws, summarize
     from skills.train.checkpoint import load_policy
 
     policy, env_cfg = load_policy(ckpt)
@@ -42,8 +41,7 @@ def run(ckpt: Path, throws: int, speed: tuple[float, float], bounce: bool, num_e
     motions = [get_example(s.name).motion() for s in skills]
     env_cfg.num_envs, env_cfg.seed, env_cfg.compile = num_envs, seed, False
     env_cfg.scene_object, env_cfg.link_contacts = dict(BALL), True
-    rc = env_cfg.randomization
-    rc.push_vel, rc.com_offset, rc.encoder_bias, rc.foot_friction = 0.0, 0.0, 0.0, (1.0, 1.0)
+    env_cfg.randomization.disable()
     env = TaskEnv(get_robot(skills[0].robot), skills, motions, env_cfg)
     tracker = TrackerConfig(noise_m=0.0, latency_s=0.0, dropout=0.0) if perfect else \
         TrackerConfig()

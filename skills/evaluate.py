@@ -86,11 +86,7 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
         env_cfg.scene_object, env_cfg.link_contacts = scene_object, link_contacts
         env_cfg.compile = False
     if not randomize:
-        rc = env_cfg.randomization
-        rc.push_vel = 0.0
-        rc.com_offset = 0.0
-        rc.encoder_bias = 0.0
-        rc.foot_friction = (1.0, 1.0)
+        env_cfg.randomization.disable()
     env = TaskEnv(get_robot(meta.get("robot") or skills[0].robot), skills, motions, env_cfg)
     return env, policy, skills
 

@@ -492,8 +492,8 @@ def test_tracking_the_pickup_from_its_grasp_carries_the_ball_up() -> None:
     skill = ex.skill(motion)
     env = _env(robot, [skill], [motion], n=1, action_mode="residual")
     grasp = int(round(ex.contact_s / env.step_dt))
-    env.set_goals(torch.tensor([0]), 0, torch.tensor([skill.nominal.position]).float(),
-                  torch.tensor([skill.nominal.direction]).float(), start_step=grasp)
+    env.set_goals(torch.tensor([0]), 0, torch.from_numpy(skill.nominal.position[None]).float(),
+                  torch.from_numpy(skill.nominal.direction[None]).float(), start_step=grasp)
     top = 0.0
     for _ in range(int(1.5 / env.step_dt)):
         env.step(torch.zeros(1, env.num_actions))

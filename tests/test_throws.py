@@ -47,9 +47,7 @@ def setup():
     skill.id = 7
     cfg = EnvConfig(num_envs=4, action_mode="residual", nthread=1, scene_object=dict(BALL),
                     link_contacts=True)
-    for k in ("push_vel", "com_offset", "encoder_bias"):
-        setattr(cfg.randomization, k, 0.0)
-    cfg.randomization.foot_friction = (1.0, 1.0)
+    cfg.randomization.disable()
     env = TaskEnv(get_robot(ex.robot), [skill], [motion], cfg)
 
     def policy(obs):

@@ -9,7 +9,6 @@ tests/test_objects_api.py does), so that the browser only drives what the coach 
 from __future__ import annotations
 
 import re
-import time
 
 import pytest
 
@@ -19,6 +18,7 @@ from tests.viewer_env import (  # noqa: F401  (env, served: pytest fixtures)
     rest,
     serve_studio,
     served,
+    wait_job,
 )
 
 pytestmark = pytest.mark.browser
@@ -27,17 +27,6 @@ TRAIN = {"robot": "humanoid", "num_envs": 4, "iterations": 1, "nthread": 1,
          "checkpoint_interval": 1, "action_mode": "residual", "reward_mode": "hoi",
          "ppo": {"num_steps_per_env": 4, "num_learning_epochs": 1, "num_mini_batches": 1,
                  "actor_hidden_dims": [32], "critic_hidden_dims": [32]}}
-
-
-def wait_job(served, job_id: int, timeout_s: float) -> dict:  # noqa: F811
-    deadline = time.monotonic() + timeout_s
-    while True:
-        job = rest(served, f"jobs/{job_id}")
-        if job["status"] in ("succeeded", "failed", "cancelled"):
-            assert job["status"] == "succeeded", job.get("error") or served.log_tail()
-            return job
-        assert time.monotonic() < deadline, f"job {job_id} still {job['status']}"
-        time.sleep(0.5)
 
 
 def test_placed_ball_skill_and_robustness_sweep(served, browser, shots):  # noqa: F811

@@ -8,12 +8,11 @@ drives what the coach does."""
 from __future__ import annotations
 
 import re
-import time
 
 import pytest
 
 from tests.browser import browser, shots  # noqa: F401  (pytest fixtures)
-from tests.viewer_env import install_examples, rest, served  # noqa: F401
+from tests.viewer_env import install_examples, rest, served, wait_job  # noqa: F401
 
 pytestmark = pytest.mark.browser
 
@@ -21,17 +20,6 @@ TRAIN = {"robot": "humanoid_racket", "num_envs": 4, "iterations": 1, "nthread": 
          "checkpoint_interval": 1, "action_mode": "residual", "root": "fixed",
          "ppo": {"num_steps_per_env": 4, "num_learning_epochs": 1, "num_mini_batches": 1,
                  "actor_hidden_dims": [32], "critic_hidden_dims": [32]}}
-
-
-def wait_job(served, job_id: int, timeout_s: float) -> dict:  # noqa: F811
-    deadline = time.monotonic() + timeout_s
-    while True:
-        job = rest(served, f"jobs/{job_id}")
-        if job["status"] in ("succeeded", "failed", "cancelled"):
-            assert job["status"] == "succeeded", job.get("error") or served.log_tail()
-            return job
-        assert time.monotonic() < deadline, f"job {job_id} still {job['status']}"
-        time.sleep(0.5)
 
 
 def test_a_ball_thrown_from_the_replay_panel(served, browser, shots):  # noqa: F811

@@ -206,3 +206,17 @@ def rest(served: ServedStudio, path: str) -> Any:
         r = c.get(path)
         assert r.status_code == 200, r.text
         return r.json()
+
+
+def wait_job(served: ServedStudio, job_id: int, timeout_s: float) -> dict[str, Any]:
+    """Poll a job over REST until it finishes; it must succeed."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = rest(served, f"jobs/{job_id}")
+        if job["status"] in ("succeeded", "failed", "cancelled"):
+            assert job["status"] == "succeeded", job.get("error") or served.log_tail()
+            return job
+        assert time.monotonic() < deadline, f"job {job_id} still {job['status']}"
+        time.sleep(0.5)

@@ -186,6 +186,12 @@ class RandomizationConfig:
     foot_friction: tuple[float, float] = (0.6, 1.2)  # multiplies the foot geoms' friction
     model_variants: int = 16  # distinct randomised models shared by the envs
 
+    def disable(self) -> None:
+        """No pushes, centre-of-mass offset or encoder bias, nominal foot friction: the
+        deterministic physics evaluations replay."""
+        self.push_vel = self.com_offset = self.encoder_bias = 0.0
+        self.foot_friction = (1.0, 1.0)
+
 
 @dataclass
 class CommandConfig:

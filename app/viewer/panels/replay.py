@@ -19,7 +19,7 @@ import numpy as np
 
 from app.viewer import data
 from app.viewer.objects import ObjectNode, meta_object, object_shape
-from app.viewer.panels.sweep import SweepSection, queue_evaluation
+from app.viewer.panels.sweep import SweepSection, job_progress, queue_evaluation
 from app.viewer.panels.throw import ThrowSection
 from app.viewer.scene import MotionPlayer, RobotScene
 
@@ -316,9 +316,7 @@ class ReplayPanel:
         if job is None:
             return
         if job["status"] != "succeeded":
-            self.eval_md.content = (f"Evaluation job #{job['id']}: {job['status']}, "
-                                    f"{100 * float(job['progress'] or 0):.0f}%"
-                                    + (f" · {job['error']}" if job.get("error") else ""))
+            self.eval_md.content = job_progress("Evaluation", job)
             return
         self.eval_md.content = evaluation_table(job.get("result") or {})
 

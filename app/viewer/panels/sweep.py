@@ -73,6 +73,25 @@ def sweep_series(result: dict[str, Any]) -> tuple[np.ndarray, dict[str, np.ndarr
     return xs, series
 
 
+def job_progress(title: str, job: dict[str, Any]) -> str:
+    """'<title> job #7: running, 40% · message · error' for a job not finished yet."""
+    return (f"{title} job #{job['id']}: {job['status']}, "
+            f"{100 * float(job['progress'] or 0):.0f}%"
+            + (f" · {job['message']}" if job.get("message") else "")
+            + (f" · {job['error']}" if job.get("error") else ""))
+
+
+def newest_evaluation(snap: Any, checkpoint_id: int, mode: str, preferred: int | None
+                      ) -> dict[str, Any] | None:
+    """The evaluate job of ``mode`` on a checkpoint to show: the one this tab queued
+    (``preferred``), else the newest, whether queued here, over REST or by the CLI."""
+    jobs = [j for j in snap.jobs if j["kind"] == "evaluate"
+            and (j.get("config") or {}).get("mode") == mode
+            and (j.get("config") or {}).get("checkpoint_id") == checkpoint_id]
+    mine = [j for j in jobs if j["id"] == preferred]
+    return mine[0] if mine else max(jobs, key=lambda j: j["id"], default=None)
+
+
 def queue_evaluation(view: Any, checkpoint_id: int, body: dict[str, Any], title: str) -> int:
     """Queue an evaluate job (a standard one or a sweep) through the service layer, tell the
     coach, and return the job's id."""
@@ -133,13 +152,7 @@ class SweepSection:
         """The newest sweep of the selected checkpoint: the one this tab ran, or one started
         through REST or `studio evaluate --sweep`."""
         ck = self.replay.current_checkpoint()
-        if ck is None:
-            return None
-        sweeps = [j for j in snap.jobs if j["kind"] == "evaluate"
-                  and (j.get("config") or {}).get("mode") == "sweep"
-                  and (j.get("config") or {}).get("checkpoint_id") == ck["id"]]
-        mine = [j for j in sweeps if j["id"] == self.job_id]
-        return mine[0] if mine else max(sweeps, key=lambda j: j["id"], default=None)
+        return None if ck is None else newest_evaluation(snap, ck["id"], "sweep", self.job_id)
 
     def on_snapshot(self, snap: Any) -> None:
         job = self._job(snap)
@@ -147,11 +160,7 @@ class SweepSection:
             if self._shown is not None:
                 self._clear()
             if job is not None:
-                self.status.content = (
-                    f"Sweep job #{job['id']}: {job['status']}, "
-                    f"{100 * float(job['progress'] or 0):.0f}%"
-                    + (f" · {job['message']}" if job.get("message") else "")
-                    + (f" · {job['error']}" if job.get("error") else ""))
+                self.status.content = job_progress("Sweep", job)
             return
         if self._shown == job["id"]:
             return

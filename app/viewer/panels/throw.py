@@ -21,7 +21,7 @@ import numpy as np
 
 from app.viewer import data
 from app.viewer.objects import ObjectNode
-from app.viewer.panels.sweep import queue_evaluation
+from app.viewer.panels.sweep import job_progress, newest_evaluation, queue_evaluation
 from app.viewer.scene import MotionPlayer, RobotScene
 
 FIX_COLOR = (40, 160, 255)
@@ -133,22 +133,14 @@ class ThrowSection:
 
     def _job(self, snap: Any) -> dict[str, Any] | None:
         ck = self.replay.current_checkpoint()
-        if ck is None:
-            return None
-        jobs = [j for j in snap.jobs if j["kind"] == "evaluate"
-                and (j.get("config") or {}).get("mode") == "throws"
-                and (j.get("config") or {}).get("checkpoint_id") == ck["id"]]
-        mine = [j for j in jobs if j["id"] == self.job_id]
-        return mine[0] if mine else max(jobs, key=lambda j: j["id"], default=None)
+        return None if ck is None else newest_evaluation(snap, ck["id"], "throws", self.job_id)
 
     def on_snapshot(self, snap: Any) -> None:
         job = self._job(snap)
         if job is None:
             return
         if job["status"] != "succeeded":
-            self.status.content = (f"Throw job #{job['id']}: {job['status']}, "
-                                   f"{100 * float(job['progress'] or 0):.0f}%"
-                                   + (f" · {job['error']}" if job.get("error") else ""))
+            self.status.content = job_progress("Throw", job)
             return
         if self._shown == job["id"]:
             return
