@@ -6,11 +6,14 @@ throw distributions refused with the field named."""
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
 
 import pytest
 
 from skills.examples import get_example
-from tests.helpers import problem
+from tests.helpers import ROOT, problem
 
 PPO = {"num_steps_per_env": 4, "num_learning_epochs": 1, "num_mini_batches": 1,
        "actor_hidden_dims": [32], "critic_hidden_dims": [32]}
@@ -66,3 +69,15 @@ def test_balls_thrown_at_a_trained_forehand(sqlite_server, start_worker):
         replay = report["outcomes"][0]["replay"]
         assert replay["path"] and replay["fixes"] and len(replay["frames"]) == len(
             replay["path"])
+
+    # the same from the CLI: `studio evaluate --throws`, its summary on stderr
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli_evaluate", "--server", server.url, "--token",
+         server.admin_token, "--checkpoint", str(cid), "--throws", "2", "--speed", "5", "6",
+         "--num-envs", "2", "--poll", "0.3"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env=server.env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert re.search(r"throws 2 +hit rate \d\.\d\d", proc.stderr), proc.stderr[-2000:]
+    assert "misses:" in proc.stderr and "chosen: throws forehand" in proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["status"] == "succeeded" and out["result"]["config"]["speed"] == [5.0, 6.0]
