@@ -1,7 +1,7 @@
 """Worker side of the ``evaluate`` job: download the checkpoint and motions, run the episodes.
 
 The report (skills/evaluate.py) is the job's result and is uploaded as a ``report`` artifact
-(evaluation.json); a sweep uploads sweep.json and sweep.csv, throws (skills/throws.py)
+(evaluation.json); a sweep uploads sweep.json and sweep.csv, throws (skills/throws/)
 throws.json. Progress moves per skill and region; cancel stops between episodes.
 """
 
