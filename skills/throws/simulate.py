@@ -166,7 +166,7 @@ def run_throws(env: Any, policy: Any, skills: list[Skill], cfg: ThrowConfig,
                 sens = env.backend._out_sens
                 link_pos = env.link_state()[0].cpu().numpy()
                 comp = env.pop_completed()
-                finished = {} if comp is None else {
+                finished: dict[int, dict[str, Any]] = {} if comp is None else {
                     int(e): {k: comp[k][j] for k in comp} for j, e in enumerate(comp["env"])}
             times = now - dt + dt * (np.arange(sub) + 1) / sub
             for i, th in enumerate(throws):
@@ -176,52 +176,12 @@ def run_throws(env: Any, policy: Any, skills: list[Skill], cfg: ThrowConfig,
                     pos = th.ball.step(sub)
                 else:
                     pos = sub_pos[i].copy()
-                    k = th.skill
-                    site = int(env.skill_site[k])
-                    hit = sens[i, :, cols[site]] > 0.5
-                    lp = link_pos[i]
-                    gap = float(np.linalg.norm(lp - pos[-1])) - radius
-                    th.closest_link = min(th.closest_link, gap)
-                    if th.contact_t is None and bool(hit.any()):
-                        j = int(np.argmax(hit))
-                        th.contact_t = float(times[j])
-                        th.contact_pos = pos[j].copy()
-                        site_at = _site_at(env, i, j, env.sites[site])
-                        th.contact_error = max(0.0, float(np.linalg.norm(site_at - pos[j]))
-                                               - radius)
-                    if i in finished:
-                        r = finished[i]
-                        th.outcome = r
-                        th.fallen = bool(r["fallen"])
-                        md = float(r["min_dist"])
-                        th.target_met = math.isfinite(md) and md < cfg.tolerance_m
-                        th.done = True
-                prev = th.path[-1] if th.path else th.launch.pos.tolist()
-                th.path.append(pos[-1].tolist())
-                th.path_t.append(now)
-                th.tracker.sample(np.concatenate([[now - dt], times]),
-                                  np.concatenate([[prev], pos]))
-                if th.contact_t is not None and now > th.contact_t + AFTER_CONTACT_S:
-                    th.done = True
-                for t_c, fix in th.tracker.arrived(now):
-                    th.filt.update(t_c, fix)
-                if th.done or not th.filt.settled:
-                    continue
-                flight = th.filt.flight(3.0)
-                decision = th.planner.step(flight, now)
-                th.refusals.update(c.reason for c in decision.candidates
-                                   if c.reason and c.time > now + 1e-6)
-                if decision.skill is not None and decision.contact_time is not None:
-                    th.predictions.append((now, decision.contact_time - now, decision.target))
-                if th.skill is None and decision.locked:
-                    _start(env, i, th, chosen[int(decision.skill)], decision, now, dt)
-                elif th.skill is not None and th.contact_t is None:
-                    _follow(env, i, th, decision, now)
-                if th.skill is None and (now > cfg.max_s - dt or _passed(th, options, now)):
-                    # too late if some skill could have reached it in time, else out of reach
-                    th.done = True
-                    th.reason = TOO_LATE if TOO_LATE in th.refusals or not th.refusals \
-                        else OUT_OF_REACH
+                    hits = sens[i, :, cols[int(env.skill_site[th.skill])]] > 0.5
+                    _sense(env, i, th, pos, times, hits, link_pos[i], finished.get(i), radius,
+                           cfg)
+                _track(th, pos, times, now, dt)
+                if not th.done and th.filt.settled:
+                    _plan(env, i, th, chosen, options, now, dt, cfg)
             if record and lo == 0:
                 for i, th in enumerate(throws[:record]):
                     if len(th.frames) < len(th.path):
@@ -233,6 +193,59 @@ def run_throws(env: Any, policy: Any, skills: list[Skill], cfg: ThrowConfig,
         if progress is not None:
             progress(min(1.0, (lo + n) / len(launches)), f"{lo + len(batch)} throws")
     return results
+
+
+def _sense(env: Any, i: int, th: _Throw, pos: np.ndarray, times: np.ndarray,
+           hits: np.ndarray, link_pos: np.ndarray, finished: dict[str, Any] | None,
+           radius: float, cfg: ThrowConfig) -> None:
+    """A throw in play after a control step: the link's closest approach, its first contact
+    with the ball (``hits`` per physics step), the episode's end."""
+    gap = float(np.linalg.norm(link_pos - pos[-1])) - radius
+    th.closest_link = min(th.closest_link, gap)
+    if th.contact_t is None and bool(hits.any()):
+        j = int(np.argmax(hits))
+        th.contact_t = float(times[j])
+        th.contact_pos = pos[j].copy()
+        site_at = _site_at(env, i, j, env.sites[int(env.skill_site[th.skill])])
+        th.contact_error = max(0.0, float(np.linalg.norm(site_at - pos[j])) - radius)
+    if finished is not None:
+        th.outcome = finished
+        th.fallen = bool(finished["fallen"])
+        md = float(finished["min_dist"])
+        th.target_met = math.isfinite(md) and md < cfg.tolerance_m
+        th.done = True
+
+
+def _track(th: _Throw, pos: np.ndarray, times: np.ndarray, now: float, dt: float) -> None:
+    """The ball's path of this control step to the tracker, the arrived fixes to the filter;
+    a throw ends a moment after its contact."""
+    prev = th.path[-1] if th.path else th.launch.pos.tolist()
+    th.path.append(pos[-1].tolist())
+    th.path_t.append(now)
+    th.tracker.sample(np.concatenate([[now - dt], times]), np.concatenate([[prev], pos]))
+    if th.contact_t is not None and now > th.contact_t + AFTER_CONTACT_S:
+        th.done = True
+    for t_c, fix in th.tracker.arrived(now):
+        th.filt.update(t_c, fix)
+
+
+def _plan(env: Any, i: int, th: _Throw, chosen: list[int], options: list[SkillOption],
+          now: float, dt: float, cfg: ThrowConfig) -> None:
+    """One planner step on the latest prediction: the lock starts the skill, after it the
+    target follows; a ball no skill can answer ends the throw with the reason."""
+    decision = th.planner.step(th.filt.flight(3.0), now)
+    th.refusals.update(c.reason for c in decision.candidates
+                       if c.reason and c.time > now + 1e-6)
+    if decision.skill is not None and decision.contact_time is not None:
+        th.predictions.append((now, decision.contact_time - now, decision.target))
+    if th.skill is None and decision.locked:
+        _start(env, i, th, chosen[int(decision.skill)], decision, now, dt)
+    elif th.skill is not None and th.contact_t is None:
+        _follow(env, i, th, decision, now)
+    if th.skill is None and (now > cfg.max_s - dt or _passed(th, options, now)):
+        # too late if some skill could have reached it in time, else out of reach
+        th.done = True
+        th.reason = TOO_LATE if TOO_LATE in th.refusals or not th.refusals else OUT_OF_REACH
 
 
 def _site_at(env: Any, i: int, substep: int, site: str) -> np.ndarray:
