@@ -71,24 +71,29 @@ class BallModel:
         its edges)."""
         if not self.table:
             return self.restitution, self.roll_ratio
-        speeds = sorted({r[0] for r in self.table})
-        slopes = sorted({r[1] for r in self.table})
-        cell = {(r[0], r[1]): (r[2], r[3]) for r in self.table}
+        speeds, slopes, cell = self._grid
         i, wi = _bracket(speeds, vn)
         j, wj = _bracket(slopes, slope)
+        c00, c01, c10, c11 = cell[i][j], cell[i][j + 1], cell[i + 1][j], cell[i + 1][j + 1]
         out = []
         for k in range(2):
-            a = (1 - wj) * cell[speeds[i], slopes[j]][k] + wj * cell[speeds[i], slopes[j + 1]][k]
-            b = (1 - wj) * cell[speeds[i + 1], slopes[j]][k] + \
-                wj * cell[speeds[i + 1], slopes[j + 1]][k]
+            a = (1 - wj) * c00[k] + wj * c01[k]
+            b = (1 - wj) * c10[k] + wj * c11[k]
             out.append((1 - wi) * a + wi * b)
         return out[0], out[1]
+
+    @cached_property
+    def _grid(self) -> tuple[list[float], list[float], list[list[tuple[float, float]]]]:
+        """The table as sorted axes (two values at least each) and a cell matrix, built
+        once: ``ratios`` runs in the predictor's loop."""
+        speeds = sorted({r[0] for r in self.table})
+        slopes = sorted({r[1] for r in self.table})
+        by = {(r[0], r[1]): (r[2], r[3]) for r in self.table}
+        return speeds, slopes, [[by[v, k] for k in slopes] for v in speeds]
 
 
 def _bracket(grid: list[float], x: float) -> tuple[int, float]:
     """The cell [grid[i], grid[i + 1]] holding ``x`` and its weight (clamped to the grid)."""
-    if len(grid) == 1:
-        return 0, 0.0
     x = min(max(x, grid[0]), grid[-1])
     for i in range(len(grid) - 1):
         if x <= grid[i + 1]:
@@ -239,7 +244,9 @@ def predict(pos: np.ndarray, vel: np.ndarray, t: float, model: BallModel,
 
 
 CALIBRATION_SPEEDS = (0.5, 1.0, 2.0, 4.0, 6.0, 8.0, 10.0)  # m/s, normal
-CALIBRATION_SLOPES = (0.0, 0.5, 1.0, 2.0, 4.0)  # tangential / normal speed
+# tangential / normal speed; steeper than the first the ratios are the first's (the tangential
+# ratio of a vertical drop is undefined)
+CALIBRATION_SLOPES = (0.25, 0.5, 1.0, 2.0, 4.0)
 CALIBRATION_PHASES = 4  # impact points spread over one step (the bounce depends on it)
 
 
@@ -258,8 +265,7 @@ def _one_bounce(model: mujoco.MjModel, data: mujoco.MjData, vn: float, slope: fl
             touched, vin = True, before
         if touched and data.ncon == 0:
             break
-    keep = float(data.qvel[0] / vin[0]) if abs(vin[0]) > 1e-9 else 1.0
-    return float(data.qvel[2] / -vin[2]), keep
+    return float(data.qvel[2] / -vin[2]), float(data.qvel[0] / vin[0])
 
 
 @lru_cache(maxsize=64)
@@ -295,4 +301,4 @@ def calibrated(obj: dict, timestep: float = 0.005,
     mass = float(obj.get("mass") or 0.6)
     table = _bounce_table(radius, mass, e, mu, float(timestep), int(integrator))
     return BallModel(radius=radius, restitution=e, friction=mu,
-                     roll_ratio=float(np.mean([r[3] for r in table if r[1] > 0])), table=table)
+                     roll_ratio=float(np.mean([r[3] for r in table])), table=table)
