@@ -26,11 +26,13 @@ sys.path.insert(0, str(ROOT))
 TASKS = {
     "forehand": {"example": "example-forehand", "root": "fixed"},
     "kick": {"example": "example-kick", "root": "floating"},
-    # ball skills (target: the pickup rule's success rate >= 0.5 within 60 min on 2 cores)
-    "pickup": {"example": "example-ball-pickup", "root": "fixed"},
-    "ballplay-pickup": {"clip": "001_007pickle_pick_000.pt", "root": "fixed",
+    # ball skills (target: the pickup rule's success rate >= 0.5 within 60 min on 2 cores);
+    # floating: a root that follows the reference exactly lifts the ball faster than the
+    # palms' friction holds it (benchmarks/RESULTS-train.md, "The grip")
+    "pickup": {"example": "example-ball-pickup", "root": "floating"},
+    "ballplay-pickup": {"clip": "001_007pickle_pick_000.pt", "root": "floating",
                         "success": "pickup"},
-    "ballplay-layup": {"clip": "031_015pickle_layup_001_001.pt", "root": "fixed",
+    "ballplay-layup": {"clip": "031_015pickle_layup_001_001.pt", "root": "floating",
                        "success": "layup"},
 }
 
