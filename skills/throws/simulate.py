@@ -14,7 +14,7 @@ import torch
 
 from skills.env.backend import STATE_SPEC
 from skills.evaluate import actor_obs
-from skills.planner.ballistics import calibrated
+from skills.planner.ballistics import Flight, calibrated
 from skills.planner.filter import BallFilter, FilterConfig
 from skills.planner.select import OUT_OF_REACH, TOO_LATE, Planner, SkillOption
 from skills.robots.scene import OBJECT_JOINT, build_object_scene
@@ -112,6 +112,7 @@ class _Throw:
     reason: str | None = None
     refusals: set[str] = field(default_factory=set)  # reasons seen while the ball came
     predictions: list[tuple[float, float, np.ndarray]] = field(default_factory=list)
+    flights: list[Flight] = field(default_factory=list)  # the prediction behind each
     path: list[list[float]] = field(default_factory=list)  # the true ball, per control step
     path_t: list[float] = field(default_factory=list)
     frames: list[dict[str, Any]] = field(default_factory=list)
@@ -233,11 +234,13 @@ def _plan(env: Any, i: int, th: _Throw, chosen: list[int], options: list[SkillOp
           now: float, dt: float, cfg: ThrowConfig) -> None:
     """One planner step on the latest prediction: the lock starts the skill, after it the
     target follows; a ball no skill can answer ends the throw with the reason."""
-    decision = th.planner.step(th.filt.flight(3.0), now)
+    flight = th.filt.flight(3.0)
+    decision = th.planner.step(flight, now)
     th.refusals.update(c.reason for c in decision.candidates
                        if c.reason and c.time > now + 1e-6)
-    if decision.skill is not None and decision.contact_time is not None:
+    if decision.skill is not None and decision.contact_time is not None and th.contact_t is None:
         th.predictions.append((now, decision.contact_time - now, decision.target))
+        th.flights.append(flight)
     if th.skill is None and decision.locked:
         _start(env, i, th, chosen[int(decision.skill)], decision, now, dt)
     elif th.skill is not None and th.contact_t is None:
@@ -330,17 +333,21 @@ def _outcome(th: _Throw, skills: list[Skill], cfg: ThrowConfig, record: bool
         (th.closest_link if math.isfinite(th.closest_link) else None),
         "target_met": th.target_met, "fallen": th.fallen,
     }
-    # prediction error against time to contact: each prediction of the contact point against
-    # where the ball was at the predicted time (its true path)
+    # prediction error against time to contact: each prediction's position at the predicted
+    # contact time against where the ball was then, or just before the real contact if that
+    # came first (the physics step of the hit already moves the struck ball away)
     errs = []
-    path = np.asarray(th.path)
+    path, times = np.asarray(th.path), np.asarray(th.path_t)
+    if th.contact_t is not None and len(path):
+        path, times = path[times < th.contact_t], times[times < th.contact_t]
     if len(path) and th.predictions:
-        times = np.asarray(th.path_t)
-        for now, ttc, target in th.predictions:
-            when = now + ttc
-            if when <= times[-1]:
-                true = np.array([np.interp(when, times, path[:, k]) for k in range(3)])
-                errs.append((ttc, float(np.linalg.norm(true - target))))
+        end = times[-1]
+        for (now, ttc, _), flight in zip(th.predictions, th.flights, strict=True):
+            when = min(now + ttc, end)
+            if when < now:
+                continue
+            true = np.array([np.interp(when, times, path[:, k]) for k in range(3)])
+            errs.append((ttc, float(np.linalg.norm(true - flight.at(when)))))
     out["prediction_errors"] = errs
     if record:
         out["replay"] = {"path": th.path, "fixes": th.tracker.seen,
