@@ -1,6 +1,7 @@
 """Throwing a ball at a trained forehand from the studio, on a real `studio serve` (API, viewer
-and one worker): the Throw fields become the evaluate job's throws distribution, the job's
-summary and the first throw's outcome appear in the Replay panel, and its replay plays.
+and one worker): the Throw fields (here a throw by direction) become the evaluate job's
+throws distribution, the job's summary and the first throw's outcome appear in the Replay
+panel, and its replay plays.
 
 The checkpoint comes from a 1-iteration train job posted over REST, so that the browser only
 drives what the coach does."""
@@ -37,6 +38,7 @@ def test_a_ball_thrown_from_the_replay_panel(served, browser, shots):  # noqa: F
     page.tab("Replay")
     page.select("Training job", f"#{train_id} succeeded")
     page.select("Checkpoint", f"#{ck['id']} iteration {ck['iteration']}")
+    page.select("Aim", "by direction")
     page.set_number("Tracker noise (mm)", 5)
     page.set_number("Tracker latency (ms)", 20)
     page.click("Throw")
@@ -45,6 +47,7 @@ def test_a_ball_thrown_from_the_replay_panel(served, browser, shots):  # noqa: F
     cfg = job["config"]
     assert cfg["mode"] == "throws" and cfg["checkpoint_id"] == ck["id"]
     assert cfg["throws"]["throws"] == 1 and cfg["throws"]["speed"] == [4.0, 5.0]
+    assert cfg["throws"]["aim"] == "launcher" and cfg["throws"]["azimuth_deg"] == [-5.0, 5.0]
     assert cfg["throws"]["tracker"]["noise_m"] == pytest.approx(0.005)
     assert cfg["throws"]["tracker"]["latency_s"] == pytest.approx(0.02)
     done = wait_job(served, job["id"], 240)

@@ -32,15 +32,25 @@ BALL_COLOR = (220, 230, 60)
 MAX_THROW_ENVS = 8
 
 
-def throws_body(count: int, speed: tuple[float, float], distance: tuple[float, float],
-                bounce: bool, noise_mm: float, latency_ms: float, rate_hz: float
+AIMS = {"at the goal regions": "region", "by direction": "launcher"}
+
+
+def _range(v: Any) -> list[float]:
+    return [float(v[0]), float(v[1])]
+
+
+def throws_body(count: int, speed: Any, distance: Any, bounce: bool, noise_mm: float,
+                latency_ms: float, rate_hz: float, aim: str = "region",
+                elevation_deg: Any = (0.0, 20.0), azimuth_deg: Any = (-5.0, 5.0)
                 ) -> dict[str, Any]:
     """The evaluate body of the Throw fields (checked by the job kind: a bad range is a 422
-    that names it)."""
+    that names it). ``aim`` "region" aims each ball into a skill's goal region; "launcher"
+    throws it by elevation and azimuth (0: straight at the robot)."""
     return {"mode": "throws", "num_envs": max(1, min(MAX_THROW_ENVS, int(count))),
-            "throws": {"throws": int(count), "speed": [float(speed[0]), float(speed[1])],
-                       "distance": [float(distance[0]), float(distance[1])],
-                       "bounce": bool(bounce),
+            "throws": {"throws": int(count), "speed": _range(speed),
+                       "distance": _range(distance), "bounce": bool(bounce), "aim": aim,
+                       "elevation_deg": _range(elevation_deg),
+                       "azimuth_deg": _range(azimuth_deg),
                        "tracker": {"noise_m": float(noise_mm) / 1000.0,
                                    "latency_s": float(latency_ms) / 1000.0,
                                    "rate_hz": float(rate_hz)}}}
@@ -96,6 +106,10 @@ class ThrowSection:
             self.count = gui.add_number("Throws", initial_value=1, min=1, max=500, step=1)
             self.speed = gui.add_vector2("Speed (m/s)", initial_value=(4.0, 5.0), step=0.1)
             self.distance = gui.add_vector2("Distance (m)", initial_value=(1.5, 3.0), step=0.1)
+            self.aim = gui.add_dropdown("Aim", options=tuple(AIMS))
+            self.elevation = gui.add_vector2("Elevation (deg)", initial_value=(0.0, 20.0),
+                                             step=1.0)
+            self.azimuth = gui.add_vector2("Azimuth (deg)", initial_value=(-5.0, 5.0), step=1.0)
             self.bounce = gui.add_checkbox("Bounce on the way", initial_value=False)
             self.noise = gui.add_number("Tracker noise (mm)", initial_value=3.0, min=0.0,
                                         max=100.0, step=0.5)
@@ -120,10 +134,10 @@ class ThrowSection:
         self.played_frames = 0
 
     def config(self) -> dict[str, Any]:
-        return throws_body(int(self.count.value), tuple(self.speed.value),
-                           tuple(self.distance.value), bool(self.bounce.value),
-                           float(self.noise.value), float(self.latency.value),
-                           float(self.rate.value))
+        return throws_body(int(self.count.value), self.speed.value, self.distance.value,
+                           bool(self.bounce.value), float(self.noise.value),
+                           float(self.latency.value), float(self.rate.value),
+                           AIMS[self.aim.value], self.elevation.value, self.azimuth.value)
 
     def _throw(self, _e: Any) -> None:
         ck = self.replay.selected_checkpoint()
