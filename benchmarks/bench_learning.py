@@ -168,8 +168,7 @@ def main() -> int:
     # deterministic evaluation of the final policy (no randomisation)
     policy, env_cfg = load_policy(ckpt)
     env_cfg.num_envs = 32
-    rc = env_cfg.randomization
-    rc.push_vel, rc.com_offset, rc.encoder_bias, rc.foot_friction = 0.0, 0.0, 0.0, (1.0, 1.0)
+    env_cfg.randomization.disable()
     from skills.env.task import TaskEnv
 
     env = TaskEnv(robot, [skill], [motion], env_cfg)

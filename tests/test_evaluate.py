@@ -28,10 +28,7 @@ def setup():
     skill = ex.skill(motion)
     skill.id = 7
     cfg = EnvConfig(num_envs=4, action_mode="residual", nthread=1)
-    cfg.randomization.push_vel = 0.0
-    cfg.randomization.com_offset = 0.0
-    cfg.randomization.encoder_bias = 0.0
-    cfg.randomization.foot_friction = (1.0, 1.0)
+    cfg.randomization.disable()
     env = TaskEnv(get_robot(ex.robot), [skill], [motion], cfg)
 
     def policy(obs):

@@ -627,9 +627,7 @@ class TaskEnv(VecEnv):
                          sample=False)
         k = self.skill[env_ids]
         if target_axis is None:
-            nominal_axes = torch.stack([torch.as_tensor(self.skills[int(i)].nominal.axis,
-                                                        dtype=torch.float32) for i in k.cpu()])
-            target_axis = nominal_axes.to(self.device)
+            target_axis = self.nominal_axis[k]
         if time_offset is None:
             time_offset = torch.zeros(len(env_ids), device=self.device)
         self._set_goal_tensors(env_ids, torch.as_tensor(target_pos, dtype=torch.float32,
