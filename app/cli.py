@@ -299,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("token", help="manage API tokens (direct database access)")
     tsub = t.add_subparsers(dest="token_command", required=True)
     tc = tsub.add_parser("create", help="create a token and print it once")
-    tc.add_argument("--role", required=True, choices=["coach", "worker", "admin"])
+    tc.add_argument("--role", required=True, choices=["coach", "viewer", "worker", "admin"])
     tc.add_argument("--name", default=None)
     tc.set_defaults(func=cmd_token_create)
     tl = tsub.add_parser("list", help="list tokens (never their secrets)")

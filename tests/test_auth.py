@@ -154,3 +154,22 @@ def test_worker_with_revoked_token_exits(server, start_worker) -> None:  # type:
         w.proc.wait(30)
         assert w.proc.returncode == 1
         assert "refuses this worker's token" in w.log()
+
+
+def test_viewer_token_reads_but_writes_nothing(server) -> None:
+    with server.client("admin") as admin:
+        tok = admin.post("tokens", json={"role": "viewer", "name": "a coach's guest"}).json()
+    assert tok["role"] == "viewer"
+    before = _job_count(server)
+    with server.client(tok["token"]) as v:
+        for path in ("jobs", "demos", "motions", "skills", "artifacts", "robots"):
+            assert v.get(path).status_code == 200, path
+        for method, path, body in [("POST", "jobs", ECHO), ("POST", "skills", {"name": "x"}),
+                                   ("DELETE", "skills/1", None), ("DELETE", "demos/1", None),
+                                   ("POST", "checkpoints/1/evaluate", {}),
+                                   ("POST", "checkpoints/1/rollouts", {"skill_id": 1}),
+                                   ("POST", "tokens", {"role": "admin"}),
+                                   ("POST", "worker/claim", {"worker_id": 1})]:
+            detail = problem(v.request(method, path, json=body), 403)["detail"]
+            assert "viewer token" in detail, (path, detail)
+    assert _job_count(server) == before

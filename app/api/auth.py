@@ -4,6 +4,7 @@ The contract: docs/architecture.md, "REST API".
 
 - admin: everything, including the worker protocol;
 - coach: everything but the worker protocol;
+- viewer: the read-only GETs (browse, scrub, replay in the studio), nothing that writes;
 - worker: the worker protocol plus the read-only GETs a job needs.
 No token, an unknown token or a revoked token is 401; a valid token with the wrong role 403.
 
@@ -79,7 +80,7 @@ async def authenticate(request: Request,
 
 
 def require_role(*roles: str) -> Callable[..., Principal]:
-    """A dependency admitting admin and any of ``roles`` ("coach", "worker")."""
+    """A dependency admitting admin and any of ``roles`` ("coach", "viewer", "worker")."""
     allowed = {"admin", *roles}
 
     async def dependency(principal: Principal = Depends(authenticate)) -> Principal:
@@ -94,4 +95,4 @@ def require_role(*roles: str) -> Callable[..., Principal]:
 require_admin = require_role()
 require_coach = require_role("coach")
 require_worker = require_role("worker")
-require_reader = require_role("coach", "worker")
+require_reader = require_role("coach", "viewer", "worker")

@@ -96,7 +96,7 @@ class MetricsPage(BaseModel):
 
 
 class TokenCreate(Strict):
-    role: Literal["coach", "worker", "admin"]
+    role: Literal["coach", "viewer", "worker", "admin"]
     name: Name | None = None
 
 

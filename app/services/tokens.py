@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from app.errors import NotFound, Unprocessable
 from storage.models import ApiToken, utcnow
 
-ROLES = ("admin", "coach", "worker")
+ROLES = ("admin", "coach", "viewer", "worker")
 TOKEN_PREFIX = "stu_"
 
 
