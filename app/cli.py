@@ -8,7 +8,6 @@ import argparse
 import logging
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -56,7 +55,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = get_settings()
     host = args.host or settings.host
     port = settings.port if args.port is None else args.port
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     db = Database(settings.db_url)
     upgrade(db.engine)
     admin_path = settings.data_dir / "admin-token"
@@ -73,7 +72,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
                             timeout_graceful_shutdown=5)
     server = uvicorn.Server(config)
     url = f"http://{host}:{port}"
-    procs: list[subprocess.Popen] = []
+    from app.local_workers import LocalWorkers
+
+    local = LocalWorkers(args.workers, url, worker_secret or "",
+                         max_restarts=settings.worker_restarts, token_env=TOKEN_ENV)
 
     def start_side_processes() -> None:
         while not server.started and not server.should_exit:
@@ -82,13 +84,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             return
         print(f"TaskNPoint Studio API on {url}/api/v1 (docs at {url}/docs)", flush=True)
         print(f"admin token in {admin_path.resolve()}", flush=True)
-        for i in range(args.workers):
-            env = {**os.environ, TOKEN_ENV: worker_secret or ""}
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "app.cli", "worker", "--server", url,
-                 "--name", f"local-{i}", "--parent-pid", str(os.getpid())], env=env))
         if args.workers:
-            print(f"{args.workers} local worker(s) started", flush=True)
+            local.start()
+            print(f"{args.workers} local worker(s) started (restarted if they die)",
+                  flush=True)
         if not args.no_viewer:
             start_viewer(settings, host, server)
 
@@ -102,13 +101,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         server.run()
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        local.stop()
     return 0
 
 
@@ -212,7 +205,7 @@ def _database():  # type: ignore[no-untyped-def]
     from storage.migrate import upgrade
 
     settings = get_settings()
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     db = Database(settings.db_url)
     upgrade(db.engine)
     return db

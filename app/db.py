@@ -8,12 +8,15 @@ SQLAlchemy's SQLite dialect docs), IMMEDIATE when the connection asks for it.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
+from pathlib import Path
 
-from sqlalchemy import create_engine, event
+from sqlalchemy import create_engine, event, make_url
 from sqlalchemy import exc as exc_mod
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -33,9 +36,25 @@ def is_sqlite(engine: Engine) -> bool:
     return engine.dialect.name == "sqlite"
 
 
+def private_sqlite_file(url: str) -> None:
+    """Create the SQLite file owner-only (0600) before SQLite opens it, and tighten an
+    existing one. SQLite gives its -wal, -shm and -journal files the database file's mode."""
+    path = make_url(url).database
+    if not path or path == ":memory:" or path.startswith("file:"):
+        return
+    db = Path(path)
+    if not db.parent.exists():
+        db.parent.mkdir(mode=0o700, parents=True)
+    os.close(os.open(db, os.O_RDWR | os.O_CREAT, 0o600))
+    for suffix in ("", "-wal", "-shm", "-journal"):
+        with contextlib.suppress(FileNotFoundError, PermissionError):
+            os.chmod(db.with_name(db.name + suffix), 0o600)
+
+
 def make_engine(url: str) -> Engine:
     """Create the engine with the per-dialect settings the queue relies on."""
     if url.startswith("sqlite"):
+        private_sqlite_file(url)
         engine = create_engine(url, connect_args={"check_same_thread": False,
                                                   "timeout": SQLITE_BUSY_MS / 1000})
 

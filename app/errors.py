@@ -47,3 +47,13 @@ class Unprocessable(ApiError):
 
 class ServiceUnavailable(ApiError):
     status, title = 503, "Service Unavailable"
+
+
+class TooManyRequests(ApiError):
+    """A per-token limit was reached; ``retry_after_s`` becomes the Retry-After header."""
+
+    status, title = 429, "Too Many Requests"
+
+    def __init__(self, detail: str, retry_after_s: int, limit: str) -> None:
+        super().__init__(detail, limit=limit, retry_after_s=retry_after_s)
+        self.headers = {"Retry-After": str(retry_after_s)}

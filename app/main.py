@@ -21,7 +21,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from app.api.deps import AppState
-from app.api.limits import BodySizeLimit
+from app.api.limits import BodySizeLimit, RateLimit
 from app.api.notify import Notifier
 from app.db import Database
 from app.errors import ApiError
@@ -51,7 +51,9 @@ def _validation_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
-        return problem(exc.status, exc.title, exc.detail, **exc.extra)
+        resp = problem(exc.status, exc.title, exc.detail, **exc.extra)
+        resp.headers.update(getattr(exc, "headers", None) or {})
+        return resp
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -144,12 +146,16 @@ async def _reaper(state: AppState) -> None:
 def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAPI:
     """The studio API. Applies the migrations (unless ``migrate=False``) before serving."""
     settings = settings or get_settings()
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     db = Database(settings.db_url)
     if migrate:
         upgrade(db.engine)
     state = AppState(settings=settings, db=db, blobs=BlobStore(settings.blob_dir),
                      job_kinds=discover_job_kinds(settings.extra_modules), notifier=Notifier())
+    swept = state.blobs.sweep_tmp()
+    if swept:
+        log.warning("removed %s partial upload(s) left in %s by a crash", len(swept),
+                    state.blobs.tmp_dir)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -168,6 +174,7 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
                   docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json")
     app.state.studio = state
     app.add_middleware(BodySizeLimit)
+    app.add_middleware(RateLimit, per_minute=settings.rate_limit_per_min)
     install_error_handlers(app)
     include_routers(app)
     return app

@@ -28,6 +28,11 @@ class Settings(BaseSettings):
     lease_s: float = Field(30.0, gt=0.2, le=3600)
     max_attempts: int = Field(3, ge=1, le=100)
     reap_interval_s: float = Field(2.0, gt=0, le=600)
+    # per-token limits (429 + Retry-After): a runaway script's brake, far above normal use
+    max_queued_jobs: int = Field(500, ge=1, le=1_000_000)
+    rate_limit_per_min: int = Field(30_000, ge=1, le=100_000_000)
+    # `studio serve`'s local workers: restarts allowed per 10 minutes before it gives up
+    worker_restarts: int = Field(10, ge=0, le=10_000)
     # comma-separated module names holding extra job kinds / worker handlers (tests only)
     extra_job_modules: str = ""
 

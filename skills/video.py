@@ -32,6 +32,21 @@ _STORE_META = "store.json"
 _STORE_DATA = "frames.bin"
 _STORE_INDEX = "frames.idx.npy"
 
+
+def _private_open(path: Path, mode: str = "wb"):  # type: ignore[no-untyped-def]
+    """Open for writing, created owner-only (0600): frames are the coach's video."""
+    return open(path, mode, opener=lambda p, flags: os.open(p, flags, 0o600))
+
+
+def _private_dirs(path: Path) -> None:
+    """Create ``path`` and its missing parents owner-only (0700)."""
+    missing = []
+    while not path.exists():
+        missing.append(path)
+        path = path.parent
+    for folder in reversed(missing):
+        folder.mkdir(mode=0o700, exist_ok=True)
+
 # Magic numbers of still-image formats that FFmpeg would happily open as a one-frame "video".
 _IMAGE_MAGIC: list[tuple[bytes, int, str]] = [
     (b"\x89PNG\r\n\x1a\n", 0, "PNG"),
@@ -249,7 +264,8 @@ class FrameStore:
               quality: int = JPEG_QUALITY) -> FrameStore:
         """Decode ``video_path`` once and write its frames; ``progress(frames_done)``."""
         video_path, out_dir = Path(video_path), Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
+        _private_dirs(out_dir)
+        os.chmod(out_dir, 0o700)
         for stale in (_STORE_META, _STORE_INDEX, _STORE_DATA):
             (out_dir / stale).unlink(missing_ok=True)
         cap = _open(video_path)
@@ -260,7 +276,7 @@ class FrameStore:
         width = height = 0
         last_ms = 0.0
         try:
-            with open(data_tmp, "wb") as fh:
+            with _private_open(data_tmp) as fh:
                 cap = _open(video_path)
                 try:
                     while True:
@@ -286,12 +302,14 @@ class FrameStore:
                 fps = (count - 1) / (last_ms / 1000.0) if count > 1 and last_ms > 0 else 0.0
             os.replace(data_tmp, out_dir / _STORE_DATA)
             idx_tmp = out_dir / ("part." + _STORE_INDEX)
-            np.save(idx_tmp, np.asarray(offsets, dtype=np.int64))
+            with _private_open(idx_tmp) as fh:
+                np.save(fh, np.asarray(offsets, dtype=np.int64))
             os.replace(idx_tmp, out_dir / _STORE_INDEX)
             meta = dict(version=STORE_VERSION, frame_count=count, width=width, height=height,
                         fps=fps, jpeg_quality=int(quality), source=video_path.name)
             meta_tmp = out_dir / (_STORE_META + ".part")
-            meta_tmp.write_text(json.dumps(meta))
+            with _private_open(meta_tmp, "w") as fh:
+                fh.write(json.dumps(meta))
             os.replace(meta_tmp, out_dir / _STORE_META)
         except BaseException:
             data_tmp.unlink(missing_ok=True)

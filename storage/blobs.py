@@ -3,20 +3,28 @@
 A blob is written to a temporary file in the store, hashed while it streams, fsynced, then
 renamed to ``<root>/<sha[:2]>/<sha[2:4]>/<sha>``: a reader never sees a partial blob, and the
 row that points at a blob is committed only after ``commit()`` returned. Nothing is read whole
-into memory.
+into memory. Blobs are owner-only (files 0600 from ``mkstemp``, folders 0700).
+
+A crash (or a killed server) in the middle of an upload leaves its temporary file behind;
+``sweep_tmp()`` at start removes those older than ``TMP_MAX_AGE_S`` by modification time.
+An upload still streaming, possibly into another server process sharing the store, writes
+to its file all the time and is never that old.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
 import tempfile
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
 CHUNK = 1024 * 1024
+TMP_MAX_AGE_S = 3600.0
 _SHA = re.compile(r"^[0-9a-f]{64}$")
 
 
@@ -61,7 +69,7 @@ class BlobWriter:
         self.closed = True
         sha = self._hash.hexdigest()
         dest = self.store.path(sha)
-        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         if dest.exists():
             self.tmp_path.unlink(missing_ok=True)
         else:
@@ -100,7 +108,9 @@ class BlobStore:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.tmp_dir = self.root / "tmp"
-        self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        self.tmp_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        with contextlib.suppress(PermissionError):  # a shared volume owned by another user
+            os.chmod(self.root, 0o700)
 
     def path(self, sha: str) -> Path:
         if not _SHA.match(sha):
@@ -131,6 +141,19 @@ class BlobStore:
         with open(self.path(sha), "rb") as f:
             while block := f.read(chunk):
                 yield block
+
+    def sweep_tmp(self, max_age_s: float = TMP_MAX_AGE_S) -> list[Path]:
+        """Remove temporaries not written to for ``max_age_s`` (left by a crash)."""
+        cutoff = time.time() - max_age_s
+        removed = []
+        for path in self.tmp_dir.iterdir():
+            try:
+                if path.is_file() and not path.is_symlink() and path.stat().st_mtime < cutoff:
+                    path.unlink()
+                    removed.append(path)
+            except FileNotFoundError:  # another process removed or committed it meanwhile
+                continue
+        return sorted(removed)
 
     def tmp_files(self) -> list[Path]:
         """Temporaries left behind (tests assert none remain after a refused upload)."""

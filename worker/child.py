@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import shutil
 import threading
 import time
 import traceback
@@ -25,9 +26,14 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}\n{tail}"
 
 
-def _exit_with_parent(parent_pid: int, interval_s: float = 0.5) -> None:
+def _exit_with_parent(parent_pid: int, workdir: Path, interval_s: float = 0.5) -> None:
     """If the worker dies (even by SIGKILL) its job must stop too, or the job's own progress
-    heartbeats would keep renewing a lease that nobody can finish."""
+    heartbeats would keep renewing a lease that nobody can finish. The job folder goes with
+    it: the dead worker cannot remove it any more (the next worker's sweep would)."""
+
+    def leave() -> None:
+        shutil.rmtree(workdir, ignore_errors=True)
+        os._exit(70)
 
     first_ppid = os.getppid()  # the fork server, which exits with the worker
 
@@ -37,18 +43,18 @@ def _exit_with_parent(parent_pid: int, interval_s: float = 0.5) -> None:
             try:
                 os.kill(parent_pid, 0)
             except ProcessLookupError:
-                os._exit(70)
+                leave()
             except PermissionError:
                 pass
             if os.getppid() != first_ppid:
-                os._exit(70)
+                leave()
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_child(spec: dict[str, Any], conn: Any, cancel_event: Any) -> None:
     """Entry point of the child: ``spec`` holds the job and the server address."""
-    _exit_with_parent(spec["parent_pid"])
+    _exit_with_parent(spec["parent_pid"], Path(spec["workdir"]))
     ctx = JobContext(job_id=spec["job_id"], kind=spec["kind"], config=spec["config"],
                      skill_ids=spec["skill_ids"], attempt=spec["attempt"],
                      workdir=Path(spec["workdir"]), server=spec["server"],

@@ -17,7 +17,6 @@ import os
 import shutil
 import signal
 import socket
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ import httpx
 from worker.child import run_child
 from worker.context import ServerError, api_client, raise_for_problem
 from worker.handlers import discover
+from worker.workroot import WorkRoot, default_root
 
 log = logging.getLogger("studio.worker")
 
@@ -40,7 +40,7 @@ class WorkerConfig:
     kinds: list[str] | None = None  # None: every installed handler
     concurrency: int = 1
     name: str = field(default_factory=lambda: f"{socket.gethostname()}-{os.getpid()}")
-    workdir: Path | None = None
+    workdir: Path | None = None  # root of the job folders (default: worker.workroot)
     claim_wait_s: float = 5.0
     cancel_grace_s: float = 3.0
     kill_grace_s: float = 3.0
@@ -84,8 +84,8 @@ class Worker:
         # starts in milliseconds; handler modules (torch, mediapipe) load in the child only
         self.mp = mp.get_context("forkserver")
         self.mp.set_forkserver_preload(["worker.child", "worker.context", "httpx", "pydantic"])
-        self.workroot = Path(config.workdir or tempfile.mkdtemp(prefix="studio-worker-"))
-        self.workroot.mkdir(parents=True, exist_ok=True)
+        # this process's locked folder; left-overs of killed workers are removed first
+        self.workroot = WorkRoot(Path(config.workdir or default_root()))
         self.jobs_done = 0
         self.fatal: ServerError | None = None
         self._lock = threading.Lock()
@@ -119,6 +119,12 @@ class Worker:
     # --- running ---------------------------------------------------------------------------
 
     def run(self) -> None:
+        try:
+            self._run()
+        finally:
+            self.workroot.close()
+
+    def _run(self) -> None:
         with self.client() as client:
             self.register(client)
         threads = [threading.Thread(target=self._slot, name=f"slot-{i}", daemon=True)
@@ -174,7 +180,7 @@ class Worker:
 
     def run_job(self, client: httpx.Client, job: dict[str, Any]) -> None:
         job_id = job["id"]
-        workdir = Path(tempfile.mkdtemp(prefix=f"job{job_id}-", dir=self.workroot))
+        workdir = self.workroot.job_dir(job_id)  # removed when the job ends (below)
         spec = {"job_id": job_id, "kind": job["kind"], "config": job["config"],
                 "skill_ids": job["skill_ids"], "attempt": job["attempts"],
                 "workdir": str(workdir), "server": self.config.server,

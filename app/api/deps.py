@@ -35,13 +35,16 @@ def get_state(request: Request) -> AppState:
 
 
 def blob_file(request: Request, sha: str, what: str, filename: str) -> FileResponse:
-    """Stream a stored blob as a download; 404 naming ``what`` when the store lost the file."""
+    """Stream a stored blob as a download; 404 naming ``what`` when the store lost the file.
+    The name goes out as a base name in a quoted Content-Disposition (app/services/filenames)."""
     from app.errors import NotFound
+    from app.services.filenames import content_disposition
 
     path = get_state(request).blobs.path(sha)
     if not path.is_file():
         raise NotFound(f"the file of {what} is missing from the blob store")
-    return FileResponse(path, media_type="application/octet-stream", filename=filename)
+    return FileResponse(path, media_type="application/octet-stream",
+                        headers={"Content-Disposition": content_disposition(filename)})
 
 
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})

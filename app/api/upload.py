@@ -22,6 +22,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
 from app.errors import BadRequest, PayloadTooLarge
+from app.services.filenames import base_name
 from storage.blobs import BlobStore, BlobTooLarge, BlobWriter
 
 FIELD_LIMIT = 64 * 1024
@@ -79,7 +80,7 @@ class _Receiver:
             if self.upload.writer is not None:
                 raise BadRequest(f"more than one {self.file_field!r} part")
             filename = opts.get(b"filename", b"").decode("utf-8", "replace")
-            self.upload.filename = filename.replace("\x00", "")[-300:] or None
+            self.upload.filename = base_name(filename)  # never a path: no "../", no folders
             ctype = self._headers.get(b"content-type")
             self.upload.content_type = ctype.decode("latin-1")[:100] if ctype else None
             suffix = Path(self.upload.filename or "").suffix.lower()

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from app.errors import Conflict, NotFound, Unprocessable
+from app.errors import Conflict, NotFound, TooManyRequests, Unprocessable
 from app.jobkinds import JobKind
 from storage import queue
 from storage.models import FINAL_STATES, Job, JobMetric, Worker
@@ -47,9 +47,31 @@ def job_dict(session: Session, job: Job) -> dict[str, Any]:
     return job_to_dict(job, name)
 
 
+QUEUE_RETRY_AFTER_S = 30
+
+
+def check_queued_limit(session: Session, created_by: int, limit: int | None = None) -> None:
+    """429 when the token already has ``limit`` jobs waiting (STUDIO_MAX_QUEUED_JOBS): one
+    script cannot fill the queue ahead of everyone else."""
+    if limit is None:
+        from app.settings import get_settings
+
+        limit = get_settings().max_queued_jobs
+    queued = session.execute(select(func.count()).select_from(Job).where(
+        Job.created_by == created_by, Job.status == "queued")).scalar_one()
+    if queued >= limit:
+        raise TooManyRequests(
+            f"queued-job limit reached: this token has {queued} jobs waiting, at most {limit} "
+            "(STUDIO_MAX_QUEUED_JOBS); retry when some have started or cancel some",
+            retry_after_s=QUEUE_RETRY_AFTER_S, limit="max_queued_jobs")
+
+
 def create_job(session: Session, kinds: dict[str, JobKind], kind: str, skill_ids: list[int],
                config: dict[str, Any], max_attempts: int, created_by: int | None = None) -> Job:
-    """Validate ``config`` with the kind's Config model and enqueue the job."""
+    """Validate ``config`` with the kind's Config model and enqueue the job (429 past the
+    creating token's queued-job limit)."""
+    if created_by is not None:
+        check_queued_limit(session, created_by)
     jk = kinds.get(kind)
     if jk is None:
         known = ", ".join(sorted(kinds)) or "none installed"

@@ -1,9 +1,16 @@
-"""Worker registration and the worker side of the queue (claim/heartbeat/finish)."""
+"""Worker registration, liveness, and the worker side of the queue (claim/heartbeat/finish).
+
+Liveness comes from ``Worker.last_seen_at``: registration, every job heartbeat (each lease/3
+seconds) and a waiting claim (refreshed each lease/3 seconds while it long-polls) renew it. A
+worker not seen for a whole lease (STUDIO_LEASE_S) is reported dead: by then the leases of its
+jobs have run out too.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
+from sqlalchemy import update
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict, Forbidden, NotFound, Unprocessable
@@ -29,10 +36,27 @@ def list_workers(session: Session, limit: int, cursor: str | None
     return page(session, select(Worker), Worker.id, limit, cursor)
 
 
-def worker_to_dict(row: Worker, running: list[int]) -> dict[str, Any]:
+def seconds_since_seen(row: Worker) -> float:
+    return max(0.0, (utcnow() - row.last_seen_at).total_seconds())
+
+
+def seen_long_ago(row: Worker, lease_s: float) -> bool:
+    """Whether ``last_seen_at`` is due for renewal (older than a heartbeat interval)."""
+    return seconds_since_seen(row) > lease_s / 3
+
+
+def mark_seen(session: Session, worker_id: int) -> None:
+    session.execute(update(Worker).where(Worker.id == worker_id).values(last_seen_at=utcnow()))
+
+
+def worker_to_dict(row: Worker, running: list[int], lease_s: float) -> dict[str, Any]:
+    """The /workers item; ``alive``: seen within the last lease (renewed every lease/3)."""
+    since = seconds_since_seen(row)
     return {"id": row.id, "name": row.name, "hostname": row.hostname, "kinds": row.kinds,
             "created_at": row.created_at.isoformat() + "Z",
-            "last_seen_at": row.last_seen_at.isoformat() + "Z", "running_jobs": running}
+            "last_seen_at": row.last_seen_at.isoformat() + "Z",
+            "seconds_since_seen": round(since, 3), "alive": since <= lease_s,
+            "running_jobs": running}
 
 
 def running_jobs(session: Session, worker_id: int) -> list[int]:

@@ -56,8 +56,11 @@ async def claim(body: ClaimIn, request: Request,
 
     def try_claim() -> dict[str, Any] | None:
         with state.db.session(immediate=False) as s:
-            workers.get_worker(s, body.worker_id, who.token_id, who.is_admin)
+            row = workers.get_worker(s, body.worker_id, who.token_id, who.is_admin)
+            stale = workers.seen_long_ago(row, lease_s)
         with state.db.session() as s:
+            if stale:  # a waiting claim is a sign of life too (GET /workers: alive)
+                workers.mark_seen(s, body.worker_id)
             job = queue.claim(s, body.worker_id, body.kinds, lease_s)
             return jobs.job_dict(s, job) if job else None
 
