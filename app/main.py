@@ -35,6 +35,10 @@ log = logging.getLogger("studio")
 PROBLEM = "application/problem+json"
 API_PREFIX = "/api/v1"
 VERSION = "0.1.0"
+API_DESCRIPTION = (
+    "The studio's REST API: bearer tokens (roles admin, coach, viewer, worker). Every error "
+    "is application/problem+json (type, title, status, detail; a validation error adds "
+    "errors[], one entry per refused field).")
 
 
 def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
@@ -105,6 +109,28 @@ def install_error_handlers(app: FastAPI) -> None:
                        f"unexpected {type(exc).__name__}; the server log has the traceback")
 
 
+def install_openapi(app: FastAPI) -> None:
+    """The OpenAPI document (served at /api/v1/openapi.json) with the problem+json schema
+    that every route's error responses refer to."""
+    from fastapi.openapi.utils import get_openapi
+
+    from app.api.schemas import Problem
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = get_openapi(title=app.title, version=app.version, routes=app.routes,
+                              description=app.description)
+            problem_schema = Problem.model_json_schema(
+                ref_template="#/components/schemas/{model}")
+            schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+            schemas.update(problem_schema.pop("$defs", {}))
+            schemas["Problem"] = problem_schema
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def include_routers(app: FastAPI) -> list[str]:
     """Include every app/api/routes/<module>.py that has a module-level ``router``."""
     from app.api import routes
@@ -171,10 +197,12 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
             db.dispose()
 
     app = FastAPI(title="TaskNPoint Studio", version=VERSION, lifespan=lifespan,
-                  docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json")
+                  docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json",
+                  description=API_DESCRIPTION)
     app.state.studio = state
     app.add_middleware(BodySizeLimit)
     app.add_middleware(RateLimit, per_minute=settings.rate_limit_per_min)
     install_error_handlers(app)
+    install_openapi(app)
     include_routers(app)
     return app

@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -96,3 +97,9 @@ require_admin = require_role()
 require_coach = require_role("coach")
 require_worker = require_role("worker")
 require_reader = require_role("coach", "viewer", "worker")
+
+# dependency aliases: ``def route(who: CoachDep)``
+AdminDep = Annotated[Principal, Depends(require_admin)]
+CoachDep = Annotated[Principal, Depends(require_coach)]
+WorkerDep = Annotated[Principal, Depends(require_worker)]
+ReaderDep = Annotated[Principal, Depends(require_reader)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import Depends, Request
 from fastapi.responses import FileResponse
@@ -70,3 +70,12 @@ async def get_session(session: Session = Depends(_open_session, scope="function"
     (FastAPI's default for ``yield`` dependencies closes them after the response).
     """
     return session
+
+
+async def _state(request: Request) -> AppState:
+    return request.app.state.studio  # async: no thread hop for a dependency this small
+
+
+# dependency aliases: ``def route(session: SessionDep, state: StateDep)``
+SessionDep = Annotated[Session, Depends(get_session)]
+StateDep = Annotated[AppState, Depends(_state)]

@@ -7,14 +7,11 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import ArtifactOut, CheckpointOut
 from app.errors import NotFound
 from storage.models import Artifact, Checkpoint, Job
 
 from .pagination import page
-
-
-def iso(t: Any) -> str | None:
-    return t.isoformat() + "Z" if t is not None else None
 
 
 def add_checkpoint(session: Session, job_id: int, iteration: int, sha: str, size: int,
@@ -48,9 +45,7 @@ def latest_checkpoint(session: Session, job_id: int) -> Checkpoint | None:
 
 
 def checkpoint_to_dict(row: Checkpoint) -> dict[str, Any]:
-    return {"id": row.id, "job_id": row.job_id, "iteration": row.iteration, "name": row.name,
-            "size": row.blob_size, "sha256": row.blob_sha, "meta": row.meta,
-            "created_at": iso(row.created_at)}
+    return CheckpointOut.model_validate(row).model_dump()
 
 
 def add_artifact(session: Session, job_id: int | None, kind: str, name: str, sha: str,
@@ -83,6 +78,4 @@ def list_artifacts(session: Session, job_id: int | None = None, kind: str | None
 
 
 def artifact_to_dict(row: Artifact) -> dict[str, Any]:
-    return {"id": row.id, "job_id": row.job_id, "kind": row.kind, "name": row.name,
-            "size": row.blob_size, "sha256": row.blob_sha, "meta": row.meta,
-            "created_at": iso(row.created_at)}
+    return ArtifactOut.model_validate(row).model_dump()

@@ -16,6 +16,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import DemoOut
 from app.errors import NotFound, Unprocessable
 from skills.motion import Motion as MotionData
 from skills.motion import MotionError
@@ -24,10 +25,6 @@ from storage.models import Demo
 from .pagination import page
 
 MOTION_FORMATS = ("g1_csv", "ballplay_pt", "npz")
-
-
-def iso(t: Any) -> str | None:
-    return t.isoformat() + "Z" if t is not None else None
 
 
 @dataclass
@@ -128,9 +125,4 @@ def delete_demo(session: Session, demo_id: int, frames_root: Path) -> None:
 
 
 def demo_to_dict(row: Demo) -> dict[str, Any]:
-    return {"id": row.id, "name": row.name, "kind": row.kind, "status": row.status,
-            "format": row.format, "robot": row.robot, "filename": row.filename,
-            "fps": row.fps, "frame_count": row.frame_count, "width": row.width,
-            "height": row.height, "duration_s": row.duration_s, "codec": row.codec,
-            "motion_id": row.motion_id, "size": row.blob_size, "sha256": row.blob_sha,
-            "error": row.error, "meta": row.meta, "created_at": iso(row.created_at)}
+    return DemoOut.model_validate(row).model_dump()

@@ -8,16 +8,13 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import JobOut
 from app.errors import Conflict, NotFound, TooManyRequests, Unprocessable
 from app.jobkinds import JobKind
 from storage import queue
 from storage.models import FINAL_STATES, Job, JobMetric, Worker
 
 from .pagination import page
-
-
-def iso(t: Any) -> str | None:
-    return t.isoformat() + "Z" if t is not None else None
 
 
 def get_job(session: Session, job_id: int) -> Job:
@@ -28,15 +25,11 @@ def get_job(session: Session, job_id: int) -> Job:
 
 
 def job_to_dict(job: Job, worker_name: str | None = None) -> dict[str, Any]:
-    return {
-        "id": job.id, "kind": job.kind, "status": job.status, "progress": job.progress,
-        "message": job.message, "attempts": job.attempts, "max_attempts": job.max_attempts,
-        "error": job.error, "result": job.result, "config": job.config,
-        "skill_ids": job.skill_ids, "cancel_requested": job.cancel_requested,
-        "created_at": iso(job.created_at), "started_at": iso(job.started_at),
-        "finished_at": iso(job.finished_at), "worker": worker_name if worker_name is not None
-        else job.worker_id, "history": job.history,
-    }
+    """``worker``: the worker's name, or its id when the name is not known."""
+    out = JobOut.model_validate(job).model_dump()
+    if worker_name is not None:
+        out["worker"] = worker_name
+    return out
 
 
 def job_dict(session: Session, job: Job) -> dict[str, Any]:

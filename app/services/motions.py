@@ -8,6 +8,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import MotionOut
 from app.errors import NotFound, Unprocessable
 from skills.motion import Motion as MotionData
 from skills.motion import MotionError
@@ -15,10 +16,6 @@ from storage.blobs import BlobStore
 from storage.models import Demo, Motion
 
 from .pagination import page
-
-
-def iso(t: Any) -> str | None:
-    return t.isoformat() + "Z" if t is not None else None
 
 
 def load_motion_file(path: Path) -> MotionData:
@@ -69,9 +66,4 @@ def list_motions(session: Session, limit: int, cursor: str | None, robot: str | 
 
 
 def motion_to_dict(row: Motion) -> dict[str, Any]:
-    return {"id": row.id, "name": row.name, "robot": row.robot, "fps": row.fps,
-            "frame_count": row.frame_count,
-            "duration_s": (row.frame_count - 1) / row.fps if row.fps else None,
-            "size": row.blob_size, "sha256": row.blob_sha, "meta": row.meta,
-            "report": row.report, "demo_id": row.demo_id, "job_id": row.job_id,
-            "created_at": iso(row.created_at)}
+    return MotionOut.model_validate(row).model_dump()

@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import RolloutOut, RolloutSummary
 from app.errors import NotFound, Unprocessable
 from app.services import jobs as jobs_service
 from app.services.checkpoints import add_artifact, get_checkpoint
@@ -25,10 +26,6 @@ from storage.models import Artifact, Job
 ROLLOUT = "rollout"
 MAX_ID = 2**31 - 1  # ids are int32 in PostgreSQL; past int64 SQLite overflows
 _running = threading.BoundedSemaphore(2)
-
-
-def iso(t: Any) -> str | None:
-    return t.isoformat() + "Z" if t is not None else None
 
 
 def evaluate_checkpoint(session: Session, kinds: dict, checkpoint_id: int,
@@ -91,7 +88,8 @@ def run_rollout(db: Any, blobs: BlobStore, checkpoint_id: int, skill_id: int,
                            meta={"checkpoint_id": checkpoint_id, "skill_id": skill_id,
                                  "target": data["target"], "outcome": data["outcome"],
                                  "frames": len(data["frames"])})
-        return {"id": row.id, "created_at": iso(row.created_at), **data}
+        return RolloutOut.model_validate({**data, "id": row.id, "created_at": row.created_at}
+                                         ).model_dump()
 
 
 def _rollout_row(session: Session, rollout_id: int) -> Artifact:
@@ -104,7 +102,8 @@ def _rollout_row(session: Session, rollout_id: int) -> Artifact:
 def get_rollout(session: Session, blobs: BlobStore, rollout_id: int) -> dict[str, Any]:
     row = _rollout_row(session, rollout_id)
     data = json.loads(blobs.path(row.blob_sha).read_bytes())
-    return {"id": row.id, "created_at": iso(row.created_at), **data}
+    return RolloutOut.model_validate({**data, "id": row.id, "created_at": row.created_at}
+                                     ).model_dump()
 
 
 def list_rollouts(session: Session, checkpoint_id: int) -> list[dict[str, Any]]:
@@ -113,5 +112,6 @@ def list_rollouts(session: Session, checkpoint_id: int) -> list[dict[str, Any]]:
     rows = session.execute(select(Artifact).where(Artifact.kind == ROLLOUT,
                                                   Artifact.job_id == ckpt.job_id)
                            .order_by(Artifact.id.desc())).scalars()
-    return [{"id": r.id, "created_at": iso(r.created_at), **r.meta} for r in rows
-            if (r.meta or {}).get("checkpoint_id") == checkpoint_id]
+    return [RolloutSummary.model_validate({**r.meta, "id": r.id, "created_at": r.created_at}
+                                          ).model_dump()
+            for r in rows if (r.meta or {}).get("checkpoint_id") == checkpoint_id]

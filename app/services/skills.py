@@ -14,6 +14,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.api.schemas import SkillOut
 from app.errors import BadRequest, Conflict, NotFound, Unprocessable
 from app.settings import get_settings
 from skills.goals import GoalError
@@ -47,10 +48,7 @@ def _row_dict(row: models.Skill) -> dict[str, Any]:
 
 def skill_out(row: models.Skill) -> dict[str, Any]:
     """The REST representation: the Skill JSON layout plus timestamps."""
-    out = _row_dict(row)
-    out["created_at"] = row.created_at.isoformat() + "Z" if row.created_at else None
-    out["updated_at"] = row.updated_at.isoformat() + "Z" if row.updated_at else None
-    return out
+    return SkillOut.model_validate(row).model_dump()
 
 
 def load_motion(session: Session, motion_id: Any, blobs: BlobStore | None = None,

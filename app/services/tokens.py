@@ -9,6 +9,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.schemas import TokenOut
 from app.errors import NotFound, Unprocessable
 from storage.models import ApiToken, utcnow
 
@@ -56,6 +57,4 @@ def list_tokens(session: Session) -> list[ApiToken]:
 
 
 def token_to_dict(row: ApiToken) -> dict[str, Any]:
-    return {"id": row.id, "name": row.name, "role": row.role, "prefix": row.prefix,
-            "created_at": row.created_at.isoformat() + "Z",
-            "revoked_at": row.revoked_at.isoformat() + "Z" if row.revoked_at else None}
+    return TokenOut.model_validate(row).model_dump(exclude={"token"})

@@ -2,26 +2,36 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from functools import lru_cache
-from pathlib import Path
-from typing import Any
+from pathlib import Path as FsPath
+from typing import Any, Literal
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, Response
-from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from app.api.auth import Principal, require_coach, require_reader
-from app.api.deps import blob_file, get_session, get_state
-from app.api.schemas import Cursor, IdPath, JsonDict, Limit
+from app.api.auth import CoachDep, ReaderDep
+from app.api.deps import SessionDep, StateDep, blob_file, get_state
+from app.api.routes.artifacts import FILE
+from app.api.schemas import (
+    AUTHED,
+    WITH_BODY,
+    Cursor,
+    DemoOut,
+    DemoPage,
+    IdPath,
+    JobOut,
+    JsonDict,
+    Limit,
+    problems,
+)
 from app.api.upload import receive_upload
 from app.errors import Conflict, NotFound, Unprocessable
 from app.services import demos, jobs, motions
 from storage.models import Demo
 
-router = APIRouter(tags=["demos"])
+router = APIRouter(tags=["demos"], responses=problems(*AUTHED))
 NAME_MAX = 200
 
 
@@ -34,13 +44,14 @@ UPLOAD_DOC = {"requestBody": {"required": True, "content": {"multipart/form-data
                    "description": "absent for a video"}}}}}}}
 
 
-@router.post("/demos", status_code=201, openapi_extra=UPLOAD_DOC)
-async def upload_demo(request: Request, who: Principal = Depends(require_coach)) -> Response:
+@router.post("/demos", status_code=201, openapi_extra=UPLOAD_DOC, response_model=DemoOut,
+             responses=problems(*WITH_BODY))
+async def upload_demo(request: Request, who: CoachDep) -> dict[str, Any]:
     """multipart: ``file``, ``name``, ``robot``, ``fps``, ``format`` (g1_csv | ballplay_pt |
     npz for a motion file; absent for a video)."""
     state = get_state(request)
     upload = await receive_upload(request, state.blobs, state.settings.max_upload_bytes)
-    frames_tmp: Path | None = None
+    frames_tmp: FsPath | None = None
     try:
         f = upload.fields
         unknown = sorted(set(f) - {"name", "robot", "fps", "format"})
@@ -96,34 +107,33 @@ async def upload_demo(request: Request, who: Principal = Depends(require_coach))
         upload.abort()
         if frames_tmp is not None:
             shutil.rmtree(frames_tmp, ignore_errors=True)
-    return Response(json.dumps(out), status_code=201, media_type="application/json")
+    return out
 
 
-@router.get("/demos")
-def list_demos(session: Session = Depends(get_session), limit: Limit = 50, cursor: Cursor = None,
-               kind: str | None = Query(None, pattern="^(video|motion)$"),
-               _: Principal = Depends(require_reader)) -> dict[str, Any]:
+@router.get("/demos", response_model=DemoPage)
+def list_demos(session: SessionDep, _: ReaderDep, limit: Limit = 50, cursor: Cursor = None,
+               kind: Literal["video", "motion"] | None = Query(None)) -> dict[str, Any]:
     rows, nxt = demos.list_demos(session, limit, cursor, kind)
     return {"items": [demos.demo_to_dict(r) for r in rows], "next": nxt}
 
 
-@router.get("/demos/{demo_id}")
-def get_demo(demo_id: IdPath, session: Session = Depends(get_session),
-             _: Principal = Depends(require_reader)) -> dict[str, Any]:
+@router.get("/demos/{demo_id}", response_model=DemoOut, responses=problems(404))
+def get_demo(demo_id: IdPath, session: SessionDep, _: ReaderDep) -> dict[str, Any]:
     return demos.demo_to_dict(demos.get_demo(session, demo_id))
 
 
-@router.delete("/demos/{demo_id}", status_code=204)
-def delete_demo(demo_id: IdPath, request: Request, session: Session = Depends(get_session),
-                _: Principal = Depends(require_coach)) -> Response:
-    demos.delete_demo(session, demo_id, get_state(request).settings.frames_dir)
+@router.delete("/demos/{demo_id}", status_code=204, response_class=Response,
+               responses=problems(404, 409))
+def delete_demo(demo_id: IdPath, state: StateDep, session: SessionDep, _: CoachDep) -> Response:
+    demos.delete_demo(session, demo_id, state.settings.frames_dir)
     _frame_store.cache_clear()
     return Response(status_code=204)
 
 
-@router.get("/demos/{demo_id}/file")
-def demo_file(demo_id: IdPath, request: Request, session: Session = Depends(get_session),
-              _: Principal = Depends(require_reader)) -> FileResponse:
+@router.get("/demos/{demo_id}/file", response_class=FileResponse,
+            responses={**FILE, **problems(404)})
+def demo_file(demo_id: IdPath, request: Request, session: SessionDep,
+              _: ReaderDep) -> FileResponse:
     row = demos.get_demo(session, demo_id)
     return blob_file(request, row.blob_sha, f"demo {demo_id}", row.filename or f"demo-{demo_id}")
 
@@ -132,20 +142,24 @@ def demo_file(demo_id: IdPath, request: Request, session: Session = Depends(get_
 def _frame_store(path: str, sha: str):  # type: ignore[no-untyped-def]
     from skills.video import FrameStore
 
-    return FrameStore(Path(path))
+    return FrameStore(FsPath(path))
 
 
-@router.get("/demos/{demo_id}/frames/{index}")
-def demo_frame(demo_id: IdPath, index: int, request: Request,
-               width: int | None = Query(None, ge=1, le=8192),
-               session: Session = Depends(get_session),
-               _: Principal = Depends(require_reader)) -> Response:
+JPEG = {200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
+              "description": "the frame as a JPEG"}}
+
+
+@router.get("/demos/{demo_id}/frames/{index}", response_class=Response,
+            responses={**JPEG, **problems(404, 409)})
+def demo_frame(demo_id: IdPath, index: int, state: StateDep,
+               session: SessionDep, _: ReaderDep,
+               width: int | None = Query(None, ge=1, le=8192)) -> Response:
     row = demos.get_demo(session, demo_id)
     if row.kind != "video":
         raise Conflict(f"demo {demo_id} is a motion file, it has no video frames")
     if not 0 <= index < (row.frame_count or 0):
         raise NotFound(f"frame {index} is out of range (0..{(row.frame_count or 0) - 1})")
-    folder = demos.frames_dir(get_state(request).settings.frames_dir, demo_id)
+    folder = demos.frames_dir(state.settings.frames_dir, demo_id)
     try:
         store = _frame_store(str(folder), row.blob_sha)
         data = store.jpeg(index, width)
@@ -157,12 +171,11 @@ def demo_frame(demo_id: IdPath, index: int, request: Request,
                     headers={"Cache-Control": "private, max-age=3600"})
 
 
-@router.post("/demos/{demo_id}/reconstruct", status_code=202)
-def reconstruct(demo_id: IdPath, body: JsonDict, request: Request,
-                session: Session = Depends(get_session),
-                who: Principal = Depends(require_coach)) -> dict[str, Any]:
+@router.post("/demos/{demo_id}/reconstruct", status_code=202, response_model=JobOut,
+             responses=problems(*WITH_BODY, 404, 409, 429))
+def reconstruct(demo_id: IdPath, body: JsonDict, state: StateDep, session: SessionDep,
+                who: CoachDep) -> dict[str, Any]:
     """Start a ``reconstruct`` job (video -> keypoints -> motion) for a video demo."""
-    state = get_state(request)
     row = demos.get_demo(session, demo_id)
     if row.kind != "video":
         raise Conflict(f"demo {demo_id} is a motion file; only videos are reconstructed")

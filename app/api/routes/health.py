@@ -6,11 +6,12 @@ from fastapi import APIRouter, Request
 from sqlalchemy import text
 
 from app.api.deps import get_state
+from app.api.schemas import Health
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health")
+@router.get("/health", response_model=Health)
 def health(request: Request) -> dict[str, str]:
     state = get_state(request)
     database = state.db.dialect

@@ -7,25 +7,37 @@ import json
 from collections.abc import AsyncIterator
 from typing import Any
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
-from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from app.api.auth import Principal, require_coach, require_reader
-from app.api.deps import get_session, get_state
-from app.api.schemas import MAX_ID, Cursor, IdPath, JobCreate, JobOut, JobPage, Limit, MetricsPage
+from app.api.auth import CoachDep, ReaderDep
+from app.api.deps import SessionDep, StateDep, get_state
+from app.api.schemas import (
+    AUTHED,
+    MAX_ID,
+    WITH_BODY,
+    Cursor,
+    IdPath,
+    JobCreate,
+    JobOut,
+    JobPage,
+    Limit,
+    MetricsPage,
+    problems,
+    text_query,
+)
 from app.services import jobs
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], responses=problems(*AUTHED))
 SSE_POLL_S = 0.5
 SSE_KEEPALIVE_S = 15.0
 
 
-@router.post("/jobs", status_code=202, response_model=JobOut)
-def create_job(body: JobCreate, request: Request, session: Session = Depends(get_session),
-               who: Principal = Depends(require_coach)) -> dict[str, Any]:
-    state = get_state(request)
+@router.post("/jobs", status_code=202, response_model=JobOut,
+             responses=problems(*WITH_BODY, 429))
+def create_job(body: JobCreate, state: StateDep, session: SessionDep,
+               who: CoachDep) -> dict[str, Any]:
     job = jobs.create_job(session, state.job_kinds, body.kind, body.skill_ids, body.config,
                           body.max_attempts or state.settings.max_attempts, who.token_id)
     out = jobs.job_dict(session, job)
@@ -35,17 +47,16 @@ def create_job(body: JobCreate, request: Request, session: Session = Depends(get
 
 
 @router.get("/jobs", response_model=JobPage)
-def list_jobs(session: Session = Depends(get_session), limit: Limit = 50, cursor: Cursor = None,
-              status: str | None = Query(None, max_length=16),
-              kind: str | None = Query(None, max_length=64),
-              _: Principal = Depends(require_reader)) -> dict[str, Any]:
+def list_jobs(session: SessionDep, _: ReaderDep, limit: Limit = 50, cursor: Cursor = None,
+              status: str | None = text_query(16, "queued | running | succeeded | failed | "
+                                                  "cancelled"),
+              kind: str | None = text_query(64)) -> dict[str, Any]:
     rows, nxt = jobs.list_jobs(session, limit, cursor, status, kind)
     return {"items": [jobs.job_dict(session, j) for j in rows], "next": nxt}
 
 
-@router.get("/jobs/{job_id}", response_model=JobOut)
-async def get_job(job_id: IdPath, request: Request,
-                  _: Principal = Depends(require_reader)) -> Response:
+@router.get("/jobs/{job_id}", response_model=JobOut, responses=problems(404))
+async def get_job(job_id: IdPath, request: Request, _: ReaderDep) -> Response:
     """The hot path of every poller: one thread hop, one read transaction, no re-validation
     of the answer."""
     state = get_state(request)
@@ -57,17 +68,15 @@ async def get_job(job_id: IdPath, request: Request,
     return JSONResponse(await run_in_threadpool(read))
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobOut)
-def cancel_job(job_id: IdPath, session: Session = Depends(get_session),
-               _: Principal = Depends(require_coach)) -> dict[str, Any]:
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut, responses=problems(404, 409))
+def cancel_job(job_id: IdPath, session: SessionDep, _: CoachDep) -> dict[str, Any]:
     return jobs.job_dict(session, jobs.cancel_job(session, job_id))
 
 
-@router.get("/jobs/{job_id}/metrics", response_model=MetricsPage)
-def get_metrics(job_id: IdPath, session: Session = Depends(get_session),
+@router.get("/jobs/{job_id}/metrics", response_model=MetricsPage, responses=problems(404))
+def get_metrics(job_id: IdPath, session: SessionDep, _: ReaderDep,
                 after: int | None = Query(None, ge=-1, le=MAX_ID),
-                limit: int = Query(1000, ge=1, le=10_000),
-                _: Principal = Depends(require_reader)) -> dict[str, Any]:
+                limit: int = Query(1000, ge=1, le=10_000)) -> dict[str, Any]:
     return {"items": jobs.list_metrics(session, job_id, after, limit)}
 
 
@@ -75,9 +84,13 @@ def _sse(event: str, data: Any) -> bytes:
     return f"event: {event}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n".encode()
 
 
-@router.get("/jobs/{job_id}/events")
-async def job_events(job_id: IdPath, request: Request,
-                     _: Principal = Depends(require_reader)) -> StreamingResponse:
+SSE = {200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+             "description": "events: status (a Job), metrics (a list of MetricOut), end"}}
+
+
+@router.get("/jobs/{job_id}/events", response_class=StreamingResponse,
+            responses={**SSE, **problems(404)})
+async def job_events(job_id: IdPath, request: Request, _: ReaderDep) -> StreamingResponse:
     """Server-sent events: ``status`` on every change, ``metrics`` as they arrive; the
     stream ends after the job reaches a final state."""
     state = get_state(request)

@@ -4,34 +4,42 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse
-from sqlalchemy.orm import Session
 
-from app.api.auth import Principal, require_reader
-from app.api.deps import blob_file, get_session
-from app.api.schemas import Cursor, IdPath, Limit
+from app.api.auth import ReaderDep
+from app.api.deps import SessionDep, blob_file
+from app.api.routes.artifacts import FILE
+from app.api.schemas import (
+    AUTHED,
+    Cursor,
+    IdPath,
+    Limit,
+    MotionOut,
+    MotionPage,
+    problems,
+    text_query,
+)
 from app.services import motions
 
-router = APIRouter(tags=["motions"])
+router = APIRouter(tags=["motions"], responses=problems(*AUTHED))
 
 
-@router.get("/motions")
-def list_motions(session: Session = Depends(get_session), limit: Limit = 50,
-                 cursor: Cursor = None, robot: str | None = Query(None, max_length=100),
-                 _: Principal = Depends(require_reader)) -> dict[str, Any]:
+@router.get("/motions", response_model=MotionPage)
+def list_motions(session: SessionDep, _: ReaderDep, limit: Limit = 50, cursor: Cursor = None,
+                 robot: str | None = text_query(100)) -> dict[str, Any]:
     rows, nxt = motions.list_motions(session, limit, cursor, robot)
     return {"items": [motions.motion_to_dict(r) for r in rows], "next": nxt}
 
 
-@router.get("/motions/{motion_id}")
-def get_motion(motion_id: IdPath, session: Session = Depends(get_session),
-               _: Principal = Depends(require_reader)) -> dict[str, Any]:
+@router.get("/motions/{motion_id}", response_model=MotionOut, responses=problems(404))
+def get_motion(motion_id: IdPath, session: SessionDep, _: ReaderDep) -> dict[str, Any]:
     return motions.motion_to_dict(motions.get_motion(session, motion_id))
 
 
-@router.get("/motions/{motion_id}/file")
-def motion_file(motion_id: IdPath, request: Request, session: Session = Depends(get_session),
-                _: Principal = Depends(require_reader)) -> FileResponse:
+@router.get("/motions/{motion_id}/file", response_class=FileResponse,
+            responses={**FILE, **problems(404)})
+def motion_file(motion_id: IdPath, request: Request, session: SessionDep,
+                _: ReaderDep) -> FileResponse:
     row = motions.get_motion(session, motion_id)
     return blob_file(request, row.blob_sha, f"motion {motion_id}", f"motion-{motion_id}.npz")

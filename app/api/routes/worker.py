@@ -9,7 +9,6 @@ import time
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import Response
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -17,6 +16,9 @@ from app.api.auth import Principal, require_worker
 from app.api.deps import get_session, get_state
 from app.api.schemas import (
     MAX_ID,
+    WITH_BODY,
+    WORKER_PROTOCOL,
+    CheckpointOut,
     ClaimIn,
     ClaimOut,
     FinishIn,
@@ -26,16 +28,20 @@ from app.api.schemas import (
     JobOut,
     MetricsIn,
     ReleaseIn,
+    StoredOut,
+    UploadedArtifact,
     WorkerOut,
     WorkerRegister,
     check_json,
+    problems,
 )
 from app.api.upload import receive_upload
 from app.errors import Unprocessable
 from app.services import checkpoints, demos, jobs, motions, workers
 from storage import queue
 
-router = APIRouter(prefix="/worker", tags=["worker protocol"])
+router = APIRouter(prefix="/worker", tags=["worker protocol"],
+                   responses=problems(*WORKER_PROTOCOL, *WITH_BODY))
 ARTIFACT_KIND = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 CLAIM_POLL_S = 1.0  # re-check the database this often (jobs enqueued by other servers)
 
@@ -47,7 +53,7 @@ def register(body: WorkerRegister, request: Request, session: Session = Depends(
     return {"id": row.id, "name": row.name, "lease_s": get_state(request).settings.lease_s}
 
 
-@router.post("/claim", response_model=ClaimOut)
+@router.post("/claim", response_model=ClaimOut, responses=problems(404))
 async def claim(body: ClaimIn, request: Request,
                 who: Principal = Depends(require_worker)) -> dict[str, Any]:
     """Claim the oldest queued job of ``kinds``; waits up to ``wait_s`` (long poll)."""
@@ -73,7 +79,8 @@ async def claim(body: ClaimIn, request: Request,
         await state.notifier.wait(min(remaining, CLAIM_POLL_S))
 
 
-@router.post("/jobs/{job_id}/heartbeat", response_model=HeartbeatOut)
+@router.post("/jobs/{job_id}/heartbeat", response_model=HeartbeatOut,
+             responses=problems(404, 409))
 def heartbeat(job_id: IdPath, body: HeartbeatIn, request: Request,
               session: Session = Depends(get_session),
               who: Principal = Depends(require_worker)) -> dict[str, Any]:
@@ -83,7 +90,7 @@ def heartbeat(job_id: IdPath, body: HeartbeatIn, request: Request,
     return {"cancel": bool(job.cancel_requested), "lease_s": lease_s}
 
 
-@router.post("/jobs/{job_id}/metrics")
+@router.post("/jobs/{job_id}/metrics", response_model=StoredOut, responses=problems(404, 409))
 def post_metrics(job_id: IdPath, body: MetricsIn, session: Session = Depends(get_session),
                  who: Principal = Depends(require_worker)) -> dict[str, int]:
     workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
@@ -92,7 +99,8 @@ def post_metrics(job_id: IdPath, body: MetricsIn, session: Session = Depends(get
     return {"stored": n}
 
 
-@router.get("/jobs/{job_id}/latest-checkpoint")
+@router.get("/jobs/{job_id}/latest-checkpoint", response_model=CheckpointOut | None,
+            responses=problems(404))
 def latest_checkpoint(job_id: IdPath, session: Session = Depends(get_session),
                       _: Principal = Depends(require_worker)) -> dict[str, Any] | None:
     jobs.get_job(session, job_id)
@@ -100,7 +108,7 @@ def latest_checkpoint(job_id: IdPath, session: Session = Depends(get_session),
     return checkpoints.checkpoint_to_dict(row) if row else None
 
 
-@router.post("/jobs/{job_id}/finish", response_model=JobOut)
+@router.post("/jobs/{job_id}/finish", response_model=JobOut, responses=problems(404, 409))
 def finish(job_id: IdPath, body: FinishIn, session: Session = Depends(get_session),
            who: Principal = Depends(require_worker)) -> dict[str, Any]:
     workers.get_worker(session, body.worker_id, who.token_id, who.is_admin)
@@ -108,7 +116,7 @@ def finish(job_id: IdPath, body: FinishIn, session: Session = Depends(get_sessio
     return jobs.job_dict(session, job)
 
 
-@router.post("/jobs/{job_id}/release", response_model=JobOut)
+@router.post("/jobs/{job_id}/release", response_model=JobOut, responses=problems(404, 409))
 def release(job_id: IdPath, body: ReleaseIn, session: Session = Depends(get_session),
             who: Principal = Depends(require_worker)) -> dict[str, Any]:
     """Give a running job back to the queue now (the worker is shutting down)."""
@@ -151,9 +159,10 @@ ARTIFACT_DOC = {"requestBody": {"required": True, "content": {"multipart/form-da
     }}}}}}
 
 
-@router.post("/jobs/{job_id}/artifacts", status_code=201, openapi_extra=ARTIFACT_DOC)
+@router.post("/jobs/{job_id}/artifacts", status_code=201, openapi_extra=ARTIFACT_DOC,
+             response_model=UploadedArtifact, responses=problems(404, 409))
 async def upload_artifact(job_id: IdPath, request: Request,
-                          who: Principal = Depends(require_worker)) -> Response:
+                          who: Principal = Depends(require_worker)) -> dict[str, Any]:
     """multipart: ``file``, ``worker_id``, ``kind`` (checkpoint | motion | other),
     ``name``, ``meta`` (JSON object). Checkpoints need meta.iteration; motions are validated
     as .npz Motion files and meta.demo_id links them to their demo."""
@@ -204,4 +213,4 @@ async def upload_artifact(job_id: IdPath, request: Request,
         out = await run_in_threadpool(store)
     finally:
         upload.abort()  # no-op after commit
-    return Response(json.dumps(out), status_code=201, media_type="application/json")
+    return out

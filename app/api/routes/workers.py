@@ -9,13 +9,13 @@ from sqlalchemy.orm import Session
 
 from app.api.auth import Principal, require_coach
 from app.api.deps import get_session, get_state
-from app.api.schemas import Cursor, Limit
+from app.api.schemas import AUTHED, Cursor, Limit, WorkerPage, problems
 from app.services import workers
 
-router = APIRouter(tags=["workers"])
+router = APIRouter(tags=["workers"], responses=problems(*AUTHED))
 
 
-@router.get("/workers")
+@router.get("/workers", response_model=WorkerPage)
 def list_workers(request: Request, session: Session = Depends(get_session),
                  limit: Limit = 50, cursor: Cursor = None,
                  _: Principal = Depends(require_coach)) -> dict[str, Any]:
