@@ -59,7 +59,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     db = Database(settings.db_url)
     upgrade(db.engine)
     admin_path = settings.data_dir / "admin-token"
-    ensure_token_file(db, admin_path, "admin", "admin (studio serve)")
+    admin_secret = ensure_token_file(db, admin_path, "admin", "admin (studio serve)")
     worker_secret = None
     if args.workers > 0:
         worker_secret = ensure_token_file(db, settings.data_dir / "worker-token", "worker",
@@ -68,8 +68,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         install_examples(db, settings)
     db.dispose()
     app = create_app(settings, migrate=False)
+    # no per-message deflate: the studio relay forwards viser's frames as they are (viser
+    # itself turns compression off: too slow for scrubbing)
     config = uvicorn.Config(app, host=host, port=port, log_level=args.log_level,
-                            timeout_graceful_shutdown=5)
+                            timeout_graceful_shutdown=5, ws_per_message_deflate=False)
     server = uvicorn.Server(config)
     url = f"http://{host}:{port}"
     from app.local_workers import LocalWorkers
@@ -89,7 +91,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             print(f"{args.workers} local worker(s) started (restarted if they die)",
                   flush=True)
         if not args.no_viewer:
-            start_viewer(settings, host, server)
+            start_viewer(settings, app, url, admin_secret)
 
     def on_exit_signal(signum: int, _frame: object) -> None:
         # uvicorn restores this handler and re-raises the signal after its shutdown; exiting
@@ -119,16 +121,71 @@ def install_examples(db, settings) -> None:  # type: ignore[no-untyped-def]
         logging.getLogger("studio").exception("example library not installed: %s", exc)
 
 
-def start_viewer(settings, host: str, server) -> None:  # type: ignore[no-untyped-def]
-    """Start the viser studio on settings.viewer_port when app/viewer provides it."""
+def start_viewer(settings, app, url: str, admin_secret: str) -> None:  # type: ignore[no-untyped-def]
+    """Start the viser studio on 127.0.0.1:settings.viewer_port (reached only through the API's
+    /studio relay) and print the studio's address with a one-time login link."""
     from app.db import database_for
     from app.viewer.app import start_viewer as viewer_start
 
+    access = app.state.studio_access
     try:
-        viewer_start(host, settings.viewer_port, database_for(settings).session, settings)
-        print(f"viewer on http://{host}:{settings.viewer_port}", flush=True)
+        viewer_start("127.0.0.1", settings.viewer_port, database_for(settings).session,
+                     settings, access)
     except Exception as exc:  # the API keeps serving without the viewer
         logging.getLogger("studio").exception("viewer failed to start: %s", exc)
+        return
+    print(f"studio on {url}/studio/ (sign in with a coach, viewer or admin token)", flush=True)
+    try:
+        code = access.issue_code(access.principal_for_token(admin_secret))
+        print(f"one-time login link (admin, 10 min): {url}/studio/login?code={code}",
+              flush=True)
+    except Exception as exc:
+        logging.getLogger("studio").warning("no login link: %s", exc)
+
+
+# --- open ----------------------------------------------------------------------------------
+
+def cmd_open(args: argparse.Namespace) -> int:
+    """Print a one-time login link to the studio (and open it in a browser when possible)."""
+    import httpx
+
+    from app.settings import get_settings
+
+    token = args.token or os.environ.get(TOKEN_ENV)
+    if not token:
+        path = get_settings().data_dir / "admin-token"
+        if path.is_file():
+            token = path.read_text().strip()
+    if not token:
+        print(f"studio open: a token is needed (--token, ${TOKEN_ENV}, or the admin-token "
+              "file of `studio serve` in STUDIO_DATA_DIR)", file=sys.stderr)
+        return 2
+    server = args.server.rstrip("/")
+    try:
+        r = httpx.post(f"{server}/studio/links", headers={"Authorization": f"Bearer {token}"},
+                       timeout=30)
+    except httpx.HTTPError as exc:
+        print(f"studio open: cannot reach {server}: {exc}", file=sys.stderr)
+        return 1
+    if r.status_code != 201:
+        try:
+            detail = r.json().get("detail") or r.text
+        except ValueError:
+            detail = r.text
+        print(f"studio open: {r.status_code} {detail}", file=sys.stderr)
+        return 1
+    link = r.json()
+    print(link["url"])
+    print(f"(one-time login link for a {link['role']} token; it expires in "
+          f"{link['expires_in_s'] / 60:g} min)", file=sys.stderr)
+    if not args.no_browser:
+        import webbrowser
+
+        try:
+            webbrowser.open(link["url"])
+        except Exception:  # no browser here: the printed link is enough
+            pass
+    return 0
 
 
 # --- worker --------------------------------------------------------------------------------
@@ -274,6 +331,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug"])
     s.set_defaults(func=cmd_serve)
+
+    o = sub.add_parser("open", help="print (and open) a one-time login link to the studio",
+                       description="Ask the server for a one-time login link (10 minutes, one "
+                       "use) for a coach, viewer or admin token, print it and open it in a "
+                       "browser when one is available.")
+    o.add_argument("--server", default="http://127.0.0.1:8000", help="server base URL")
+    o.add_argument("--token", default=None,
+                   help=f"token (default ${TOKEN_ENV}, else STUDIO_DATA_DIR/admin-token)")
+    o.add_argument("--no-browser", action="store_true", help="only print the link")
+    o.set_defaults(func=cmd_open)
 
     w = sub.add_parser("worker", help="run a worker that claims jobs from a server",
                        description="Claim jobs over HTTP and run each in a child process.")

@@ -23,10 +23,12 @@ from starlette.requests import ClientDisconnect
 from app.api.deps import AppState
 from app.api.limits import BodySizeLimit, RateLimit
 from app.api.notify import Notifier
+from app.api.studio import router as studio_router
 from app.db import Database
 from app.errors import ApiError
 from app.jobkinds import discover as discover_job_kinds
 from app.settings import Settings, get_settings
+from app.viewer.access import StudioAccess
 from storage import queue
 from storage.blobs import BlobStore
 from storage.migrate import upgrade
@@ -200,9 +202,11 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
                   docs_url="/docs", openapi_url=f"{API_PREFIX}/openapi.json",
                   description=API_DESCRIPTION)
     app.state.studio = state
+    app.state.studio_access = StudioAccess(db)  # the 3D studio's sessions (app/api/studio.py)
     app.add_middleware(BodySizeLimit)
     app.add_middleware(RateLimit, per_minute=settings.rate_limit_per_min)
     install_error_handlers(app)
     install_openapi(app)
     include_routers(app)
+    app.include_router(studio_router)
     return app

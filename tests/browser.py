@@ -63,9 +63,23 @@ class Browser:
         )
 
     def open(self, url: str, timeout_s: float = 60.0) -> ViserPage:
+        """A page on ``url`` whose viser GUI is shown (a bare viser server, or a studio link
+        that signs in by itself, e.g. a one-time login link)."""
         page = self.context.new_page()
         page.set_default_timeout(timeout_s * 1000)
         page.goto(url)
+        vp = ViserPage(page)
+        vp.wait_connected(timeout_s)
+        return vp
+
+    def open_studio(self, url: str, token: str, timeout_s: float = 60.0) -> ViserPage:
+        """Open the studio at ``url`` (``.../studio/``) and sign in by typing ``token``, as a
+        user does; returns the studio page once its GUI is shown."""
+        page = self.context.new_page()
+        page.set_default_timeout(timeout_s * 1000)
+        page.goto(url)
+        page.locator("#token").fill(token)
+        page.get_by_role("button", name="Sign in").click()
         vp = ViserPage(page)
         vp.wait_connected(timeout_s)
         return vp

@@ -48,7 +48,7 @@ def test_ball_follows_frames_contact_strip_and_suggested_window(env, browser, sh
     last = int(np.flatnonzero(flags)[-1])
     assert flags[first:last + 1].all()  # one run: the hands close on the ball and keep it
 
-    page = browser.open(env.url)
+    page = browser.open_studio(env.url, env.token)
     view = only_view(env)
     page.select("Motion", f"#{pickup_id} ball pickup (humanoid)")
     page.click("Open motion")

@@ -31,7 +31,7 @@ def stored_skills(env):  # noqa: F811
 def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
     motion_id = add_motion(env, swing_motion(), "arm swing")
     env.studio.refresh()
-    page = browser.open(env.url)
+    page = browser.open_studio(env.url, env.token)
     view = only_view(env)
 
     # open the motion from the Demos panel
@@ -122,7 +122,7 @@ def test_scrub_mark_goal_and_library(env, browser, shots):  # noqa: F811
 
 
 def test_errors_reach_the_coach_as_notifications(env, browser, shots, tmp_path):  # noqa: F811
-    page = browser.open(env.url)
+    page = browser.open_studio(env.url, env.token)
     only_view(env)
     # a text file posing as a video: refused by the probe, nothing stored
     fake = tmp_path / "not_a_video.mp4"
@@ -159,7 +159,7 @@ def test_g1_motion_file_upload_and_replay(env, browser, shots):  # noqa: F811
     require_or_skip(g1_path() is not None, "G1 MJCF not found: install mjlab "
                     "(pip install --no-deps mjlab) or set STUDIO_G1_MJCF")
     csv = shared_file("g1/throw_g1_30fps.csv")
-    page = browser.open(env.url)
+    page = browser.open_studio(env.url, env.token)
     view = only_view(env)
     page.select("Robot", "g1")
     page.select("Format", "g1_csv")

@@ -37,7 +37,7 @@ def test_placed_ball_skill_and_robustness_sweep(served, browser, shots):  # noqa
         r = c.post("jobs", json={"kind": "train", "skill_ids": [pickup["id"]], "config": TRAIN})
         assert r.status_code == 202, r.text
         train_id = r.json()["id"]
-    page = browser.open(served.viewer)
+    page = browser.open_studio(served.viewer, served.admin_token)
 
     # the bundled kick has no object channel: the ball must be placed before it can be stored
     page.tab("Library")

@@ -32,8 +32,8 @@ def upload_motion(served, tmp_path, name: str) -> dict:
 
 def test_two_tabs_see_each_other_and_rest(served, browser, shots, tmp_path):  # noqa: F811
     demo = upload_motion(served, tmp_path, "swing a")
-    a = browser.open(served.viewer)
-    b = browser.open(served.viewer)
+    a = browser.open_studio(served.viewer, served.admin_token)
+    b = browser.open_studio(served.viewer, served.admin_token)
     # a change through REST shows up in both open tabs
     a.wait_text(r"swing a", 10)
     b.wait_text(r"swing a", 10)

@@ -32,7 +32,7 @@ def test_a_ball_thrown_from_the_replay_panel(served, browser, shots):  # noqa: F
                                  "config": TRAIN})
         assert r.status_code == 202, r.text
         train_id = r.json()["id"]
-    page = browser.open(served.viewer)
+    page = browser.open_studio(served.viewer, served.admin_token)
     wait_job(served, train_id, 240)
     (ck,) = rest(served, f"jobs/{train_id}/checkpoints")["items"]
     page.tab("Replay")

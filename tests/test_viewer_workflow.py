@@ -37,7 +37,7 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     install_examples(served)  # a no-op when `studio serve` installed them on first start
     examples = rest(served, "skills")["items"]
     assert len(examples) >= 2, "the bundled example library is missing"
-    page = browser.open(served.viewer)
+    page = browser.open_studio(served.viewer, served.admin_token)
 
     # the bundled example library is listed, with no warnings
     page.tab("Library")

@@ -1,7 +1,10 @@
-"""A real studio for viewer tests: SQLite database (Alembic migrations), blob store, viewer.
+"""A real studio for viewer tests: SQLite database (Alembic migrations), blob store, the API
+(uvicorn, with the /studio sign-in and relay) and the viewer behind it.
 
-Until the spine's shared fixtures cover the viewer, this builds the same pieces the server uses
-(app.settings.Settings, app.db.Database, storage.migrate.upgrade) in a temporary data dir.
+``make_env`` builds the same pieces `studio serve` does (app.main.create_app, the viser studio
+on a loopback port, app.viewer.access) in this process, so tests can look at the tabs' state;
+the browser reaches the studio as a user does: through ``/studio/`` and a token
+(``Browser.open_studio``). ``serve_studio`` runs the real `studio serve` command.
 """
 
 from __future__ import annotations
@@ -27,11 +30,25 @@ class StudioEnv:
     settings: Any
     db: Any
     server: Any  # the viser server
-    url: str
+    url: str  # http://127.0.0.1:<api port>/studio/
+    token: str  # a coach token
+    app: Any = None  # the FastAPI app (app.state.studio_access)
 
     @property
     def studio(self) -> Any:
         return self.server.studio
+
+    @property
+    def base(self) -> str:
+        return self.url.removesuffix("/studio/")
+
+    def make_token(self, role: str, name: str | None = None) -> tuple[int, str]:
+        """(id, secret) of a new token of ``role``."""
+        from app.services import tokens
+
+        with self.db.session() as s:
+            row, secret = tokens.create_token(s, role, name or f"{role} (test)")
+            return int(row.id), secret
 
 
 def swing_motion(frames: int = 60, fps: float = 30.0):
@@ -51,6 +68,7 @@ def swing_motion(frames: int = 60, fps: float = 30.0):
 
 def make_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[StudioEnv]:
     from app.db import Database
+    from app.main import create_app
     from app.settings import Settings, get_settings
     from app.viewer.app import start_viewer
     from storage.migrate import upgrade
@@ -64,13 +82,45 @@ def make_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Studio
     settings = Settings()
     db = Database(settings.db_url)
     upgrade(db.engine)
-    server = start_viewer("127.0.0.1", free_port(), db.session, settings)
+    app = create_app(settings, migrate=False)
+    api, port = start_api(app)
+    server = start_viewer("127.0.0.1", free_port(), db.session, settings,
+                          app.state.studio_access)
     try:
-        yield StudioEnv(settings, db, server, f"http://127.0.0.1:{server.get_port()}")
+        env = StudioEnv(settings, db, server, f"http://127.0.0.1:{port}/studio/", "", app)
+        env.token = env.make_token("coach", "coach (viewer tests)")[1]
+        yield env
     finally:
         server.stop()
+        stop_api(api)
         db.dispose()
         get_settings.cache_clear()
+
+
+def start_api(app: Any) -> tuple[Any, int]:
+    """uvicorn serving ``app`` on a free loopback port, in a thread of this process."""
+    import threading
+    import time
+
+    import uvicorn
+
+    port = free_port()
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                            ws_per_message_deflate=False, lifespan="on")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="test-api", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "the API did not start"
+        time.sleep(0.05)
+    server.thread = thread  # type: ignore[attr-defined]
+    return server, port
+
+
+def stop_api(server: Any) -> None:
+    server.should_exit = True
+    server.thread.join(15)
 
 
 def add_motion(env: StudioEnv, motion: Any, name: str) -> int:
@@ -88,11 +138,16 @@ def add_motion(env: StudioEnv, motion: Any, name: str) -> int:
 @dataclass
 class ServedStudio:
     api: str  # http://127.0.0.1:<port>/api/v1
-    viewer: str  # http://127.0.0.1:<viewer port>
+    viewer: str  # http://127.0.0.1:<port>/studio/ (sign in with admin_token)
     data_dir: Path
     admin_token: str
     proc: Any
     log_path: Path
+    viser_port: int = 0  # the viser server's loopback port (browsers go through /studio)
+
+    @property
+    def base(self) -> str:
+        return self.api.removesuffix("/api/v1")
 
     def client(self, timeout: float = 60.0):
         import httpx
@@ -139,8 +194,9 @@ def serve_studio(data_dir: Path, workers: int = 1, timeout: float = 120.0,
             [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers",
              str(workers), "--log-level", "warning"],
             env=full_env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-    served = ServedStudio(f"http://127.0.0.1:{port}/api/v1", f"http://127.0.0.1:{vport}",
-                          data_dir, "", proc, log_path)
+    served = ServedStudio(f"http://127.0.0.1:{port}/api/v1",
+                          f"http://127.0.0.1:{port}/studio/", data_dir, "", proc, log_path,
+                          vport)
     deadline = time.monotonic() + timeout
     while True:
         if proc.poll() is not None:
@@ -148,10 +204,11 @@ def serve_studio(data_dir: Path, workers: int = 1, timeout: float = 120.0,
                                f"{served.log_tail()}")
         try:
             ok = httpx.get(served.api + "/health", timeout=2).status_code == 200
-            ok = ok and httpx.get(served.viewer, timeout=2).status_code == 200
+            ok = ok and (data_dir / "admin-token").exists() and studio_running(
+                served.viewer, (data_dir / "admin-token").read_text().strip())
         except httpx.HTTPError:
             ok = False
-        if ok and (data_dir / "admin-token").exists():
+        if ok:
             break
         if time.monotonic() > deadline:
             served.stop()
@@ -159,6 +216,27 @@ def serve_studio(data_dir: Path, workers: int = 1, timeout: float = 120.0,
         time.sleep(0.3)
     served.admin_token = (data_dir / "admin-token").read_text().strip()
     return served
+
+
+def sign_in(studio_url: str, token: str) -> str:
+    """POST the sign-in form as a browser does; the session cookie's value."""
+    import httpx
+
+    r = httpx.post(studio_url + "signin", data={"token": token}, timeout=10)
+    assert r.status_code == 303, r.text
+    return r.cookies["studio_session"]
+
+
+def studio_running(studio_url: str, token: str) -> bool:
+    """Whether a signed-in browser gets the 3D studio (viser's page), not the sign-in form."""
+    import httpx
+
+    try:
+        sid = sign_in(studio_url, token)
+    except AssertionError:
+        return False
+    r = httpx.get(studio_url, cookies={"studio_session": sid}, timeout=10)
+    return r.status_code == 200 and "Sign in" not in r.text[:4000]
 
 
 def install_examples(served: ServedStudio) -> list[dict[str, Any]]:

@@ -1,6 +1,8 @@
 """The coach's studio: a viser server whose panels drive the same service layer as the REST API.
 
-``start_viewer`` returns a running ``viser.ViserServer``. Each browser tab gets its own
+``start_viewer`` returns a running ``viser.ViserServer`` on a loopback port that admits only
+connections relayed by the API's ``/studio`` websocket for a signed-in session
+(app/viewer/gate.py, app/api/studio.py). Each browser tab gets its own
 ``ClientView`` (its own GUI, scene and view state, built in ``on_client_connect``); a poller
 thread reads the service layer twice a second and pushes changes made elsewhere (REST calls,
 the worker) into every open tab. Long work is never done on viser's event loop: training,
@@ -57,8 +59,9 @@ class Studio:
     """Shared by all tabs: the database sessions, the settings, robots and the latest snapshot."""
 
     def __init__(self, server: viser.ViserServer, session_factory: SessionFactory,
-                 settings: Any) -> None:
+                 settings: Any, access: Any = None) -> None:
         self.server = server
+        self.access = access  # app.viewer.access.StudioAccess: sessions of the tabs
         self._factory = session_factory
         self.settings = settings
         self._robots: dict[str, RobotAssets] = {}
@@ -189,20 +192,28 @@ def shadows_enabled() -> bool:
 
 
 def start_viewer(host: str, port: int, session_factory: SessionFactory,
-                 settings: Any) -> viser.ViserServer:
-    """Start the studio on host:port; ``session_factory()`` gives a Session or a context manager
-    yielding one (e.g. ``Database.session``). ``server.studio.stop()`` stops the poller."""
+                 settings: Any, access: Any) -> viser.ViserServer:
+    """Start the studio on host:port (a loopback address: browsers reach it through the API's
+    relay); ``session_factory()`` gives a Session or a context manager yielding one (e.g.
+    ``Database.session``); ``access`` is the API's ``StudioAccess``, whose sessions the gate
+    admits. ``server.studio.stop()`` stops the poller."""
     from app.viewer.client import ClientView
+    from app.viewer.gate import Gate
 
     server = viser.ViserServer(host=host, port=port, label="TaskNPoint Studio", verbose=False)
+    gate = Gate(server, access)
     server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
     if not shadows_enabled():
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)
-    studio = Studio(server, session_factory, settings)
+    studio = Studio(server, session_factory, settings, access)
+    studio.gate = gate  # type: ignore[attr-defined]
 
     @server.on_client_connect
     def _connect(client: viser.ClientHandle) -> None:
-        view = ClientView(studio, client)
+        tab = gate.tab(client.client_id)
+        if tab is None:  # refused by the gate (already closed): nothing is built
+            return
+        view = ClientView(studio, client, tab[1], session_id=tab[0])
         with studio._views_lock:
             studio.views[client.client_id] = view
         view.on_snapshot(studio.snapshot)
@@ -216,9 +227,11 @@ def start_viewer(host: str, port: int, session_factory: SessionFactory,
 
     studio.start()
     server.studio = studio  # type: ignore[attr-defined]
+    access.viewer_port = server.get_port()
     original_stop = server.stop
 
     def stop() -> None:
+        access.viewer_port = None
         studio.stop()
         original_stop()
 

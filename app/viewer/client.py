@@ -3,6 +3,12 @@
 The tab owns a robot in its own scene (``client.scene``), so two tabs can scrub different
 motions at once. Everything it stores goes through the service layer (``app.viewer.data`` and
 ``app/services``); everything it shows is refreshed from the studio's snapshot.
+
+A tab acts with the identity of the token it signed in with (``principal``): every action that
+writes asks ``authorize()`` first, which refuses a viewer token (read-only) and a session that
+ended, and returns the token id recorded on what the action creates (a job's ``created_by``),
+as the REST API records it. For a viewer the write controls are also disabled, but the check
+in ``authorize()`` is what holds: a client that sends a click anyway is refused.
 """
 
 from __future__ import annotations
@@ -17,13 +23,20 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.errors import ApiError
+from app.errors import ApiError, Forbidden, Unauthorized
 from app.viewer import data
 from app.viewer.scene import MotionPlayer, RobotScene
 
 log = logging.getLogger(__name__)
 
 VIDEO_WIDTH = 320
+# (panel attribute, control attribute) of every control that writes; disabled for a viewer
+WRITE_CONTROLS = (
+    ("demos", "upload"), ("demos", "reconstruct"),
+    ("library", "create"), ("library", "save"), ("library", "rename"), ("library", "delete"),
+    ("train", "launch"), ("train", "cancel"),
+    ("replay", "run"), ("replay", "evaluate"),
+)
 
 
 def error_text(exc: BaseException) -> tuple[str, str]:
@@ -38,7 +51,8 @@ def error_text(exc: BaseException) -> tuple[str, str]:
 class ClientView:
     """The studio as one tab sees it."""
 
-    def __init__(self, studio: Any, client: viser.ClientHandle) -> None:
+    def __init__(self, studio: Any, client: viser.ClientHandle, principal: Any,
+                 session_id: str = "") -> None:
         from app.viewer.panels import (
             DemosPanel,
             GoalPanel,
@@ -52,6 +66,8 @@ class ClientView:
         self.studio = studio
         self.client = client
         self.client_id = client.client_id
+        self.principal = principal  # app.api.auth.Principal of the signed-in token
+        self.session_id = session_id
         self.lock = threading.RLock()
         self.closed = threading.Event()
         # view state
@@ -77,6 +93,11 @@ class ClientView:
         client.camera.look_at = (0.0, 0.0, 0.9)
 
         gui = client.gui
+        read_only = " (read-only)" if self.read_only else ""
+        self.who = gui.add_markdown(f"**Signed in:** {principal.name} · {principal.role}"
+                                    f"{read_only}")
+        self.sign_out = gui.add_button("Sign out")
+        self.sign_out.on_click(self.guard(self._sign_out))
         self.status = gui.add_markdown("**Motion:** none loaded")
         tabs = gui.add_tab_group()
         self.tabs = tabs
@@ -96,9 +117,41 @@ class ClientView:
             self.replay = ReplayPanel(self)
         self.panels = [self.demos, self.scrub, self.mark, self.goal, self.library, self.train,
                        self.replay]
+        if self.read_only:
+            for handle in self.write_controls():
+                handle.disabled = True
         self._player_thread = threading.Thread(target=self._play_loop, daemon=True,
                                                name=f"viewer-play-{self.client_id}")
         self._player_thread.start()
+
+    # --- identity ----------------------------------------------------------------------------
+
+    @property
+    def read_only(self) -> bool:
+        return self.principal.role not in ("coach", "admin")
+
+    def write_controls(self) -> list[Any]:
+        """Every control of this tab that writes (the sweep and throw sections included)."""
+        out = [getattr(getattr(self, panel), attr) for panel, attr in WRITE_CONTROLS]
+        out += [self.replay.sweep.run, self.replay.throws.throw]
+        return out
+
+    def authorize(self, action: str) -> int:
+        """The token id to record on ``action``; refuses a viewer and an ended session."""
+        access = getattr(self.studio, "access", None)
+        if access is not None and access.session(self.session_id) is None:
+            raise Unauthorized("your studio session has ended (signed out, or the token was "
+                               "revoked): reload the page and sign in again")
+        if self.read_only:
+            raise Forbidden(f"a {self.principal.role} token is read-only: {action} needs a "
+                            "coach or admin token")
+        return int(self.principal.token_id)
+
+    def _sign_out(self, _e: Any) -> None:
+        access = getattr(self.studio, "access", None)
+        if access is not None:
+            access.sign_out(self.session_id)
+        self.notify("Signed out", "reload the page to sign in again")
 
     # --- errors ------------------------------------------------------------------------------
 
@@ -253,3 +306,4 @@ class ClientView:
     def close(self) -> None:
         self.closed.set()
         self.playing = False
+        self.demos.receiver.close()

@@ -6,12 +6,13 @@ store); reconstruction is a ``reconstruct`` job, whose progress the poller bring
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from app.services import jobs as jobs_service
 from app.viewer import data
+from app.viewer.uploads import StreamingUpload
+from storage.blobs import BlobStore, BlobWriter
 
 NONE = "(none)"
 FORMATS = ("video", "g1_csv", "ballplay_pt", "npz")
@@ -32,7 +33,9 @@ class DemosPanel:
         self.fps = gui.add_number("Motion fps", initial_value=30.0, min=1.0, max=1000.0,
                                   step=1.0)
         self.upload = gui.add_upload_button("Upload demo", icon=None)
-        self.upload.on_upload(g(self._upload))
+        # streamed to the blob store, refused past STUDIO_MAX_UPLOAD_MB at its first message
+        self.receiver = StreamingUpload(view, self.upload, view.studio.settings.max_upload_bytes,
+                                        BlobStore(view.studio.settings.blob_dir), self._upload)
         self.upload_status = gui.add_markdown("")
         self.table = gui.add_markdown("No demos yet.")
         self.select = gui.add_dropdown("Demo", options=(NONE,))
@@ -53,21 +56,23 @@ class DemosPanel:
     def selected(self) -> dict[str, Any] | None:
         return self._demos.get(self.select.value)
 
-    def _upload(self, _e: Any) -> None:
+    def _upload(self, filename: str, writer: BlobWriter) -> None:
+        """Store a received file (its uncommitted blob) as a demo, as POST /demos does."""
         v = self.view
-        f = self.upload.value
+        v.authorize("uploading a demo")
         fmt = self.format.value
-        name = Path(f.name).stem or "demo"
-        self.upload_status.content = f"Storing **{f.name}** ({len(f.content) / 1e6:.1f} MB)..."
-        with tempfile.TemporaryDirectory(prefix="studio-upload-") as tmp:
-            path = Path(tmp) / Path(f.name).name
-            path.write_bytes(f.content)
+        name = Path(filename).stem or "demo"
+        self.upload_status.content = f"Storing **{filename}** ({writer.size / 1e6:.1f} MB)..."
+        try:
             with v.studio.session() as s:
-                demo = data.create_demo(s, v.studio.settings, path, name=name,
-                                        robot=self.robot.value,
+                demo = data.create_demo(s, v.studio.settings, writer.tmp_path, filename=filename,
+                                        name=name, robot=self.robot.value,
                                         fmt=None if fmt == "video" else fmt,
                                         fps=float(self.fps.value))
-        self.upload_status.content = f"Uploaded **{f.name}** as demo #{demo['id']}."
+        except Exception:
+            self.upload_status.content = f"**{filename}** was not stored."
+            raise
+        self.upload_status.content = f"Uploaded **{filename}** as demo #{demo['id']}."
         v.studio.refresh()
         self.select.value = demo_label(demo)
         v.notify("Demo uploaded", f"#{demo['id']} {demo['name']} ({demo['kind']})",
@@ -93,13 +98,14 @@ class DemosPanel:
 
     def _reconstruct(self, _e: Any) -> None:
         v = self.view
+        who = v.authorize("reconstructing a demo")
         d = self.selected()
         if d is None:
             raise ValueError("choose a demo first")
         config = {"demo_id": d["id"], "robot": self.robot.value}
         with v.studio.session() as s:
             job = jobs_service.create_job(s, v.studio.kinds(), "reconstruct", [], config,
-                                          v.studio.max_attempts)
+                                          v.studio.max_attempts, created_by=who)
             out = jobs_service.job_dict(s, job)
         self._job_id = out["id"]
         v.studio.refresh()

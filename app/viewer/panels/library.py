@@ -103,6 +103,7 @@ class LibraryPanel:
                 "object": v.mark.objects.object_dict()}
 
     def _create(self, _e: Any) -> None:
+        self.view.authorize("creating a skill")
         payload = {"name": self.name.value, **self._payload()}
         with self.view.studio.session() as s:
             out = skills_service.create_skill(s, payload)
@@ -129,6 +130,7 @@ class LibraryPanel:
         v.goal.load(d["goal"])
 
     def _save(self, _e: Any) -> None:
+        self.view.authorize("saving a skill")
         d = self._need()
         with self.view.studio.session() as s:
             out = skills_service.update_skill(s, d["id"], self._payload())
@@ -136,6 +138,7 @@ class LibraryPanel:
         self.view.notify("Skill saved", f"#{out['id']} {out['name']}", color="green")
 
     def _rename(self, _e: Any) -> None:
+        self.view.authorize("renaming a skill")
         d = self._need()
         with self.view.studio.session() as s:
             out = skills_service.update_skill(s, d["id"], {"name": self.name.value})
@@ -144,6 +147,7 @@ class LibraryPanel:
         self.view.notify("Skill renamed", f"#{out['id']} is now {out['name']}", color="green")
 
     def _delete(self, _e: Any) -> None:
+        self.view.authorize("deleting a skill")
         d = self._need()
         with self.view.studio.session() as s:
             skills_service.delete_skill(s, d["id"])

@@ -164,6 +164,7 @@ class ReplayPanel:
     # --- rollout -----------------------------------------------------------------------------
 
     def _run(self, _e: Any) -> None:
+        self.view.authorize("running a rollout")
         ck, sk = self._need()
         target = [float(x) for x in self.target.value]
         self.outcome.content = f"Rolling out checkpoint #{ck['id']} on {sk['name']}..."
@@ -304,6 +305,7 @@ class ReplayPanel:
     # --- evaluation --------------------------------------------------------------------------
 
     def _evaluate(self, _e: Any) -> None:
+        self.view.authorize("evaluating a checkpoint")
         ck, sk = self._need()
         body = {"skill_ids": [sk["id"]], "episodes": int(self.episodes.value),
                 "num_envs": min(8, int(self.episodes.value))}

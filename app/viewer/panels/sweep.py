@@ -97,9 +97,10 @@ def queue_evaluation(view: Any, checkpoint_id: int, body: dict[str, Any], title:
     coach, and return the job's id."""
     from app.services import rollouts as rollouts_service
 
+    who = view.authorize("evaluating a checkpoint")
     with view.studio.session() as s:
         job = rollouts_service.evaluate_checkpoint(s, view.studio.kinds(), checkpoint_id, body,
-                                                   view.studio.max_attempts)
+                                                   view.studio.max_attempts, created_by=who)
         out = jobs_service.job_dict(s, job)
     view.studio.refresh()
     view.notify(title, f"job #{out['id']}: checkpoint #{checkpoint_id}", color="green")
@@ -144,6 +145,7 @@ class SweepSection:
                 "num_envs": min(MAX_SWEEP_ENVS, episodes)}
 
     def _run(self, _e: Any) -> None:
+        self.view.authorize("running a robustness sweep")
         ck = self.replay.selected_checkpoint()
         body = {"skill_ids": [], **self.config()}  # all of the checkpoint's object skills
         self.job_id = queue_evaluation(self.view, ck["id"], body, "Robustness sweep queued")

@@ -140,6 +140,7 @@ class ThrowSection:
                            AIMS[self.aim.value], self.elevation.value, self.azimuth.value)
 
     def _throw(self, _e: Any) -> None:
+        self.view.authorize("throwing at a checkpoint")
         ck = self.replay.selected_checkpoint()
         body = {"skill_ids": [], **self.config()}
         self.job_id = queue_evaluation(self.view, ck["id"], body, "Throw queued")

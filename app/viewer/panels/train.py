@@ -97,6 +97,7 @@ class TrainPanel:
 
     def _launch(self, _e: Any) -> None:
         v = self.view
+        who = v.authorize("launching training")
         ids = self.selected_skills()
         if not ids:
             raise ValueError("tick at least one skill to train")
@@ -109,7 +110,7 @@ class TrainPanel:
             config["robot"] = robots.pop()
         with v.studio.session() as s:
             job = jobs_service.create_job(s, v.studio.kinds(), "train", ids, config,
-                                          v.studio.max_attempts)
+                                          v.studio.max_attempts, created_by=who)
             out = jobs_service.job_dict(s, job)
         v.studio.refresh()
         self.job.value = job_label(out)
@@ -162,6 +163,7 @@ class TrainPanel:
         self.job_info.content = text
 
     def _cancel(self, _e: Any) -> None:
+        self.view.authorize("cancelling a job")
         j = self.selected_job()
         if j is None:
             raise ValueError("choose a job first")
