@@ -23,7 +23,7 @@ RUN pip install --no-cache-dir --upgrade pip \
  && pip install --no-cache-dir --no-deps mjlab==1.6.0
 
 VOLUME /data
-EXPOSE 8000 8080
+EXPOSE 8000
 # In a container the API must listen on all interfaces; publish the port on 127.0.0.1 only
 # (see docker-compose.yml) unless you put a TLS proxy in front.
 CMD ["studio", "serve", "--host", "0.0.0.0", "--workers", "0"]

@@ -28,8 +28,7 @@ services:
     volumes:
       - studio-data:/data
     ports:
-      - "127.0.0.1:8000:8000"
-      - "127.0.0.1:8080:8080"
+      - "127.0.0.1:8000:8000"  # the API and the studio (/studio/); viser stays inside
     depends_on:
       postgres:
         condition: service_healthy

@@ -55,8 +55,10 @@ class Closed:
 class RawTab:
     """One websocket connection to the studio; received messages are collected in a thread."""
 
-    def __init__(self, url: str, cookie: str | None, origin: str | None) -> None:
-        headers = {"Cookie": f"studio_session={cookie}"} if cookie else {}
+    def __init__(self, url: str, cookie: str | None, origin: str | None,
+                 headers: dict[str, str] | None = None) -> None:
+        headers = {**({"Cookie": f"studio_session={cookie}"} if cookie else {}),
+                   **(headers or {})}
         self.ws = connect(url, origin=origin, additional_headers=headers,  # type: ignore[arg-type]
                           subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=20)
         self.messages: list[dict[str, Any]] = []
