@@ -246,3 +246,24 @@ def test_a_name_that_is_only_a_folder_is_no_name(server: StudioServer, tmp_path:
         header = c.get(f"demos/{demo['id']}/file").headers["content-disposition"]
         assert f'filename="demo-{demo["id"]}"' in header
         c.delete(f"demos/{demo['id']}")
+
+
+def test_studio_uploads_store_base_names_too(tmp_path: Path) -> None:
+    """The studio's upload button stores through app/services/uploads (no HTTP multipart)."""
+    from app.db import Database
+    from app.services.uploads import store_demo_file
+    from app.settings import Settings
+    from storage.migrate import upgrade
+
+    settings = Settings(data_dir=tmp_path / "data")
+    settings.data_dir.mkdir()
+    db = Database(settings.db_url)
+    upgrade(db.engine)
+    clip = write_video(tmp_path / "clip.avi", 4)
+    try:
+        with db.session() as s:
+            demo = store_demo_file(s, settings, clip, filename="..\\..\\x/../T\u00e4nzer\x07.avi",
+                                   name="", robot=None, fps=None, fmt=None)
+        assert demo["filename"] == "T\u00e4nzer.avi" and demo["name"] == "T\u00e4nzer.avi"
+    finally:
+        db.dispose()

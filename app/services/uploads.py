@@ -15,14 +15,16 @@ from sqlalchemy.orm import Session
 
 from app.errors import PayloadTooLarge, Unprocessable
 from app.services import demos, motions
+from app.services.filenames import base_name
 from storage.blobs import BlobStore
 from storage.models import Demo
 
 NAME_MAX = 200
 
 
-def store_demo_file(session: Session, settings: Any, path: Path, *, filename: str, name: str,
-                    robot: str | None, fps: float | None, fmt: str | None) -> dict[str, Any]:
+def store_demo_file(session: Session, settings: Any, path: Path, *, filename: str | None,
+                    name: str, robot: str | None, fps: float | None, fmt: str | None
+                    ) -> dict[str, Any]:
     """Check and store one demo; returns its REST representation. 422/413 on bad input."""
     size = path.stat().st_size
     if size > settings.max_upload_bytes:
@@ -30,6 +32,7 @@ def store_demo_file(session: Session, settings: Any, path: Path, *, filename: st
                               f"{settings.max_upload_mb:g} MB")
     if size == 0:
         raise Unprocessable("the uploaded file is empty")
+    filename = base_name(filename)  # the studio's upload names, as REST's (no folders)
     name = (name or filename or "demo").strip()[:NAME_MAX] or "demo"
     blobs = BlobStore(settings.blob_dir)
     frames_tmp: Path | None = None
