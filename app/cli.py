@@ -124,12 +124,12 @@ def install_examples(db, settings) -> None:  # type: ignore[no-untyped-def]
 def start_viewer(settings, app, url: str, admin_secret: str) -> None:  # type: ignore[no-untyped-def]
     """Start the viser studio on 127.0.0.1:settings.viewer_port (reached only through the API's
     /studio relay) and print the studio's address with a one-time login link."""
-    from app.db import database_for
     from app.viewer.app import start_viewer as viewer_start
 
     access = app.state.studio_access
     try:
-        viewer_start("127.0.0.1", settings.viewer_port, database_for(settings).session,
+        # the API's own Database: one engine (and one set of SQLite locks) per process
+        viewer_start("127.0.0.1", settings.viewer_port, app.state.studio.db.session,
                      settings, access)
     except Exception as exc:  # the API keeps serving without the viewer
         logging.getLogger("studio").exception("viewer failed to start: %s", exc)
@@ -322,7 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="run the API (+ local workers and the viewer)",
                        description="Serve the studio: API on 127.0.0.1:8000, SQLite and blobs "
                        "in STUDIO_DATA_DIR (default ./studio-data), one local worker.")
-    s.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    s.add_argument("--host", default=None, help="the API's (and studio's) bind address "
+                   "(default 127.0.0.1; the viser server always binds 127.0.0.1)")
     s.add_argument("--port", type=int, default=None, help="API port (default 8000)")
     s.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     s.add_argument("--no-viewer", action="store_true", help="do not start the viewer")

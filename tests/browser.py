@@ -74,12 +74,14 @@ class Browser:
 
     def open_studio(self, url: str, token: str, timeout_s: float = 60.0) -> ViserPage:
         """Open the studio at ``url`` (``.../studio/``) and sign in by typing ``token``, as a
-        user does; returns the studio page once its GUI is shown."""
+        user does (a second tab of the same browser shares the session cookie and goes
+        straight in); returns the studio page once its GUI is shown."""
         page = self.context.new_page()
         page.set_default_timeout(timeout_s * 1000)
         page.goto(url)
-        page.locator("#token").fill(token)
-        page.get_by_role("button", name="Sign in").click()
+        if page.locator("#token").count():  # not yet signed in in this browser
+            page.locator("#token").fill(token)
+            page.get_by_role("button", name="Sign in").click()
         vp = ViserPage(page)
         vp.wait_connected(timeout_s)
         return vp

@@ -296,6 +296,14 @@ def test_sign_out_ends_the_session(studio):
     assert r.status_code == 200 and "Signed out" in r.text
     assert refusal(ws_url(studio), sid, studio.base)[0] == 401
 
+    # the studio's own Sign out button: the tab is closed, the cookie is dead
+    sid = sign_in(studio.viewer, coach)
+    tab = RawTab(ws_url(studio), sid, studio.base)
+    tab.show()
+    tab.click("Sign out")
+    assert tab.wait_closed(5).code == 4401
+    assert refusal(ws_url(studio), sid, studio.base)[0] == 401
+
 
 # --- in a real browser -------------------------------------------------------------------------
 
