@@ -5,6 +5,8 @@ library, a stray ``kill``); the server it belongs to then keeps queueing jobs th
 So each worker process is watched and started again, with a log line saying why. Restarts are
 bounded (``max_restarts`` per ``window_s``): a worker that cannot stay up (a refused token, a
 broken install) is given up on with an error line instead of being restarted in a tight loop.
+A worker that exits cleanly (code 0: it was asked to stop, e.g. by the Ctrl-C that also stops
+the server) is not restarted.
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ class LocalWorkers:
                     return
                 for i, proc in enumerate(self.procs):
                     if proc is None or proc.poll() is None:
+                        continue
+                    if proc.returncode == 0:
+                        log.info("local worker local-%s (pid %s) stopped; not restarted", i,
+                                 proc.pid)
+                        self.procs[i] = None
                         continue
                     if not self._may_restart():
                         log.error("local worker local-%s (pid %s) exited with code %s; not "
