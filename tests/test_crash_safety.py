@@ -58,7 +58,8 @@ def mode(path: Path) -> int:
 # --- 1. local workers: restarted when they die; /workers shows who is alive ------------------
 
 def test_serve_restarts_its_dead_local_worker_and_workers_shows_liveness(tmp_path: Path) -> None:
-    srv = start_server(tmp_path / "srv", workers=1, env={"STUDIO_LEASE_S": "3"})
+    srv = start_server(tmp_path / "srv", workers=1, env={"STUDIO_LEASE_S": "3",
+                                                          "STUDIO_WORKER_RESTARTS": "1"})
     try:
         with srv.client("coach") as c:
             def local_workers() -> list[dict]:
@@ -96,6 +97,13 @@ def test_serve_restarts_its_dead_local_worker_and_workers_shows_liveness(tmp_pat
             done = srv.wait_job(job["id"], timeout=30)
             assert done["status"] == "succeeded" and done["worker"] == "local-0"
             assert new["id"] in [h["worker"] for h in done["history"]]
+            # bounded: past STUDIO_WORKER_RESTARTS in ten minutes it gives up, saying so
+            os.kill(restarted[0], signal.SIGKILL)
+            wait_for("the refusal to restart", lambda: "not restarted: 1 restarts in the last"
+                     in srv.log_tail())
+            time.sleep(1.0)
+            assert [p for p in children(srv.proc.pid) if " worker " in cmdline(p)] == []
+            assert srv.proc.poll() is None and c.get("health").status_code == 200
     finally:
         srv.stop()
     assert all(cmdline(p) == "" for p in restarted), "local workers outlived the server"
