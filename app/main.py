@@ -184,6 +184,12 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     if swept:
         log.warning("removed %s partial upload(s) left in %s by a crash", len(swept),
                     state.blobs.tmp_dir)
+    from app.services.demos import sweep_frame_temporaries
+
+    half_built = sweep_frame_temporaries(settings.frames_dir)
+    if half_built:
+        log.warning("removed %s half-built frame cache(s) left in %s by a crash",
+                    len(half_built), settings.frames_dir)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -123,7 +123,16 @@ def reopened(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyp
     live.write_bytes(b"\0" * 4096)
     two_hours_ago = time.time() - 7200
     os.utime(stale, (two_hours_ago, two_hours_ago))
+    frames = data / "frames"
+    frames.mkdir(mode=0o700)  # as the previous run made it
+    half_built, building = frames / "tmp-crashed", frames / "tmp-building"
+    for folder in (half_built, building):
+        folder.mkdir()
+        (folder / "frames.bin.part").write_bytes(b"\xff\xd8" * 100)
+    for path in (half_built / "frames.bin.part", half_built):
+        os.utime(path, (two_hours_ago, two_hours_ago))
     srv = start_server(data)
+    srv.swept = (half_built, building)  # type: ignore[attr-defined]
     yield srv, stale, live
     srv.stop()
 
@@ -133,6 +142,9 @@ def test_partial_uploads_are_swept_at_start(reopened) -> None:  # type: ignore[n
     assert not stale.exists(), "the partial upload left by a crash is still there"
     assert live.exists(), "an upload in flight was removed"
     assert "removed 1 partial upload(s)" in srv.log_tail()
+    half_built, building = srv.swept
+    assert not half_built.exists() and building.is_dir()
+    assert "removed 1 half-built frame cache(s)" in srv.log_tail()
 
 
 def test_database_and_frame_caches_are_owner_only(reopened, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

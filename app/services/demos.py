@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +97,27 @@ def probe_and_cache_frames(path: Path, frames_root: Path, max_video_s: float,
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     return info.to_dict(), tmp_dir
+
+
+def sweep_frame_temporaries(frames_root: Path, max_age_s: float = 3600.0) -> list[Path]:
+    """Remove the half-built frame caches (``tmp-*``) a crash left: those where nothing was
+    written for ``max_age_s`` (one being built, maybe by another server, is written to all the
+    time)."""
+    if not frames_root.is_dir():
+        return []
+    cutoff = time.time() - max_age_s
+    removed = []
+    for folder in sorted(frames_root.glob("tmp-*")):
+        try:
+            if not folder.is_dir() or folder.is_symlink():
+                continue
+            newest = max([folder.stat().st_mtime, *(f.stat().st_mtime for f in folder.iterdir())])
+        except FileNotFoundError:  # finished or removed meanwhile
+            continue
+        if newest < cutoff:
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
 
 
 def get_demo(session: Session, demo_id: int) -> Demo:
