@@ -80,8 +80,10 @@ class WorkRoot:
             log.warning("removed %s job folder(s) left by killed workers: %s", len(removed),
                         ", ".join(p.name for p in removed))
         self.path = Path(tempfile.mkdtemp(prefix=f"worker-{os.getpid()}-", dir=self.root))
-        self._lock: TextIO | None = open(self.path / LOCK_NAME, "w")
+        # locked before it gets its name: a sweeper never finds the lock file free
+        self._lock: TextIO | None = open(self.path / (LOCK_NAME + ".new"), "w")
         fcntl.flock(self._lock.fileno(), fcntl.LOCK_EX)
+        os.rename(self.path / (LOCK_NAME + ".new"), self.path / LOCK_NAME)
 
     def job_dir(self, job_id: int) -> Path:
         return Path(tempfile.mkdtemp(prefix=f"job{job_id}-", dir=self.path))
