@@ -350,7 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--kinds", default=None, help="comma-separated job kinds (default: all)")
     w.add_argument("--concurrency", type=int, default=1, help="jobs run at once (default 1)")
     w.add_argument("--name", default=None, help="worker name (default host-pid)")
-    w.add_argument("--workdir", default=None, help="scratch directory for jobs")
+    w.add_argument("--workdir", default=None,
+                   help="root of the job folders (default $TMPDIR/studio-worker-<uid>); the "
+                   "folders of killed workers there are removed at start")
     w.add_argument("--claim-wait", type=float, default=5.0, help="long-poll seconds")
     w.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
     w.add_argument("--parent-pid", type=int, default=None,
