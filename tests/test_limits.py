@@ -48,6 +48,7 @@ def test_queued_job_limit_per_token(limited: StudioServer) -> None:
             ca.post(f"jobs/{job_id}/cancel")
 
 
+@pytest.mark.parametrize("limited", ["sqlite"], indirect=True)  # counted in memory: one is enough
 def test_request_rate_limit_per_token(limited: StudioServer, start_worker) -> None:  # type: ignore[no-untyped-def]
     srv = limited
     c_token, other = srv.new_token("coach", "rate a"), srv.new_token("coach", "rate b")
