@@ -142,10 +142,14 @@ class ClientView:
         if access is not None and access.session(self.session_id) is None:
             raise Unauthorized("your studio session has ended (signed out, or the token was "
                                "revoked): reload the page and sign in again")
+        p = self.principal
         if self.read_only:
-            raise Forbidden(f"a {self.principal.role} token is read-only: {action} needs a "
-                            "coach or admin token")
-        return int(self.principal.token_id)
+            log.info("studio: refused %s to token %d (%s, %s)", action, p.token_id, p.name,
+                     p.role)
+            raise Forbidden(f"a {p.role} token is read-only: {action} needs a coach or admin "
+                            "token")
+        log.info("studio: %s by token %d (%s, %s)", action, p.token_id, p.name, p.role)
+        return int(p.token_id)
 
     def _sign_out(self, _e: Any) -> None:
         access = getattr(self.studio, "access", None)

@@ -86,8 +86,12 @@ class Gate:
     async def _on_connect(self, conn: Any) -> None:
         import asyncio
 
-        headers = upgrade_headers(self._ws, conn.client_id)
-        admitted = await asyncio.to_thread(self.admit, headers)
+        try:
+            headers = upgrade_headers(self._ws, conn.client_id)
+            admitted = await asyncio.to_thread(self.admit, headers)
+        except Exception:  # e.g. the database busy: refuse (the tab reconnects), never raise
+            log.exception("studio: checking a viser connection failed")
+            admitted = None
         if admitted is None:
             log.warning("studio: refused a viser connection that did not come through the "
                         "signed-in relay")
