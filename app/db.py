@@ -45,7 +45,10 @@ def private_sqlite_file(url: str) -> None:
     db = Path(path)
     if not db.parent.exists():
         db.parent.mkdir(mode=0o700, parents=True)
-    os.close(os.open(db, os.O_RDWR | os.O_CREAT, 0o600))
+    # O_EXCL: never open (and close) a database file that exists: closing any descriptor of
+    # it drops every POSIX lock this process holds on it, SQLite's included
+    with contextlib.suppress(FileExistsError):
+        os.close(os.open(db, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600))
     for suffix in ("", "-wal", "-shm", "-journal"):
         with contextlib.suppress(FileNotFoundError, PermissionError):
             os.chmod(db.with_name(db.name + suffix), 0o600)
