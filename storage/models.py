@@ -64,6 +64,9 @@ class Demo(Base):
         nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     meta: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_by: Mapped[int | None] = mapped_column(  # the token that uploaded it
+        ForeignKey("api_tokens.id", name="fk_demos_created_by", ondelete="SET NULL"),
+        nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
 
 
@@ -102,6 +105,9 @@ class Skill(Base):
     object: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     nominal: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     reward_scale: Mapped[float] = mapped_column(Float, default=1.0)
+    created_by: Mapped[int | None] = mapped_column(  # the token that created it
+        ForeignKey("api_tokens.id", name="fk_skills_created_by", ondelete="SET NULL"),
+        nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, onupdate=utcnow)
 

@@ -367,3 +367,46 @@ def test_browser_viewer_scrubs_but_cannot_write(env, browser, shots):  # noqa: F
 
     with env.db.session() as s:
         assert data.list_skills(s) == []
+
+
+def test_demos_and_skills_record_their_token_rest_and_studio(studio, tmp_path):
+    """Who created a demo or a skill is stored, whether through REST or the studio."""
+    path = tmp_path / "swing.npz"
+    swing_motion().save(path)
+    coach_id, coach = make_token(studio, "coach")
+    with httpx.Client(base_url=studio.api + "/", timeout=60,
+                      headers={"Authorization": f"Bearer {coach}"}) as c, open(path, "rb") as f:
+        r = c.post("demos", files={"file": ("swing.npz", f, "application/octet-stream")},
+                   data={"name": "rest swing", "format": "npz", "robot": "humanoid"})
+        assert r.status_code == 201, r.text
+        demo = r.json()
+        r = c.post("skills", json={"name": "rest swing skill", "motion_id": demo["motion_id"],
+                                   "interaction": {"link": "right_hand", "contact_frame": 30,
+                                                   "window": [20, 40]}})
+        assert r.status_code == 201, r.text
+        skill = r.json()
+    assert db_rows(studio, f"SELECT created_by FROM demos WHERE id = {demo['id']}") == [
+        (coach_id,)]
+    assert db_rows(studio, f"SELECT created_by FROM skills WHERE id = {skill['id']}") == [
+        (coach_id,)]
+
+    # the studio's upload button, streamed in parts as viser's client sends them
+    studio_coach_id, studio_coach = make_token(studio, "coach")
+    tab = open_tab(studio, studio_coach)
+    try:
+        tab.set_value("Format", "npz")
+        time.sleep(0.3)
+        content = path.read_bytes()
+        chunk = 4096
+        parts = [content[i:i + chunk] for i in range(0, len(content), chunk)]
+        seen = len(tab.notifications())
+        tid = tab.start_upload("Upload demo", "studio swing.npz", len(content), len(parts))
+        for i, part in enumerate(parts):
+            tab.send_part("Upload demo", tid, i, part)
+        note = tab.wait_notification("Demo uploaded", after=seen, timeout_s=60)
+        demo_id = int(re.search(r"#(\d+)", note).group(1))
+    finally:
+        tab.close()
+    assert db_rows(studio, f"SELECT name, created_by FROM demos WHERE id = {demo_id}") == [
+        ("studio swing", studio_coach_id)]
+    assert list((studio.data_dir / "blobs" / "tmp").iterdir()) == []

@@ -123,14 +123,16 @@ def _flush(session: Session, name: str) -> None:
 
 
 def create_skill(session: Session, payload: dict[str, Any],
-                 blobs: BlobStore | None = None) -> dict[str, Any]:
-    """Validate, compute the nominal interaction, store; returns the REST representation."""
+                 blobs: BlobStore | None = None, created_by: int | None = None
+                 ) -> dict[str, Any]:
+    """Validate, compute the nominal interaction, store; returns the REST representation.
+    ``created_by``: the token that asked (REST and studio alike)."""
     if not isinstance(payload, dict):
         raise BadRequest("body must be a JSON object")
     skill = _build(session, payload, blobs)
     if _name_taken(session, skill.name):
         raise Conflict(f"name: a skill named {skill.name!r} already exists")
-    row = models.Skill()
+    row = models.Skill(created_by=created_by)
     _store(row, skill)
     session.add(row)
     _flush(session, skill.name)

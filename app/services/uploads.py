@@ -23,8 +23,8 @@ NAME_MAX = 200
 
 
 def store_demo_file(session: Session, settings: Any, path: Path, *, filename: str | None,
-                    name: str, robot: str | None, fps: float | None, fmt: str | None
-                    ) -> dict[str, Any]:
+                    name: str, robot: str | None, fps: float | None, fmt: str | None,
+                    created_by: int | None = None) -> dict[str, Any]:
     """Check and store one demo; returns its REST representation. 422/413 on bad input."""
     size = path.stat().st_size
     if size > settings.max_upload_bytes:
@@ -51,6 +51,7 @@ def store_demo_file(session: Session, settings: Any, path: Path, *, filename: st
                        filename=filename, blob_sha=sha, blob_size=size, fps=float(m.fps),
                        frame_count=m.num_frames, duration_s=m.duration_s,
                        meta={"import_report": imported.report})
+            row.created_by = created_by
             session.add(row)
             session.flush()
             motions.add_motion(session, blobs, m, name=name, demo_id=row.id,
@@ -61,6 +62,7 @@ def store_demo_file(session: Session, settings: Any, path: Path, *, filename: st
                        frame_count=info["frame_count"], width=info["width"],
                        height=info["height"], duration_s=info["duration_s"],
                        codec=info["codec"], meta={})
+            row.created_by = created_by
             session.add(row)
             session.flush()
             assert frames_tmp is not None

@@ -112,14 +112,14 @@ def robot_names() -> list[str]:
 
 
 def create_demo(session: Session, settings: Any, path: Path, *, name: str, robot: str,
-                fmt: str | None, fps: float | None, filename: str | None = None
-                ) -> dict[str, Any]:
+                fmt: str | None, fps: float | None, filename: str | None = None,
+                created_by: int | None = None) -> dict[str, Any]:
     """Store an uploaded file (on disk, e.g. an uncommitted blob) as a demo, exactly as
     POST /demos does."""
     from app.services.uploads import store_demo_file
 
     return store_demo_file(session, settings, path, filename=filename or path.name, name=name,
-                           robot=robot, fps=fps, fmt=fmt)
+                           robot=robot, fps=fps, fmt=fmt, created_by=created_by)
 
 
 class _Db:

@@ -84,6 +84,7 @@ async def upload_demo(request: Request, who: CoachDep) -> dict[str, Any]:
                                robot=m.robot, filename=upload.filename, blob_sha=sha,
                                blob_size=size, fps=float(m.fps), frame_count=m.num_frames,
                                duration_s=m.duration_s, meta={"import_report": imported.report})
+                    row.created_by = who.token_id
                     s.add(row)
                     s.flush()
                     motions.add_motion(s, state.blobs, m, name=name, demo_id=row.id,
@@ -94,6 +95,7 @@ async def upload_demo(request: Request, who: CoachDep) -> dict[str, Any]:
                                fps=info["fps"], frame_count=info["frame_count"],
                                width=info["width"], height=info["height"],
                                duration_s=info["duration_s"], codec=info["codec"], meta={})
+                    row.created_by = who.token_id
                     s.add(row)
                     s.flush()
                     assert frames_tmp is not None

@@ -44,8 +44,8 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 @router.post("", status_code=201, summary="Create a skill from a motion and its window",
              response_model=SkillOut, responses=problems(*WITH_BODY, 409))
 def create_skill(request: Request, response: Response, body: SkillCreate, state: StateDep,
-                 session: SessionDep, _: CoachDep) -> dict[str, Any]:
-    out = service.create_skill(session, _clean(_dump(body)), state.blobs)
+                 session: SessionDep, who: CoachDep) -> dict[str, Any]:
+    out = service.create_skill(session, _clean(_dump(body)), state.blobs, who.token_id)
     session.commit()  # visible to the next request before this response is sent
     response.headers["Location"] = f"{request.url.path}/{out['id']}"
     return out

@@ -59,7 +59,7 @@ class DemosPanel:
     def _upload(self, filename: str, writer: BlobWriter) -> None:
         """Store a received file (its uncommitted blob) as a demo, as POST /demos does."""
         v = self.view
-        v.authorize("uploading a demo")
+        who = v.authorize("uploading a demo")
         fmt = self.format.value
         name = Path(filename).stem or "demo"
         self.upload_status.content = f"Storing **{filename}** ({writer.size / 1e6:.1f} MB)..."
@@ -68,7 +68,7 @@ class DemosPanel:
                 demo = data.create_demo(s, v.studio.settings, writer.tmp_path, filename=filename,
                                         name=name, robot=self.robot.value,
                                         fmt=None if fmt == "video" else fmt,
-                                        fps=float(self.fps.value))
+                                        fps=float(self.fps.value), created_by=who)
         except Exception:
             self.upload_status.content = f"**{filename}** was not stored."
             raise

@@ -103,10 +103,10 @@ class LibraryPanel:
                 "object": v.mark.objects.object_dict()}
 
     def _create(self, _e: Any) -> None:
-        self.view.authorize("creating a skill")
+        who = self.view.authorize("creating a skill")
         payload = {"name": self.name.value, **self._payload()}
         with self.view.studio.session() as s:
-            out = skills_service.create_skill(s, payload)
+            out = skills_service.create_skill(s, payload, created_by=who)
         self.view.skill_id = out["id"]
         self.view.studio.refresh()
         self.select.value = label(out)
