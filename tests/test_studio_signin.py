@@ -151,6 +151,12 @@ def test_one_time_login_links(studio, tmp_path):
     assert url.startswith(studio.base + "/studio/login?code=")
     assert httpx.get(url).status_code == 200
     assert httpx.get(url).status_code == 401
+    # without --token: the admin token `studio serve` keeps in the data dir
+    out = subprocess.run([sys.executable, "-m", "app.cli", "open", "--no-browser",
+                          "--server", studio.base], capture_output=True, text=True, cwd=ROOT,
+                         env={**base_env({"STUDIO_DATA_DIR": str(studio.data_dir)}),
+                              "STUDIO_TOKEN": ""}, timeout=60)
+    assert out.returncode == 0 and "admin token" in out.stderr, out.stderr
     _, worker = make_token(studio, "worker")
     out = subprocess.run([sys.executable, "-m", "app.cli", "open", "--no-browser",
                           "--server", studio.base, "--token", worker],
