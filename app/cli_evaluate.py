@@ -13,7 +13,14 @@ import os
 import sys
 from typing import Any, TextIO
 
-from app.cli_train import TOKEN_ENV, _client, _fail, _skill_ids, follow
+from app.cli_train import follow, skill_ids
+from app.http_client import (
+    DEFAULT_SERVER,
+    SERVER_ENV,
+    TOKEN_ENV,
+    cli_client,
+    exit_for_problem,
+)
 
 
 def _cm(x: float | None) -> str:
@@ -57,10 +64,10 @@ def throws_summary(result: dict[str, Any], out: TextIO) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    with _client(args) as c:
+    with cli_client(args.server, args.token) as c:
         body: dict[str, Any] = {}
         if args.skill:
-            body["skill_ids"], _ = _skill_ids(c, args.skill)
+            body["skill_ids"], _ = skill_ids(c, args.skill)
         for key in ("episodes", "tolerance_m", "widen", "num_envs", "seed"):
             value = getattr(args, key)
             if value is not None:
@@ -78,7 +85,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 throws["distance"] = args.distance
             body["throws"] = throws
         r = c.post(f"checkpoints/{args.checkpoint}/evaluate", json=body)
-        _fail(r)
+        exit_for_problem(r)
         job = r.json()
         print(f"submitted evaluate job {job['id']}", file=sys.stderr)
         if args.no_follow:
@@ -98,7 +105,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="evaluate a checkpoint: SR, GSR, target errors",
                        description="Submit an evaluate job for a checkpoint, follow it, print "
                        "a per-skill table (stderr) and the job with its report as JSON.")
-    p.add_argument("--server", default=os.environ.get("STUDIO_SERVER", "http://127.0.0.1:8000"))
+    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
     p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
                    "admin token in the data dir)")
     p.add_argument("--checkpoint", type=int, required=True, help="checkpoint id")

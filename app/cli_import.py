@@ -1,4 +1,5 @@
-"""``studio import``: upload a motion file or a video as a demo over REST (any server)."""
+"""``studio import``: upload a motion file or a video as a demo over REST (any server), with
+the shared client of app/http_client.py."""
 
 from __future__ import annotations
 
@@ -10,16 +11,14 @@ from pathlib import Path
 
 import httpx
 
-TOKEN_ENV = "STUDIO_TOKEN"
-
-
-def _token(args: argparse.Namespace) -> str | None:
-    if args.token or os.environ.get(TOKEN_ENV):
-        return args.token or os.environ.get(TOKEN_ENV)
-    from app.settings import get_settings
-
-    path = get_settings().data_dir / "admin-token"
-    return path.read_text().strip() if path.is_file() else None
+from app.http_client import (
+    DEFAULT_SERVER,
+    SERVER_ENV,
+    TOKEN_ENV,
+    api_client,
+    find_token,
+    problem_of,
+)
 
 
 def cmd_import(args: argparse.Namespace) -> int:
@@ -27,7 +26,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"studio import: {path} is not a file", file=sys.stderr)
         return 2
-    token = _token(args)
+    token = find_token(args.token)
     if not token:
         print("studio import: no token (--token, $STUDIO_TOKEN or <data dir>/admin-token)",
               file=sys.stderr)
@@ -37,19 +36,14 @@ def cmd_import(args: argparse.Namespace) -> int:
         value = getattr(args, key)
         if value is not None:
             data[key] = str(value)
-    url = args.server.rstrip("/") + "/api/v1/demos"
     try:
-        with open(path, "rb") as f:
-            resp = httpx.post(url, data=data, files={"file": (path.name, f)},
-                              headers={"Authorization": f"Bearer {token}"}, timeout=600)
+        with api_client(args.server, token, timeout=600) as c, open(path, "rb") as f:
+            resp = c.post("demos", data=data, files={"file": (path.name, f)})
     except httpx.HTTPError as exc:
         print(f"studio import: cannot reach {args.server}: {exc}", file=sys.stderr)
         return 1
     if resp.status_code >= 400:
-        try:
-            detail = resp.json().get("detail", resp.text)
-        except ValueError:
-            detail = resp.text
+        detail, _ = problem_of(resp)
         print(f"studio import: refused ({resp.status_code}): {detail}", file=sys.stderr)
         return 1
     demo = resp.json()
@@ -68,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help="robot name (humanoid, humanoid_racket, g1)")
     p.add_argument("--fps", type=float, default=None, help="frame rate when the file lacks it")
     p.add_argument("--name", default=None, help="demo name (default: the file name)")
-    p.add_argument("--server", default=os.environ.get("STUDIO_SERVER", "http://127.0.0.1:8000"))
+    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
     p.add_argument("--token", default=None, help=f"coach/admin token (default ${TOKEN_ENV})")
     p.add_argument("--json", action="store_true", help="print the demo as JSON")
     p.set_defaults(func=cmd_import)

@@ -1,7 +1,8 @@
 """``studio train``: submit a train job (or follow one) and show its progress as a bar.
 
-Everything goes through the REST API, so it works against any server. Registered in
-app/cli.py with ``cli_train.add_parser(sub)``; also runnable as ``python -m app.cli_train``.
+Everything goes through the REST API (app/http_client.py), so it works against any server.
+Registered in app/cli.py with ``cli_train.add_parser(sub)``; also runnable as
+``python -m app.cli_train``.
 """
 
 from __future__ import annotations
@@ -16,39 +17,19 @@ from typing import Any, TextIO
 
 import httpx
 
-TOKEN_ENV = "STUDIO_TOKEN"
+from app.http_client import (
+    DEFAULT_SERVER,
+    SERVER_ENV,
+    TOKEN_ENV,
+    cli_client,
+    exit_for_problem,
+)
+
 FINAL = ("succeeded", "failed", "cancelled")
 BAR_WIDTH = 30
 
 
-def _token(args: argparse.Namespace) -> str:
-    token = args.token or os.environ.get(TOKEN_ENV)
-    if token:
-        return token
-    from app.settings import get_settings
-
-    path = get_settings().data_dir / "admin-token"
-    if path.is_file():
-        return path.read_text().strip()
-    raise SystemExit(f"no token: pass --token, set ${TOKEN_ENV}, or run next to `studio serve` "
-                     f"(reads {path})")
-
-
-def _client(args: argparse.Namespace) -> httpx.Client:
-    return httpx.Client(base_url=args.server.rstrip("/") + "/api/v1", timeout=30.0,
-                        headers={"Authorization": f"Bearer {_token(args)}"})
-
-
-def _fail(resp: httpx.Response) -> None:
-    if resp.status_code >= 400:
-        try:
-            detail = resp.json().get("detail", resp.text)
-        except ValueError:
-            detail = resp.text
-        raise SystemExit(f"server refused ({resp.status_code}): {detail}")
-
-
-def _skill_ids(c: httpx.Client, refs: list[str]) -> tuple[list[int], set[str]]:
+def skill_ids(c: httpx.Client, refs: list[str]) -> tuple[list[int], set[str]]:
     """Skill ids from ids or names; also the robots of those skills."""
     by_name: dict[str, dict[str, Any]] = {}
     cursor = None
@@ -57,7 +38,7 @@ def _skill_ids(c: httpx.Client, refs: list[str]) -> tuple[list[int], set[str]]:
         if cursor:
             params["cursor"] = cursor
         r = c.get("skills", params=params)
-        _fail(r)
+        exit_for_problem(r)
         page = r.json()
         for s in page["items"]:
             by_name[s["name"]] = s
@@ -118,11 +99,11 @@ def follow(c: httpx.Client, job_id: int, out: TextIO, poll_s: float = 1.0) -> di
     last_line = ""
     while True:
         r = c.get(f"jobs/{job_id}")
-        _fail(r)
+        exit_for_problem(r)
         job = r.json()
         params = {"after": last_it} if last_it is not None else {}
         r = c.get(f"jobs/{job_id}/metrics", params=params)
-        _fail(r)
+        exit_for_problem(r)
         items = r.json()["items"]
         if items:
             last_it = items[-1]["iteration"]
@@ -143,18 +124,18 @@ def follow(c: httpx.Client, job_id: int, out: TextIO, poll_s: float = 1.0) -> di
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    with _client(args) as c:
+    with cli_client(args.server, args.token) as c:
         if args.follow is not None:
             job = follow(c, args.follow, sys.stderr, args.poll)
         else:
             if not args.skill:
                 raise SystemExit("give --skill (id or name, repeatable) or --follow JOB_ID")
-            ids, robots = _skill_ids(c, args.skill)
+            ids, robots = skill_ids(c, args.skill)
             if len(robots) > 1 and not args.robot:
                 raise SystemExit(f"the skills are for different robots: {sorted(robots)}")
             cfg = build_config(args, args.robot or next(iter(robots)))
             r = c.post("jobs", json={"kind": "train", "skill_ids": ids, "config": cfg})
-            _fail(r)
+            exit_for_problem(r)
             job = r.json()
             print(f"submitted train job {job['id']}", file=sys.stderr)
             if args.no_follow:
@@ -170,7 +151,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a policy for some skills (a train job)",
                        description="Submit a train job and show its progress bar until it "
                        "ends (or --follow an existing job). Prints the job as JSON at the end.")
-    p.add_argument("--server", default=os.environ.get("STUDIO_SERVER", "http://127.0.0.1:8000"))
+    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
     p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
                    "admin token in the data dir)")
     p.add_argument("--skill", action="append", default=[], help="skill id or name (repeat)")

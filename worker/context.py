@@ -1,6 +1,7 @@
 """JobContext: what a job handler sees, inside its child process (interfaces: "Worker handlers").
 
-Everything goes over HTTP to the server with the worker's token; nothing touches the database.
+Everything goes over HTTP to the server with the worker's token (app/http_client.py, the
+client the CLI uses too); nothing touches the database.
 """
 
 from __future__ import annotations
@@ -13,9 +14,16 @@ from typing import Any
 
 import httpx
 
+from app.http_client import (  # noqa: F401 (re-exported: the worker's HTTP part)
+    RETRY_FOR_S,
+    RETRY_STATUS,
+    ServerError,
+    api_client,
+    raise_for_problem,
+    with_retries,
+)
+
 PROGRESS_MIN_INTERVAL_S = 0.25
-RETRY_STATUS = (502, 503, 504)
-RETRY_FOR_S = 60.0
 
 
 class JobFailed(Exception):
@@ -24,50 +32,6 @@ class JobFailed(Exception):
 
 class JobLost(Exception):
     """The server no longer lets this worker run the job (lease expired or cancelled)."""
-
-
-class ServerError(Exception):
-    """The server answered with an error; the message carries its problem detail."""
-
-    def __init__(self, status: int, detail: str) -> None:
-        super().__init__(f"server answered {status}: {detail}")
-        self.status = status
-        self.detail = detail
-
-
-def raise_for_problem(resp: httpx.Response) -> None:
-    if resp.status_code < 400:
-        return
-    try:
-        detail = resp.json().get("detail", resp.text)
-    except (ValueError, AttributeError):
-        detail = resp.text[:500]
-    raise ServerError(resp.status_code, str(detail))
-
-
-def with_retries(send: Any, retry_for_s: float = RETRY_FOR_S) -> httpx.Response:
-    """Call ``send()`` until it answers something other than a transient failure
-    (connection error, 502/503/504) or ``retry_for_s`` passed."""
-    deadline = time.monotonic() + retry_for_s
-    delay = 0.2
-    while True:
-        try:
-            resp = send()
-            if resp.status_code not in RETRY_STATUS or time.monotonic() > deadline:
-                return resp
-        except httpx.TransportError:
-            if time.monotonic() > deadline:
-                raise
-        time.sleep(delay)
-        delay = min(delay * 2, 5.0)
-
-
-def api_client(server: str, token: str, timeout: float = 60.0) -> httpx.Client:
-    # plain http needs no TLS context (building one loads the CA bundle: ~0.1 s per job)
-    verify = not server.startswith("http://")
-    return httpx.Client(base_url=server.rstrip("/") + "/api/v1",
-                        headers={"Authorization": f"Bearer {token}"},
-                        timeout=httpx.Timeout(timeout, connect=10.0), verify=verify)
 
 
 @dataclass
