@@ -49,8 +49,19 @@ def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
     return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
 
 
+def _message(error: dict[str, Any]) -> str:
+    """pydantic's message, except for the NUL-free text patterns of app/api/schemas.py: their
+    pattern is unreadable, and the reason (PostgreSQL stores no NUL) is what a caller needs."""
+    pattern = str((error.get("ctx") or {}).get("pattern", ""))
+    if error.get("type") == "string_pattern_mismatch" and "\\x00" in pattern:
+        if "\\x1f" in pattern:
+            return "must not contain control characters (NUL, tab, newline, ...)"
+        return "must not contain NUL characters"
+    return str(error.get("msg", ""))
+
+
 def _validation_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
-    return [{"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")),
+    return [{"loc": [str(p) for p in e.get("loc", ())], "msg": _message(e),
              "type": str(e.get("type", ""))} for e in exc.errors()]
 
 

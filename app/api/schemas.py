@@ -482,7 +482,8 @@ class SkillOut(Out):
     interaction: dict[str, Any]
     goal: dict[str, Any]
     object: dict[str, Any]
-    nominal: dict[str, Any] | None
+    nominal: Annotated[dict[str, Any] | None, BeforeValidator(lambda v: v or None)] = Field(
+        description="the nominal interaction read off the motion (null until computed)")
     reward_scale: float
     created_at: Timestamp | None
     updated_at: Timestamp | None

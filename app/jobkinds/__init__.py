@@ -9,6 +9,7 @@ Extra modules (test-only kinds) come from STUDIO_EXTRA_JOB_MODULES, comma-separa
 from __future__ import annotations
 
 import importlib
+import json
 import logging
 import pkgutil
 from dataclasses import dataclass
@@ -33,7 +34,12 @@ class JobKind:
                  ) -> dict[str, Any]:
         """The normalised config (defaults filled in); Unprocessable naming the bad field."""
         try:
-            model = self.config_model.model_validate(config)
+            # strict, as JSON: "num_envs": "8" or true is refused, not coerced; arrays still
+            # fill tuples (the config arrived as JSON; a caller's numpy scalars become numbers)
+            model = self.config_model.model_validate_json(
+                json.dumps(config, default=_plain), strict=True)
+        except TypeError as exc:
+            raise Unprocessable(f"invalid config for job kind {self.kind!r}: {exc}") from exc
         except ValidationError as exc:
             raise Unprocessable(f"invalid config for job kind {self.kind!r}: "
                                 f"{format_validation(exc)}", errors=clean_errors(exc)) from exc
@@ -42,6 +48,13 @@ class JobKind:
         if check is not None:
             check(session, skill_ids, normalised)
         return normalised
+
+
+def _plain(value: Any) -> Any:
+    """JSON for what a Python caller may pass besides JSON types (numpy scalars and arrays)."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON")
 
 
 def clean_errors(exc: ValidationError) -> list[dict[str, Any]]:
