@@ -28,6 +28,9 @@ class Settings(BaseSettings):
     lease_s: float = Field(30.0, gt=0.2, le=3600)
     max_attempts: int = Field(3, ge=1, le=100)
     reap_interval_s: float = Field(2.0, gt=0, le=600)
+    # a job's event stream closes after this long (an EventSource reconnects): no connection
+    # is held without end by a job that never finishes
+    sse_max_s: float = Field(3600.0, gt=0, le=86_400)
     # per-token limits (429 + Retry-After): a runaway script's brake, far above normal use
     max_queued_jobs: int = Field(500, ge=1, le=1_000_000)
     rate_limit_per_min: int = Field(30_000, ge=1, le=100_000_000)

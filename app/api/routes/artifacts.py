@@ -26,7 +26,7 @@ router = APIRouter(tags=["artifacts"], responses=problems(*AUTHED))
 ArtifactKind = Query(None, max_length=32, pattern=NO_NUL)
 
 
-@router.get("/artifacts", response_model=ArtifactPage)
+@router.get("/artifacts", response_model=ArtifactPage, responses=problems(404))
 def list_artifacts(session: SessionDep, _: ReaderDep, limit: Limit = 50, cursor: Cursor = None,
                    job_id: int | None = Query(None, ge=1, le=MAX_ID),
                    kind: str | None = ArtifactKind) -> dict[str, Any]:

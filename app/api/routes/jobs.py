@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -84,16 +85,22 @@ def _sse(event: str, data: Any) -> bytes:
     return f"event: {event}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n".encode()
 
 
-SSE = {200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
-             "description": "events: status (a Job), metrics (a list of MetricOut), end"}}
+SSE_EVENT = {"type": "object", "required": ["event", "data"], "properties": {
+    "event": {"type": "string", "enum": ["status", "metrics", "end"]},
+    "data": {"type": "string", "contentMediaType": "application/json",
+             "description": "status: a Job; metrics: a list of MetricOut; end: {status}"}}}
+SSE = {200: {"content": {"text/event-stream": {"schema": SSE_EVENT}},
+             "description": "server-sent events, one JSON document each"}}
 
 
 @router.get("/jobs/{job_id}/events", response_class=StreamingResponse,
             responses={**SSE, **problems(404)})
 async def job_events(job_id: IdPath, request: Request, _: ReaderDep) -> StreamingResponse:
     """Server-sent events: ``status`` on every change, ``metrics`` as they arrive; the
-    stream ends after the job reaches a final state."""
+    stream ends after the job reaches a final state (``end``), or after STUDIO_SSE_MAX_S
+    (a client reconnects and gets the current status first)."""
     state = get_state(request)
+    closes_at = time.monotonic() + state.settings.sse_max_s
 
     def snapshot(after: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         with state.db.session(immediate=False) as s:
@@ -120,7 +127,7 @@ async def job_events(job_id: IdPath, request: Request, _: ReaderDep) -> Streamin
             if job["status"] in ("succeeded", "failed", "cancelled"):
                 yield _sse("end", {"status": job["status"]})
                 return
-            if await request.is_disconnected():
+            if await request.is_disconnected() or time.monotonic() > closes_at:
                 return
             await asyncio.sleep(SSE_POLL_S)
             idle += SSE_POLL_S
