@@ -120,11 +120,23 @@ def test_without_a_session_there_is_only_the_sign_in(studio):
     time.sleep(0.5)
     assert direct.snapshot() == []
 
-    # with the session and the page's origin: the GUI arrives
+    # with the session and the page's origin: the GUI arrives, without viser's share button
     tab = RawTab(url, sid, studio.base)
     tab.show()
     assert tab.control("Delete skill")["props"]["disabled"] is False
+    themes = [m for m in tab.snapshot() if m["type"] == "ThemeConfigurationMessage"]
+    assert themes and themes[-1]["show_share_button"] is False
     tab.close()
+
+
+def test_no_public_share_tunnel(env):  # noqa: F811
+    """viser would open a public tunnel for any tab that asks; the studio's server does not."""
+    from viser import _messages as M
+
+    from app.viewer.gate import websock_server
+
+    handlers = websock_server(env.server)._incoming_handlers
+    assert not handlers.get(M.ShareUrlRequest) and not handlers.get(M.ShareUrlDisconnect)
 
 
 def test_one_time_login_links(studio, tmp_path):

@@ -202,7 +202,8 @@ def start_viewer(host: str, port: int, session_factory: SessionFactory,
 
     server = viser.ViserServer(host=host, port=port, label="TaskNPoint Studio", verbose=False)
     gate = Gate(server, access)
-    server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+    server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False,
+                               show_share_button=False)
     if not shadows_enabled():
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)
     studio = Studio(server, session_factory, settings, access)

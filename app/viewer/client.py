@@ -96,7 +96,7 @@ class ClientView:
         read_only = " (read-only)" if self.read_only else ""
         self.who = gui.add_markdown(f"**Signed in:** {principal.name} · {principal.role}"
                                     f"{read_only}")
-        self.sign_out = gui.add_button("Sign out")
+        self.sign_out = gui.add_button("Sign out", color="gray")
         self.sign_out.on_click(self.guard(self._sign_out))
         self.status = gui.add_markdown("**Motion:** none loaded")
         tabs = gui.add_tab_group()

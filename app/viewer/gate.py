@@ -62,6 +62,16 @@ def upgrade_headers(ws_server: Any, client_id: int) -> Any:
     return conn.request.headers
 
 
+def no_share_tunnels(ws_server: Any) -> None:
+    """Any tab could ask viser for a public share tunnel (share.viser.studio) to this server;
+    the studio is exposed through the API's origin only, so those requests are not handled
+    (and the share button is hidden, app/viewer/app.py)."""
+    from viser import _messages
+
+    for cls in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        ws_server.unregister_handler(cls)
+
+
 class Gate:
     """Checks each new viser connection; remembers the principal and session of each tab."""
 
@@ -74,6 +84,7 @@ class Gate:
         # first of all connect callbacks: before viser's own, before anything is sent
         callbacks.insert(0, self._on_connect)
         self._ws.on_client_disconnect(self._on_disconnect)
+        no_share_tunnels(self._ws)
 
     def admit(self, headers: Any) -> tuple[str, Principal] | None:
         secret = headers.get(RELAY_HEADER) or ""
