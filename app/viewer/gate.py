@@ -85,6 +85,8 @@ class Gate:
         callbacks.insert(0, self._on_connect)
         self._ws.on_client_disconnect(self._on_disconnect)
         no_share_tunnels(self._ws)
+        # viser listens from its constructor on: whatever connected before the gate, goes
+        self._ws.disconnect_all_clients()
 
     def admit(self, headers: Any) -> tuple[str, Principal] | None:
         secret = headers.get(RELAY_HEADER) or ""
