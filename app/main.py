@@ -19,6 +19,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
+from starlette.routing import Match
 
 from app.api.deps import AppState
 from app.api.limits import BodySizeLimit, RateLimit
@@ -65,6 +66,17 @@ def _validation_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
              "type": str(e.get("type", ""))} for e in exc.errors()]
 
 
+def _allowed_methods(request: Request) -> list[str]:
+    """Every method some route answers on this path (Starlette's 405 names only the first
+    route's, and a path such as /skills/{id} has three routes)."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches(request.scope)
+        if match != Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    return sorted(methods)
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
@@ -73,7 +85,7 @@ def install_error_handlers(app: FastAPI) -> None:
         return resp
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         titles = {404: "Not Found", 405: "Method Not Allowed"}
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 400 and isinstance(exc.__cause__, ValueError) \
@@ -84,6 +96,8 @@ def install_error_handlers(app: FastAPI) -> None:
         resp = problem(exc.status_code, titles.get(exc.status_code, "Error"), detail)
         if exc.headers:
             resp.headers.update(exc.headers)
+        if exc.status_code == 405:
+            resp.headers["Allow"] = ", ".join(_allowed_methods(request))
         return resp
 
     @app.exception_handler(RequestValidationError)

@@ -3,8 +3,10 @@
 Every operation of the OpenAPI document (/api/v1/openapi.json) gets generated requests, valid
 and invalid (examples, boundary values, then random cases); each answer must be no 5xx and
 exactly what the document says: a documented status code, the documented content type, a body
-and headers matching the documented schema. The run is bounded (a fixed number of cases per
-operation) and deterministic, so a failure reproduces: its report prints the curl command.
+and headers matching the documented schema; a method the path lacks is a 405 whose Allow
+header lists the methods it has; a request without the token is refused. The run is bounded
+(a fixed number of cases per operation) and deterministic, so a failure reproduces: its report
+prints the curl command.
 
 The fuzzer authenticates as admin and deletes, cancels and revokes whatever it finds, so it
 gets a server of its own (not the session's shared one), seeded with a demo, a motion, a skill,
@@ -27,7 +29,11 @@ from tests.conftest import ServerPool
 from tests.helpers import StudioServer
 
 CHECKS = ",".join(["not_a_server_error", "status_code_conformance", "content_type_conformance",
-                   "response_headers_conformance", "response_schema_conformance"])
+                   "response_headers_conformance", "response_schema_conformance",
+                   # a method a path lacks is a 405 whose Allow lists the ones it has; a
+                   # request without the token is refused
+                   "unsupported_method", "allow_header_conformance", "ignored_auth",
+                   "missing_required_header"])
 MAX_EXAMPLES = 5  # random cases per operation, after the examples and boundary values
 REVOKE = "/api/v1/tokens/{token_id}"
 QUEUED = 12  # jobs waiting, so that the fuzzer's claims return at once instead of long-polling

@@ -34,7 +34,8 @@ NO_NUL = r"^[^\x00]*$"
 # path/query ids bounded so that no database sees an out-of-range integer
 IdPath = Annotated[int, Path(ge=1, le=MAX_ID)]
 Limit = Annotated[int, Query(ge=1, le=200)]
-Cursor = Annotated[str | None, Query(max_length=40)]
+Cursor = Annotated[str | None, Query(pattern=r"^[0-9]{0,12}$",
+                                     description="the `next` of the page before")]
 
 
 def text_query(max_length: int, description: str | None = None) -> Any:

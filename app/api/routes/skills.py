@@ -14,6 +14,7 @@ from app.api.deps import SessionDep, StateDep
 from app.api.schemas import (
     AUTHED,
     WITH_BODY,
+    Cursor,
     IdPath,
     SkillCreate,
     SkillOut,
@@ -53,7 +54,7 @@ def create_skill(request: Request, response: Response, body: SkillCreate, state:
 
 @router.get("", summary="List skills (paginated)", response_model=SkillPage)
 def list_skills(session: SessionDep, _: ReaderDep, limit: int = Query(50, ge=1, le=MAX_LIMIT),
-                cursor: str | None = Query(None, max_length=40),
+                cursor: Cursor = None,
                 robot: str | None = text_query(100)) -> dict[str, Any]:
     return service.list_skills(session, limit=limit, cursor=cursor, robot=robot)
 
