@@ -57,6 +57,9 @@ def test_nul_in_names_and_query_values_is_422_on_both_databases(server: StudioSe
             body = problem(r, 422)
             assert "NUL" in body["detail"] or "control characters" in body["detail"], \
                 (what, body)
+        r = c.post("demos", files={"file": ("kick.npz", b"PK", "application/octet-stream")},
+                   data={"name": "kick\x00", "format": "npz"})
+        assert "NUL" in problem(r, 422)["detail"]  # a form field as a JSON field
         for url, param in [("skills", "robot"), ("motions", "robot"), ("jobs", "kind"),
                            ("jobs", "status"), ("artifacts", "kind")]:
             body = problem(c.get(url, params={param: "x\x00y"}), 422)

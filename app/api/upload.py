@@ -21,7 +21,7 @@ from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
-from app.errors import BadRequest, PayloadTooLarge
+from app.errors import BadRequest, PayloadTooLarge, Unprocessable
 from app.services.filenames import base_name
 from storage.blobs import BlobStore, BlobTooLarge, BlobWriter
 
@@ -111,8 +111,9 @@ class _Receiver:
                 text = bytes(self._data).decode("utf-8")
             except UnicodeDecodeError as exc:
                 raise BadRequest(f"form field {self._name!r} is not UTF-8") from exc
-            if "\x00" in text:
-                raise BadRequest(f"form field {self._name!r} contains a NUL character")
+            if "\x00" in text:  # a 422 as in JSON bodies: PostgreSQL cannot store it
+                raise Unprocessable(f"form field {self._name!r} must not contain NUL "
+                                    "characters")
             self.upload.fields[self._name] = text
 
 
