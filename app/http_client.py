@@ -12,6 +12,7 @@ TLS: ``STUDIO_TLS_VERIFY`` is unset (verify https against the system CAs), ``0``
 from __future__ import annotations
 
 import os
+import ssl
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -83,14 +84,22 @@ def with_retries(send: Callable[[], httpx.Response], retry_for_s: float = RETRY_
         delay = min(delay * 2, 5.0)
 
 
-def tls_verify(server: str) -> bool | str:
+def tls_verify(server: str) -> bool | ssl.SSLContext:
     """The ``verify`` argument for ``server`` (see the module docstring)."""
     if server.startswith("http://"):
         return False  # plain http needs no TLS context (building one loads the CA bundle)
     value = os.environ.get(TLS_VERIFY_ENV, "").strip()
     if value.lower() in ("0", "false", "no"):
         return False
-    return value if value and value.lower() not in ("1", "true", "yes") else True
+    if not value or value.lower() in ("1", "true", "yes"):
+        return True
+    try:
+        if Path(value).is_dir():
+            return ssl.create_default_context(capath=value)
+        return ssl.create_default_context(cafile=value)
+    except (OSError, ssl.SSLError) as exc:
+        raise SystemExit(f"{TLS_VERIFY_ENV}={value}: cannot load CA certificates ({exc})"
+                         ) from exc
 
 
 def api_client(server: str, token: str | None, timeout: float = 60.0) -> httpx.Client:
