@@ -9,6 +9,7 @@ oversize upload is refused at its first message. The browser tests are at the en
 
 from __future__ import annotations
 
+import contextlib
 import re
 import sqlite3
 import subprocess
@@ -19,6 +20,7 @@ from typing import Any
 
 import httpx
 import pytest
+from websockets.exceptions import ConnectionClosed
 
 from tests.browser import browser, shots, wait_until  # noqa: F401  (pytest fixtures)
 from tests.studio_ws import RawTab, refusal
@@ -114,7 +116,8 @@ def test_without_a_session_there_is_only_the_sign_in(studio):
 
     # the viser port itself: connected, but closed at once and sent nothing at all
     direct = RawTab(f"ws://127.0.0.1:{studio.viser_port}/", None, None)
-    direct.show()
+    with contextlib.suppress(ConnectionClosed):  # it may be closed before the camera goes
+        direct.show()
     closed = direct.wait_closed(10)
     assert closed.code == 4401
     time.sleep(0.5)
