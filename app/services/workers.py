@@ -13,6 +13,7 @@ from typing import Any
 from sqlalchemy import update
 from sqlalchemy.orm import Session
 
+from app.api.schemas import WorkerInfo
 from app.errors import Conflict, Forbidden, NotFound, Unprocessable
 from storage import queue
 from storage.models import Job, Worker, utcnow
@@ -52,11 +53,9 @@ def mark_seen(session: Session, worker_id: int) -> None:
 def worker_to_dict(row: Worker, running: list[int], lease_s: float) -> dict[str, Any]:
     """The /workers item; ``alive``: seen within the last lease (renewed every lease/3)."""
     since = seconds_since_seen(row)
-    return {"id": row.id, "name": row.name, "hostname": row.hostname, "kinds": row.kinds,
-            "created_at": row.created_at.isoformat() + "Z",
-            "last_seen_at": row.last_seen_at.isoformat() + "Z",
-            "seconds_since_seen": round(since, 3), "alive": since <= lease_s,
-            "running_jobs": running}
+    return WorkerInfo.model_validate(row).model_copy(update={
+        "seconds_since_seen": round(since, 3), "alive": since <= lease_s,
+        "running_jobs": running}).model_dump()
 
 
 def running_jobs(session: Session, worker_id: int) -> list[int]:
