@@ -149,30 +149,22 @@ def cmd_open(args: argparse.Namespace) -> int:
     """Print a one-time login link to the studio (and open it in a browser when possible)."""
     import httpx
 
-    from app.settings import get_settings
+    from app.http_client import admin_token_path, find_token, problem_of, tls_verify
 
-    token = args.token or os.environ.get(TOKEN_ENV)
-    if not token:
-        path = get_settings().data_dir / "admin-token"
-        if path.is_file():
-            token = path.read_text().strip()
+    token = find_token(args.token)
     if not token:
         print(f"studio open: a token is needed (--token, ${TOKEN_ENV}, or the admin-token "
-              "file of `studio serve` in STUDIO_DATA_DIR)", file=sys.stderr)
+              f"file of `studio serve`: {admin_token_path()})", file=sys.stderr)
         return 2
     server = args.server.rstrip("/")
     try:
         r = httpx.post(f"{server}/studio/links", headers={"Authorization": f"Bearer {token}"},
-                       timeout=30)
+                       timeout=30, verify=tls_verify(server))
     except httpx.HTTPError as exc:
         print(f"studio open: cannot reach {server}: {exc}", file=sys.stderr)
         return 1
     if r.status_code != 201:
-        try:
-            detail = r.json().get("detail") or r.text
-        except ValueError:
-            detail = r.text
-        print(f"studio open: {r.status_code} {detail}", file=sys.stderr)
+        print(f"studio open: {r.status_code} {problem_of(r)[0]}", file=sys.stderr)
         return 1
     link = r.json()
     print(link["url"])
