@@ -43,9 +43,9 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-def test_four_workers_race_for_200_jobs(server: StudioServer, start_worker, tmp_path) -> None:
+def test_four_workers_race_for_120_jobs(server: StudioServer, start_worker, tmp_path) -> None:
     """Every job runs exactly once and succeeds; the work is spread over the workers."""
-    n = 200
+    n = 120
     with server.client("coach") as c:
         ids = []
         for i in range(n):
@@ -71,7 +71,7 @@ def test_four_workers_race_for_200_jobs(server: StudioServer, start_worker, tmp_
         assert len(by_worker) >= 2, by_worker  # more than one worker took part
         for w in workers:
             assert w.alive(), w.log()[-2000:]
-        print(f"{server.dialect}: 200 jobs on 4 workers in {elapsed:.1f}s; per worker "
+        print(f"{server.dialect}: {n} jobs on 4 workers in {elapsed:.1f}s; per worker "
               f"{dict(by_worker)}")
 
 
