@@ -144,7 +144,11 @@ def test_no_public_share_tunnel(env):  # noqa: F811
 
 def test_one_time_login_links(studio, tmp_path):
     # the link `studio serve` printed at start: works once
-    link = re.search(r"one-time login link[^:]*: (\S+)", studio.log_tail(1_000_000)).group(1)
+    log = studio.log_tail(1_000_000)
+    link = re.search(r"one-time login link[^:]*: (\S+)", log).group(1)
+    # the only address printed for a browser is the API's: viser's own port serves nothing
+    assert f":{studio.viser_port}" not in log.replace(
+        f"listening on 127.0.0.1:{studio.viser_port}", ""), log[-3000:]
     first = httpx.get(link)
     assert first.status_code == 200 and "studio_session" in first.cookies
     page = httpx.get(studio.viewer, cookies={"studio_session": first.cookies["studio_session"]})

@@ -11,7 +11,9 @@ reconstruction and evaluation are jobs, and viser runs GUI callbacks in its thre
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
 import logging
 import os
@@ -200,7 +202,11 @@ def start_viewer(host: str, port: int, session_factory: SessionFactory,
     from app.viewer.client import ClientView
     from app.viewer.gate import Gate
 
-    server = viser.ViserServer(host=host, port=port, label="TaskNPoint Studio", verbose=False)
+    # viser prints a banner naming its own port as "HTTP", but browsers must come through the
+    # API's /studio relay (a direct connection gets nothing): keep it off the console
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host=host, port=port, label="TaskNPoint Studio",
+                                   verbose=False)
     gate = Gate(server, access)
     server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False,
                                show_share_button=False)
