@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
@@ -22,7 +20,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
 from app.errors import BadRequest, PayloadTooLarge, Unprocessable
-from app.services.filenames import base_name
+from app.services.filenames import base_name, safe_suffix
 from storage.blobs import BlobStore, BlobTooLarge, BlobWriter
 
 FIELD_LIMIT = 64 * 1024
@@ -83,9 +81,7 @@ class _Receiver:
             self.upload.filename = base_name(filename)  # never a path: no "../", no folders
             ctype = self._headers.get(b"content-type")
             self.upload.content_type = ctype.decode("latin-1")[:100] if ctype else None
-            suffix = Path(self.upload.filename or "").suffix.lower()
-            suffix = suffix if re.fullmatch(r"\.[a-z0-9]{1,8}", suffix) else ""
-            self.upload.writer = self.blobs.writer(self.limit, suffix)
+            self.upload.writer = self.blobs.writer(self.limit, safe_suffix(self.upload.filename))
             self._is_file = True
         elif len(self.upload.fields) >= MAX_FIELDS:
             raise BadRequest(f"more than {MAX_FIELDS} form fields")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 import unicodedata
+from pathlib import Path
 from urllib.parse import quote
 
 MAX_NAME = 255
@@ -28,6 +29,13 @@ def base_name(name: str | None) -> str | None:
     if base in ("", ".", ".."):
         return None
     return base[-MAX_NAME:]
+
+
+def safe_suffix(name: str | None) -> str:
+    """The lowercase extension of ``name`` when it is a plain one (``.mp4``, ``.npz``), else
+    "": the blob store's temporary file keeps it so that decoders that look at it work."""
+    suffix = Path(name or "").suffix.lower()
+    return suffix if re.fullmatch(r"\.[a-z0-9]{1,8}", suffix) else ""
 
 
 def content_disposition(name: str | None, fallback: str = "download") -> str:

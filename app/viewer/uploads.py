@@ -12,16 +12,15 @@ writer), which the demos service then checks and stores, or which is removed.
 from __future__ import annotations
 
 import logging
-import re
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from viser import _messages
 
 from app.errors import ApiError
+from app.services.filenames import base_name, safe_suffix
 from app.viewer.gate import client_connection, handle_uuid
 from storage.blobs import BlobStore, BlobTooLarge, BlobWriter
 
@@ -36,11 +35,6 @@ class _Transfer:
     size: int
     writer: BlobWriter
     next_part: int = 0
-
-
-def _suffix(filename: str) -> str:
-    suffix = Path(filename).suffix.lower()
-    return suffix if re.fullmatch(r"\.[a-z0-9]{1,8}", suffix) else ""
 
 
 class StreamingUpload:
@@ -73,7 +67,7 @@ class StreamingUpload:
     def _start(self, _client_id: int, msg: Any) -> None:
         if msg.source_component_uuid != self._uuid:
             return
-        name = Path(str(msg.filename).replace("\\", "/")).name.replace("\x00", "")[:200]
+        name = base_name(str(msg.filename)) or ""
         try:
             self.view.authorize("uploading a demo")
         except ApiError as exc:
@@ -95,7 +89,7 @@ class StreamingUpload:
                 busy = False
                 self._transfers[msg.transfer_uuid] = _Transfer(
                     name or "upload", int(msg.part_count), size,
-                    self.blobs.writer(self.limit, _suffix(name)))
+                    self.blobs.writer(self.limit, safe_suffix(name)))
         if busy:
             self._refuse(msg.transfer_uuid, "Upload refused",
                          f"{MAX_TRANSFERS} uploads are already running in this tab")
