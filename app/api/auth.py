@@ -23,6 +23,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import get_state
@@ -47,6 +48,12 @@ CACHE_TTL_S = 2.0
 _cache: dict[str, tuple[float, Principal | None]] = {}
 
 
+def principal_of(session: Session, secret: str) -> Principal | None:
+    """The identity of an unrevoked token, or None (the REST and the studio sign-in check)."""
+    row = tokens.lookup(session, secret)
+    return Principal(row.id, row.role, row.name) if row is not None else None
+
+
 def forget_tokens() -> None:
     """Drop cached lookups (after a revocation)."""
     _cache.clear()
@@ -68,8 +75,7 @@ async def authenticate(request: Request,
     else:
         def lookup() -> Principal | None:
             with get_state(request).db.session(immediate=False) as session:
-                row = tokens.lookup(session, secret)
-                return Principal(row.id, row.role, row.name) if row is not None else None
+                return principal_of(session, secret)
 
         principal = await run_in_threadpool(lookup)
         if len(_cache) > 10_000:

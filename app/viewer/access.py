@@ -18,9 +18,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from app.api.auth import Principal
+from app.api.auth import Principal, principal_of
 from app.errors import Forbidden, Unauthorized
-from app.services import tokens
 
 STUDIO_ROLES = ("admin", "coach", "viewer")
 SESSION_TTL_S = 12 * 3600.0
@@ -62,8 +61,7 @@ class StudioAccess:
         if len(secret) > 200:
             raise Unauthorized("invalid or revoked token")
         with self.db.session(immediate=False) as s:
-            row = tokens.lookup(s, secret)
-            principal = Principal(row.id, row.role, row.name) if row is not None else None
+            principal = principal_of(s, secret)
         if principal is None:
             raise Unauthorized("invalid or revoked token")
         if principal.role not in STUDIO_ROLES:
