@@ -390,10 +390,10 @@ def rollout(env: Any, policy: Policy, skill_index: int, skill: Skill,
     _summary([out], tolerance_m)
     frames = out.pop("frames", [])
     return {
-        "skill_id": skill.id, "skill": skill.name, "link": skill.interaction.link,
-        "fps": 1.0 / env.step_dt, "target": {"position": pos[0].tolist(),
-                                            "direction": direction[0].tolist(),
-                                            "time_offset_s": float(dt[0])},
+        "skill_id": skill.id, "skill": skill.name, "robot": skill.robot,
+        "link": skill.interaction.link, "fps": 1.0 / env.step_dt,
+        "target": {"position": pos[0].tolist(), "direction": direction[0].tolist(),
+                   "time_offset_s": float(dt[0])},
         "contact_time_s": float(nom.time_s + dt[0]),
         "outcome": {**{k: out.get(k) for k in ("success", "error_m", "min_dist_m", "fallen",
                                                "imitation_error_m", "finished")},

@@ -8,6 +8,7 @@ controls the page shows disabled: what the server does with them is the test.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -148,6 +149,25 @@ class RawTab:
                 return hits[0]
             time.sleep(0.1)
         raise AssertionError(f"no notification with {text!r}; got {self.notifications()}")
+
+    def wait_markdown(self, pattern: str, timeout_s: float = 30.0) -> str:
+        """The first markdown text (as created or updated) matching the regex ``pattern``."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for m in self.snapshot():
+                text = ((m.get("props") or {}).get("_markdown")
+                        or (m.get("updates") or {}).get("_markdown") or "")
+                if isinstance(text, str) and rx.search(text):
+                    return text
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no markdown matching {pattern!r} within {timeout_s}s")
+            time.sleep(0.1)
+
+    def positions_of(self, name: str) -> set[tuple[float, ...]]:
+        """The distinct positions the scene node ``name`` was moved to (playback)."""
+        return {tuple(m["position"]) for m in self.snapshot()
+                if m["type"] == "SetPositionMessage" and m.get("name") == name}
 
     def wait_closed(self, timeout_s: float) -> Closed:
         deadline = time.monotonic() + timeout_s

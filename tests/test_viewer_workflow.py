@@ -15,11 +15,13 @@ import pytest
 
 from tests.browser import browser, shots, wait_until  # noqa: F401  (pytest fixtures)
 from tests.helpers import require_or_skip, shared_file
+from tests.studio_ws import RawTab
 from tests.viewer_env import (  # noqa: F401  (env, served: pytest fixtures)
     install_examples,
     rest,
     serve_studio,
     served,
+    sign_in,
 )
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -169,6 +171,8 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     assert len(rollouts) == 1 and rollouts[0]["skill_id"] == train_skill["id"]
     page.screenshot(shots, "replay")
     phase("replay")
+    viewer_replays_stored_rollout(served, tr["id"], last, rollouts[0])
+    phase("viewer replay")
 
     # evaluation: a small evaluate job and its table
     page.set_number("Episodes", 2)
@@ -180,3 +184,39 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     page.wait_text(rf"{train_skill['name']}\t\d\.\d{{3}}\t\d\.\d{{3}}", 5)
     page.screenshot(shots, "evaluation")
     phase("evaluation")
+
+
+def viewer_replays_stored_rollout(studio, job_id: int, ck: dict, stored: dict) -> None:
+    """A viewer token may not simulate a rollout but replays the one the coach stored."""
+    with studio.client() as c:
+        r = c.post("tokens", json={"role": "viewer", "name": "replay viewer"})
+        assert r.status_code == 201, r.text
+    tab = RawTab(studio.base.replace("http://", "ws://") + "/studio",
+                 sign_in(studio.viewer, r.json()["token"]), studio.base)
+    try:
+        tab.show()
+        assert tab.control("Run rollout")["props"]["disabled"] is True
+        assert tab.control("Replay stored rollout")["props"]["disabled"] is False
+        tab.set_value("Training job", f"#{job_id} succeeded")
+        time.sleep(0.5)
+        tab.set_value("Checkpoint", f"#{ck['id']} iteration {ck['iteration']}")
+        time.sleep(0.5)
+        options = tab.control("Stored rollout")["props"]["options"]
+        label = next((o for o in options if o.startswith(f"#{stored['id']} ")), None)
+        assert label is not None, options
+        tab.set_value("Stored rollout", label)
+        time.sleep(0.5)
+        tab.click("Replay stored rollout")
+        tab.wait_markdown(rf"Replaying stored rollout #{stored['id']} of checkpoint "
+                          rf"#{ck['id']} on .*: \*\*(success|miss)\*\*", 30)
+        # the replayed robot moves frame by frame, as the coach's did
+        def hand_positions() -> int:
+            return len(tab.positions_of("/replay/robot/right_hand")
+                       | tab.positions_of("/replay/robot/left_hand"))
+
+        wait_until(lambda: hand_positions() >= min(10, stored["frames"]), 60,
+                   "the stored rollout played")
+        assert not [n for n in tab.notifications() if "read-only" in n]
+        assert len(rest(studio, f"checkpoints/{ck['id']}/rollouts")["items"]) == 1
+    finally:
+        tab.close()

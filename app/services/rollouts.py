@@ -115,3 +115,23 @@ def list_rollouts(session: Session, checkpoint_id: int) -> list[dict[str, Any]]:
     return [RolloutSummary.model_validate({**r.meta, "id": r.id, "created_at": r.created_at}
                                           ).model_dump()
             for r in rows if (r.meta or {}).get("checkpoint_id") == checkpoint_id]
+
+
+def rollouts_by_checkpoint(session: Session, job_ids: list[int], per_checkpoint: int = 50
+                           ) -> dict[int, list[dict[str, Any]]]:
+    """The stored rollouts of these jobs' checkpoints (metadata only, newest first), in one
+    query: what the studio lists for replay, coach and viewer alike."""
+    if not job_ids:
+        return {}
+    rows = session.execute(select(Artifact).where(Artifact.kind == ROLLOUT,
+                                                  Artifact.job_id.in_(job_ids))
+                           .order_by(Artifact.id.desc())).scalars()
+    out: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        meta = r.meta or {}
+        ck = meta.get("checkpoint_id")
+        if not isinstance(ck, int) or len(out.get(ck, ())) >= per_checkpoint:
+            continue
+        out.setdefault(ck, []).append(RolloutSummary.model_validate(
+            {**meta, "id": r.id, "created_at": r.created_at}).model_dump())
+    return out

@@ -54,6 +54,7 @@ class Snapshot:
     skills: list[dict[str, Any]] = field(default_factory=list)
     jobs: list[dict[str, Any]] = field(default_factory=list)
     checkpoints: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
+    rollouts: dict[int, list[dict[str, Any]]] = field(default_factory=dict)  # by checkpoint
     digest: str = ""
 
 
@@ -133,8 +134,10 @@ class Studio:
             for job in snap.jobs:
                 if job["kind"] == "train":
                     snap.checkpoints[job["id"]] = data.list_checkpoints(s, job["id"])
+            snap.rollouts = data.stored_rollouts(s, list(snap.checkpoints))
         raw = json.dumps([snap.demos, snap.motions, snap.skills, snap.jobs,
-                          sorted(snap.checkpoints.items())], default=str, sort_keys=True)
+                          sorted(snap.checkpoints.items()), sorted(snap.rollouts.items())],
+                         default=str, sort_keys=True)
         snap.digest = hashlib.sha1(raw.encode()).hexdigest()
         return snap
 

@@ -140,6 +140,21 @@ def run_rollout(session_scope: Any, settings: Any, checkpoint_id: int, skill_id:
     return replay_arrays(out)
 
 
+def stored_rollouts(session: Session, job_ids: list[int]) -> dict[int, list[dict[str, Any]]]:
+    """Stored rollouts by checkpoint id, as GET /checkpoints/{id}/rollouts lists them."""
+    from app.services import rollouts as rollouts_service
+
+    return rollouts_service.rollouts_by_checkpoint(session, job_ids)
+
+
+def stored_rollout(session: Session, settings: Any, rollout_id: int) -> dict[str, Any]:
+    """A stored rollout as the arrays the replay panel plays (GET /rollouts/{id})."""
+    from app.services import rollouts as rollouts_service
+
+    return replay_arrays(rollouts_service.get_rollout(session, BlobStore(settings.blob_dir),
+                                                      rollout_id))
+
+
 def replay_arrays(out: dict[str, Any]) -> dict[str, Any]:
     """A stored rollout (frame dicts) as per-frame arrays: root pose, joints, link path, time,
     and the simulated object's pose when the skill has one."""

@@ -41,6 +41,8 @@ class ReplayPanel:
         self.sample = gui.add_button("Sample target")
         self.run = gui.add_button("Run rollout")
         self.play = gui.add_button("Play rollout again")
+        self.stored = gui.add_dropdown("Stored rollout", options=(NONE,))
+        self.replay_stored = gui.add_button("Replay stored rollout")
         self.outcome = gui.add_markdown("")
         self.evaluate = gui.add_button("Evaluate checkpoint")
         self.episodes = gui.add_number("Episodes", initial_value=8, min=1, max=1000, step=1)
@@ -54,6 +56,7 @@ class ReplayPanel:
         self.sample.on_click(g(self._sample))
         self.run.on_click(g(self._run))
         self.play.on_click(g(lambda _e: self._start_playback()))
+        self.replay_stored.on_click(g(self._replay_stored))
         self.evaluate.on_click(g(self._evaluate))
         self._jobs: dict[str, dict[str, Any]] = {}
         self._cks: dict[str, dict[str, Any]] = {}
@@ -68,6 +71,8 @@ class ReplayPanel:
         self._shapes: tuple[dict[str, Any] | None, dict[str, Any] | None] = (None, None)
         self._generation = 0  # bumped by hide(): an older playback thread stops drawing
         self._rollout: dict[str, Any] | None = None
+        self._rollout_skill: dict[str, Any] | None = None  # the skill of the shown rollout
+        self._stored: dict[str, dict[str, Any]] = {}
         self._syncing = False
         self._rng = np.random.default_rng(1)
         self.last_rollout: dict[str, Any] | None = None
@@ -92,6 +97,7 @@ class ReplayPanel:
         self.throws.on_snapshot(snap)
 
     def _checkpoint_changed(self) -> None:
+        self._fill_stored()
         self.sweep.on_snapshot(self.view.studio.snapshot)
         self.throws.on_snapshot(self.view.studio.snapshot)
 
@@ -103,6 +109,31 @@ class ReplayPanel:
         self.checkpoint.options = tuple(self._cks) or (NONE,)
         if cur in self._cks:
             self.checkpoint.value = cur
+        self._fill_stored()
+
+    def _fill_stored(self) -> None:
+        """The selected checkpoint's stored rollouts (anyone's), newest first: what a viewer
+        replays, since only a coach may simulate a new one."""
+        ck = self.current_checkpoint()
+        rows = self.view.studio.snapshot.rollouts.get(ck["id"], []) if ck else []
+        cur = self.stored.value
+        self._stored = {self._stored_label(r): r for r in rows}
+        self.stored.options = tuple(self._stored) or (NONE,)
+        if cur in self._stored:
+            self.stored.value = cur
+
+    def _skill_by_id(self, skill_id: Any) -> dict[str, Any] | None:
+        return next((d for d in self._skills.values() if d["id"] == skill_id), None)
+
+    def _stored_label(self, r: dict[str, Any]) -> str:
+        sk = self._skill_by_id(r.get("skill_id"))
+        out = r.get("outcome") or {}
+        name = sk["name"] if sk else f"skill {r.get('skill_id')}"
+        parts = [f"#{r['id']} {name}",
+                 "success" if out.get("success") else "miss"]
+        if out.get("error_m") is not None:
+            parts.append(f"{float(out['error_m']):.3f} m")
+        return " · ".join(parts)
 
     def current_checkpoint(self) -> dict[str, Any] | None:
         return self._cks.get(self.checkpoint.value)
@@ -177,20 +208,30 @@ class ReplayPanel:
         rollout = data.run_rollout(v.studio.session, v.studio.settings, checkpoint_id,
                                    skill["id"], target)
         self._rollout = rollout
+        self._rollout_skill = skill
         self.last_rollout = rollout
-        out = rollout.get("outcome") or {}
-        parts = [f"**{'success' if out.get('success') else 'miss'}**"]
-        for key, name in (("error_m", "contact error"), ("min_dist_m", "closest approach"),
-                          ("imitation_error_m", "imitation error")):
-            if out.get(key) is not None:
-                parts.append(f"{name} {float(out[key]):.3f} m")
-        if rollout.get("contact_time_s") is not None:
-            parts.append(f"contact at {float(rollout['contact_time_s']):.2f} s")
-        parts += object_outcome(rollout)
-        if out.get("fallen"):
-            parts.append("fell")
         self.outcome.content = (f"Rollout of checkpoint #{checkpoint_id} on "
-                                f"{skill['name']}: " + " · ".join(parts))
+                                f"{skill['name']}: " + outcome_text(rollout))
+        self._start_playback(skill)
+
+    def _replay_stored(self, _e: Any) -> None:
+        """Replay a stored rollout as it was recorded: a read, so open to every role."""
+        r = self._stored.get(self.stored.value)
+        if r is None:
+            raise ValueError("choose a checkpoint and one of its stored rollouts")
+        v = self.view
+        with v.studio.session() as s:
+            rollout = data.stored_rollout(s, v.studio.settings, r["id"])
+        skill = self._skill_by_id(rollout["skill_id"])
+        if skill is None and not rollout.get("robot"):
+            raise ValueError(f"rollout #{r['id']}: its skill {rollout['skill_id']} was deleted "
+                             "and the rollout does not name its robot")
+        self._rollout = rollout
+        self._rollout_skill = skill
+        self.last_rollout = rollout
+        self.outcome.content = (f"Replaying stored rollout #{r['id']} of checkpoint "
+                                f"#{rollout['checkpoint_id']} on {rollout.get('skill')}: "
+                                + outcome_text(rollout))
         self._start_playback(skill)
 
     def _start_playback(self, skill: dict[str, Any] | None = None) -> None:
@@ -198,7 +239,7 @@ class ReplayPanel:
         if r is None:
             raise ValueError("run a rollout first")
         v = self.view
-        skill = skill or self._skills.get(self.skill.value)
+        skill = skill or self._rollout_skill
         assets = v.studio.robot(r.get("robot") or skill["robot"])
         player = MotionPlayer(assets.model, np.asarray(r["root_pos"]), np.asarray(r["root_quat"]),
                               np.asarray(r["joint_pos"]), r["joint_names"],
@@ -321,6 +362,22 @@ class ReplayPanel:
             self.eval_md.content = job_progress("Evaluation", job)
             return
         self.eval_md.content = evaluation_table(job.get("result") or {})
+
+
+def outcome_text(rollout: dict[str, Any]) -> str:
+    """A rollout's outcome in one line: success, contact error, approach, imitation, object."""
+    out = rollout.get("outcome") or {}
+    parts = [f"**{'success' if out.get('success') else 'miss'}**"]
+    for key, name in (("error_m", "contact error"), ("min_dist_m", "closest approach"),
+                      ("imitation_error_m", "imitation error")):
+        if out.get(key) is not None:
+            parts.append(f"{name} {float(out[key]):.3f} m")
+    if rollout.get("contact_time_s") is not None:
+        parts.append(f"contact at {float(rollout['contact_time_s']):.2f} s")
+    parts += object_outcome(rollout)
+    if out.get("fallen"):
+        parts.append("fell")
+    return " · ".join(parts)
 
 
 def object_outcome(rollout: dict[str, Any]) -> list[str]:
