@@ -30,8 +30,11 @@ def _plain(value: Any) -> Any:
 
 def build_checkpoint(*, iteration: int, actor: dict, critic: dict, optimizer: dict,
                      env_config: dict, ppo_config: dict, robot: str, skills: list[dict],
-                     obs_layout: dict, num_actions: int, obs_dims: dict[str, int]) -> dict:
-    return {
+                     obs_layout: dict, num_actions: int, obs_dims: dict[str, int],
+                     deployment: dict | None = None) -> dict:
+    """``deployment``: the robot profile as trained (skills.train.export.deployment_data);
+    checkpoints written before it existed lack it and export with a note."""
+    out = {
         "format": FORMAT,
         "iteration": int(iteration),
         "actor_state_dict": actor,
@@ -45,6 +48,9 @@ def build_checkpoint(*, iteration: int, actor: dict, critic: dict, optimizer: di
         "num_actions": int(num_actions),
         "obs_dims": dict(obs_dims),
     }
+    if deployment is not None:
+        out["deployment"] = _plain(deployment)
+    return out
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -94,14 +100,7 @@ def load_policy(path: str | Path):
 
 
 def export_onnx(checkpoint: str | Path, out_path: str | Path) -> Path:
-    """Export the deterministic actor (normaliser included) to ONNX: input ``obs``,
-    output ``actions``."""
-    ckpt = load_checkpoint(checkpoint)
-    module = actor_model(ckpt).as_onnx()  # rsl-rl-lib 5.5.2 dropped its verbose flag
-    module.eval()
-    out_path = Path(out_path)
-    torch.onnx.export(module, module.get_dummy_inputs(), str(out_path), export_params=True,
-                      opset_version=18, input_names=["obs"], output_names=["actions"],
-                      dynamic_axes={"obs": {0: "batch"}, "actions": {0: "batch"}},
-                      dynamo=False)
-    return out_path
+    """Export the deterministic actor to ONNX with deployment metadata (skills.train.export)."""
+    from skills.train.export import export_onnx as export
+
+    return export(checkpoint, out_path)

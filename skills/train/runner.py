@@ -22,6 +22,7 @@ from skills.robots.base import Robot
 from skills.skill import Skill
 from skills.train.checkpoint import build_checkpoint, load_checkpoint
 from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
+from skills.train.export import deployment_data
 
 RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
@@ -157,7 +158,8 @@ class Trainer:
             env_config=self.env_cfg.to_dict(), ppo_config=ppo_to_dict(self.ppo),
             robot=self.robot.name, skills=[s.to_dict() for s in self.skills],
             obs_layout=self.env.observation_layout(), num_actions=self.env.num_actions,
-            obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()})
+            obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()},
+            deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu()))
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
