@@ -101,6 +101,9 @@ class Config(BaseModel):
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)
+    max_minutes: float | None = Field(None, gt=0.0, le=10_080.0, description="wall-clock "
+                                      "budget in minutes: training stops after it with a "
+                                      "final checkpoint and succeeds", **_num)
     nthread: int = Field(0, ge=0, le=256, description="physics threads; 0 = one per core")
     solver_iterations: int = Field(0, ge=0, le=1000, description="constraint-solver "
                                    "iteration cap of the physics; 0 = the robot model's own")
