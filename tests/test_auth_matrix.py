@@ -33,6 +33,7 @@ WHO: dict[tuple[str, str], set[str]] = {
     ("GET", "/artifacts/{artifact_id}/file"): READ,
     ("GET", "/checkpoints/{checkpoint_id}"): READ,
     ("GET", "/checkpoints/{checkpoint_id}/file"): READ,
+    ("GET", "/checkpoints/{checkpoint_id}/onnx"): READ,
     ("GET", "/checkpoints/{checkpoint_id}/rollouts"): READ,
     ("POST", "/checkpoints/{checkpoint_id}/rollouts"): COACH,
     ("POST", "/checkpoints/{checkpoint_id}/evaluate"): COACH,

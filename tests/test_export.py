@@ -6,6 +6,7 @@ control rate, skills and goal encoding). A tiny real PPO run on CPU: about 10 s.
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -108,3 +109,129 @@ def test_an_old_checkpoint_exports_with_a_note(run) -> None:
     assert "predates" in meta["metadata_note"]
     assert meta["joint_names"].split(",") == list(trainer.robot.joint_names)
     assert np.allclose(_floats(meta["action_scale"]), trainer.env.action_scale.numpy())
+
+
+# --- through the server: REST, CLI and the studio --------------------------------------------
+
+def _hand_job(server, w) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+    """(worker id, job id): a job of a kind no fixture worker serves, claimed by hand, so the
+    test can upload the checkpoints it trained in-process through the worker protocol."""
+    wid = w.post("worker/register", json={"name": "export-test", "kinds": ["test_files"]}
+                 ).json()["id"]
+    with server.client("coach") as c:
+        job = c.post("jobs", json={"kind": "test_files", "config": {}}).json()
+    for _ in range(50):  # older queued jobs of that kind may come first; finish them
+        got = w.post("worker/claim", json={"worker_id": wid, "kinds": ["test_files"]}
+                     ).json()["job"]
+        assert got is not None
+        if got["id"] == job["id"]:
+            return wid, job["id"]
+        w.post(f"worker/jobs/{got['id']}/finish", json={"worker_id": wid, "status": "failed",
+                                                         "error": "cleanup"})
+    raise AssertionError("could not claim the job")
+
+
+def _upload_checkpoint(w, wid: int, job_id: int, content: bytes, iteration: int) -> int:  # type: ignore[no-untyped-def]
+    r = w.post(f"worker/jobs/{job_id}/artifacts",
+               data={"worker_id": str(wid), "kind": "checkpoint", "name": "policy.pt",
+                     "meta": json.dumps({"iteration": iteration})},
+               files={"file": ("policy.pt", content, "application/octet-stream")})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def test_onnx_over_rest_and_cli(run, sqlite_server, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from app.cli import main as studio
+    from tests.helpers import problem
+
+    trainer, path, _ = run
+    server = sqlite_server
+    with server.client("worker") as w:
+        wid, job_id = _hand_job(server, w)
+        cid = _upload_checkpoint(w, wid, job_id, path.read_bytes(), 2)
+        broken = _upload_checkpoint(w, wid, job_id, b"not a checkpoint", 0)
+        w.post(f"worker/jobs/{job_id}/finish", json={"worker_id": wid, "status": "succeeded"})
+
+    with server.client(server.token("viewer")) as c:  # a download: readers may
+        first = c.get(f"checkpoints/{cid}/onnx")
+        assert first.status_code == 200, first.text + server.log_tail()
+        assert first.headers["content-type"] == "application/octet-stream"
+        disposition = first.headers["content-disposition"]
+        assert disposition.startswith(f'attachment; filename="policy-c{cid}-it2.onnx"')
+        again = c.get(f"checkpoints/{cid}/onnx")
+        assert again.content == first.content
+        arts = c.get(f"jobs/{job_id}/artifacts", params={"kind": "onnx"}).json()["items"]
+        assert len(arts) == 1 and arts[0]["meta"]["checkpoint_id"] == cid  # exported once
+        assert c.get(f"artifacts/{arts[0]['id']}/file").content == first.content
+        p = problem(c.get(f"checkpoints/{broken}/onnx"), 422)
+        assert f"checkpoint {broken} cannot be exported" in p["detail"]
+        problem(c.get("checkpoints/2147483647/onnx"), 404)
+        problem(c.get("checkpoints/0/onnx"), 422)
+    (tmp_path / "got.onnx").write_bytes(first.content)
+    meta = read_metadata(tmp_path / "got.onnx")
+    assert meta["joint_names"].split(",") == list(trainer.robot.joint_names)
+
+    out = tmp_path / "cli" / "policy.onnx"
+    rc = studio(["export", str(cid), "-o", str(out), "--server", server.url,
+                 "--token", server.token("viewer")])
+    assert rc == 0 and out.read_bytes() == first.content
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.strip().splitlines()[-1])["path"] == str(out)
+    assert f"{len(trainer.robot.joint_names)} joints" in captured.err
+    with pytest.raises(SystemExit, match="404"):
+        studio(["export", "2147483647", "-o", str(tmp_path / "x.onnx"), "--server",
+                server.url, "--token", server.token("viewer")])
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def _wait_option(tab, label: str, option: str, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while option not in tab.control(label)["props"].get("options", ()):
+        assert time.monotonic() < deadline, tab.control(label)
+        time.sleep(0.1)
+
+
+def test_replay_panel_offers_the_onnx_file(run, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The studio in-process, a tab over a plain websocket: Export ONNX sends the file."""
+    from app.services.checkpoints import add_checkpoint
+    from storage.blobs import BlobStore
+    from storage.models import Job
+    from tests.studio_ws import RawTab
+    from tests.viewer_env import make_env, sign_in
+
+    _, path, _ = run
+    gen = make_env(tmp_path, monkeypatch)
+    env = next(gen)
+    try:
+        sha, size = BlobStore(env.settings.blob_dir).put_file(path)
+        with env.db.session() as s:
+            job = Job(kind="train", status="succeeded", config={}, skill_ids=[])
+            s.add(job)
+            s.flush()
+            job_id = job.id
+            cid = add_checkpoint(s, job_id, 2, sha, size, "policy.pt").id
+        env.studio.refresh()
+        tab = RawTab(env.base.replace("http://", "ws://") + "/studio",
+                     sign_in(env.url, env.token), env.base)
+        try:
+            tab.show()
+            _wait_option(tab, "Training job", f"#{job_id} succeeded")
+            tab.set_value("Training job", f"#{job_id} succeeded")
+            _wait_option(tab, "Checkpoint", f"#{cid} iteration 2")
+            tab.set_value("Checkpoint", f"#{cid} iteration 2")
+            tab.click("Export ONNX")
+            tab.wait_markdown(rf"Exported checkpoint #{cid}: policy-c{cid}-it2\.onnx", 60)
+            msgs = tab.snapshot()
+            (start,) = [m for m in msgs if m["type"] == "FileTransferStartDownload"]
+            assert start["filename"] == f"policy-c{cid}-it2.onnx"
+            parts = [m for m in msgs if m["type"] == "FileTransferPart"
+                     and m["transfer_uuid"] == start["transfer_uuid"]]
+            content = b"".join(m["content"] for m in sorted(parts,
+                                                            key=lambda m: m["part_index"]))
+            assert len(content) == start["size_bytes"]
+            (tmp_path / "studio.onnx").write_bytes(content)
+            assert read_metadata(tmp_path / "studio.onnx")["robot"] == "humanoid_racket"
+        finally:
+            tab.close()
+    finally:
+        gen.close()

@@ -1,14 +1,20 @@
-"""Checkpoints (from train jobs) and other job artifacts."""
+"""Checkpoints (from train jobs) and other job artifacts; a checkpoint's ONNX export."""
 
 from __future__ import annotations
 
+import tempfile
+import threading
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.api.schemas import ArtifactOut, CheckpointOut
-from app.errors import NotFound
+from app.errors import NotFound, Unprocessable
+from storage.blobs import BlobStore
 from storage.models import Artifact, Checkpoint, Job
 
 from .pagination import page
@@ -79,3 +85,54 @@ def list_artifacts(session: Session, job_id: int | None = None, kind: str | None
 
 def artifact_to_dict(row: Artifact) -> dict[str, Any]:
     return ArtifactOut.model_validate(row).model_dump()
+
+
+ONNX = "onnx"
+_exporting = threading.Lock()  # one export at a time: a second request finds the first's
+
+
+def _onnx_artifact(session: Session, blobs: BlobStore, ckpt: Checkpoint) -> Artifact | None:
+    rows = session.execute(select(Artifact).where(Artifact.kind == ONNX,
+                                                  Artifact.job_id == ckpt.job_id)
+                           .order_by(Artifact.id.desc())).scalars()
+    return next((r for r in rows if (r.meta or {}).get("checkpoint_id") == ckpt.id
+                 and blobs.exists(r.blob_sha)), None)
+
+
+def onnx_export(session_scope: Callable[[], AbstractContextManager[Session]], blobs: BlobStore,
+                checkpoint_id: int) -> tuple[str, str]:
+    """(blob sha, file name) of the checkpoint's ONNX policy: exported once, on first request,
+    and kept as an ``onnx`` artifact of its job that later requests reuse. ``session_scope``
+    opens a committed unit of work (``Database.session``, the studio's ``session``); the
+    export runs outside any transaction."""
+    from skills.robots import RobotError
+    from skills.train.checkpoint import CheckpointError
+    from skills.train.export import FORMAT, export_onnx
+
+    with session_scope() as session:
+        ckpt = get_checkpoint(session, checkpoint_id)
+        job_id, iteration, sha = ckpt.job_id, ckpt.iteration, ckpt.blob_sha
+        found = _onnx_artifact(session, blobs, ckpt)
+        if found is not None:
+            return found.blob_sha, found.name
+    source = blobs.path(sha)
+    if not source.is_file():
+        raise NotFound(f"the file of checkpoint {checkpoint_id} is missing from the blob store")
+    name = f"policy-c{checkpoint_id}-it{iteration}.onnx"
+    with _exporting:
+        with session_scope() as session:
+            found = _onnx_artifact(session, blobs, get_checkpoint(session, checkpoint_id))
+            if found is not None:
+                return found.blob_sha, found.name
+        with tempfile.TemporaryDirectory(prefix="onnx-") as tmp:
+            try:
+                out = export_onnx(source, Path(tmp) / name)
+            except (CheckpointError, RobotError, ValueError, KeyError, TypeError) as exc:
+                raise Unprocessable(f"checkpoint {checkpoint_id} cannot be exported to ONNX: "
+                                    f"{exc}") from exc
+            onnx_sha, size = blobs.put_file(out)
+        with session_scope() as session:
+            add_artifact(session, job_id, ONNX, name, onnx_sha, size,
+                         meta={"checkpoint_id": checkpoint_id, "iteration": iteration,
+                               "format": FORMAT})
+    return onnx_sha, name

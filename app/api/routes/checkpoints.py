@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse
 
 from app.api.auth import ReaderDep
-from app.api.deps import SessionDep, blob_file
+from app.api.deps import SessionDep, StateDep, blob_file
 from app.api.routes.artifacts import FILE
 from app.api.schemas import AUTHED, CheckpointOut, CheckpointPage, Cursor, IdPath, Limit, problems
 from app.services import checkpoints
@@ -36,3 +36,14 @@ def checkpoint_file(checkpoint_id: IdPath, request: Request, session: SessionDep
     row = checkpoints.get_checkpoint(session, checkpoint_id)
     return blob_file(request, row.blob_sha, f"checkpoint {checkpoint_id}",
                      row.name or f"checkpoint-{checkpoint_id}.pt")
+
+
+@router.get("/checkpoints/{checkpoint_id}/onnx", response_class=FileResponse,
+            summary="The checkpoint's policy as ONNX, with deployment metadata",
+            responses={**FILE, **problems(404, 422)})
+def checkpoint_onnx(checkpoint_id: IdPath, request: Request, state: StateDep,
+                    _: ReaderDep) -> FileResponse:
+    """Exported on the first request and kept as an ``onnx`` artifact (later ones reuse it);
+    the file's ``metadata_props`` describe joints, gains, actions, observations and skills."""
+    sha, name = checkpoints.onnx_export(state.db.session, state.blobs, checkpoint_id)
+    return blob_file(request, sha, f"checkpoint {checkpoint_id}'s ONNX export", name)

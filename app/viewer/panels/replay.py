@@ -36,6 +36,8 @@ class ReplayPanel:
         g = view.guard
         self.job = gui.add_dropdown("Training job", options=(NONE,))
         self.checkpoint = gui.add_dropdown("Checkpoint", options=(NONE,))
+        self.export = gui.add_button("Export ONNX")
+        self.export_md = gui.add_markdown("")
         self.skill = gui.add_dropdown("Replay skill", options=(NONE,))
         self.target = gui.add_vector3("Target (m)", initial_value=(0.0, 0.0, 1.0), step=0.01)
         self.sample = gui.add_button("Sample target")
@@ -58,6 +60,7 @@ class ReplayPanel:
         self.play.on_click(g(lambda _e: self._start_playback()))
         self.replay_stored.on_click(g(self._replay_stored))
         self.evaluate.on_click(g(self._evaluate))
+        self.export.on_click(g(self._export))
         self._jobs: dict[str, dict[str, Any]] = {}
         self._cks: dict[str, dict[str, Any]] = {}
         self._skills: dict[str, dict[str, Any]] = {}
@@ -76,6 +79,7 @@ class ReplayPanel:
         self._syncing = False
         self._rng = np.random.default_rng(1)
         self.last_rollout: dict[str, Any] | None = None
+        self.last_export: tuple[str, int] | None = None  # (file name, bytes) sent last
         self.played_frames = 0
 
     # --- lists -------------------------------------------------------------------------------
@@ -191,6 +195,29 @@ class ReplayPanel:
             raise ValueError("choose the skill to replay")
         targets = Skill.from_dict(sk).sample_goals(1, self._rng)
         self._set_target(targets.position[0])
+
+    # --- export ------------------------------------------------------------------------------
+
+    def _export(self, _e: Any) -> None:
+        """The selected checkpoint as ONNX, offered to the browser: a read (every role), as
+        GET /checkpoints/{id}/onnx, exported once and then served from its stored artifact."""
+        ck = self.selected_checkpoint()
+        self.export_md.content = f"Exporting checkpoint #{ck['id']} to ONNX..."
+        threading.Thread(target=self.view.guard(self._export_thread), args=(ck["id"],),
+                         daemon=True).start()
+
+    def _export_thread(self, checkpoint_id: int) -> None:
+        from app.services.checkpoints import onnx_export
+        from storage.blobs import BlobStore
+
+        v = self.view
+        blobs = BlobStore(v.studio.settings.blob_dir)
+        sha, name = onnx_export(v.studio.session, blobs, checkpoint_id)
+        content = blobs.path(sha).read_bytes()
+        v.client.send_file_download(name, content, save_immediately=True)
+        self.last_export = (name, len(content))
+        self.export_md.content = (f"Exported checkpoint #{checkpoint_id}: {name} "
+                                  f"({len(content) / 1024:.0f} KiB), sent to the browser")
 
     # --- rollout -----------------------------------------------------------------------------
 
