@@ -1,11 +1,13 @@
 """From a ``train`` job config (app/jobkinds/train.py, already validated) to a training run.
 
 Shared by the worker handler and ``studio train``: builds the EnvConfig/PPOConfig, the
-Trainer, resumes from a checkpoint when given, and calls back after every iteration.
+Trainer, resumes from a checkpoint when given, calls back after every iteration, writes
+TensorBoard event files and keeps to the wall-clock budget ``max_minutes``.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
@@ -24,6 +26,7 @@ from skills.train.config import PPOConfig
 from skills.train.runner import Trainer
 
 PPO_FIELDS = {f.name for f in fields(PPOConfig)}
+TB_DIR = "tensorboard"  # the TensorBoard event files of a run, under its workdir
 
 
 def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> EnvConfig:
@@ -63,15 +66,30 @@ def ppo_config(config: dict[str, Any]) -> PPOConfig:
     return PPOConfig(**ppo)
 
 
+def _writer(logdir: Path):  # type: ignore[no-untyped-def]
+    """rsl-rl's TensorBoard writer (torch.utils.tensorboard); None where it is not installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is an optional dependency of torch
+        return None
+    return SummaryWriter(log_dir=str(logdir), flush_secs=30)
+
+
 def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, Any],
                  workdir: Path,
                  on_iteration: Callable[[int, dict[str, float]], bool],
                  on_checkpoint: Callable[[Path, int, dict[str, float]], None],
                  resume_from: Path | None = None) -> dict[str, Any]:
     """Train to ``config["iterations"]``; checkpoint every ``checkpoint_interval`` and at the
-    end (also when ``on_iteration`` asks to stop, so no finished iteration is lost)."""
+    end, also when the wall-clock budget ``max_minutes`` (counted from this call) runs out.
+    Every iteration's metrics also go to TensorBoard event files in ``workdir/TB_DIR``
+    (flushed before each checkpoint is handed to ``on_checkpoint``). ``stop_reason`` of the
+    result: ``iterations``, ``max_minutes`` or ``cancelled`` (``on_iteration`` said stop)."""
+    started = time.monotonic()
+    budget_s = float(config["max_minutes"]) * 60.0 if config.get("max_minutes") else None
     robot = get_robot(config["robot"])
     trainer = Trainer(robot, skills, motions, env_config(config, skills), ppo_config(config))
+    writer = _writer(Path(workdir) / TB_DIR)
     try:
         start = trainer.resume(resume_from) if resume_from is not None else 0
         total = int(config["iterations"])
@@ -82,22 +100,33 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
         def save(it: int) -> None:
             nonlocal saved
             path = trainer.save(Path(workdir) / f"checkpoint_{it:06d}.pt")
+            if writer is not None:
+                writer.flush()
             on_checkpoint(path, it, last)
             saved = it
 
-        stopped = False
+        reason = "iterations"
         while trainer.iteration < total:
             last = trainer.iterate()
             it = trainer.iteration
+            if writer is not None:
+                for key, value in last.items():
+                    writer.add_scalar(key, value, it)
             keep_going = on_iteration(it, last)
             if it % interval == 0 or it == total:
                 save(it)
             if keep_going is False:
-                stopped = True
+                reason = "cancelled"
                 break
-        if saved != trainer.iteration and not stopped:
+            if budget_s is not None and time.monotonic() - started >= budget_s:
+                reason = "max_minutes"
+                break
+        if saved != trainer.iteration and reason != "cancelled":
             save(trainer.iteration)
-        return {"iterations": trainer.iteration, "resumed_from": start, "stopped": stopped,
-                "final_metrics": last}
+        return {"iterations": trainer.iteration, "resumed_from": start,
+                "stopped": reason == "cancelled", "stop_reason": reason,
+                "elapsed_s": round(time.monotonic() - started, 3), "final_metrics": last}
     finally:
+        if writer is not None:
+            writer.close()
         trainer.close()

@@ -2,8 +2,10 @@
 
 Every iteration's metrics (each reward term, episode length, success rate, target error,
 env-steps/s, PPO losses) go to the server; checkpoints are uploaded at the configured
-interval and at the end. Cancellation is checked after every iteration. A requeued job
-resumes from its latest checkpoint and continues the iteration count.
+interval and at the end, and with them the run's TensorBoard event files (kind
+``tensorboard``; a later upload of a file supersedes the earlier). Cancellation is checked
+after every iteration. A requeued job resumes from its latest checkpoint and continues the
+iteration count.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 KIND = "train"
+TB_KIND = "tensorboard"
 
 
 def _fetch(ctx, skill_ids: list[int]) -> tuple[list, list]:
@@ -37,6 +40,25 @@ def _fetch(ctx, skill_ids: list[int]) -> tuple[list, list]:
             raise JobFailed(f"motion {skill.motion_id} of skill {sid}: {exc}") from exc
         skills.append(skill)
     return skills, motions
+
+
+def upload_logs(ctx, iteration: int, sent: dict[str, int]) -> int:
+    """Upload the run's TensorBoard event files (kind ``tensorboard``) that grew since they
+    were last sent (``sent``: name -> size, updated); returns how many went up."""
+    from skills.train.job import TB_DIR
+
+    folder = Path(ctx.workdir) / TB_DIR
+    files = sorted(p for p in folder.glob("events.out.tfevents.*") if p.is_file()) \
+        if folder.is_dir() else []
+    count = 0
+    for path in files:
+        size = path.stat().st_size
+        if sent.get(path.name) == size:
+            continue
+        ctx.upload_artifact(path, TB_KIND, path.name, meta={"iteration": iteration})
+        sent[path.name] = size
+        count += 1
+    return count
 
 
 def run(ctx) -> dict[str, Any]:
@@ -66,18 +88,22 @@ def run(ctx) -> dict[str, Any]:
         ctx.flush_progress()  # also fetches the cancel flag
         return not ctx.cancelled()
 
+    sent: dict[str, int] = {}  # event files uploaded: name -> size
+
     def on_checkpoint(path: Path, it: int, metrics: dict[str, float]) -> None:
         meta = {"iteration": it, "robot": cfg["robot"], "skill_ids": list(ctx.skill_ids)}
         for k in ("success_rate", "target_error_m", "reward/total"):
             if k in metrics and math.isfinite(metrics[k]):
                 meta[k] = metrics[k]
         ctx.upload_artifact(path, "checkpoint", path.name, meta=meta)
+        upload_logs(ctx, it, sent)
 
     try:
         result = run_training(skills, motions, cfg, ctx.workdir, on_iteration, on_checkpoint,
                               resume_from=resume)
     except (RobotError, ValueError) as exc:
         raise JobFailed(str(exc)) from exc
+    upload_logs(ctx, result["iterations"], sent)  # the writer is closed: the files are complete
     final = {k: v for k, v in result.pop("final_metrics").items() if math.isfinite(v)}
     result["final"] = {k: final[k] for k in ("success_rate", "target_error_m", "reward/total",
                                              "episode_length_s", "env_steps_per_s")
