@@ -185,17 +185,27 @@ def cmd_open(args: argparse.Namespace) -> int:
 def cmd_worker(args: argparse.Namespace) -> int:
     from app.settings import get_settings
     from worker.loop import Worker, WorkerConfig
+    from worker.resources import ResourceError, advertised, detect
 
     token = args.token or os.environ.get(TOKEN_ENV)
     if not token:
         print("studio worker: a worker token is needed (--token or STUDIO_TOKEN)",
               file=sys.stderr)
         return 2
+    try:
+        backends = ([b for b in args.backends.split(",") if b]
+                    if args.backends is not None else None)
+        resources = advertised(detect(), cpus=args.cpus, gpus=args.gpus, device=args.device,
+                               backends=backends)
+    except ResourceError as exc:
+        print(f"studio worker: {exc}", file=sys.stderr)
+        return 2
     cfg = WorkerConfig(server=args.server, token=token,
                        kinds=[k for k in (args.kinds or "").split(",") if k] or None,
                        concurrency=args.concurrency,
                        extra_modules=get_settings().extra_modules,
-                       claim_wait_s=args.claim_wait, max_jobs=args.max_jobs)
+                       claim_wait_s=args.claim_wait, max_jobs=args.max_jobs,
+                       resources=resources)
     if args.name:
         cfg.name = args.name
     if args.workdir:
@@ -345,6 +355,16 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--workdir", default=None,
                    help="root of the job folders (default $TMPDIR/studio-worker-<uid>); the "
                    "folders of killed workers there are removed at start")
+    w.add_argument("--cpus", type=int, default=None,
+                   help="CPU cores to advertise (default: all this process may use)")
+    w.add_argument("--gpus", type=int, default=None,
+                   help="advertise the first N CUDA devices (default: all; 0: none, the "
+                   "worker then claims no cuda job)")
+    w.add_argument("--device", choices=["cpu", "cuda"], default=None,
+                   help="cpu: advertise no GPU; cuda: refuse to start without one")
+    w.add_argument("--backends", default=None,
+                   help="comma-separated physics backends to advertise, among those "
+                   "available (mujoco; mjwarp where mujoco_warp imports and a GPU exists)")
     w.add_argument("--claim-wait", type=float, default=5.0, help="long-poll seconds")
     w.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
     w.add_argument("--parent-pid", type=int, default=None,

@@ -121,6 +121,9 @@ class Worker(Base):
     name: Mapped[str] = mapped_column(String(200))
     hostname: Mapped[str | None] = mapped_column(String(200), nullable=True)
     kinds: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    # what it can run ({cpus, gpus: [{name, memory_mib}], backends}); null: registered
+    # before resources were reported, treated as cpu-only "mujoco" (storage.queue.Resources)
+    resources: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     token_id: Mapped[int | None] = mapped_column(
         ForeignKey("api_tokens.id", ondelete="SET NULL"), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
@@ -139,6 +142,12 @@ class Job(Base):
     status: Mapped[str] = mapped_column(String(16), default="queued")
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     skill_ids: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    # what the job needs of its worker, derived from its config at enqueue (job kind's
+    # ``needs``); plain columns so that the claim filters them in SQL on both databases
+    needs_device: Mapped[str] = mapped_column(String(8), default="cpu", server_default="cpu")
+    needs_backend: Mapped[str] = mapped_column(String(32), default="mujoco",
+                                               server_default="mujoco")
+    needs_gpu_mib: Mapped[int | None] = mapped_column(Integer, nullable=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     message: Mapped[str | None] = mapped_column(Text, nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -156,6 +165,12 @@ class Job(Base):
     started_at: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
     updated_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, onupdate=utcnow)
+
+    @property
+    def needs(self) -> dict[str, Any]:
+        """The job's needs as the API shows them (``JobNeeds``)."""
+        return {"device": self.needs_device or "cpu", "backend": self.needs_backend or "mujoco",
+                "min_gpu_memory_mib": self.needs_gpu_mib}
 
 
 class JobMetric(Base):

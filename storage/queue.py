@@ -10,16 +10,23 @@ a lease expires (the worker died or lost its network) the job returns to the que
 attempt recorded in ``history``, until ``max_attempts`` is reached: then it fails with the
 reason. Cancelling a running job sets ``cancel_requested``; the worker sees it in its next
 heartbeat answer, stops the job and reports ``cancelled``.
+
+Scheduling by resources: a job records what it needs (``Needs``: device, physics backend, a
+minimum GPU memory), a worker what it has (``Resources``, given at registration). The claim
+filters both in SQL, in the same statement that locks the row, so it stays one indexed
+``LIMIT 1`` query: the backend among the worker's, and a ``cuda`` job only for a worker with a
+GPU of enough memory. ``waiting_reason`` says why no live worker can run a queued job.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session
 
 from storage.models import FINAL_STATES, Job, Worker, utcnow
@@ -37,10 +44,137 @@ def _iso(t: datetime | None) -> str | None:
     return t.isoformat() + "Z" if t else None
 
 
+DEVICES = ("cpu", "cuda")
+DEFAULT_BACKEND = "mujoco"
+
+
+@dataclass(frozen=True)
+class Needs:
+    """What a job needs of the worker that runs it (derived from its config at enqueue)."""
+
+    device: str = "cpu"
+    backend: str = DEFAULT_BACKEND
+    min_gpu_memory_mib: int | None = None  # only for device "cuda"
+
+    def __post_init__(self) -> None:
+        if self.device not in DEVICES:
+            raise ValueError(f"device must be one of {', '.join(DEVICES)}, not {self.device!r}")
+        if self.min_gpu_memory_mib is not None and self.device != "cuda":
+            raise ValueError("min_gpu_memory_mib applies to device 'cuda' only")
+
+
+@dataclass(frozen=True)
+class Gpu:
+    name: str
+    memory_mib: int
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What a worker advertised at registration; ``None`` (registered without) reads as a
+    cpu-only worker that runs "mujoco"."""
+
+    cpus: int | None = None
+    gpus: tuple[Gpu, ...] = ()
+    backends: tuple[str, ...] = (DEFAULT_BACKEND,)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any] | None) -> Resources:
+        if not data:
+            return cls()
+        gpus = tuple(Gpu(str(g.get("name", "")), int(g.get("memory_mib", 0)))
+                     for g in data.get("gpus") or [])
+        backends = data.get("backends")
+        return cls(cpus=data.get("cpus"), gpus=gpus,
+                   backends=tuple(backends) if backends is not None else (DEFAULT_BACKEND,))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"cpus": self.cpus, "backends": list(self.backends),
+                "gpus": [{"name": g.name, "memory_mib": g.memory_mib} for g in self.gpus]}
+
+    @property
+    def max_gpu_mib(self) -> int:
+        return max((g.memory_mib for g in self.gpus), default=0)
+
+    def can_run(self, needs: Needs) -> bool:
+        """The Python twin of the claim's SQL filter (``_fits``)."""
+        if needs.backend not in self.backends:
+            return False
+        if needs.device == "cpu":
+            return True
+        return bool(self.gpus) and (needs.min_gpu_memory_mib is None
+                                    or needs.min_gpu_memory_mib <= self.max_gpu_mib)
+
+
+def needs_of(job: Job) -> Needs:
+    return Needs(job.needs_device or "cpu", job.needs_backend or DEFAULT_BACKEND,
+                 job.needs_gpu_mib)
+
+
+def _fits(stmt: Any, resources: Resources) -> Any:
+    """Restrict a select of queued jobs to those ``resources`` can run."""
+    stmt = stmt.where(Job.needs_backend.in_(list(resources.backends)))
+    if not resources.gpus:
+        return stmt.where(Job.needs_device == "cpu")
+    return stmt.where(or_(Job.needs_device == "cpu", Job.needs_gpu_mib.is_(None),
+                          Job.needs_gpu_mib <= resources.max_gpu_mib))
+
+
+@dataclass(frozen=True)
+class LiveWorker:
+    """A worker seen within the lease: its job kinds (empty: all) and resources."""
+
+    name: str
+    kinds: tuple[str, ...] = ()
+    resources: Resources = field(default_factory=Resources)
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
+def waiting_reason(kind: str, needs: Needs, live: Iterable[LiveWorker]) -> str | None:
+    """Why no live worker can run a queued job of ``kind`` with ``needs``; None when one can.
+
+    The reason names the first need that no worker meets, in the order kind, device, GPU
+    memory, backend (each among the workers that meet the ones before)."""
+    live = list(live)
+    if not live:
+        return "no live worker: none has been seen within the lease (start `studio worker`)"
+    cands = [w for w in live if not w.kinds or kind in w.kinds]
+    if not cands:
+        served = sorted({k for w in live for k in w.kinds})
+        return (f"no live worker runs {kind} jobs ({_count(len(live), 'live worker')}: "
+                f"kinds {', '.join(served)})")
+    if any(w.resources.can_run(needs) for w in cands):
+        return None
+    if needs.device == "cuda":
+        gpu = [w for w in cands if w.resources.gpus]
+        if not gpu:
+            return (f"needs device cuda; no live worker has a GPU "
+                    f"({_count(len(cands), 'worker')}: cpu only)")
+        m = needs.min_gpu_memory_mib
+        if m is not None:
+            big = [w for w in gpu if w.resources.max_gpu_mib >= m]
+            if not big:
+                most = max(w.resources.max_gpu_mib for w in gpu)
+                return (f"needs a GPU with at least {m} MiB; the largest on a live worker "
+                        f"has {most} MiB")
+            gpu = big
+        cands = gpu
+    offered = sorted({b for w in cands for b in w.resources.backends})
+    return (f"needs backend {needs.backend}; no live worker offers it "
+            f"({_count(len(cands), 'worker')} offer: {', '.join(offered) or 'none'})")
+
+
 def enqueue(session: Session, kind: str, config: dict[str, Any], skill_ids: Sequence[int] = (),
-            max_attempts: int = 3, created_by: int | None = None) -> Job:
+            max_attempts: int = 3, created_by: int | None = None,
+            needs: Needs | None = None) -> Job:
+    needs = needs or Needs()
     job = Job(kind=kind, status="queued", config=dict(config), skill_ids=list(skill_ids),
-              max_attempts=max_attempts, created_by=created_by, history=[])
+              max_attempts=max_attempts, created_by=created_by, history=[],
+              needs_device=needs.device, needs_backend=needs.backend,
+              needs_gpu_mib=needs.min_gpu_memory_mib)
     session.add(job)
     session.flush()
     return job
@@ -92,13 +226,18 @@ def reap_expired(session: Session, now: datetime | None = None) -> list[int]:
 
 
 def claim(session: Session, worker_id: int, kinds: Sequence[str] | None,
-          lease_s: float) -> Job | None:
-    """Give the oldest queued job of the given kinds to the worker, or None."""
+          lease_s: float, resources: Resources | None = None) -> Job | None:
+    """Give the worker the oldest queued job of the given kinds that its resources can run
+    (``resources``: default the worker row's), or None."""
     now = utcnow()
     reap_expired(session, now)
+    if resources is None:
+        row = session.get(Worker, worker_id)
+        resources = Resources.from_json(row.resources if row is not None else None)
     stmt = select(Job).where(Job.status == "queued")
     if kinds:
         stmt = stmt.where(Job.kind.in_(list(kinds)))
+    stmt = _fits(stmt, resources)
     stmt = stmt.order_by(Job.id).limit(1).with_for_update(skip_locked=True)
     job = session.execute(stmt).scalar_one_or_none()
     if job is None:

@@ -28,6 +28,7 @@ import httpx
 from worker.child import run_child
 from worker.context import ServerError, api_client, raise_for_problem
 from worker.handlers import discover
+from worker.resources import detect
 from worker.workroot import WorkRoot, default_root
 
 log = logging.getLogger("studio.worker")
@@ -46,6 +47,8 @@ class WorkerConfig:
     kill_grace_s: float = 3.0
     extra_modules: list[str] = field(default_factory=list)
     max_jobs: int | None = None  # stop after this many jobs (tests, batch use)
+    # what the registration advertises (worker.resources); None: detected on this machine
+    resources: dict[str, Any] | None = None
 
 
 def exit_reason(code: int | None) -> str:
@@ -76,6 +79,7 @@ class Worker:
             self.kinds = sorted(self.handlers)
         if not self.kinds:
             raise ValueError("no job handlers installed")
+        self.resources = config.resources if config.resources is not None else detect()
         self.stop = threading.Event()
         self.worker_id: int | None = None
         self.lease_s = 30.0
@@ -101,12 +105,15 @@ class Worker:
             try:
                 resp = client.post("worker/register", json={
                     "name": self.config.name[:200], "hostname": socket.gethostname()[:200],
-                    "kinds": self.kinds})
+                    "kinds": self.kinds, "resources": self.resources})
                 raise_for_problem(resp)
                 body = resp.json()
                 self.worker_id, self.lease_s = body["id"], float(body["lease_s"])
-                log.info("registered as worker %s (%s), kinds %s", self.worker_id,
-                         self.config.name, self.kinds)
+                gpus = ", ".join(f"{g['name']} {g['memory_mib']} MiB"
+                                 for g in self.resources["gpus"]) or "none"
+                log.info("registered as worker %s (%s), kinds %s; %s cores, GPUs: %s, "
+                         "backends %s", self.worker_id, self.config.name, self.kinds,
+                         self.resources.get("cpus"), gpus, self.resources["backends"])
                 return
             except ServerError as exc:
                 if exc.status in (401, 403):

@@ -175,6 +175,15 @@ class MetricsPage(BaseModel):
     items: list[MetricOut]
 
 
+class JobNeeds(Out):
+    """What a job needs of its worker, derived from its config when it was enqueued."""
+
+    device: Literal["cpu", "cuda"]
+    backend: str = Field(examples=["mujoco", "mjwarp"], description="physics backend")
+    min_gpu_memory_mib: int | None = Field(None, description="device cuda: the smallest GPU "
+                                           "memory that will do")
+
+
 class JobOut(Out):
     id: int
     kind: str
@@ -194,6 +203,10 @@ class JobOut(Out):
     worker: str | int | None = Field(None, validation_alias=AliasChoices("worker", "worker_id"),
                                      description="the worker's name (its id if unnamed)")
     history: list[dict[str, Any]]
+    needs: JobNeeds
+    waiting_reason: str | None = Field(None, description="a queued job that no live worker "
+                                       "can run: why (e.g. needs device cuda and no live "
+                                       "worker has a GPU); null otherwise")
 
 
 class JobPage(Page):
@@ -224,16 +237,45 @@ class TokenOut(Out):
 KindName = Annotated[str, Field(min_length=1, max_length=64, pattern=NO_NUL)]
 
 
+BackendName = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,31}$",
+                                   examples=["mujoco", "mjwarp"])]
+
+
+class GpuIn(Strict):
+    name: Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL)]
+    memory_mib: Annotated[int, Field(ge=0, le=10_000_000)]
+
+
+class ResourcesIn(Strict):
+    """What a worker can run; a registration without it is a cpu-only "mujoco" worker."""
+
+    cpus: Annotated[int, Field(ge=1, le=65_536)] | None = None
+    gpus: Annotated[list[GpuIn], Field(max_length=64)] = []
+    backends: Annotated[list[BackendName], Field(min_length=1, max_length=16)] = ["mujoco"]
+
+
 class WorkerRegister(Strict):
     name: Name
     hostname: Annotated[str, Field(max_length=200, pattern=NO_NUL)] | None = None
     kinds: Annotated[list[KindName], Field(max_length=100)] = []
+    resources: ResourcesIn | None = None
 
 
 class WorkerOut(BaseModel):
     id: int
     name: str
     lease_s: float
+
+
+class GpuOut(BaseModel):
+    name: str
+    memory_mib: int
+
+
+class ResourcesOut(BaseModel):
+    cpus: int | None = None
+    gpus: list[GpuOut] = []
+    backends: list[str] = ["mujoco"]
 
 
 class WorkerInfo(Out):
@@ -243,6 +285,8 @@ class WorkerInfo(Out):
     name: str
     hostname: str | None
     kinds: list[str]
+    resources: Annotated[ResourcesOut, BeforeValidator(lambda v: v or {})] = Field(
+        description="what it registered (a worker that registered none: cpu-only mujoco)")
     created_at: Timestamp
     last_seen_at: Timestamp
     seconds_since_seen: float | None = Field(None, description="since the last sign of life")

@@ -3,6 +3,10 @@
 Every module in this package with ``KIND: str`` and ``Config`` (a pydantic v2 model,
 extra="forbid", finite bounded numbers) is a job kind; POST /jobs validates ``config`` with
 it. An optional ``check(session, skill_ids, config)`` does cross-checks against the database.
+What a job needs of its worker (storage.queue.Needs: device, physics backend, minimum GPU
+memory) comes from the normalised config at enqueue: the module's ``needs(config)`` if it has
+one, else the config's ``device``, ``backend`` and ``min_gpu_memory_mib`` keys where present
+(a kind without them needs a cpu worker that runs "mujoco").
 Extra modules (test-only kinds) come from STUDIO_EXTRA_JOB_MODULES, comma-separated.
 """
 
@@ -20,6 +24,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
+from storage.queue import DEFAULT_BACKEND, DEVICES, Needs
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +53,24 @@ class JobKind:
         if check is not None:
             check(session, skill_ids, normalised)
         return normalised
+
+    def needs(self, config: dict[str, Any]) -> Needs:
+        """What a job of this kind with the (normalised) ``config`` needs of its worker."""
+        own = getattr(self.module, "needs", None)
+        if own is not None:
+            return own(config)
+        return config_needs(config)
+
+
+def config_needs(config: dict[str, Any]) -> Needs:
+    """Needs read off the usual config keys: ``device``, ``backend``, ``min_gpu_memory_mib``."""
+    device = config.get("device")
+    device = device if device in DEVICES else "cpu"
+    backend = config.get("backend")
+    backend = backend if isinstance(backend, str) and backend else DEFAULT_BACKEND
+    mib = config.get("min_gpu_memory_mib")
+    mib = mib if isinstance(mib, int) and not isinstance(mib, bool) and device == "cuda" else None
+    return Needs(device=device, backend=backend[:32], min_gpu_memory_mib=mib)
 
 
 def _plain(value: Any) -> Any:

@@ -92,7 +92,10 @@ class Config(BaseModel):
     iterations: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     backend: Literal["mujoco"] = "mujoco"
-    device: Literal["cpu", "cuda"] = "cpu"
+    device: Literal["cpu", "cuda"] = Field("cpu", description="'cuda': only a worker that "
+                                           "registered a GPU claims the job")
+    min_gpu_memory_mib: int | None = Field(None, ge=1, le=10_000_000, description="with "
+                                           "device 'cuda': the worker needs a GPU this large")
     root: Literal["floating", "fixed"] = "floating"
     action_mode: Literal["default", "residual"] = "default"
     action_scale: float = Field(1.0, gt=0.0, le=10.0, **_num)
@@ -123,6 +126,13 @@ class Config(BaseModel):
         default_factory=dict, description="overrides of the declared reward terms' weights and "
         "parameters (<term>_weight, <term>_<param>), e.g. {\"target_pos_weight\": 4.0}")
     randomization: Randomization = Field(default_factory=Randomization)
+
+    @field_validator("min_gpu_memory_mib")
+    @classmethod
+    def _gpu_memory(cls, v: int | None, info: ValidationInfo) -> int | None:
+        if v is not None and info.data.get("device") != "cuda":
+            raise ValueError("min_gpu_memory_mib applies to device 'cuda' only")
+        return v
 
     @field_validator("rewards")
     @classmethod

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import func, select
@@ -12,7 +13,7 @@ from app.api.schemas import JobOut
 from app.errors import Conflict, NotFound, TooManyRequests, Unprocessable
 from app.jobkinds import JobKind
 from storage import queue
-from storage.models import FINAL_STATES, Job, JobMetric, Worker
+from storage.models import FINAL_STATES, Job, JobMetric, Worker, utcnow
 
 from .pagination import page
 
@@ -24,12 +25,43 @@ def get_job(session: Session, job_id: int) -> Job:
     return job
 
 
-def job_to_dict(job: Job, worker_name: str | None = None) -> dict[str, Any]:
+def job_to_dict(job: Job, worker_name: str | None = None,
+                waiting_reason: str | None = None) -> dict[str, Any]:
     """``worker``: the worker's name, or its id when the name is not known."""
     out = JobOut.model_validate(job).model_dump()
     if worker_name is not None:
         out["worker"] = worker_name
+    out["waiting_reason"] = waiting_reason
     return out
+
+
+LIVE_KEY = "studio.live_workers"
+
+
+def live_workers(session: Session, lease_s: float | None = None) -> list[queue.LiveWorker]:
+    """Workers seen within the lease (as GET /workers' ``alive``), read once per session: a
+    page of queued jobs costs one query, not one per job."""
+    cached = session.info.get(LIVE_KEY)
+    if cached is not None:
+        return cached
+    if lease_s is None:
+        from app.settings import get_settings
+
+        lease_s = get_settings().lease_s
+    since = utcnow() - timedelta(seconds=lease_s)
+    rows = session.execute(select(Worker.name, Worker.kinds, Worker.resources).where(
+        Worker.last_seen_at >= since)).all()
+    live = [queue.LiveWorker(name, tuple(kinds or ()), queue.Resources.from_json(res))
+            for name, kinds, res in rows]
+    session.info[LIVE_KEY] = live
+    return live
+
+
+def waiting_reason(session: Session, job: Job) -> str | None:
+    """Why no live worker can run this queued job (None: one can, or it is not queued)."""
+    if job.status != "queued":
+        return None
+    return queue.waiting_reason(job.kind, queue.needs_of(job), live_workers(session))
 
 
 def job_dict(session: Session, job: Job) -> dict[str, Any]:
@@ -37,7 +69,7 @@ def job_dict(session: Session, job: Job) -> dict[str, Any]:
     if job.worker_id is not None:
         w = session.get(Worker, job.worker_id)
         name = w.name if w else None
-    return job_to_dict(job, name)
+    return job_to_dict(job, name, waiting_reason(session, job))
 
 
 QUEUE_RETRY_AFTER_S = 30
@@ -70,7 +102,11 @@ def create_job(session: Session, kinds: dict[str, JobKind], kind: str, skill_ids
         known = ", ".join(sorted(kinds)) or "none installed"
         raise Unprocessable(f"unknown job kind {kind!r} (known: {known})")
     normalised = jk.validate(session, list(skill_ids), config)
-    return queue.enqueue(session, kind, normalised, skill_ids, max_attempts, created_by)
+    try:
+        needs = jk.needs(normalised)
+    except ValueError as exc:
+        raise Unprocessable(f"invalid config for job kind {kind!r}: {exc}") from exc
+    return queue.enqueue(session, kind, normalised, skill_ids, max_attempts, created_by, needs)
 
 
 def list_jobs(session: Session, limit: int, cursor: str | None, status: str | None = None,

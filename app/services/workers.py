@@ -20,9 +20,11 @@ from storage.models import Job, Worker, utcnow
 
 
 def register(session: Session, name: str, hostname: str | None, kinds: list[str],
-             token_id: int | None) -> Worker:
+             token_id: int | None, resources: dict[str, Any] | None = None) -> Worker:
+    """``resources``: what the worker can run (cpus, gpus, backends); None, from a worker of
+    before scheduling by resources, stays null and is read as cpu-only "mujoco"."""
     row = Worker(name=name, hostname=hostname, kinds=list(kinds), token_id=token_id,
-                 last_seen_at=utcnow())
+                 resources=resources, last_seen_at=utcnow())
     session.add(row)
     session.flush()
     return row
@@ -35,6 +37,10 @@ def list_workers(session: Session, limit: int, cursor: str | None
     from .pagination import page
 
     return page(session, select(Worker), Worker.id, limit, cursor)
+
+
+def resources_of(row: Worker) -> queue.Resources:
+    return queue.Resources.from_json(row.resources)
 
 
 def seconds_since_seen(row: Worker) -> float:

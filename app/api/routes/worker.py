@@ -49,14 +49,17 @@ CLAIM_POLL_S = 1.0  # re-check the database this often (jobs enqueued by other s
 @router.post("/register", status_code=201, response_model=WorkerOut)
 def register(body: WorkerRegister, request: Request, session: Session = Depends(get_session),
              who: Principal = Depends(require_worker)) -> dict[str, Any]:
-    row = workers.register(session, body.name, body.hostname, body.kinds, who.token_id)
+    resources = body.resources.model_dump() if body.resources is not None else None
+    row = workers.register(session, body.name, body.hostname, body.kinds, who.token_id,
+                           resources)
     return {"id": row.id, "name": row.name, "lease_s": get_state(request).settings.lease_s}
 
 
 @router.post("/claim", response_model=ClaimOut, responses=problems(404))
 async def claim(body: ClaimIn, request: Request,
                 who: Principal = Depends(require_worker)) -> dict[str, Any]:
-    """Claim the oldest queued job of ``kinds``; waits up to ``wait_s`` (long poll)."""
+    """Claim the oldest queued job of ``kinds`` that the worker's registered resources can run
+    (device, backend, GPU memory); waits up to ``wait_s`` (long poll)."""
     state = get_state(request)
     lease_s = state.settings.lease_s
 
@@ -64,10 +67,11 @@ async def claim(body: ClaimIn, request: Request,
         with state.db.session(immediate=False) as s:
             row = workers.get_worker(s, body.worker_id, who.token_id, who.is_admin)
             stale = workers.seen_long_ago(row, lease_s)
+            resources = workers.resources_of(row)
         with state.db.session() as s:
             if stale:  # a waiting claim is a sign of life too (GET /workers: alive)
                 workers.mark_seen(s, body.worker_id)
-            job = queue.claim(s, body.worker_id, body.kinds, lease_s)
+            job = queue.claim(s, body.worker_id, body.kinds, lease_s, resources)
             return jobs.job_dict(s, job) if job else None
 
     deadline = time.monotonic() + body.wait_s

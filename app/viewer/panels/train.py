@@ -38,6 +38,23 @@ def job_label(j: dict[str, Any]) -> str:
     return f"#{j['id']} {j['kind']} · {j['status']}"
 
 
+def _cell(text: str) -> str:
+    """Text safe inside a markdown table cell."""
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def status_cell(j: dict[str, Any]) -> str:
+    """The status, and for a queued job no live worker can run, why it waits."""
+    if j.get("waiting_reason"):
+        return _cell(f"{j['status']}: waiting, {j['waiting_reason']}")
+    return j["status"]
+
+
+def worker_cell(j: dict[str, Any]) -> str:
+    """The name of the worker that runs (or ran) the job; a dash before any claimed it."""
+    return _cell(str(j["worker"])) if j.get("worker") is not None else "—"
+
+
 def metric_groups(keys: list[str]) -> dict[str, list[str]]:
     """Split metric names into the plot panels (reward terms, success, target error)."""
     groups: dict[str, list[str]] = {}
@@ -132,13 +149,13 @@ class TrainPanel:
         if not jobs:
             self.jobs_md.content = "No jobs yet."
         else:
-            lines = ["| job | kind | status | progress | skills | checkpoints |",
-                     "|---|---|---|---|---|---|"]
+            lines = ["| job | kind | status | worker | progress | skills | checkpoints |",
+                     "|---|---|---|---|---|---|---|"]
             for j in jobs[:12]:
                 n_ck = len(snap.checkpoints.get(j["id"], []))
-                lines.append(f"| #{j['id']} | {j['kind']} | {j['status']} | "
-                             f"{100 * float(j['progress'] or 0):.0f}% | {j['skill_ids']} | "
-                             f"{n_ck} |")
+                lines.append(f"| #{j['id']} | {j['kind']} | {status_cell(j)} | "
+                             f"{worker_cell(j)} | {100 * float(j['progress'] or 0):.0f}% | "
+                             f"{j['skill_ids']} | {n_ck} |")
             self.jobs_md.content = "\n".join(lines)
         self._select_job()
 
@@ -156,8 +173,12 @@ class TrainPanel:
         text = (f"Job **#{j['id']}** ({j['kind']}) is **{j['status']}**, "
                 f"{100 * float(j['progress'] or 0):.0f}% · attempts {j['attempts']} · "
                 f"{n_ck} checkpoint(s)")
+        if j.get("worker") is not None:
+            text += f" · worker {j['worker']}"
         if j.get("message"):
             text += f" · {j['message']}"
+        if j.get("waiting_reason"):
+            text += f"\n\n**Waiting:** {j['waiting_reason']}"
         if j.get("error"):
             text += f"\n\n**Error:** {j['error']}"
         self.job_info.content = text
