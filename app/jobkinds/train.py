@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
-from storage.models import Motion, Skill
+from storage.models import Checkpoint, Motion, Skill
 
 KIND = "train"
 MAX_SKILLS = 64
@@ -121,6 +121,9 @@ class Config(BaseModel):
     hoi_variant: Literal["released", "paper"] = Field(
         "released", description="the HOI reward's sensitivities: SkillMimic's released "
         "configuration or the paper's table")
+    init_checkpoint_id: int | None = Field(
+        None, ge=1, le=2**31 - 1, description="start from this checkpoint's weights (of any "
+        "job, same robot); its skills must be among this job's, new skills grow its inputs")
     ppo: PPOSettings = Field(default_factory=PPOSettings)
     rewards: dict[str, float] = Field(
         default_factory=dict, description="overrides of the declared reward terms' weights and "
@@ -188,3 +191,21 @@ def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> Non
     if config.get("reward_mode") == "hoi" and not objects:
         raise Unprocessable("reward_mode: 'hoi' rewards the interaction with an object, and "
                             f"none of the skills {skill_ids} has one")
+    init = config.get("init_checkpoint_id")
+    if init is not None:
+        _check_init(session.get(Checkpoint, init), init, skill_ids, config["robot"])
+
+
+def _check_init(ckpt: Checkpoint | None, cid: int, skill_ids: list[int], robot: str) -> None:
+    """What the checkpoint's row tells cheaply; the worker checks the file itself."""
+    if ckpt is None:
+        raise Unprocessable(f"init_checkpoint_id: checkpoint {cid} does not exist")
+    meta = ckpt.meta or {}
+    if meta.get("robot") not in (None, robot):
+        raise Unprocessable(f"init_checkpoint_id: checkpoint {cid} was trained on robot "
+                            f"{meta['robot']!r}; this job trains {robot!r}")
+    missing = [s for s in meta.get("skill_ids") or [] if s not in skill_ids]
+    if missing:
+        raise Unprocessable(f"init_checkpoint_id: checkpoint {cid} was trained on skills "
+                            f"{missing} that this job's skill_ids lack (a continued job keeps "
+                            "every skill of its checkpoint)")
