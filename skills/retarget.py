@@ -8,6 +8,17 @@ warm-starts from the last and may move at most the joint velocity limit (mink.Ve
 Feet are kept on and above the floor: heel/toe targets never go below the robot's sole, and a
 frame whose feet still dip below z = 0 is lifted.
 
+Planted feet (``RetargetConfig.contact_constraints``): the foot contacts detected from the
+keypoints (skills/contacts.py) hold each planted foot's heel, toe and ankle targets still and
+at the floor for the whole contact, and a strong frame task holds the robot's foot site there,
+flat, with the foot's heading: it outweighs the pelvis keypoints, so the root follows from the
+stance feet rather than the feet from the root. The first frame is solved from the default
+pose with many small steps under every limit, and frames with too few trusted keypoints (or
+untrusted hips) are held from the last good frame instead of pulling the solve off. A limb that
+still ends a frame inside the trunk or the other leg is pushed out to the self-collision
+margin by a few extra steps (``SeparationTask``). With ``contact_constraints=False`` the solver
+behaves as before those changes (ankle-speed stance lock), for before/after comparisons.
+
 With a ball (``BallContact``, e.g. from a BallPlay-M clip) the IK model also holds the ball as
 a mocap sphere placed at the scaled ball position each frame: a collision-avoidance limit keeps
 the hand geoms out of it on every frame, and on contact frames a ``BallSurfaceTask`` per
@@ -26,6 +37,7 @@ import mink
 import mujoco
 import numpy as np
 
+from skills.contacts import ContactConfig, FootContacts, agreement, detect_contacts, runs
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import Motion, MotionError
@@ -83,6 +95,20 @@ class RetargetConfig:
     ball_margin_m: float = 0.0  # the hands keep at least this far from the ball (collision limit)
     ball_settle_iterations: int = 3  # extra steps on a frame that ends with a hand in the ball
     ball_tolerance_m: float = 0.002  # penetration that needs no extra step
+    # planted feet from the detected contacts (False: the ankle-speed lock of before)
+    contact_constraints: bool = True
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    contact_position_cost: float = 60.0  # foot site held on the floor: dominant over the hips
+    contact_orientation_cost: float = 6.0  # ... flat, with the heading it landed with
+    # Levenberg-Marquardt term of the planted-foot tasks: a foot out of reach means a
+    # straight knee, a singular leg on which plain Gauss-Newton steps oscillate
+    contact_lm_damping: float = 5.0
+    # a foot not planted keeps its heel and toe this far above the floor: touching the floor
+    # unplanted, it would slide (and a policy tracking it slip)
+    swing_clearance_m: float = 0.015
+    min_keypoint_fraction: float = 0.5  # a frame with fewer trusted keypoints is held
+    self_push_iterations: int = 4  # extra steps on a frame that ends with a limb in the body
+    self_tolerance_m: float = 0.001  # self-penetration that needs no extra step
 
 
 @dataclass
@@ -229,6 +255,71 @@ class BallSurfaceTask(mink.Task):
                             ) -> tuple[np.ndarray, np.ndarray, float]:
         """The solver's fused path, with a single distance query."""
         return self._weighted_residual(*self._linearise(configuration))
+
+
+class SeparationTask(mink.Task):
+    """Drives the signed distance of each given geom pair up to ``margin``: pushes a limb that
+    ended a frame inside the trunk (or the other leg) back out. A collision-avoidance limit
+    only forbids approaching; it cannot undo a penetration that a large step let through.
+
+    d(distance)/dq = n^T (J_2 - J_1) at the two witness points, n the separating direction.
+    """
+
+    def __init__(self, pairs: list[tuple[int, int]], cost: float, margin: float):
+        super().__init__(cost=np.full(len(pairs), float(cost)), gain=1.0)
+        self.pairs = list(pairs)
+        self.margin = float(margin)
+
+    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
+        model, data = configuration.model, configuration.data
+        err = np.zeros(len(self.pairs))
+        jac = np.zeros((len(self.pairs), model.nv))
+        fromto = np.zeros(6)
+        j1, j2 = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        for i, (g1, g2) in enumerate(self.pairs):
+            d = mujoco.mj_geomDistance(model, data, g1, g2, self.margin + 0.05, fromto)
+            if d >= self.margin:
+                continue
+            n = fromto[3:] - fromto[:3]
+            norm = float(np.linalg.norm(n))
+            if norm < 1e-9:
+                continue
+            n = np.sign(d if d != 0 else 1.0) * n / norm
+            mujoco.mj_jac(model, data, j2, None, fromto[3:], int(model.geom_bodyid[g2]))
+            mujoco.mj_jac(model, data, j1, None, fromto[:3], int(model.geom_bodyid[g1]))
+            err[i] = d - self.margin
+            jac[i] = n @ (j2 - j1)
+        return err, jac
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[0]
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[1]
+
+    def compute_qp_residual(self, configuration: mink.Configuration
+                            ) -> tuple[np.ndarray, np.ndarray, float]:
+        return self._weighted_residual(*self._linearise(configuration))
+
+
+def pair_list(model: mujoco.MjModel, groups: list) -> list[tuple[int, int]]:
+    """Geom id pairs of ``(geoms_a, geoms_b)`` groups (e.g. ``self_collision_pairs``)."""
+    return sorted({(min(a, b), max(a, b)) for ga, gb in groups for a in ga for b in gb
+                   if model.geom_bodyid[a] != model.geom_bodyid[b]})
+
+
+def min_pair_distance(model: mujoco.MjModel, data: mujoco.MjData,
+                      pairs: list[tuple[int, int]], distmax: float = 0.05
+                      ) -> tuple[float, list[tuple[int, int]]]:
+    """The smallest signed distance among ``pairs`` (capped at ``distmax``) and the pairs
+    closer than 0."""
+    best, inside = distmax, []
+    for a, b in pairs:
+        d = mujoco.mj_geomDistance(model, data, a, b, distmax, None)
+        best = min(best, d)
+        if d < 0:
+            inside.append((a, b))
+    return float(best), inside
 
 
 def _virtual_keypoints(track: KeypointTrack) -> tuple[dict[str, np.ndarray],
@@ -410,6 +501,112 @@ def lock_stance(spos: dict[str, np.ndarray], good: np.ndarray, fps: float, heigh
     return count
 
 
+FOOT_PARTS = ("heel", "foot_index", "ankle")
+
+
+def lock_contacts(spos: dict[str, np.ndarray], contact: np.ndarray,
+                  stand_z: dict[str, float]) -> int:
+    """Hold each planted foot's heel, toe and ankle targets still during each detected contact.
+
+    ``contact`` [T, 2] (left, right) from ``detect_contacts``; the targets take their mean
+    horizontal position over the contact and the height ``stand_z[k]`` that keypoint has on
+    the robot standing on the floor. Returns the number of (frame, foot) contact samples.
+    """
+    count = 0
+    for i, side in enumerate(HAND_SIDES):
+        for a, b in runs(contact[:, i]):
+            for part in FOOT_PARTS:
+                k = f"{side}_{part}"
+                if k not in spos:
+                    continue
+                seg = spos[k][a:b + 1]
+                ok = np.all(np.isfinite(seg), axis=1)
+                if not ok.any():
+                    continue
+                seg[:, :2] = seg[ok, :2].mean(axis=0)
+                if k in stand_z:
+                    seg[:, 2] = stand_z[k]
+            count += b - a + 1
+    return count
+
+
+def _yaw(v: np.ndarray) -> float:
+    return float(np.arctan2(v[1], v[0]))
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s_ = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class FootLock:
+    """One detected contact of one foot: frames ``first..last`` hold the foot site at one pose.
+
+    The position is where the robot's foot site stands when its heel/toe/ankle points sit on
+    the held keypoint targets (``centre``): the default pose's site offset from those points,
+    turned by the foot's heading, at the standing height. The heading is the robot foot's own
+    as the contact starts (MediaPipe's toe-heel direction is too noisy to steer a leg by),
+    the foot flat.
+    """
+
+    site: str
+    first: int
+    last: int
+    centre: np.ndarray  # [3] mean of the held keypoint targets
+    offset: np.ndarray  # [3] default pose: site minus the mean of the same robot points
+    rest_rot: np.ndarray  # [3, 3] the site's orientation at the default pose (standing flat)
+    target: mink.SE3 | None = None
+
+    def set_heading(self, site_rot: np.ndarray) -> mink.SE3:
+        """Fix the target from the foot's current orientation (only its yaw is kept)."""
+        fwd = site_rot @ self.rest_rot.T @ np.array([1.0, 0.0, 0.0])
+        Rz = _rot_z(_yaw(fwd))
+        pos = self.centre + Rz @ self.offset
+        pos[2] = self.centre[2] + self.offset[2]
+        self.target = mink.SE3.from_rotation_and_translation(
+            mink.SO3.from_matrix(Rz @ self.rest_rot), pos)
+        return self.target
+
+
+def foot_locks(robot: Robot, model: mujoco.MjModel, q_default: np.ndarray,
+               spos: dict[str, np.ndarray], contact: np.ndarray, used: list[str]
+               ) -> list[FootLock]:
+    """A ``FootLock`` per contact run of each foot whose keypoints are on the robot."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = q_default
+    mujoco.mj_kinematics(model, data)
+    kmap = robot_keypoint_map(robot)
+    out = []
+    for site in robot.foot_sites:
+        side = "left" if site.startswith("left") else "right"
+        parts = [f"{side}_{p}" for p in FOOT_PARTS if f"{side}_{p}" in used]
+        if not parts:
+            continue
+        sid = model.site(site).id
+        m0 = np.mean([_point(data, model, kmap[k]) for k in parts], axis=0)
+        for a, b in runs(contact[:, HAND_SIDES.index(side)]):
+            pts = [spos[k][a] for k in parts]
+            if not all(np.all(np.isfinite(p)) for p in pts):
+                continue
+            centre = np.mean(pts, axis=0)
+            # the held targets stand at the robot's own standing heights: centre z is m0's
+            centre[2] = m0[2]
+            out.append(FootLock(site=site, first=a, last=b, centre=centre,
+                                offset=data.site_xpos[sid] - m0,
+                                rest_rot=data.site_xmat[sid].reshape(3, 3).copy()))
+    return out
+
+
+def trusted_frames(conf: dict[str, np.ndarray], used: list[str], good: np.ndarray,
+                   min_conf: float, min_fraction: float) -> np.ndarray:
+    """[T] frames worth solving: a person, both hips trusted, and at least ``min_fraction`` of
+    the used keypoints trusted (a frame MediaPipe half lost would drag the solve off)."""
+    c = np.stack([conf[k] for k in used], axis=1)
+    hips = (conf["left_hip"] >= min_conf) & (conf["right_hip"] >= min_conf)
+    return good & hips & ((c >= min_conf).mean(axis=1) >= min_fraction)
+
+
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
           progress: Callable[[float], None] | None = None,
           overrides: dict[str, np.ndarray] | None = None,
@@ -445,14 +642,37 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             raise KeypointError(f"retargeting needs the {needed} keypoint (track has "
                                 f"{len(track.names)} keypoints)")
     scale = cfg.scale if cfg.scale is not None else estimate_scale(robot, pos, good)
-    first = int(np.argmax(good))
+    usable = good
+    contacts: FootContacts | None = None
+    if cfg.contact_constraints:
+        usable = trusted_frames(conf, used, good, cfg.min_confidence, cfg.min_keypoint_fraction)
+        if not usable.any():
+            raise KeypointError("no frame has both hips and at least "
+                                f"{cfg.min_keypoint_fraction:.0%} of the keypoints with "
+                                f"confidence >= {cfg.min_confidence}")
+        try:
+            contacts = detect_contacts(track, cfg.contact)
+        except KeypointError:
+            contacts = None  # no foot keypoints: nothing to plant
+    first = int(np.argmax(usable))
     origin = np.array([*pos["mid_hip"][first, :2], 0.0])
     spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
     if ball is not None:  # same robot/floor geom ids and qpos layout, plus the mocap ball
         model = ball_model(robot, ball.radius * scale)
     ref = default_pose_points(robot, used)
     stance_frames = 0
-    if cfg.lock_stance_feet:
+    contact_mask = None
+    swing_lift: dict[str, np.ndarray] = {}
+    if contacts is not None:
+        contact_mask = contacts.contact & usable[:, None]
+        for i, side in enumerate(HAND_SIDES):
+            for part in ("heel", "foot_index"):
+                swing_lift[f"{side}_{part}"] = np.where(contact_mask[:, i], 0.0,
+                                                        cfg.swing_clearance_m)
+        stand_z = {k: float(ref[k][2]) for k in used
+                   if any(k.endswith(p) for p in FOOT_PARTS) and k in ref}
+        stance_frames = lock_contacts(spos, contact_mask, stand_z)
+    elif cfg.lock_stance_feet:
         stance_frames = lock_stance(spos, good, track.fps, cfg.stance_height_m,
                                     cfg.stance_speed_mps)
 
@@ -494,7 +714,15 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     floor_min = {k: float(ref[k][2]) for k in used
                  if k in ("left_heel", "right_heel", "left_foot_index", "right_foot_index")}
 
+    # position-only tasks: target -> point. mink's frame error is an SE(3) logarithm whose
+    # translation part is turned by the rotation error; against an identity target rotation a
+    # link yawed by ~2.5 rad gets its position error turned by ~1 rad and Gauss-Newton crawls
+    # (the feet hovered 2 cm above their targets after 60 first-frame steps). The new solver
+    # aims each at the link's current rotation, so the error is the position error alone.
+    point_targets: dict[mink.FrameTask, np.ndarray] = {}
+
     def frame_targets(t: int) -> list:
+        point_targets.clear()
         active = []
         for k, task in tasks.items():
             c = conf[k][t] if k in conf else 1.0
@@ -502,8 +730,10 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             if c < cfg.min_confidence or not np.all(np.isfinite(p)):
                 continue  # untrusted keypoint: no task this frame
             if k in floor_min:
-                p = np.array([p[0], p[1], max(p[2], floor_min[k])])
+                lift = swing_lift[k][t] if k in swing_lift else 0.0
+                p = np.array([p[0], p[1], max(p[2], floor_min[k] + lift)])
             task.set_target(mink.SE3.from_translation(p))
+            point_targets[task] = p
             active.append(task)
         up = np.array([0, 0, 1.0])
         for body, task, a, b, up_vec in (
@@ -590,6 +820,25 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         ankle_speed[s_] = np.nan_to_num(v, nan=np.inf)
     planted: dict[str, np.ndarray] = {}
     locked_frames = 0
+    # detected contacts: the foot site held on the floor, flat, for the whole contact
+    contact_at: dict[str, list] = {}  # site -> per frame: its FootLock or None
+    # position and orientation as two tasks: one SE(3) error would couple them (its
+    # translation part is turned by the rotation error), and a foot that cannot be quite
+    # flat would then hover above its target
+    contact_tasks: dict[str, tuple[mink.FrameTask, mink.FrameTask]] = {}
+    if contact_mask is not None:
+        for lock in foot_locks(robot, model, q_default, spos, contact_mask, used):
+            if lock.site not in contact_at:
+                contact_at[lock.site] = [None] * T
+                contact_tasks[lock.site] = (
+                    mink.FrameTask(lock.site, "site", position_cost=cfg.contact_position_cost,
+                                   orientation_cost=0.0, lm_damping=cfg.contact_lm_damping),
+                    mink.FrameTask(lock.site, "site", position_cost=0.0,
+                                   orientation_cost=cfg.contact_orientation_cost,
+                                   lm_damping=cfg.contact_lm_damping))
+            contact_at[lock.site][lock.first:lock.last + 1] = [lock] * (lock.last - lock.first + 1)
+    sep_pairs = pair_list(model, self_pairs) if cfg.contact_constraints else []
+    self_pushed = 0
     lifted = 0
     settled, pushed = 0, 0
 
@@ -597,6 +846,13 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         """One IK iteration in place; falls back to fewer limits when the QP has no solution."""
         nonlocal relaxed, ball_relaxed, pushed
         tasks = list(active)
+        if cfg.contact_constraints:
+            for task in tasks:
+                p = point_targets.get(task)
+                if p is not None:
+                    rot = config_ik.get_transform_frame_to_world(task.frame_name,
+                                                                 task.frame_type).rotation()
+                    task.set_target(mink.SE3.from_rotation_and_translation(rot, p))
         for task in ball_tasks.values():  # a hand inside the ball is pushed out to its surface
             if task not in tasks and hand_ball_distance(model, config_ik.data, task.geoms,
                                                         ball_geom, 0.05)[0] < 0.0:
@@ -639,8 +895,11 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         config_ik.update(q_up)
         return True
 
+    new_first = cfg.contact_constraints  # the solve starts at the first trusted frame
     for t in range(T):
-        if not good[t] and t > 0:
+        if new_first and t < first:
+            continue
+        if not usable[t] and t > 0:
             qpos[t] = qpos[t - 1]
             continue
         active = frame_targets(t)
@@ -651,17 +910,32 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
                 if ball.touching[t, i]:
                     active.append(task)
                     ball_task_frames += 1
-        if cfg.lock_stance_feet and t > first:
+        for site, per in contact_at.items():
+            lock = per[t]
+            if lock is not None:
+                if lock.target is None:  # the contact starts: the foot's heading now
+                    lock.set_heading(config_ik.data.site_xmat[model.site(site).id].reshape(3, 3))
+                at, turn = contact_tasks[site]
+                at.set_target(mink.SE3.from_translation(lock.target.translation()))
+                point_targets[at] = lock.target.translation()
+                turn.set_target(lock.target)
+                active += [at, turn]
+                locked_frames += 1
+        if cfg.lock_stance_feet and t > first and contact_mask is None:
             for s_, task in lock_tasks.items():
                 if s_ in planted and ankle_speed[s_][t] < cfg.stance_speed_mps:
                     task.set_target(mink.SE3.from_translation(planted[s_]))
                     active.append(task)
                     locked_frames += 1
+        # the first frame: many full steps from the default pose without the velocity limit
+        # (small steps under every limit end in other local minima: an arm the trunk's
+        # limit keeps on the wrong side); what that leaves inside the body is pushed out below
         n_iter = cfg.first_frame_iterations if t == first else cfg.iterations
         limits = conf_limit_list if t == first else [*conf_limit_list, vel_limit]
         step = dt if t == first else dt / n_iter
+        is_first = t == first
         for _ in range(n_iter):
-            ik_step(active, step, limits, t == first)
+            ik_step(active, step, limits, is_first)
         # the ball is moved, not driven: one it carried into a hand, or lifting the whole
         # robot out of the floor, can leave a hand inside it; settle with a few more steps
         was_lifted = False
@@ -670,7 +944,15 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             if ball_penetration() <= cfg.ball_tolerance_m:
                 break
             settled += 1
-            ik_step(active, step, limits, t == first)
+            ik_step(active, step, limits, is_first)
+        pushes = cfg.self_push_iterations * (5 if t == first else 1) if sep_pairs else 0
+        for _ in range(pushes):
+            dmin, inside = min_pair_distance(model, config_ik.data, sep_pairs)
+            if dmin >= -cfg.self_tolerance_m:
+                break
+            self_pushed += 1
+            ik_step([*active, SeparationTask(inside, 100.0, cfg.self_margin_m)], step, limits,
+                    is_first)
         if lift_feet() or was_lifted:
             lifted += 1
         q_t = config_ik.q.copy()
@@ -684,7 +966,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     if first > 0:
         qpos[:first] = qpos[first]
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
-                            foot_geoms, good)
+                            foot_geoms, usable, contacts=contact_mask)
     if ball is not None:
         report.update(ball_contact_hand_frames=ball_task_frames,
                       ball_limit_relaxed_steps=ball_relaxed, ball_push_out_steps=pushed,
@@ -692,14 +974,20 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     report.update(scale=float(scale), frames=T, frames_lifted_off_floor=lifted,
                   human_stance_frames=stance_frames, foot_lock_frames=locked_frames,
                   self_collision_relaxed_steps=relaxed, self_collision_pairs=len(self_pairs),
+                  self_push_out_steps=self_pushed, frames_held=int((good & ~usable).sum()),
+                  contact_constraints=bool(contact_mask is not None),
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
 
 
 def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
                    conf: dict[str, np.ndarray], used: list[str], kmap: dict[str, str],
-                   min_conf: float, foot_geoms: list[int], good: np.ndarray) -> dict[str, Any]:
-    """Keypoint error after scaling, joint-limit violations, foot penetration and skating."""
+                   min_conf: float, foot_geoms: list[int], good: np.ndarray,
+                   contacts: np.ndarray | None = None) -> dict[str, Any]:
+    """Keypoint error after scaling, joint-limit violations, foot penetration and skating,
+    frames with both soles off the floor; with the detected ``contacts`` [T, 2] also how
+    often the robot's soles are on the floor exactly when the person's feet are planted, and
+    the skating of the feet while planted."""
     model = floor_model(robot)  # geom ids of ``foot_geoms`` refer to this model
     data = mujoco.MjData(model)
     T = qpos.shape[0]
@@ -736,7 +1024,20 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     slide = np.linalg.norm(foot_xy[1:] - foot_xy[:-1], axis=-1)
     skating = float(slide[both].mean() * 1000) if both.any() else 0.0
     errs_a = np.array(errs) if errs else np.zeros(1)
-    return {
+    off = ~stance.any(axis=1)
+    extra: dict[str, Any] = {"both_feet_off_frames": int(off.sum())}
+    if contacts is not None and len(robot.foot_sites) == 2:
+        planted = np.asarray(contacts, bool)
+        held = planted[1:] & planted[:-1]
+        extra.update(
+            both_feet_off_frames_while_planted=int((off & planted.any(axis=1)).sum()),
+            human_airborne_frames=int((~planted.any(axis=1)).sum()),
+            stance_agreement=agreement(stance, planted),
+            contact_frames=[int(n) for n in planted.sum(axis=0)],
+            foot_skating_planted_mm_per_frame=float(slide[held].mean() * 1000)
+            if held.any() else 0.0,
+        )
+    return {**extra,
         "mean_keypoint_error_m": float(errs_a.mean()),
         "max_keypoint_error_m": float(errs_a.max()),
         "joint_limit_violations": viol,
