@@ -1,0 +1,307 @@
+"""Is a motion physically trackable by a floating-base robot? A check run after reconstruction.
+
+A retargeted motion can look right and still be impossible: feet that slide while carrying the
+weight, a body held in the air, a centre of mass far outside the feet. A floating-base policy
+trained on it falls, and training is the expensive place to find out. This check simulates the
+robot in MuJoCo tracking the motion with its own PD servos (the gains and effort limits of the
+training environment, ``skills.env.backend.build_model``) while a weak virtual spring-damper on
+the root body (``xfrc_applied``) holds it near the reference, and measures per frame:
+
+* the help the root needs: the spring's force relative to the robot's weight (a motion the
+  robot can do needs little; a root lifted into the air needs the whole weight);
+* whether the reference's centre of mass projects outside the support polygon of the feet on
+  the floor (kinematics of the reference);
+* whether feet on the floor slide in the reference (a stance foot must hold).
+
+The verdict is "yes", "doubtful" or "no" with sentences saying which frames fail and why.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from skills.contacts import runs
+from skills.kinematics import qpos_trajectory
+from skills.motion import Motion, MotionError
+from skills.robots.base import Robot
+from skills.robots.scene import FLOOR_GEOM, build_scene_spec
+
+GRAVITY = 9.81
+
+
+@dataclass
+class PlausibilityConfig:
+    """Thresholds and the virtual spring; the defaults suit 20-60 fps motions."""
+
+    sim_dt: float = 0.005  # the training environment's physics step
+    spring_support_m: float = 0.1  # root offset at which the spring carries the full weight
+    spring_turn_rad: float = 0.5  # root tilt at which its torque tips the full weight
+    damping_ratio: float = 0.5
+    help_doubtful: float = 0.25  # share of the body weight the root may need before doubt
+    help_no: float = 0.5  # ... and before "no"
+    smooth_s: float = 0.1  # help is averaged over this window (a landing's spike is not help)
+    min_bad_s: float = 0.1  # a failure must last this long to count
+    contact_height_m: float = 0.01  # a sole this close to the floor stands on it
+    slip_doubtful_mps: float = 0.1  # a standing foot sliding this fast
+    slip_no_mps: float = 0.25
+    com_margin_m: float = 0.02  # outside the support polygon by more than this
+    com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
+    foot_half_width_m: float = 0.035  # the support polygon: heel-to-toe, this wide either side
+
+
+def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
+    """Collision geoms of each foot site's body."""
+    out = {}
+    for s in robot.foot_sites:
+        body = int(model.site_bodyid[model.site(s).id])
+        out[s] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
+                  and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    return out
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return x
+    return np.convolve(x, np.ones(n) / n, mode="same")
+
+
+def _long_runs(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
+    return [(a, b) for a, b in runs(mask) if b - a + 1 >= min_len]
+
+
+def _mask(rs: list[tuple[int, int]], n: int) -> np.ndarray:
+    out = np.zeros(n, bool)
+    for a, b in rs:
+        out[a:b + 1] = True
+    return out
+
+
+def _ranges(rs: list[tuple[int, int]]) -> str:
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in rs)
+
+
+def _footprint(data: mujoco.MjData, model: mujoco.MjModel, robot: Robot, site: str,
+               half_width: float) -> np.ndarray:
+    """[4, 2] corners of one foot's sole on the floor: heel and toe sites, widened sideways."""
+    side = "left" if site.startswith("left") else "right"
+    heel, toe = f"{side}_heel", f"{side}_toe"
+    sid = model.site(site).id
+    if (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, heel) < 0
+            or mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, toe) < 0):
+        c = data.site_xpos[sid][:2]
+        R = data.site_xmat[sid].reshape(3, 3)
+        fwd, lat = R[:2, 0] * 0.08, R[:2, 1] * half_width
+        return np.array([c + fwd + lat, c + fwd - lat, c - fwd + lat, c - fwd - lat])
+    h = data.site_xpos[model.site(heel).id][:2]
+    t = data.site_xpos[model.site(toe).id][:2]
+    d = t - h
+    n = np.array([-d[1], d[0]]) / (np.linalg.norm(d) + 1e-9) * half_width
+    return np.array([h + n, h - n, t + n, t - n])
+
+
+def _outside(point: np.ndarray, corners: np.ndarray) -> float:
+    """How far ``point`` [2] lies outside the convex hull of ``corners`` [N, 2] (0 inside)."""
+    hull = ConvexHull(corners)
+    eq = hull.equations  # a x + b y + c <= 0 inside, (a, b) unit
+    return float(max(0.0, np.max(eq[:, :2] @ point + eq[:, 2])))
+
+
+def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
+                      cfg: PlausibilityConfig) -> dict[str, np.ndarray]:
+    """Per frame of the reference: feet on the floor [T, F], foot speeds [T, F] (m/s),
+    centre of mass outside the support polygon (m, NaN with no foot down)."""
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    data = mujoco.MjData(model)
+    feet = _foot_geoms(model, robot)
+    floor = model.geom(FLOOR_GEOM).id
+    T, F = len(q), len(robot.foot_sites)
+    down = np.zeros((T, F), bool)
+    xy = np.zeros((T, F, 2))
+    com_out = np.full(T, np.nan)
+    root = model.body(robot.root_body).id
+    nq = q.shape[1]
+    for t in range(T):
+        data.qpos[:nq] = q[t]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        corners = []
+        for i, s in enumerate(robot.foot_sites):
+            low = min((mujoco.mj_geomDistance(model, data, g, floor, 1.0, None)
+                       for g in feet[s]), default=1.0)
+            down[t, i] = low < cfg.contact_height_m
+            xy[t, i] = data.site_xpos[model.site(s).id][:2]
+            if down[t, i]:
+                corners.append(_footprint(data, model, robot, s, cfg.foot_half_width_m))
+        if corners:
+            com_out[t] = _outside(data.subtree_com[root][:2], np.concatenate(corners))
+    speed = np.zeros((T, F))
+    if T > 1:
+        speed[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=-1) * motion.fps
+        speed[1:] *= down[1:] & down[:-1]  # only a foot on the floor in both frames slides
+    return {"down": down, "slip": speed, "com_out": com_out}
+
+
+def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
+    from skills.env.backend import build_model
+
+    model, _ = build_model(robot, build_scene_spec(robot), {"body": [robot.root_body], "site": []},
+                           sim_dt=dt)
+    return model
+
+
+_sim_models: dict[tuple, mujoco.MjModel] = {}
+
+
+def sim_model(robot: Robot, cfg: PlausibilityConfig) -> mujoco.MjModel:
+    """The training scene's model (robot, floor, PD servos), cached per robot and step."""
+    key = (robot.name + str(hash(robot.mjcf_xml)), cfg.sim_dt)
+    if key not in _sim_models:
+        _sim_models[key] = _sim_model(robot, cfg.sim_dt)
+    return _sim_models[key]
+
+
+def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Track ``motion`` with the PD servos and the root spring; per frame the spring's mean
+    force over the frame / the body weight, and its torque / (weight x COM height). Returns
+    those and the robot's mass.
+
+    The spring is a force on the root body (``xfrc_applied``): full body weight at
+    ``spring_support_m`` from the reference, critically damped for the whole robot's mass;
+    its torque tips the weight at ``spring_turn_rad``, its angular damping capped for
+    stability on the root body's own inertia (explicit at the training step).
+    """
+    model = sim_model(robot, cfg)
+    data = mujoco.MjData(model)
+    q_ref = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                            motion.joint_pos.astype(float))
+    T, nq = q_ref.shape
+    root = model.body(robot.root_body).id
+    mass = float(model.body_subtreemass[root])
+    weight = mass * GRAVITY
+    data.qpos[:nq] = q_ref[0]
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    height = max(0.3, float(data.subtree_com[root][2]))
+    kp = weight / cfg.spring_support_m
+    kd = min(2.0 * cfg.damping_ratio * np.sqrt(kp * mass),
+             0.5 * float(model.body_mass[root]) / cfg.sim_dt)
+    kr = weight * height / cfg.spring_turn_rad
+    kdr = min(2.0 * cfg.damping_ratio * np.sqrt(kr * mass * height ** 2 / 3.0),
+              0.5 * float(model.body_inertia[root].min()) / cfg.sim_dt)
+    jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
+    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    data.qvel[:3] = motion.root_lin_vel[0]
+    data.qvel[dof] = motion.joint_vel[0]
+    lin_ref = motion.root_lin_vel.astype(float)
+    ang_ref = motion.root_ang_vel.astype(float)
+    sub = max(1, int(round(1.0 / (motion.fps * cfg.sim_dt))))
+    force = np.zeros(T)
+    torque = np.zeros(T)
+    err = np.zeros(3)
+    rot = np.zeros(9)
+    for t in range(T):
+        nxt = q_ref[min(t + 1, T - 1)]
+        f_sum, tau_sum = 0.0, 0.0
+        for k in range(sub):
+            a = k / sub
+            data.ctrl[:] = (1 - a) * q_ref[t, jq] + a * nxt[jq]
+            p_ref = (1 - a) * q_ref[t, :3] + a * nxt[:3]
+            f = kp * (p_ref - data.qpos[:3]) + kd * (lin_ref[t] - data.qvel[:3])
+            mujoco.mju_subQuat(err, q_ref[t, 3:7], data.qpos[3:7])  # in the root's frame
+            mujoco.mju_quat2Mat(rot, data.qpos[3:7])
+            R = rot.reshape(3, 3)
+            tau = kr * (R @ err) + kdr * (ang_ref[t] - R @ data.qvel[3:6])
+            data.xfrc_applied[root, :3] = f
+            data.xfrc_applied[root, 3:] = tau
+            mujoco.mj_step(model, data)
+            f_sum += float(np.linalg.norm(f))
+            tau_sum += float(np.linalg.norm(tau))
+        force[t] = f_sum / sub / weight
+        torque[t] = tau_sum / sub / (weight * height)
+    return force, torque, mass
+
+
+def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None = None
+                 ) -> dict[str, Any]:
+    """The plausibility verdict of ``motion`` on ``robot`` (see the module doc)."""
+    cfg = config or PlausibilityConfig()
+    if motion.robot != robot.name:
+        raise MotionError(f"the motion is for robot {motion.robot!r}, not {robot.name!r}")
+    if motion.num_frames < 2:
+        raise MotionError("a plausibility check needs at least 2 frames")
+    t0 = time.perf_counter()
+    model = sim_model(robot, cfg)
+    ref = reference_figures(robot, motion, model, cfg)
+    force, torque, mass = simulate_help(robot, motion, cfg)
+    fps = float(motion.fps)
+    n_smooth = max(1, int(round(cfg.smooth_s * fps)))
+    n_bad = max(1, int(round(cfg.min_bad_s * fps)))
+    help_ = np.maximum(_smooth(force, n_smooth), _smooth(torque, n_smooth))
+    slip = ref["slip"].max(axis=1) if ref["slip"].size else np.zeros(len(force))
+    slip_s = _smooth(slip, n_smooth)
+    com_out = np.nan_to_num(ref["com_out"], nan=0.0)
+    no_foot = ~ref["down"].any(axis=1) if ref["down"].size else np.ones(len(force), bool)
+    reasons: list[str] = []
+    failing: list[tuple[int, int]] = []
+    verdict = "yes"
+
+    def flag(level: str, rs: list[tuple[int, int]], sentence: str) -> None:
+        nonlocal verdict
+        if not rs:
+            return
+        failing.extend(rs)
+        reasons.append(sentence.format(frames=_ranges(rs)))
+        if level == "no" or verdict == "yes":
+            verdict = level
+
+    hard = _long_runs(help_ >= cfg.help_no, n_bad)
+    peak = float(help_.max())
+    flag("no", hard, f"the root needs up to {100 * peak:.0f} % of body weight of help on "
+                     "frames {frames}")
+    soft = _long_runs((help_ >= cfg.help_doubtful) & ~_mask(hard, len(help_)), n_bad)
+    flag("doubtful", soft, f"the root needs {100 * cfg.help_doubtful:.0f}-"
+                           f"{100 * cfg.help_no:.0f} % of body weight of help on frames {{frames}}")
+    slide = _long_runs(slip_s >= cfg.slip_no_mps, n_bad)
+    flag("no", slide, f"a foot on the floor slides at up to {slip.max():.2f} m/s on frames "
+                      "{frames}: a stance foot must hold")
+    slow = _long_runs((slip_s >= cfg.slip_doubtful_mps) & ~_mask(slide, len(slip_s)), n_bad)
+    flag("doubtful", slow, "a foot on the floor slides (over "
+                           f"{cfg.slip_doubtful_mps:.2f} m/s) on frames {{frames}}")
+    out = _long_runs(com_out > cfg.com_margin_m, max(1, int(round(cfg.com_min_s * fps))))
+    flag("doubtful", out, f"the centre of mass is up to {100 * com_out.max():.0f} cm outside "
+                          "the feet on the floor on frames {frames}")
+    air = _long_runs(no_foot, max(1, int(round(0.5 * fps))))
+    if air and hard:
+        reasons.append(f"no foot touches the floor on frames {_ranges(air)}")
+    merged: list[list[int]] = []
+    for a, b in sorted(failing):
+        if merged and a <= merged[-1][1] + 1:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return {
+        "verdict": verdict,
+        "reasons": reasons,
+        "frames_failing": merged,
+        "root_help_max": peak,
+        "root_help_mean": float(help_.mean()),
+        "root_help_p95": float(np.percentile(help_, 95)),
+        "root_force_max": float(force.max()),
+        "root_torque_max": float(torque.max()),
+        "foot_slip_max_mps": float(slip.max()),
+        "com_outside_max_m": float(com_out.max()),
+        "com_outside_frames": int((com_out > cfg.com_margin_m).sum()),
+        "frames_without_foot_on_floor": int(no_foot.sum()),
+        "mass_kg": mass,
+        "frames": int(motion.num_frames),
+        "seconds": float(time.perf_counter() - t0),
+        "config": asdict(cfg),
+    }

@@ -1,0 +1,76 @@
+"""The physical plausibility check (skills/plausibility.py) in real MuJoCo: a clean example is
+"yes"; the same motion held 30 cm in the air, or with its feet sliding, is "no" and says why;
+a retargeted video motion gets a verdict within the time budget."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from skills.examples.library import get_example
+from skills.kinematics import motion_from_qpos
+from skills.motion import MotionError
+from skills.plausibility import check_motion
+from skills.robots import get_robot
+
+
+@pytest.fixture(scope="module")
+def forehand():
+    ex = get_example("example-forehand")
+    return get_robot(ex.robot), ex.motion()
+
+
+def test_clean_example_is_plausible(forehand):
+    robot, motion = forehand
+    r = check_motion(robot, motion)
+    assert r["verdict"] == "yes", r["reasons"]
+    assert r["reasons"] == [] and r["frames_failing"] == []
+    assert r["root_help_max"] < 0.25
+    assert r["foot_slip_max_mps"] < 0.05
+    assert r["frames_without_foot_on_floor"] == 0
+    assert r["mass_kg"] > 10 and r["frames"] == motion.num_frames
+
+
+def test_root_in_the_air_is_not(forehand):
+    robot, motion = forehand
+    up = motion_from_qpos(robot, motion.fps, motion.root_pos + [0.0, 0.0, 0.3],
+                          motion.root_quat, motion.joint_pos)
+    r = check_motion(robot, up)
+    assert r["verdict"] == "no"
+    assert r["root_help_max"] > 0.9  # the spring carries about the whole weight
+    assert any("% of body weight of help" in s for s in r["reasons"])
+    assert any("no foot touches the floor" in s for s in r["reasons"])
+    first, last = r["frames_failing"][0][0], r["frames_failing"][-1][1]
+    assert first <= 10 and last >= motion.num_frames - 5
+
+
+def test_sliding_feet_are_not(forehand):
+    robot, motion = forehand
+    t = np.arange(motion.num_frames) / motion.fps
+    root = motion.root_pos.astype(float).copy()
+    root[:, 0] += 0.25 * np.sin(2 * np.pi * t)  # the whole robot, feet down, sways 25 cm
+    r = check_motion(robot, motion_from_qpos(robot, motion.fps, root, motion.root_quat,
+                                             motion.joint_pos))
+    assert r["verdict"] == "no"
+    assert r["foot_slip_max_mps"] > 1.0
+    assert any("slides" in s and "stance foot must hold" in s for s in r["reasons"])
+
+
+def test_refusals(forehand):
+    robot, motion = forehand
+    with pytest.raises(MotionError, match="is for robot"):
+        check_motion(get_robot("humanoid"), motion)
+
+
+def test_check_is_fast():
+    ex = get_example("example-kick")
+    robot, motion = get_robot(ex.robot), ex.motion()
+    check_motion(robot, motion)  # warm: models compiled
+    t0 = time.perf_counter()
+    r = check_motion(robot, motion)
+    wall = time.perf_counter() - t0
+    # a 3 s motion is checked far faster than real time (MediaPipe alone runs ~20-30 frames/s)
+    assert wall < 0.25 * motion.duration_s, wall
+    assert r["verdict"] in ("yes", "doubtful", "no")
