@@ -23,6 +23,7 @@ from sqlalchemy import select, text
 
 from app.db import Database
 from app.jobkinds import config_needs, discover
+from app.viewer.panels.train import jobs_table
 from storage import queue
 from storage.migrate import alembic_config, upgrade
 from storage.models import Job, Worker
@@ -193,6 +194,17 @@ def test_cuda_job_waits_for_a_gpu_worker(clients) -> None:  # type: ignore[no-un
     assert listed[gpu]["resources"] == {"cpus": 16, "gpus": [GPU_24G], "backends": ["mujoco"]}
     assert listed[gpu]["running_jobs"] == [job["id"]]
     _finish(w, gpu, got)
+    # the studio's job table: the worker of each job, and why the waiting one waits
+    waiting = _enqueue(c, device="cuda", min_gpu_memory_mib=99999, tag="too big")
+    rows = c.get("jobs", params={"kind": KIND, "limit": 3}).json()["items"]
+    table = jobs_table(rows, {}).splitlines()
+    assert "| worker |" in table[0]
+    assert table[2].startswith(f"| #{waiting['id']} | {KIND} | queued: waiting, needs a GPU "
+                               "with at least 99999 MiB; the largest on a live worker has "
+                               "24576 MiB | — |"), table[2]
+    assert table[3].startswith(f"| #{cpu_job['id']} | {KIND} | succeeded | cpu-box |")
+    assert table[4].startswith(f"| #{job['id']} | {KIND} | succeeded | gpu-box |"), table[4]
+    c.post(f"jobs/{waiting['id']}/cancel")
     # a GPU worker takes cpu jobs too
     later = _enqueue(c, tag="cpu on gpu")
     got = _claim(w, gpu)

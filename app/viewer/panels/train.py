@@ -55,6 +55,20 @@ def worker_cell(j: dict[str, Any]) -> str:
     return _cell(str(j["worker"])) if j.get("worker") is not None else "—"
 
 
+def jobs_table(jobs: list[dict[str, Any]], checkpoints: dict[int, list[Any]],
+               rows: int = 12) -> str:
+    """The job table: the newest ``rows`` jobs, each with its worker and why it waits."""
+    if not jobs:
+        return "No jobs yet."
+    lines = ["| job | kind | status | worker | progress | skills | checkpoints |",
+             "|---|---|---|---|---|---|---|"]
+    for j in jobs[:rows]:
+        n_ck = len(checkpoints.get(j["id"], []))
+        lines.append(f"| #{j['id']} | {j['kind']} | {status_cell(j)} | {worker_cell(j)} | "
+                     f"{100 * float(j['progress'] or 0):.0f}% | {j['skill_ids']} | {n_ck} |")
+    return "\n".join(lines)
+
+
 def metric_groups(keys: list[str]) -> dict[str, list[str]]:
     """Split metric names into the plot panels (reward terms, success, target error)."""
     groups: dict[str, list[str]] = {}
@@ -146,17 +160,7 @@ class TrainPanel:
             for lbl, j in self._jobs.items():
                 if j["id"] == current["id"]:
                     self.job.value = lbl
-        if not jobs:
-            self.jobs_md.content = "No jobs yet."
-        else:
-            lines = ["| job | kind | status | worker | progress | skills | checkpoints |",
-                     "|---|---|---|---|---|---|---|"]
-            for j in jobs[:12]:
-                n_ck = len(snap.checkpoints.get(j["id"], []))
-                lines.append(f"| #{j['id']} | {j['kind']} | {status_cell(j)} | "
-                             f"{worker_cell(j)} | {100 * float(j['progress'] or 0):.0f}% | "
-                             f"{j['skill_ids']} | {n_ck} |")
-            self.jobs_md.content = "\n".join(lines)
+        self.jobs_md.content = jobs_table(jobs, snap.checkpoints)
         self._select_job()
 
     def selected_job(self) -> dict[str, Any] | None:
