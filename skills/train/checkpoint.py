@@ -31,9 +31,11 @@ def _plain(value: Any) -> Any:
 def build_checkpoint(*, iteration: int, actor: dict, critic: dict, optimizer: dict,
                      env_config: dict, ppo_config: dict, robot: str, skills: list[dict],
                      obs_layout: dict, num_actions: int, obs_dims: dict[str, int],
-                     deployment: dict | None = None) -> dict:
+                     deployment: dict | None = None, init: dict | None = None) -> dict:
     """``deployment``: the robot profile as trained (skills.train.export.deployment_data);
-    checkpoints written before it existed lack it and export with a note."""
+    checkpoints written before it existed lack it and export with a note. ``init``: the
+    checkpoint the run started from and how its inputs were grown (skills.train.grow), so a
+    resumed run still reports it."""
     out = {
         "format": FORMAT,
         "iteration": int(iteration),
@@ -50,6 +52,8 @@ def build_checkpoint(*, iteration: int, actor: dict, critic: dict, optimizer: di
     }
     if deployment is not None:
         out["deployment"] = _plain(deployment)
+    if init is not None:
+        out["init"] = _plain(init)
     return out
 
 

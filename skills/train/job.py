@@ -1,7 +1,8 @@
 """From a ``train`` job config (app/jobkinds/train.py, already validated) to a training run.
 
 Shared by the worker handler and ``studio train``: builds the EnvConfig/PPOConfig, the
-Trainer, resumes from a checkpoint when given, calls back after every iteration, writes
+Trainer, resumes from a checkpoint or starts from another run's (``init_checkpoint_id``)
+when given, calls back after every iteration, writes
 TensorBoard event files and keeps to the wall-clock budget ``max_minutes``.
 """
 
@@ -79,19 +80,37 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
                  workdir: Path,
                  on_iteration: Callable[[int, dict[str, float]], bool],
                  on_checkpoint: Callable[[Path, int, dict[str, float]], None],
-                 resume_from: Path | None = None) -> dict[str, Any]:
+                 resume_from: Path | None = None, init_from: Path | None = None,
+                 on_init: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Train to ``config["iterations"]``; checkpoint every ``checkpoint_interval`` and at the
     end, also when the wall-clock budget ``max_minutes`` (counted from this call) runs out.
     Every iteration's metrics also go to TensorBoard event files in ``workdir/TB_DIR``
     (flushed before each checkpoint is handed to ``on_checkpoint``). ``stop_reason`` of the
-    result: ``iterations``, ``max_minutes`` or ``cancelled`` (``on_iteration`` said stop)."""
+    result: ``iterations``, ``max_minutes`` or ``cancelled`` (``on_iteration`` said stop).
+
+    ``init_from`` (the checkpoint of ``config["init_checkpoint_id"]``, ignored when resuming
+    this run's own): start from its weights, grown for added skills (Trainer.init_from); a
+    checkpoint that cannot be continued raises skills.train.grow.InitError before anything
+    is written. ``on_init`` hears what was done; the result records it too."""
     started = time.monotonic()
     budget_s = float(config["max_minutes"]) * 60.0 if config.get("max_minutes") else None
     robot = get_robot(config["robot"])
     trainer = Trainer(robot, skills, motions, env_config(config, skills), ppo_config(config))
+    try:
+        start = 0
+        if resume_from is not None:
+            start = trainer.resume(resume_from)
+        elif init_from is not None:
+            cid = config.get("init_checkpoint_id")
+            trainer.init_from(init_from, f"checkpoint {cid}" if cid is not None else None,
+                              cid)
+            if on_init is not None:
+                on_init(dict(trainer.init_info or {}))
+    except BaseException:
+        trainer.close()
+        raise
     writer = _writer(Path(workdir) / TB_DIR)
     try:
-        start = trainer.resume(resume_from) if resume_from is not None else 0
         total = int(config["iterations"])
         interval = int(config.get("checkpoint_interval", 50))
         last: dict[str, float] = {}
@@ -125,7 +144,8 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
             save(trainer.iteration)
         return {"iterations": trainer.iteration, "resumed_from": start,
                 "stopped": reason == "cancelled", "stop_reason": reason,
-                "elapsed_s": round(time.monotonic() - started, 3), "final_metrics": last}
+                "elapsed_s": round(time.monotonic() - started, 3), "final_metrics": last,
+                **(trainer.init_info or {})}
     finally:
         if writer is not None:
             writer.close()

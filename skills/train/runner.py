@@ -23,6 +23,7 @@ from skills.skill import Skill
 from skills.train.checkpoint import build_checkpoint, load_checkpoint
 from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 from skills.train.export import deployment_data
+from skills.train.grow import check_compatible, grow_state, plan
 
 RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
@@ -72,6 +73,7 @@ class Trainer:
                                      device=env_cfg.device)
         self.alg = self.runner.alg
         self.iteration = 0  # iterations completed
+        self.init_info: dict[str, Any] | None = None  # set by init_from (and resume)
         self._recent: list[dict[str, torch.Tensor]] = []
         self._rules = [s.object.success for s in skills]  # each skill's object success rule
         self._obs = self.env.get_observations()
@@ -159,7 +161,8 @@ class Trainer:
             robot=self.robot.name, skills=[s.to_dict() for s in self.skills],
             obs_layout=self.env.observation_layout(), num_actions=self.env.num_actions,
             obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()},
-            deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu()))
+            deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu()),
+            init=self.init_info)
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -173,7 +176,38 @@ class Trainer:
                        "critic_state_dict": ckpt["critic_state_dict"],
                        "optimizer_state_dict": ckpt["optimizer_state_dict"]}, None, True)
         self.iteration = int(ckpt["iteration"])
+        self.init_info = ckpt.get("init")
         return self.iteration
+
+    def init_from(self, path: str | Path, label: str | None = None,
+                  checkpoint_id: int | None = None) -> dict[str, Any]:
+        """Start this run from another run's checkpoint (skills.train.grow): weights and
+        normalisers, grown for skills the checkpoint lacks; the optimiser state only where the
+        inputs are the checkpoint's in its order (else a fresh one), at this job's learning
+        rate. The iteration count stays 0. ``label`` names the checkpoint in refusals.
+        Returns what was done (``init_info``)."""
+        ckpt = load_checkpoint(path)
+        label = label or f"checkpoint {Path(path).name}"
+        skills = [s.to_dict() for s in self.skills]
+        check_compatible(ckpt, label, robot=self.robot.name, env_config=self.env_cfg.to_dict(),
+                         ppo_config=ppo_to_dict(self.ppo), skills=skills,
+                         num_actions=self.env.num_actions)
+        how = plan(ckpt, label, self.env.observation_layout(), skills)
+        state = {"actor_state_dict": grow_state(ckpt["actor_state_dict"], how.columns["actor"]),
+                 "critic_state_dict": grow_state(ckpt["critic_state_dict"],
+                                                 how.columns["critic"]),
+                 "optimizer_state_dict": ckpt["optimizer_state_dict"]}
+        keep_optimizer = how.identity
+        self.alg.load(state, {"actor": True, "critic": True, "optimizer": keep_optimizer}, True)
+        for group in self.alg.optimizer.param_groups:  # this job's rate, not the adapted one
+            group["lr"] = self.ppo.learning_rate
+        self.alg.learning_rate = self.ppo.learning_rate
+        self.iteration = 0
+        self.init_info = {"init_checkpoint_id": checkpoint_id,
+                          "init_checkpoint_iteration": int(ckpt["iteration"]),
+                          "grown": how.grown, "skills_added": how.skills_added,
+                          "optimizer": "loaded" if keep_optimizer else "reset"}
+        return dict(self.init_info)
 
     def close(self) -> None:
         self.env.close()

@@ -5,7 +5,8 @@ env-steps/s, PPO losses) go to the server; checkpoints are uploaded at the confi
 interval and at the end, and with them the run's TensorBoard event files (kind
 ``tensorboard``; a later upload of a file supersedes the earlier). Cancellation is checked
 after every iteration. A requeued job resumes from its latest checkpoint and continues the
-iteration count.
+iteration count. A job with ``init_checkpoint_id`` downloads that checkpoint (of any job) and
+starts from its weights (skills.train.grow), at iteration 0.
 """
 
 from __future__ import annotations
@@ -61,6 +62,30 @@ def upload_logs(ctx, iteration: int, sent: dict[str, int]) -> int:
     return count
 
 
+def _download_init(ctx, checkpoint_id: int) -> Path:
+    """The checkpoint a new job starts from (``init_checkpoint_id``), of any job."""
+    from worker.context import JobFailed, ServerError
+
+    try:
+        return ctx.download(f"checkpoints/{checkpoint_id}/file",
+                            ctx.workdir / f"init_{checkpoint_id}.pt")
+    except ServerError as exc:
+        if exc.status == 404:
+            raise JobFailed(f"init_checkpoint_id: checkpoint {checkpoint_id} does not exist "
+                            "(deleted since the job was queued?)") from exc
+        raise
+
+
+def init_message(info: dict[str, Any]) -> str:
+    """One line for the job's progress: where the weights came from and what was grown."""
+    msg = (f"started from checkpoint {info.get('init_checkpoint_id')} (iteration "
+           f"{info.get('init_checkpoint_iteration')})")
+    if info.get("grown"):
+        added = ", ".join(f"{s['id']} ({s['name']!r})" for s in info["skills_added"])
+        msg += f"; skill inputs grown for {added}"
+    return msg + f"; optimizer state {info.get('optimizer')}"
+
+
 def run(ctx) -> dict[str, Any]:
     from skills.robots import RobotError
     from skills.train.job import run_training
@@ -74,11 +99,17 @@ def run(ctx) -> dict[str, Any]:
         if not torch.cuda.is_available():
             raise JobFailed("device 'cuda' was requested but this worker has no CUDA GPU")
     skills, motions = _fetch(ctx, list(ctx.skill_ids))
-    resume = None
+    resume = init = None
     latest = ctx.latest_checkpoint()
     if latest:
         resume = ctx.download(f"checkpoints/{latest['id']}/file",
                               ctx.workdir / f"resume_{latest['id']}.pt")
+    elif cfg.get("init_checkpoint_id") is not None:
+        init = _download_init(ctx, int(cfg["init_checkpoint_id"]))
+
+    def on_init(info: dict[str, Any]) -> None:
+        ctx.progress(0.0, init_message(info))
+        ctx.flush_progress()
 
     def on_iteration(it: int, metrics: dict[str, float]) -> bool:
         ctx.log_metrics(it, {k: v for k, v in metrics.items() if math.isfinite(v)})
@@ -100,7 +131,7 @@ def run(ctx) -> dict[str, Any]:
 
     try:
         result = run_training(skills, motions, cfg, ctx.workdir, on_iteration, on_checkpoint,
-                              resume_from=resume)
+                              resume_from=resume, init_from=init, on_init=on_init)
     except (RobotError, ValueError) as exc:
         raise JobFailed(str(exc)) from exc
     upload_logs(ctx, result["iterations"], sent)  # the writer is closed: the files are complete
