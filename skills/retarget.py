@@ -965,6 +965,11 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             progress((t + 1) / T)
     if first > 0:
         qpos[:first] = qpos[first]
+    if contact_mask is None and not cfg.contact_constraints:
+        try:  # the previous solver's motion, measured against the same detected contacts
+            contact_mask = detect_contacts(track, cfg.contact).contact & good[:, None]
+        except KeypointError:
+            contact_mask = None
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
                             foot_geoms, usable, contacts=contact_mask)
     if ball is not None:
@@ -975,7 +980,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
                   human_stance_frames=stance_frames, foot_lock_frames=locked_frames,
                   self_collision_relaxed_steps=relaxed, self_collision_pairs=len(self_pairs),
                   self_push_out_steps=self_pushed, frames_held=int((good & ~usable).sum()),
-                  contact_constraints=bool(contact_mask is not None),
+                  contact_constraints=bool(contacts is not None),
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
 

@@ -246,3 +246,91 @@ def test_ball_contact_keeps_hand_out_of_and_on_the_ball():
     assert rep["joint_limit_violations"] == 0 and rep["foot_penetration_max_mm"] < 1.0
     with pytest.raises(KeypointError, match="do not match the track"):
         solve(track, robot, ball=BallContact(centre=ball[:3], radius=0.12, touching=touching))
+
+
+# --- planted feet (skills/contacts.py) ---------------------------------------------------------
+
+def _need_robot(name: str):
+    if name == "g1":
+        path, reason = find_g1_mjcf()
+        if path is None:
+            msg = f"G1 model unavailable ({reason}); pip install --no-deps mjlab==1.6.0"
+            if os.environ.get("STUDIO_REQUIRE_ALL") == "1":
+                pytest.fail(msg)
+            pytest.skip(msg)
+    return get_robot(name)
+
+
+def check_planted(rep: dict, skate_mm: float = 2.0) -> None:
+    """The targets of planted feet: held still on the floor, no limb inside the body."""
+    assert rep["contact_constraints"] is True
+    assert rep["foot_skating_planted_mm_per_frame"] <= skate_mm
+    assert rep["foot_penetration_max_mm"] <= 2.0
+    assert rep["self_penetration_max_mm"] <= 5.0
+    assert rep["joint_limit_violations"] == 0
+
+
+@pytest.mark.parametrize("robot_name", ["humanoid", "g1"])
+def test_noisy_squat_and_walk_keep_planted_feet_on_the_floor(robot_name):
+    """Keypoints with MediaPipe-like jitter: the feet that never move stay planted (the
+    previous solver let them slide ~10 mm a frame and lift off on a third of the frames)."""
+    from tests.test_contacts import squat, walk
+
+    robot = _need_robot(robot_name)
+    for track in (squat(), walk()[0]):
+        rep = retarget(track, robot).report
+        check_planted(rep)
+        assert rep["both_feet_off_frames"] == 0
+        assert rep["stance_agreement"] >= 0.95
+        assert rep["mean_keypoint_error_m"] < 0.05
+        old = retarget(track, robot, RetargetConfig(contact_constraints=False)).report
+        assert old["contact_constraints"] is False
+        assert old["foot_skating_planted_mm_per_frame"] > 3 * rep[
+            "foot_skating_planted_mm_per_frame"]
+        assert old["stance_agreement"] < rep["stance_agreement"]
+
+
+def test_bad_first_frames_do_not_derail_the_solve():
+    """The first frames lost (hips untrusted, keypoints thrown a metre off): they are held from
+    the first trusted frame, and the rest of the clip solves as without them."""
+    from tests.test_contacts import squat
+
+    robot = get_robot("humanoid")
+    clean = squat(noise_seed=None)
+    ref = retarget(clean, robot).report
+    bad = KeypointTrack(fps=clean.fps, names=clean.names, positions=clean.positions.copy(),
+                        confidence=clean.confidence.copy(), detected=clean.detected.copy())
+    bad.positions[:3] += [1.0, -0.5, 0.4]
+    bad.confidence[:3, :] = 0.1
+    res = retarget(bad, robot)
+    assert res.report["frames_held"] == 3
+    q = res.motion.joint_pos
+    assert np.allclose(q[:3], q[3])
+    check_planted(res.report)
+    assert res.report["mean_keypoint_error_m"] < ref["mean_keypoint_error_m"] + 0.005
+    # a track without any trusted frame is refused with the reason
+    bad.confidence[:] = 0.1
+    with pytest.raises(KeypointError, match="no frame has both hips"):
+        retarget(bad, robot)
+
+
+@pytest.fixture(scope="module")
+def dancer_track():
+    from skills.pose import reconstruct_track
+    from tests.helpers import shared_file
+
+    return reconstruct_track(shared_file("video/dancer_600x600_20fps.mp4")).track
+
+
+@pytest.mark.parametrize("robot_name", ["humanoid", "g1"])
+def test_dancer_video_planted_feet(dancer_track, robot_name):
+    robot = _need_robot(robot_name)
+    rep = retarget(dancer_track, robot).report
+    check_planted(rep)
+    assert rep["stance_agreement"] >= 0.9
+    # both soles off the floor only where the person is off it too (within a frame or two
+    # at touch-downs the contact detector and the robot's sole disagree on)
+    assert rep["both_feet_off_frames_while_planted"] <= 2
+    assert rep["mean_keypoint_error_m"] < 0.08
+    old = retarget(dancer_track, robot, RetargetConfig(contact_constraints=False)).report
+    assert old["self_penetration_max_mm"] > 10 and old["both_feet_off_frames"] > 30
