@@ -44,7 +44,8 @@ class InitPlan:
 
     @property
     def grown(self) -> bool:
-        return bool(self.skills_added)
+        """Some input columns are new (a library without a skill one-hot grows none)."""
+        return any(c < 0 for cols in self.columns.values() for c in cols)
 
 
 def _label(skill: dict[str, Any]) -> str:
