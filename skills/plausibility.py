@@ -4,8 +4,9 @@ A retargeted motion can look right and still be impossible: feet that slide whil
 weight, a body held in the air, a centre of mass far outside the feet. A floating-base policy
 trained on it falls, and training is the expensive place to find out. This check simulates the
 robot in MuJoCo tracking the motion with its own PD servos (the gains and effort limits of the
-training environment, ``skills.env.backend.build_model``) while a weak virtual spring-damper on
-the root body (``xfrc_applied``) holds it near the reference, and measures per frame:
+training environment, as ``skills.env.backend.build_model`` sets them) while a weak virtual
+spring-damper on the root body (``xfrc_applied``) holds it near the reference, and measures per
+frame:
 
 * the help the root needs: the spring's force relative to the robot's weight (a motion the
   robot can do needs little; a root lifted into the air needs the whole weight);
@@ -149,11 +150,22 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
 
 
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
-    from skills.env.backend import build_model
-
-    model, _ = build_model(robot, build_scene_spec(robot), {"body": [robot.root_body], "site": []},
-                           sim_dt=dt)
-    return model
+    """The scene with the training env's PD servos (as ``skills.env.backend.build_model`` sets
+    them: the profile's kp, kd and effort limits), built here because importing the training
+    environment costs a second (torch) on every reconstruct job."""
+    spec = build_scene_spec(robot, timestep=dt)
+    for act in list(spec.actuators):
+        spec.delete(act)
+    for i, name in enumerate(robot.joint_names):
+        act = spec.add_actuator()
+        act.name = f"studio_pd_{name}"
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_position(kp=float(robot.kp[i]), kv=float(robot.kd[i]))
+        act.ctrllimited = 0
+        act.forcelimited = 1
+        act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+    return spec.compile()
 
 
 _sim_models: dict[tuple, mujoco.MjModel] = {}

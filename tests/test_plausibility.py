@@ -74,3 +74,32 @@ def test_check_is_fast():
     # a 3 s motion is checked far faster than real time (MediaPipe alone runs ~20-30 frames/s)
     assert wall < 0.25 * motion.duration_s, wall
     assert r["verdict"] in ("yes", "doubtful", "no")
+
+
+@pytest.mark.slow
+def test_reconstruct_job_returns_the_verdict_with_the_motion(sqlite_server, start_worker):
+    """The reconstruct job checks the motion it makes: REST returns the verdict and the
+    contact figures with the motion (meta and report)."""
+    from tests.media import dancer_path
+
+    start_worker(sqlite_server, kinds=["reconstruct"], name="rec-plausibility")
+    with sqlite_server.client("coach") as c:
+        with open(dancer_path(), "rb") as fh:
+            demo = c.post("demos", files={"file": ("dancer.mp4", fh, "video/mp4")},
+                          data={"name": "dancer plausibility"}).json()
+        r = c.post(f"demos/{demo['id']}/reconstruct", json={"robot": "humanoid"})
+        assert r.status_code == 202, r.text
+        job = sqlite_server.wait_job(r.json()["id"], timeout=240)
+        assert job["status"] == "succeeded", job
+        motion = c.get(f"motions/{job['result']['motion_id']}").json()
+    for verdict in (motion["meta"]["plausibility"], motion["report"]["plausibility"]):
+        assert verdict["verdict"] in ("yes", "doubtful", "no")
+        assert isinstance(verdict["reasons"], list) and "root_help_max" in verdict
+        assert verdict["frames"] == 102 and "config" not in verdict
+        if verdict["verdict"] != "yes":
+            assert verdict["reasons"] and verdict["frames_failing"]
+    report = motion["report"]
+    for key in ("both_feet_off_frames", "stance_agreement", "foot_skating_planted_mm_per_frame",
+                "foot_skating_mm_per_frame", "self_penetration_max_mm", "mean_keypoint_error_m"):
+        assert key in report, key
+    assert job["result"]["retarget"]["plausibility"]["verdict"] == verdict["verdict"]

@@ -1,6 +1,9 @@
 """Worker side of the ``reconstruct`` job: download the video, pose, retarget, upload.
 
-Progress: the pose stage is the first 70 % (frames done / total), retargeting the next 25 %.
+Progress: the pose stage is the first 70 % (frames done / total), retargeting the next 25 %,
+then the physical plausibility check (skills/plausibility.py: can a floating-base robot track
+the motion?), whose verdict, reasons and figures go into the motion's ``meta["plausibility"]``
+and its report's ``plausibility``, next to the retargeting's contact figures.
 The keypoint track is uploaded as a ``keypoints`` artifact and the motion as a ``motion``
 artifact linked to the demo (which then points at it). Any reason the video cannot become a
 motion (no person found in most frames, an unreadable file, an unavailable robot) fails the
@@ -95,6 +98,8 @@ def run(ctx) -> dict:
                          f"retargeting onto {robot.name}")
 
         rt = retarget(track, robot, progress=retarget_progress)
+        ctx.progress(POSE_SHARE + RETARGET_SHARE, "checking physical plausibility")
+        plausibility = _plausibility(robot, rt.motion)
     except _Stopped:
         return {"cancelled": True}
     except (PoseError, VideoError, RobotError, MotionError, ValueError) as exc:
@@ -104,11 +109,12 @@ def run(ctx) -> dict:
     motion = rt.motion
     motion.meta = {**(motion.meta or {}), "source": "video", "demo_id": demo_id,
                    "demo_name": demo.get("name"), "pose_quality": _jsonable(quality),
-                   "views": [v["demo_id"] for v in views] or [demo_id]}
+                   "views": [v["demo_id"] for v in views] or [demo_id],
+                   "plausibility": plausibility}
     name = cfg.get("name") or f"{demo.get('name') or f'demo {demo_id}'} ({robot.name})"
     motion_path = ctx.workdir / f"demo_{demo_id}_{robot.name}.npz"
     motion.save(motion_path)
-    report = _jsonable(rt.report)
+    report = _jsonable({**rt.report, "plausibility": plausibility})
     uploaded = ctx.upload_artifact(motion_path, "motion", name,
                                    meta={"demo_id": demo_id, "report": report})
     ctx.progress(1.0, "done")
@@ -116,6 +122,17 @@ def run(ctx) -> dict:
             "frames": motion.num_frames, "fps": motion.fps, "duration_s": motion.duration_s,
             "pose": {k: v for k, v in _jsonable(quality).items() if k != "config"},
             "retarget": report}
+
+
+def _plausibility(robot, motion) -> dict:
+    """The check's summary (its config left out); a motion it cannot judge says why."""
+    from skills.plausibility import check_motion
+
+    try:
+        result = check_motion(robot, motion)
+    except ValueError as exc:  # MotionError and friends: report, do not fail the job
+        return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
+    return _jsonable({k: v for k, v in result.items() if k != "config"})
 
 
 def _multiview(ctx, views: list[dict], pose_cfg, progress):
