@@ -48,7 +48,8 @@ class PlausibilityConfig:
     help_no: float = 0.5  # ... and before "no"
     smooth_s: float = 0.1  # help is averaged over this window (a landing's spike is not help)
     min_bad_s: float = 0.1  # a failure must last this long to count
-    contact_height_m: float = 0.01  # a sole this close to the floor stands on it
+    contact_height_m: float = 0.01  # a sole this close to the floor is on it
+    stand_frames: int = 4  # ... and stands on it after this many frames in a row
     slip_doubtful_mps: float = 0.1  # a standing foot sliding this fast
     slip_no_mps: float = 0.25
     com_margin_m: float = 0.02  # outside the support polygon by more than this
@@ -145,7 +146,15 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     speed = np.zeros((T, F))
     if T > 1:
         speed[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=-1) * motion.fps
-        speed[1:] *= down[1:] & down[:-1]  # only a foot on the floor in both frames slides
+        # a standing foot: on the floor for ``stand_frames`` frames in a row (a swinging foot
+        # that skims the floor as it lands or lifts off is not standing on it)
+        n = max(2, cfg.stand_frames)
+        for i in range(F):
+            standing = np.zeros(T, bool)
+            for a, b in runs(down[:, i]):
+                if b - a + 1 >= n:
+                    standing[a + 1:b + 1] = True
+            speed[:, i] *= standing
     return {"down": down, "slip": speed, "com_out": com_out}
 
 
