@@ -151,3 +151,15 @@ def test_object_outcome_words():
     r = {"object": {"kind": "ball", "success": "dribble"}, "outcome": {"rule_success": 0.4}}
     assert object_outcome(r) == ["dribble rule 0.40"]
     assert object_outcome({"object": {"kind": "none"}, "outcome": {}}) == []
+
+
+def test_launch_config_adds_the_budget_and_the_start_only_when_chosen():
+    from app.viewer.panels.train import PRESETS, launch_config
+
+    plain = launch_config("quick CPU preview", "humanoid", 0.0, None)
+    assert plain == {**PRESETS["quick CPU preview"], "robot": "humanoid"}
+    assert "max_minutes" not in plain and "init_checkpoint_id" not in plain
+    full = launch_config("quick CPU preview", None, 12.5, {"id": 7, "iteration": 3})
+    assert full["max_minutes"] == 12.5 and full["init_checkpoint_id"] == 7
+    assert "robot" not in full
+    assert "max_minutes" not in PRESETS["quick CPU preview"]  # the preset itself is untouched

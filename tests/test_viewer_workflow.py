@@ -185,6 +185,27 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     page.screenshot(shots, "evaluation")
     phase("evaluation")
 
+    # Train again, continuing the last checkpoint, under a wall-clock budget
+    page.tab("Train")
+    page.set_number("Time budget (min)", 5)
+    page.select("Start from checkpoint", f"#{last['id']} job #{tr['id']} iteration "
+                f"{last['iteration']}")
+    page.click("Launch training")
+    page.wait_text(rf"from checkpoint #{last['id']}", 20)
+    again = next(j for j in rest(served, "jobs")["items"]
+                 if j["kind"] == "train" and j["id"] != tr["id"])
+    assert again["config"]["init_checkpoint_id"] == last["id"]
+    assert again["config"]["max_minutes"] == 5
+    deadline = time.monotonic() + 300
+    while (again := rest(served, f"jobs/{again['id']}"))["status"] not in (
+            "succeeded", "failed", "cancelled"):
+        assert time.monotonic() < deadline, f"the continued job is still {again['status']}"
+        time.sleep(1)
+    assert again["status"] == "succeeded", again.get("error") or served.log_tail()
+    assert again["result"]["init_checkpoint_id"] == last["id"]
+    assert again["result"]["optimizer"] == "loaded" and not again["result"]["grown"]
+    phase("continued training")
+
 
 def viewer_replays_stored_rollout(studio, job_id: int, ck: dict, stored: dict) -> None:
     """A viewer token may not simulate a rollout but replays the one the coach stored."""

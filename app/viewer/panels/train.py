@@ -30,6 +30,7 @@ PRESETS: dict[str, dict[str, Any]] = {
              "checkpoint_interval": 100},
 }
 NONE = "(none)"
+MAX_BUDGET_MIN = 7 * 24 * 60.0  # what the train config accepts (a week)
 PLOT_GROUPS = (("Rewards", ("rew",)), ("Success rate", ("success",)),
                ("Target error", ("error",)))
 
@@ -69,6 +70,21 @@ def jobs_table(jobs: list[dict[str, Any]], checkpoints: dict[int, list[Any]],
     return "\n".join(lines)
 
 
+def launch_config(preset: str, robot: str | None, budget_min: float,
+                  start: dict[str, Any] | None) -> dict[str, Any]:
+    """The train config a launch sends: the preset, the skills' robot, the wall-clock budget
+    (``max_minutes``; 0 keeps the preset's iteration count alone) and the checkpoint to
+    continue (``init_checkpoint_id``)."""
+    config = dict(PRESETS[preset])
+    if robot:
+        config["robot"] = robot
+    if budget_min > 0:
+        config["max_minutes"] = float(budget_min)
+    if start is not None:
+        config["init_checkpoint_id"] = int(start["id"])
+    return config
+
+
 def metric_groups(keys: list[str]) -> dict[str, list[str]]:
     """Split metric names into the plot panels (reward terms, success, target error)."""
     groups: dict[str, list[str]] = {}
@@ -89,6 +105,11 @@ class TrainPanel:
         with self.skills_folder:
             self._empty = gui.add_markdown("No skills yet: create one in the Library.")
         self.preset = gui.add_dropdown("Preset", options=tuple(PRESETS))
+        self.budget = gui.add_number("Time budget (min)", initial_value=0.0, min=0.0,
+                                     max=MAX_BUDGET_MIN, step=1.0,
+                                     hint="0: the preset's iterations, no time limit")
+        self.start_from = gui.add_dropdown("Start from checkpoint", options=(NONE,))
+        self._starts: dict[str, dict[str, Any]] = {}
         self.launch = gui.add_button("Launch training")
         self.launch.on_click(g(self._launch))
         self.jobs_md = gui.add_markdown("No jobs yet.")
@@ -136,17 +157,17 @@ class TrainPanel:
         robots = {skills[i]["robot"] for i in ids if i in skills}
         if len(robots) > 1:
             raise ValueError(f"the chosen skills are for different robots: {sorted(robots)}")
-        config = dict(PRESETS[self.preset.value])
-        if robots:
-            config["robot"] = robots.pop()
+        config = launch_config(self.preset.value, robots.pop() if robots else None,
+                               float(self.budget.value), self._starts.get(self.start_from.value))
         with v.studio.session() as s:
             job = jobs_service.create_job(s, v.studio.kinds(), "train", ids, config,
                                           v.studio.max_attempts, created_by=who)
             out = jobs_service.job_dict(s, job)
         v.studio.refresh()
         self.job.value = job_label(out)
-        v.notify("Training queued", f"job #{out['id']} ({self.preset.value}) on skills {ids}",
-                 color="green")
+        start = config.get("init_checkpoint_id")
+        v.notify("Training queued", f"job #{out['id']} ({self.preset.value}) on skills {ids}"
+                 + (f", from checkpoint #{start}" if start else ""), color="green")
 
     # --- jobs --------------------------------------------------------------------------------
 
@@ -161,7 +182,19 @@ class TrainPanel:
                 if j["id"] == current["id"]:
                     self.job.value = lbl
         self.jobs_md.content = jobs_table(jobs, snap.checkpoints)
+        self._fill_starts(snap)
         self._select_job()
+
+    def _fill_starts(self, snap: Any) -> None:
+        """Every checkpoint of a train job, newest first: a new job may continue any of them
+        (the worker grows the policy's inputs for skills added since)."""
+        cur = self.start_from.value
+        self._starts = {}
+        for job_id in sorted(snap.checkpoints, reverse=True):
+            for c in sorted(snap.checkpoints[job_id], key=lambda c: -c["iteration"]):
+                self._starts[f"#{c['id']} job #{job_id} iteration {c['iteration']}"] = c
+        self.start_from.options = (NONE, *self._starts)
+        self.start_from.value = cur if cur in self._starts else NONE
 
     def selected_job(self) -> dict[str, Any] | None:
         return self._jobs.get(self.job.value)
