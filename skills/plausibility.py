@@ -44,6 +44,10 @@ class PlausibilityConfig:
     spring_support_m: float = 0.1  # root offset at which the spring carries the full weight
     spring_turn_rad: float = 0.5  # root tilt at which its torque tips the full weight
     damping_ratio: float = 0.5
+    # PD servos at the reference sag under load (a squat's knees carry the body) where a
+    # trained policy offsets its targets: the check adds the integral of the joint error with
+    # this time constant, each offset capped where it asks for the joint's effort limit
+    integral_s: float = 0.5
     help_doubtful: float = 0.25  # share of the body weight the root may need before doubt
     help_no: float = 0.5  # ... and before "no"
     smooth_s: float = 0.1  # help is averaged over this window (a landing's spike is not help)
@@ -192,7 +196,8 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
                   ) -> tuple[np.ndarray, np.ndarray, float]:
     """Track ``motion`` with the PD servos and the root spring; per frame the spring's mean
     force over the frame / the body weight, and its torque / (weight x COM height). Returns
-    those and the robot's mass.
+    those and the robot's mass. The servos' targets are the reference plus a slow, capped
+    integral of the joint error (``integral_s``): the correction a tracking policy learns.
 
     The spring is a force on the root body (``xfrc_applied``): full body weight at
     ``spring_support_m`` from the reference, critically damped for the whole robot's mass;
@@ -228,12 +233,17 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
     torque = np.zeros(T)
     err = np.zeros(3)
     rot = np.zeros(9)
+    bias = np.zeros(len(jq))
+    gain = cfg.sim_dt / cfg.integral_s if cfg.integral_s > 0 else 0.0
+    cap = np.asarray(robot.effort_limit, float) / np.asarray(robot.kp, float)
     for t in range(T):
         nxt = q_ref[min(t + 1, T - 1)]
         f_sum, tau_sum = 0.0, 0.0
         for k in range(sub):
             a = k / sub
-            data.ctrl[:] = (1 - a) * q_ref[t, jq] + a * nxt[jq]
+            target = (1 - a) * q_ref[t, jq] + a * nxt[jq]
+            bias = np.clip(bias + gain * (target - data.qpos[jq]), -cap, cap)
+            data.ctrl[:] = target + bias
             p_ref = (1 - a) * q_ref[t, :3] + a * nxt[:3]
             f = kp * (p_ref - data.qpos[:3]) + kd * (lin_ref[t] - data.qvel[:3])
             mujoco.mju_subQuat(err, q_ref[t, 3:7], data.qpos[3:7])  # in the root's frame

@@ -73,7 +73,9 @@ def test_check_is_fast():
     wall = time.perf_counter() - t0
     # a 3 s motion is checked far faster than real time (MediaPipe alone runs ~20-30 frames/s)
     assert wall < 0.25 * motion.duration_s, wall
-    assert r["verdict"] in ("yes", "doubtful", "no")
+    # the kick trains to 100 % survival on the floating base: the check must not refuse it
+    assert r["verdict"] in ("yes", "doubtful"), r["reasons"]
+    assert r["root_help_max"] < 0.5
 
 
 @pytest.mark.slow
