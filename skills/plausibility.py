@@ -25,7 +25,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, QhullError
 
 from skills.contacts import runs
 from skills.kinematics import qpos_trajectory
@@ -113,7 +113,10 @@ def _footprint(data: mujoco.MjData, model: mujoco.MjModel, robot: Robot, site: s
 
 def _outside(point: np.ndarray, corners: np.ndarray) -> float:
     """How far ``point`` [2] lies outside the convex hull of ``corners`` [N, 2] (0 inside)."""
-    hull = ConvexHull(corners)
+    try:
+        hull = ConvexHull(corners)
+    except QhullError:  # degenerate soles (heel over toe): the distance to the nearest corner
+        return float(np.min(np.linalg.norm(corners - point, axis=1)))
     eq = hull.equations  # a x + b y + c <= 0 inside, (a, b) unit
     return float(max(0.0, np.max(eq[:, :2] @ point + eq[:, 2])))
 
@@ -276,6 +279,7 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     n_smooth = max(1, int(round(cfg.smooth_s * fps)))
     n_bad = max(1, int(round(cfg.min_bad_s * fps)))
     help_ = np.maximum(_smooth(force, n_smooth), _smooth(torque, n_smooth))
+    help_ = np.where(np.isfinite(help_), help_, 10.0)  # a simulation that blew up: no help holds
     slip = ref["slip"].max(axis=1) if ref["slip"].size else np.zeros(len(force))
     slip_s = _smooth(slip, n_smooth)
     com_out = np.nan_to_num(ref["com_out"], nan=0.0)

@@ -130,7 +130,7 @@ def _plausibility(robot, motion) -> dict:
 
     try:
         result = check_motion(robot, motion)
-    except ValueError as exc:  # MotionError and friends: report, do not fail the job
+    except (ValueError, RuntimeError) as exc:  # advisory: the motion is kept, the reason said
         return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
     return _jsonable({k: v for k, v in result.items() if k != "config"})
 
