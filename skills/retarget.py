@@ -103,6 +103,9 @@ class RetargetConfig:
     # Levenberg-Marquardt term of the planted-foot tasks: a foot out of reach means a
     # straight knee, a singular leg on which plain Gauss-Newton steps oscillate
     contact_lm_damping: float = 5.0
+    # a planted foot is aimed this far into the floor and stopped on it by the floor limit: a
+    # target exactly at the floor leaves the sole hovering where other tasks pull it up
+    contact_press_m: float = 0.005
     # a foot not planted keeps its heel and toe this far above the floor: touching the floor
     # unplanted, it would slide (and a policy tracking it slip)
     swing_clearance_m: float = 0.015
@@ -556,6 +559,7 @@ class FootLock:
     centre: np.ndarray  # [3] mean of the held keypoint targets
     offset: np.ndarray  # [3] default pose: site minus the mean of the same robot points
     rest_rot: np.ndarray  # [3, 3] the site's orientation at the default pose (standing flat)
+    press: float = 0.0  # aimed this far below the floor: the floor limit stops the sole on it
     target: mink.SE3 | None = None
 
     def set_heading(self, site_rot: np.ndarray) -> mink.SE3:
@@ -563,7 +567,7 @@ class FootLock:
         fwd = site_rot @ self.rest_rot.T @ np.array([1.0, 0.0, 0.0])
         Rz = _rot_z(_yaw(fwd))
         pos = self.centre + Rz @ self.offset
-        pos[2] = self.centre[2] + self.offset[2]
+        pos[2] = self.centre[2] + self.offset[2] - self.press
         self.target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(Rz @ self.rest_rot), pos)
         return self.target
@@ -828,6 +832,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     contact_tasks: dict[str, tuple[mink.FrameTask, mink.FrameTask]] = {}
     if contact_mask is not None:
         for lock in foot_locks(robot, model, q_default, spos, contact_mask, used):
+            lock.press = cfg.contact_press_m if cfg.floor_limit else 0.0
             if lock.site not in contact_at:
                 contact_at[lock.site] = [None] * T
                 contact_tasks[lock.site] = (

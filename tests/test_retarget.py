@@ -328,9 +328,9 @@ def test_dancer_video_planted_feet(dancer_track, robot_name):
     rep = retarget(dancer_track, robot).report
     check_planted(rep)
     assert rep["stance_agreement"] >= 0.9
-    # both soles off the floor only where the person is off it too (within a frame or two
-    # at touch-downs the contact detector and the robot's sole disagree on)
-    assert rep["both_feet_off_frames_while_planted"] <= 2
+    # both soles off the floor only where the person is off it too (0 measured; one frame
+    # of slack for a sole a hair above the 1 cm the report counts as on the floor)
+    assert rep["both_feet_off_frames_while_planted"] <= 1
     assert rep["mean_keypoint_error_m"] < 0.08
     old = retarget(dancer_track, robot, RetargetConfig(contact_constraints=False)).report
     assert old["self_penetration_max_mm"] > 10 and old["both_feet_off_frames"] > 30
