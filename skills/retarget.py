@@ -832,7 +832,9 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     contact_tasks: dict[str, tuple[mink.FrameTask, mink.FrameTask]] = {}
     if contact_mask is not None:
         for lock in foot_locks(robot, model, q_default, spos, contact_mask, used):
-            lock.press = cfg.contact_press_m if cfg.floor_limit else 0.0
+            # not with a ball: lifting the robot out of a pressed foot's dip (``lift_feet``)
+            # would carry the hands off the ball they hold
+            lock.press = cfg.contact_press_m if cfg.floor_limit and ball is None else 0.0
             if lock.site not in contact_at:
                 contact_at[lock.site] = [None] * T
                 contact_tasks[lock.site] = (
