@@ -22,6 +22,7 @@ from app.viewer.objects import (
     suggest_window,
 )
 from app.viewer.panels.objectfields import ObjectFields
+from app.viewer.plausibility import plausibility_of, verdict_text
 from skills.goals import InteractionWindow
 from skills.skill import OBJECT_LINK
 
@@ -48,6 +49,7 @@ class MarkPanel:
         self.first = gui.add_number("Window start", initial_value=0, min=0, step=1)
         self.last = gui.add_number("Window end", initial_value=1, min=0, step=1)
         self.info = gui.add_markdown("")
+        self.plausibility = gui.add_markdown("")
         self.contact_folder = gui.add_folder("Contact channel", visible=False)
         with self.contact_folder:
             self.run = gui.add_dropdown("Contact run", options=(NO_RUNS,))
@@ -96,6 +98,7 @@ class MarkPanel:
         finally:
             self._syncing = False
         self.path = None
+        self.plausibility.content = verdict_text(plausibility_of(v.motion.meta))
         self._contact_channel()
         self.objects.on_motion()
         self._update()

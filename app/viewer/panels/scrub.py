@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from app.viewer.objects import contact_flags, strip_html
+from app.viewer.plausibility import fails_at, plausibility_of, verdict_text
 
 CONF_LOW = (230, 60, 50)  # keypoints the pose model was unsure of are red ...
 CONF_HIGH = (40, 200, 80)  # ... sure ones green
@@ -49,6 +50,8 @@ class ScrubPanel:
         self.speed = gui.add_slider("Speed", min=0.1, max=2.0, step=0.1, initial_value=1.0)
         self.speed.on_update(g(lambda _e: setattr(view, "speed", float(self.speed.value))))
         self.info = gui.add_markdown("Load a demo or a skill to scrub its motion.")
+        self.plausibility = gui.add_markdown("")
+        self._check: dict[str, Any] | None = None
         self.image = gui.add_image(np.zeros((16, 16, 3), np.uint8), label="Video frame",
                                    format="jpeg", visible=False)
         self._edges: list[tuple[int, int]] | None = None
@@ -93,6 +96,8 @@ class ScrubPanel:
         named = isinstance(names, list) and names and isinstance(names[0], str)
         self._strip_label = f"Contact ({names[0]})" if named else "Contact"
         self.strip.visible = self.flags is not None
+        self._check = plausibility_of(v.motion.meta)
+        self.plausibility.content = verdict_text(self._check)
         for handle in (self._skeleton, self._joints):
             if handle is not None:
                 handle.remove()
@@ -113,6 +118,8 @@ class ScrubPanel:
             text += (f" · tracking: {'person found' if detected else 'no person'}, "
                      f"mean confidence {float(np.mean(conf)):.2f}")
             self._draw_skeleton(k)
+        if fails_at(self._check, t):
+            text += " · **this frame fails the floating-base check**"
         self.info.content = text
         if self.flags is not None:
             self.strip.content = strip_html(self.flags, frame=t, label=self._strip_label)

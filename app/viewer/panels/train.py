@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from app.services import jobs as jobs_service
+from app.viewer.plausibility import floating_warning
 
 # quick: a CPU preview in a minute or two (residual actions learn fast); CPU 15 min: what
 # learns an upper-body skill on 2 cores; full: the paper's run
@@ -110,6 +111,7 @@ class TrainPanel:
                                      hint="0: the preset's iterations, no time limit")
         self.start_from = gui.add_dropdown("Start from checkpoint", options=(NONE,))
         self._starts: dict[str, dict[str, Any]] = {}
+        self._warned: tuple[Any, ...] | None = None  # the launch a warning was shown for
         self.launch = gui.add_button("Launch training")
         self.launch.on_click(g(self._launch))
         self.jobs_md = gui.add_markdown("No jobs yet.")
@@ -159,6 +161,14 @@ class TrainPanel:
             raise ValueError(f"the chosen skills are for different robots: {sorted(robots)}")
         config = launch_config(self.preset.value, robots.pop() if robots else None,
                                float(self.budget.value), self._starts.get(self.start_from.value))
+        motions = {m["id"]: m for m in v.studio.snapshot.motions}
+        warning = floating_warning(config, [skills[i] for i in ids if i in skills], motions)
+        key = (tuple(ids), self.preset.value)
+        if warning and self._warned != key:  # a second click launches anyway
+            self._warned = key
+            v.notify("Launch again to train anyway", warning, color="yellow")
+            return
+        self._warned = None
         with v.studio.session() as s:
             job = jobs_service.create_job(s, v.studio.kinds(), "train", ids, config,
                                           v.studio.max_attempts, created_by=who)
