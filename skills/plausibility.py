@@ -31,7 +31,7 @@ from skills.contacts import runs
 from skills.kinematics import qpos_trajectory
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
-from skills.robots.scene import FLOOR_GEOM, build_scene_spec
+from skills.robots.scene import FLOOR_GEOM, add_pd_servos, build_scene_spec
 
 GRAVITY = 9.81
 
@@ -166,21 +166,10 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
 
 
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
-    """The scene with the training env's PD servos (as ``skills.env.backend.build_model`` sets
-    them: the profile's kp, kd and effort limits), built here because importing the training
-    environment costs a second (torch) on every reconstruct job."""
+    """The scene with the training env's PD servos (``add_pd_servos``), built without the
+    training environment, whose import costs a second (torch) on every reconstruct job."""
     spec = build_scene_spec(robot, timestep=dt)
-    for act in list(spec.actuators):
-        spec.delete(act)
-    for i, name in enumerate(robot.joint_names):
-        act = spec.add_actuator()
-        act.name = f"studio_pd_{name}"
-        act.target = name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.set_to_position(kp=float(robot.kp[i]), kv=float(robot.kd[i]))
-        act.ctrllimited = 0
-        act.forcelimited = 1
-        act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+    add_pd_servos(spec, robot)
     return spec.compile()
 
 

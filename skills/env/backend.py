@@ -22,7 +22,7 @@ from mujoco import rollout
 
 from skills.env.schema import SensorLayout, add_sensors, layout_of
 from skills.robots.base import Robot, RobotError
-from skills.robots.scene import OBJECT_JOINT
+from skills.robots.scene import OBJECT_JOINT, add_pd_servos
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _OBJ = mujoco.mjtObj
@@ -56,19 +56,7 @@ def build_model(robot: Robot, spec: mujoco.MjSpec, objects: dict[str, list],
                 spec.delete(joint)
         root.mocap = True
     # PD servos: one position actuator per joint with the profile's gains and effort limit.
-    for act in list(spec.actuators):
-        spec.delete(act)
-    for i, name in enumerate(robot.joint_names):
-        if spec.joint(name) is None:
-            raise RobotError(f"robot {robot.name!r}: joint {name!r} not in its model")
-        act = spec.add_actuator()
-        act.name = f"studio_pd_{name}"
-        act.target = name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.set_to_position(kp=float(robot.kp[i]), kv=float(robot.kd[i]))
-        act.ctrllimited = 0
-        act.forcelimited = 1
-        act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+    add_pd_servos(spec, robot)
     for name in objects["body"]:
         if spec.body(name) is None:
             raise RobotError(f"robot {robot.name!r}: body {name!r} not in its model")

@@ -103,6 +103,25 @@ def add_object(spec: mujoco.MjSpec, object: dict[str, Any] | None,
     spec.add_exclude(bodyname1="world", bodyname2=OBJECT_BODY)
 
 
+def add_pd_servos(spec: mujoco.MjSpec, robot: Robot) -> None:
+    """Replace the scene's actuators by one PD position servo per robot joint, with the
+    profile's kp, kd and effort limit: the servos training, evaluation and the plausibility
+    check all drive."""
+    for act in list(spec.actuators):
+        spec.delete(act)
+    for i, name in enumerate(robot.joint_names):
+        if spec.joint(name) is None:
+            raise RobotError(f"robot {robot.name!r}: joint {name!r} not in its model")
+        act = spec.add_actuator()
+        act.name = f"studio_pd_{name}"
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_position(kp=float(robot.kp[i]), kv=float(robot.kd[i]))
+        act.ctrllimited = 0
+        act.forcelimited = 1
+        act.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+
+
 def build_scene_xml(robot: Robot, object: dict[str, Any] | None = None,
                     object_pos: tuple[float, float, float] | None = None) -> str:
     """The scene of ``build_scene_spec`` as MJCF text."""
