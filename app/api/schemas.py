@@ -444,6 +444,39 @@ class MotionPage(Page):
     items: list[MotionOut]
 
 
+FrameIndex = Annotated[int, Field(ge=0, le=MAX_ID, description="a frame of the motion (from 0)")]
+
+
+class ContactMark(Strict):
+    """Feet marked by hand on frames ``first..last``: they replace the contact detector."""
+
+    first: FrameIndex
+    last: FrameIndex
+    foot: Literal["left", "right", "both"]
+    state: Literal["planted", "airborne", "auto"]
+
+
+class MendIn(Strict):
+    """One edit of a motion on frames ``first..last``; a new motion is stored, the old one kept.
+
+    ``trim`` keeps those frames; ``smooth`` smooths joints and root there over ``window_s``
+    (default 0.2 s); ``resolve`` solves them again from the keypoint track, with ``contacts``
+    marked by hand replacing the foot-contact detector."""
+
+    op: Literal["trim", "smooth", "resolve"]
+    first: FrameIndex
+    last: FrameIndex
+    window_s: FiniteFloat | None = Field(None, gt=0, le=2.0, description="smooth only (s)")
+    contacts: list[ContactMark] | None = Field(None, max_length=100,
+                                               description="resolve only")
+
+
+class MendOut(MotionOut):
+    """The new motion (its ``report`` recomputed after the edit) and the report before it."""
+
+    report_before: dict[str, Any]
+
+
 class RobotList(BaseModel):
     items: list[dict[str, Any]] = Field(description="each robot: name, available, reason, "
                                         "joints, bodies, interaction_links, description")
