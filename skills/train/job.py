@@ -24,10 +24,12 @@ from skills.motion import Motion
 from skills.robots import get_robot
 from skills.skill import Skill
 from skills.train.config import PPOConfig
+from skills.train.distributed import agree
 from skills.train.runner import Trainer
 
 PPO_FIELDS = {f.name for f in fields(PPOConfig)}
 TB_DIR = "tensorboard"  # the TensorBoard event files of a run, under its workdir
+STOP_REASONS = {1: "cancelled", 2: "max_minutes"}
 
 
 def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> EnvConfig:
@@ -91,7 +93,10 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
     ``init_from`` (the checkpoint of ``config["init_checkpoint_id"]``, ignored when resuming
     this run's own): start from its weights, grown for added skills (Trainer.init_from); a
     checkpoint that cannot be continued raises skills.train.grow.InitError before anything
-    is written. ``on_init`` hears what was done; the result records it too."""
+    is written. ``on_init`` hears what was done; the result records it too.
+
+    In a rank process of a distributed run (skills.train.distributed) only rank 0 calls the
+    callbacks and writes checkpoints and event files; rank 0's stop decision holds for all."""
     started = time.monotonic()
     budget_s = float(config["max_minutes"]) * 60.0 if config.get("max_minutes") else None
     robot = get_robot(config["robot"])
@@ -104,12 +109,13 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
             cid = config.get("init_checkpoint_id")
             trainer.init_from(init_from, f"checkpoint {cid}" if cid is not None else None,
                               cid)
-            if on_init is not None:
+            if on_init is not None and trainer.rank == 0:
                 on_init(dict(trainer.init_info or {}))
     except BaseException:
         trainer.close()
         raise
-    writer = _writer(Path(workdir) / TB_DIR)
+    main = trainer.rank == 0  # a distributed run: only rank 0 reports and writes files
+    writer = _writer(Path(workdir) / TB_DIR) if main else None
     try:
         total = int(config["iterations"])
         interval = int(config.get("checkpoint_interval", 50))
@@ -118,11 +124,13 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
 
         def save(it: int) -> None:
             nonlocal saved
+            saved = it
+            if not main:
+                return
             path = trainer.save(Path(workdir) / f"checkpoint_{it:06d}.pt")
             if writer is not None:
                 writer.flush()
             on_checkpoint(path, it, last)
-            saved = it
 
         reason = "iterations"
         while trainer.iteration < total:
@@ -131,14 +139,17 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
             if writer is not None:
                 for key, value in last.items():
                     writer.add_scalar(key, value, it)
-            keep_going = on_iteration(it, last)
+            keep_going = on_iteration(it, last) if main else True
             if it % interval == 0 or it == total:
                 save(it)
+            stop = 0  # rank 0 decides for all ranks (skills.train.distributed.agree)
             if keep_going is False:
-                reason = "cancelled"
-                break
-            if budget_s is not None and time.monotonic() - started >= budget_s:
-                reason = "max_minutes"
+                stop = 1
+            elif budget_s is not None and time.monotonic() - started >= budget_s:
+                stop = 2
+            stop = agree(stop) if trainer.distributed else stop
+            if stop:
+                reason = STOP_REASONS[stop]
                 break
         if saved != trainer.iteration and reason != "cancelled":
             save(trainer.iteration)

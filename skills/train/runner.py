@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -59,25 +60,41 @@ class Trainer:
 
     def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
                  env_cfg: EnvConfig, ppo: PPOConfig | None = None, torch_threads: int = 1):
-        from rsl_rl.runners import OnPolicyRunner
+        from skills.train.distributed import StudioRunner, rank_device, world
 
         self.ppo = ppo or PPOConfig()
         self.env_cfg = env_cfg
         # the physics thread pool uses the cores; torch's own threads would spin against it
         # (measured: 10x slower rollouts with 2 torch threads on 2 cores)
         torch.set_num_threads(max(1, int(torch_threads)))
-        torch.manual_seed(env_cfg.seed)
-        self.env = TaskEnv(robot, skills, motions, env_cfg)
+        # a distributed run (skills.train.distributed): each rank its own seed and GPU
+        self.rank, self.world_size = world()
+        run_cfg = replace(env_cfg, seed=env_cfg.seed + self.rank,
+                          device=rank_device(env_cfg.device, self.rank)) \
+            if self.world_size > 1 else env_cfg
+        torch.manual_seed(run_cfg.seed)
+        self.env = TaskEnv(robot, skills, motions, run_cfg)
         self.robot, self.skills = robot, skills
-        self.runner = OnPolicyRunner(self.env, runner_cfg(self.ppo, env_cfg.seed), log_dir=None,
-                                     device=env_cfg.device)
+        self.runner = StudioRunner(self.env, runner_cfg(self.ppo, run_cfg.seed), log_dir=None,
+                                   device=run_cfg.device)
         self.alg = self.runner.alg
+        self.sync()
         self.iteration = 0  # iterations completed
         self.init_info: dict[str, Any] | None = None  # set by init_from (and resume)
         self._recent: list[dict[str, torch.Tensor]] = []
         self._rules = [s.object.success for s in skills]  # each skill's object success rule
         self._obs = self.env.get_observations()
         self.alg.train_mode()
+
+    @property
+    def distributed(self) -> bool:
+        return bool(self.runner.is_distributed)
+
+    def sync(self) -> None:
+        """Every rank takes rank 0's weights and normalisers (what rsl-rl's ``learn`` does
+        first); after construction, resume and init_from. No-op in a single process."""
+        if self.distributed:
+            self.alg.broadcast_parameters()
 
     # --- one iteration ------------------------------------------------------------------------
 
@@ -139,6 +156,11 @@ class Trainer:
         metrics["learning_rate"] = float(alg.learning_rate)
         for k, v in losses.items():
             metrics[f"loss/{k}"] = float(v)
+        if self.distributed:  # 0.0: PPO's all-reduce kept the ranks' actors identical
+            from skills.train.distributed import param_spread
+
+            metrics["dist/actor_param_spread"] = param_spread(self.alg.get_policy())
+            metrics["dist/world_size"] = float(self.world_size)
         return metrics
 
     def train(self, iterations: int, on_iteration: Callable[[int, dict], bool] | None = None,
@@ -177,6 +199,7 @@ class Trainer:
                        "optimizer_state_dict": ckpt["optimizer_state_dict"]}, None, True)
         self.iteration = int(ckpt["iteration"])
         self.init_info = ckpt.get("init")
+        self.sync()
         return self.iteration
 
     def init_from(self, path: str | Path, label: str | None = None,
@@ -203,6 +226,7 @@ class Trainer:
             group["lr"] = self.ppo.learning_rate
         self.alg.learning_rate = self.ppo.learning_rate
         self.iteration = 0
+        self.sync()
         self.init_info = {"init_checkpoint_id": checkpoint_id,
                           "init_checkpoint_iteration": int(ckpt["iteration"]),
                           "grown": how.grown, "skills_added": how.skills_added,
