@@ -6,7 +6,9 @@ interval and at the end, and with them the run's TensorBoard event files (kind
 ``tensorboard``; a later upload of a file supersedes the earlier). Cancellation is checked
 after every iteration. A requeued job resumes from its latest checkpoint and continues the
 iteration count. A job with ``init_checkpoint_id`` downloads that checkpoint (of any job) and
-starts from its weights (skills.train.grow), at iteration 0.
+starts from its weights (skills.train.grow), at iteration 0. A ``gpus: N`` job trains on N
+rank processes, one per GPU (skills.train.distributed); rank 0 feeds this process, which
+alone talks to the server, and a failed rank fails the job with its error.
 """
 
 from __future__ import annotations
@@ -93,11 +95,15 @@ def run(ctx) -> dict[str, Any]:
 
     cfg = ctx.config
     total = int(cfg["iterations"])
+    gpus = int(cfg.get("gpus", 1))
     if cfg.get("device") == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise JobFailed("device 'cuda' was requested but this worker has no CUDA GPU")
+        if gpus > torch.cuda.device_count():
+            raise JobFailed(f"gpus: {gpus} were requested but this worker has "
+                            f"{torch.cuda.device_count()} CUDA GPU(s)")
     skills, motions = _fetch(ctx, list(ctx.skill_ids))
     resume = init = None
     latest = ctx.latest_checkpoint()
@@ -129,10 +135,13 @@ def run(ctx) -> dict[str, Any]:
         ctx.upload_artifact(path, "checkpoint", path.name, meta=meta)
         upload_logs(ctx, it, sent)
 
+    from skills.train.distributed import RankFailed, run_distributed
+
+    train = run_distributed if gpus > 1 else run_training  # one process per GPU
     try:
-        result = run_training(skills, motions, cfg, ctx.workdir, on_iteration, on_checkpoint,
-                              resume_from=resume, init_from=init, on_init=on_init)
-    except (RobotError, ValueError) as exc:
+        result = train(skills, motions, cfg, ctx.workdir, on_iteration, on_checkpoint,
+                       resume_from=resume, init_from=init, on_init=on_init)
+    except (RobotError, ValueError, RankFailed) as exc:
         raise JobFailed(str(exc)) from exc
     upload_logs(ctx, result["iterations"], sent)  # the writer is closed: the files are complete
     final = {k: v for k, v in result.pop("final_metrics").items() if math.isfinite(v)}
