@@ -163,6 +163,25 @@ def _hold_rows(x: np.ndarray) -> np.ndarray:
     return out
 
 
+AUTO, AIRBORNE, PLANTED = -1, 0, 1  # per (frame, foot) values of a contact override mask
+
+
+def apply_overrides(contact: np.ndarray, overrides: np.ndarray | None) -> np.ndarray:
+    """The contact mask [T, 2] with a coach's corrections: ``overrides`` [T, 2] holds
+    ``PLANTED`` or ``AIRBORNE`` where a person marked the foot by hand (the detector is
+    overruled there) and ``AUTO`` elsewhere."""
+    out = np.asarray(contact, dtype=bool).copy()
+    if overrides is None:
+        return out
+    ov = np.asarray(overrides)
+    if ov.shape != out.shape:
+        raise ValueError(f"contact overrides of shape {ov.shape} do not match the contacts "
+                         f"{out.shape}")
+    if not np.isin(ov, (AUTO, AIRBORNE, PLANTED)).all():
+        raise ValueError("contact overrides must be -1 (auto), 0 (airborne) or 1 (planted)")
+    return np.where(ov == AUTO, out, ov == PLANTED)
+
+
 def agreement(a: np.ndarray, b: np.ndarray) -> float:
     """Share of (frame, foot) samples where two contact masks agree."""
     a, b = np.asarray(a, bool), np.asarray(b, bool)

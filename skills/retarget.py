@@ -30,14 +30,21 @@ surface, and a frame that still ends with one inside gets a few extra IK steps.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import mink
 import mujoco
 import numpy as np
 
-from skills.contacts import ContactConfig, FootContacts, agreement, detect_contacts, runs
+from skills.contacts import (
+    ContactConfig,
+    FootContacts,
+    agreement,
+    apply_overrides,
+    detect_contacts,
+    runs,
+)
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import Motion, MotionError
@@ -614,13 +621,16 @@ def trusted_frames(conf: dict[str, np.ndarray], used: list[str], good: np.ndarra
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
           progress: Callable[[float], None] | None = None,
           overrides: dict[str, np.ndarray] | None = None,
-          ball: BallContact | None = None) -> Solved:
+          ball: BallContact | None = None,
+          contact_overrides: np.ndarray | None = None) -> Solved:
     """IK over the whole track; returns the qpos trajectory and the quality report.
 
     ``overrides`` replaces (virtual) keypoint positions [T,3] on the frames where they are
     finite, in the track's coordinates: e.g. hands placed on a ball's surface during contact.
     ``ball`` adds the ball to the IK (scaled with the human): no hand enters it, and the
-    touching hands' surfaces are pulled onto its surface.
+    touching hands' surfaces are pulled onto its surface. ``contact_overrides`` [T, 2]
+    (``skills.contacts.apply_overrides``) replaces the detected foot contacts where a coach
+    marked a foot planted or airborne by hand.
     """
     cfg = config or RetargetConfig()
     track.validate()
@@ -658,6 +668,9 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             contacts = detect_contacts(track, cfg.contact)
         except KeypointError:
             contacts = None  # no foot keypoints: nothing to plant
+        if contacts is not None and contact_overrides is not None:
+            contacts = replace(contacts, contact=apply_overrides(contacts.contact,
+                                                                 contact_overrides))
     first = int(np.argmax(usable))
     origin = np.array([*pos["mid_hip"][first, :2], 0.0])
     spos = {k: origin + scale * (v - origin) for k, v in pos.items()}
@@ -1060,10 +1073,63 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     }
 
 
+KEYPOINT_FIGURES = ("mean_keypoint_error_m", "max_keypoint_error_m")
+
+
+def trajectory_report(robot: Robot, qpos: np.ndarray, track: KeypointTrack | None = None,
+                      config: RetargetConfig | None = None, first_frame: int = 0,
+                      contact_overrides: np.ndarray | None = None) -> dict[str, Any]:
+    """The quality figures of a robot trajectory ``qpos`` [T, nq] edited after retargeting.
+
+    Without a track only what the robot motion shows (penetration, skating, feet off the
+    floor, self-penetration, joint limits); with the ``track`` it came from (its frames
+    ``first_frame .. first_frame + T - 1``) also the keypoint error and the planted-foot
+    figures, the keypoints scaled about the same origin as ``solve`` scales them and the
+    contacts detected with the coach's ``contact_overrides`` [track frames, 2] applied.
+    """
+    cfg = config or RetargetConfig()
+    model = floor_model(robot)
+    foot_geoms = _foot_geoms(model, robot)
+    T = int(qpos.shape[0])
+    if track is None:
+        rep = quality_report(robot, qpos, {}, {}, [], {}, cfg.min_confidence, foot_geoms,
+                             np.zeros(T, bool))
+        return {k: v for k, v in rep.items() if k not in KEYPOINT_FIGURES}
+    track.validate()
+    if first_frame < 0 or first_frame + T > track.num_frames:
+        raise KeypointError(f"frames {first_frame}-{first_frame + T - 1} are not in the track "
+                            f"({track.num_frames} frames)")
+    pos, conf = _virtual_keypoints(track)
+    good = np.asarray(track.detected, dtype=bool)
+    kmap = robot_keypoint_map(robot)
+    used = [k for k in cfg.costs if k in kmap and k in pos]
+    if "left_hip" not in used or "right_hip" not in used or not good.any():
+        raise KeypointError("the track has no detected hips to measure the motion against")
+    scale = cfg.scale if cfg.scale is not None else estimate_scale(robot, pos, good)
+    usable = good
+    if cfg.contact_constraints:
+        usable = trusted_frames(conf, used, good, cfg.min_confidence, cfg.min_keypoint_fraction)
+    start = int(np.argmax(usable)) if usable.any() else int(np.argmax(good))
+    origin = np.array([*pos["mid_hip"][start, :2], 0.0])
+    sl = slice(first_frame, first_frame + T)
+    spos = {k: (origin + scale * (v - origin))[sl] for k, v in pos.items()}
+    try:
+        contact = apply_overrides(detect_contacts(track, cfg.contact).contact,
+                                  contact_overrides) & usable[:, None]
+    except KeypointError:
+        contact = None
+    rep = quality_report(robot, qpos, spos, {k: v[sl] for k, v in conf.items()}, used, kmap,
+                         cfg.min_confidence, foot_geoms, usable[sl],
+                         contacts=None if contact is None else contact[sl])
+    return {**rep, "scale": float(scale)}
+
+
 def retarget(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
-             progress: Callable[[float], None] | None = None) -> RetargetResult:
-    """Retarget a keypoint track onto ``robot``; the report holds the quality figures."""
-    solved = solve(track, robot, config, progress)
+             progress: Callable[[float], None] | None = None,
+             contact_overrides: np.ndarray | None = None) -> RetargetResult:
+    """Retarget a keypoint track onto ``robot``; the report holds the quality figures.
+    ``contact_overrides``: foot contacts marked by hand (see ``solve``)."""
+    solved = solve(track, robot, config, progress, contact_overrides=contact_overrides)
     q = solved.qpos
     jq = robot_model(robot).jnt_qposadr[[robot_model(robot).joint(n).id
                                         for n in robot.joint_names]]

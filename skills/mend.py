@@ -1,0 +1,348 @@
+"""Mending a motion by hand: trim, smooth a frame range, re-solve a range with foot contacts
+marked by the coach, and the report recomputed after each edit.
+
+A retargeted motion is rarely perfect: the clip starts with the person walking into view, a
+few frames jitter, or the contact detector missed a planted foot so the robot's foot skates.
+Each operation returns a new Motion (motions are immutable once stored); frames it does not
+edit keep their values bit for bit. Where a motion came from (its keypoint track, the first
+track frame it starts at after trims, the contacts marked by hand) lives in its meta, so that
+edits chain: ``track_first_frame``, ``contact_overrides`` (track frames) and ``edits``.
+
+Pure domain code: it imports neither ``app`` nor ``storage``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.signal import savgol_coeffs, savgol_filter
+from scipy.spatial.transform import Rotation
+
+from skills.contacts import AIRBORNE, AUTO, PLANTED
+from skills.keypoints import KeypointError, KeypointTrack
+from skills.kinematics import (
+    joint_qpos_indices,
+    motion_from_qpos,
+    qpos_trajectory,
+    robot_model,
+)
+from skills.motion import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, Motion, MotionError
+from skills.retarget import RetargetConfig, solve, trajectory_report
+from skills.robots.base import Robot
+
+FEET = {"left": (0,), "right": (1,), "both": (0, 1)}
+STATES = {"planted": PLANTED, "airborne": AIRBORNE, "auto": AUTO}
+VELOCITIES = ("joint_vel", "root_lin_vel", "root_ang_vel", "body_lin_vel_w", "body_ang_vel_w")
+BLEND_S = 0.1  # a re-solved range fades in and out over this long at its inner edges
+MAX_WINDOW_S = 2.0
+
+
+class MendError(ValueError):
+    """An edit that cannot be applied; ``field`` names the request field at fault."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass
+class Mended:
+    """The edited motion and the report before and after the edit."""
+
+    motion: Motion
+    edit: dict[str, Any]
+    before: dict[str, Any]
+    after: dict[str, Any]
+
+
+def track_first_frame(motion: Motion) -> int:
+    """The keypoint-track frame the motion's frame 0 was solved from (trims move it)."""
+    return int(motion.meta.get("track_first_frame", 0))
+
+
+def check_range(motion: Motion, first: int, last: int, prefix: str = "") -> None:
+    """MendError naming ``first``/``last`` unless 0 <= first <= last < frames."""
+    T = motion.num_frames
+    if not 0 <= first < T:
+        raise MendError(f"{prefix}first", f"{prefix}first must be a frame from 0 to {T - 1}, "
+                                          f"got {first}")
+    if not first <= last < T:
+        raise MendError(f"{prefix}last", f"{prefix}last must be a frame from {prefix}first "
+                                         f"({first}) to {T - 1}, got {last}")
+
+
+def _arrays(motion: Motion) -> dict[str, np.ndarray | None]:
+    return {n: getattr(motion, n) for n in (*REQUIRED_ARRAYS, *OPTIONAL_ARRAYS)}
+
+
+def trim(motion: Motion, first: int, last: int) -> Motion:
+    """The frames ``first..last`` exactly (object and contact channels and meta kept)."""
+    check_range(motion, first, last)
+    if last - first + 1 < 2:
+        raise MendError("last", "a trimmed motion needs at least 2 frames")
+    fields = {n: None if a is None else np.array(a[first:last + 1])
+              for n, a in _arrays(motion).items()}
+    meta = {**motion.meta, "track_first_frame": track_first_frame(motion) + first}
+    return Motion(fps=motion.fps, robot=motion.robot, joint_names=list(motion.joint_names),
+                  body_names=list(motion.body_names), meta=meta, **fields)
+
+
+def _ramp(T: int, first: int, last: int, n: int) -> np.ndarray:
+    """[last-first+1] weights: 1 inside the range, a raised cosine over ``n`` frames at each
+    edge that has a neighbour outside the range (none at the motion's own ends)."""
+    i = np.arange(first, last + 1)
+    x = np.ones(len(i))
+    if first > 0:
+        x = np.minimum(x, (i - first + 1) / (n + 1))
+    if last < T - 1:
+        x = np.minimum(x, (last - i + 1) / (n + 1))
+    return 0.5 - 0.5 * np.cos(np.pi * np.clip(x, 0.0, 1.0))
+
+
+def _slerp_to(a: Rotation, b: Rotation, w: np.ndarray) -> Rotation:
+    """Per frame a -> b by ``w`` along the shortest arc."""
+    return a * Rotation.from_rotvec((a.inv() * b).as_rotvec() * w[:, None])
+
+
+def _rot(quat_wxyz: np.ndarray) -> Rotation:
+    return Rotation.from_quat(np.asarray(quat_wxyz, np.float64)[:, [1, 2, 3, 0]])
+
+
+def _wxyz(rot: Rotation) -> np.ndarray:
+    return rot.as_quat()[:, [3, 0, 1, 2]]
+
+
+def _splice(motion: Motion, robot: Robot, first: int, last: int, root_pos: np.ndarray,
+            root_quat: np.ndarray, joint_pos: np.ndarray, meta: dict[str, Any]) -> Motion:
+    """The motion with new root/joint values on ``first..last``: body quantities from MuJoCo's
+    kinematics there, velocities on the range and its two neighbours re-differenced, every
+    other value of every other frame copied unchanged."""
+    old = _arrays(motion)
+    rebuilt = motion_from_qpos(robot, motion.fps, root_pos, root_quat, joint_pos,
+                               object_pos=motion.object_pos, object_quat=motion.object_quat,
+                               object_lin_vel=motion.object_lin_vel,
+                               object_ang_vel=motion.object_ang_vel, contact=motion.contact,
+                               meta=meta)
+    T = motion.num_frames
+    fields: dict[str, np.ndarray | None] = {}
+    for name, arr in old.items():
+        if arr is None:
+            fields[name] = None
+            continue
+        new = np.array(arr)
+        a, b = (max(0, first - 1), min(T - 1, last + 1)) if name in VELOCITIES else (first, last)
+        new[a:b + 1] = getattr(rebuilt, name)[a:b + 1]
+        fields[name] = new
+    out = Motion(fps=motion.fps, robot=motion.robot, joint_names=list(motion.joint_names),
+                 body_names=list(motion.body_names), meta=meta, **fields)
+    out.validate()
+    return out
+
+
+def _joint_limits(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    model = robot_model(robot)
+    ids = [model.joint(n).id for n in robot.joint_names]
+    limited = model.jnt_limited[ids].astype(bool)
+    lo = np.where(limited, model.jnt_range[ids, 0], -np.inf)
+    hi = np.where(limited, model.jnt_range[ids, 1], np.inf)
+    return lo, hi
+
+
+def window_frames(fps: float, window_s: float) -> int:
+    """An odd Savitzky-Golay window of about ``window_s`` (at least 5 frames)."""
+    return max(5, int(round(window_s * fps)) | 1)
+
+
+def smooth(motion: Motion, robot: Robot, first: int, last: int, window: int) -> Motion:
+    """Joint angles and the root trajectory on ``first..last`` smoothed by a Savitzky-Golay
+    filter of ``window`` frames (quadratic), faded in at the range's inner edges so that it
+    joins the untouched frames continuously. The root orientation is smoothed in the tangent
+    space of each frame's own rotation (a weighted mean of the neighbours' rotation vectors
+    relative to it), never by averaging quaternion components."""
+    check_range(motion, first, last)
+    T = motion.num_frames
+    if window < 5 or window % 2 == 0:
+        raise MendError("window_s", f"the smoothing window must be an odd number of at least "
+                                    f"5 frames, got {window}")
+    if window > T:
+        raise MendError("window_s", f"the smoothing window ({window} frames) is longer than "
+                                    f"the motion ({T} frames)")
+    w = _ramp(T, first, last, window // 2)
+    sl = slice(first, last + 1)
+    joints = np.array(motion.joint_pos, np.float64)
+    root = np.array(motion.root_pos, np.float64)
+    sj = savgol_filter(joints, window, 2, axis=0, mode="interp")[sl]
+    sr = savgol_filter(root, window, 2, axis=0, mode="interp")[sl]
+    lo, hi = _joint_limits(robot)
+    joints[sl] = np.clip(joints[sl] + w[:, None] * (sj - joints[sl]), lo, hi)
+    root[sl] = root[sl] + w[:, None] * (sr - root[sl])
+    rot = _rot(motion.root_quat)
+    centre = rot[first:last + 1]
+    coeffs = savgol_coeffs(window, 2)  # symmetric: weights of frames t-h..t+h, sum 1
+    h = window // 2
+    tangent = np.zeros((last - first + 1, 3))
+    frames = np.arange(first, last + 1)
+    for k, c in zip(range(-h, h + 1), coeffs, strict=True):
+        nb = rot[np.clip(frames + k, 0, T - 1)]
+        tangent += c * (centre.inv() * nb).as_rotvec()
+    smoothed = centre * Rotation.from_rotvec(tangent)
+    quat = np.array(motion.root_quat, np.float64)
+    quat[sl] = _wxyz(_slerp_to(centre, smoothed, w))
+    return _splice(motion, robot, first, last, root, quat, joints, dict(motion.meta))
+
+
+def override_mask(num_frames: int, marks: list[dict[str, Any]]) -> np.ndarray:
+    """[num_frames, 2] contact override (skills.contacts) from marks {first, last, foot,
+    state} in track frames; later marks win."""
+    out = np.full((num_frames, 2), AUTO, dtype=np.int8)
+    for m in marks:
+        a, b = max(0, int(m["first"])), min(num_frames - 1, int(m["last"]))
+        for i in FEET[m["foot"]]:
+            out[a:b + 1, i] = STATES[m["state"]]
+    return out
+
+
+def _check_track(motion: Motion, track: KeypointTrack) -> None:
+    if abs(float(track.fps) - float(motion.fps)) > 1e-6:
+        raise MendError("op", f"the keypoint track runs at {track.fps:g} fps and the motion at "
+                              f"{motion.fps:g} fps: the motion was resampled and cannot be "
+                              "re-solved")
+    end = track_first_frame(motion) + motion.num_frames
+    if end > track.num_frames:
+        raise MendError("op", f"the motion reaches track frame {end - 1} but the keypoint "
+                              f"track has {track.num_frames} frames")
+
+
+def resolve(motion: Motion, robot: Robot, track: KeypointTrack, first: int, last: int,
+            contacts: list[dict[str, Any]] | None = None,
+            config: RetargetConfig | None = None) -> Motion:
+    """Frames ``first..last`` solved again from the keypoint track, with the feet marked by
+    hand (``contacts``: {first, last, foot: left|right|both, state: planted|airborne|auto} in
+    motion frames, inside the range) replacing the detector there, on top of the marks of
+    earlier edits. The range fades in and out over ``BLEND_S`` at inner edges."""
+    check_range(motion, first, last)
+    _check_track(motion, track)
+    marks = list(motion.meta.get("contact_overrides") or [])
+    off = track_first_frame(motion)
+    for i, c in enumerate(contacts or []):
+        prefix = f"contacts[{i}]."
+        check_range(motion, int(c["first"]), int(c["last"]), prefix)
+        if c["first"] < first or c["last"] > last:
+            raise MendError(f"{prefix}first", f"{prefix}first..last ({c['first']}-{c['last']})"
+                                              f" must lie in the re-solved range {first}-{last}")
+        if c["foot"] not in FEET or c["state"] not in STATES:
+            raise MendError(f"{prefix}foot", f"{prefix}foot must be one of {sorted(FEET)} and "
+                                             f"state one of {sorted(STATES)}")
+        marks.append({"first": int(c["first"]) + off, "last": int(c["last"]) + off,
+                      "foot": c["foot"], "state": c["state"]})
+    try:
+        solved = solve(track, robot, config,
+                       contact_overrides=override_mask(track.num_frames, marks))
+    except KeypointError as exc:
+        raise MendError("op", f"the keypoint track cannot be re-solved: {exc}") from exc
+    q = solved.qpos[off:off + motion.num_frames]
+    jq = joint_qpos_indices(robot_model(robot), robot.joint_names)
+    T = motion.num_frames
+    w = _ramp(T, first, last, max(1, min(int(round(BLEND_S * motion.fps)),
+                                         (last - first) // 2)))
+    sl = slice(first, last + 1)
+    joints = np.array(motion.joint_pos, np.float64)
+    root = np.array(motion.root_pos, np.float64)
+    joints[sl] += w[:, None] * (q[sl][:, jq] - joints[sl])
+    root[sl] += w[:, None] * (q[sl, :3] - root[sl])
+    quat = np.array(motion.root_quat, np.float64)
+    quat[sl] = _wxyz(_slerp_to(_rot(quat[sl]), _rot(q[sl, 3:7]), w))
+    meta = {**motion.meta, "contact_overrides": marks}
+    return _splice(motion, robot, first, last, root, quat, joints, meta)
+
+
+def plausibility_summary(robot: Robot, motion: Motion) -> dict[str, Any]:
+    """The plausibility check's verdict and figures (its config left out); a motion it
+    cannot judge gets the verdict ``unknown`` with the reason."""
+    from skills.plausibility import check_motion
+
+    try:
+        result = check_motion(robot, motion)
+    except (ValueError, RuntimeError) as exc:
+        return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
+    return {k: v for k, v in result.items() if k != "config"}
+
+
+def report(robot: Robot, motion: Motion, track: KeypointTrack | None = None,
+           plausibility: bool = True) -> dict[str, Any]:
+    """The retargeting figures the robot motion shows (with the keypoint error and the
+    planted-foot figures when its track is given) and, unless told not to, the plausibility
+    check."""
+    qpos = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
+                           np.asarray(motion.root_quat, np.float64),
+                           np.asarray(motion.joint_pos, np.float64))
+    ov = None
+    if track is not None:
+        ov = override_mask(track.num_frames, list(motion.meta.get("contact_overrides") or []))
+    out = trajectory_report(robot, qpos, track, first_frame=track_first_frame(motion),
+                            contact_overrides=ov)
+    if plausibility:
+        out["plausibility"] = plausibility_summary(robot, motion)
+    return out
+
+
+def plain(value: Any) -> Any:
+    """``value`` as plain JSON types (numpy scalars and arrays become numbers and lists), so
+    that reports can go into a motion's meta and a database row."""
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def usable_track(motion: Motion, track: KeypointTrack | None) -> KeypointTrack | None:
+    """``track`` if the motion's frames can be measured against it, else None."""
+    if track is None:
+        return None
+    try:
+        _check_track(motion, track)
+    except MendError:
+        return None
+    return track
+
+
+def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
+          track: KeypointTrack | None = None) -> Mended:
+    """One edit ({op: trim|smooth|resolve, first, last, ...}) and the reports around it.
+    The new motion's meta keeps the old one's and appends the edit to ``edits``."""
+    if motion.robot != robot.name:
+        raise MotionError(f"the motion is for robot {motion.robot!r}, not {robot.name!r}")
+    op, first, last = edit.get("op"), int(edit["first"]), int(edit["last"])
+    if op == "trim":
+        new = trim(motion, first, last)
+    elif op == "smooth":
+        window_s = float(edit.get("window_s", 0.2))
+        if not 0 < window_s <= MAX_WINDOW_S:
+            raise MendError("window_s", f"window_s must be above 0 and at most {MAX_WINDOW_S}"
+                                        f" seconds, got {window_s}")
+        new = smooth(motion, robot, first, last, window_frames(motion.fps, window_s))
+    elif op == "resolve":
+        if track is None:
+            raise MendError("op", "the motion has no keypoint track (it was not reconstructed "
+                                  "from a video): it cannot be re-solved")
+        new = resolve(motion, robot, track, first, last, edit.get("contacts") or [])
+    else:
+        raise MendError("op", f"op must be trim, smooth or resolve, got {op!r}")
+    before_track = usable_track(motion, track)
+    before = report(robot, motion, before_track, plausibility="plausibility" not in motion.meta)
+    if "plausibility" in motion.meta:
+        before["plausibility"] = motion.meta["plausibility"]
+    after = plain(report(robot, new, usable_track(new, track)))
+    figures = {k: v for k, v in after.items() if k != "plausibility"}
+    edit = plain(dict(edit))
+    new.meta = plain({**new.meta, "edits": [*(motion.meta.get("edits") or []), edit],
+                      "plausibility": after["plausibility"], "report": figures})
+    return Mended(motion=new, edit=edit, before=plain(before), after=after)
+

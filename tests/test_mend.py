@@ -1,0 +1,212 @@
+"""Mending a motion (skills/mend.py) on real retargeted motions: a keyframed walk built as a
+noisy KeypointTrack (tests/test_contacts.py), retargeted onto the humanoid with mink."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from skills import mend
+from skills.contacts import AIRBORNE, AUTO, PLANTED, apply_overrides, detect_contacts, runs
+from skills.kinematics import motion_from_qpos, qpos_trajectory, site_positions
+from skills.motion import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, Motion
+from skills.retarget import retarget
+from skills.robots import get_robot
+from tests.test_contacts import NAMES, _track, walk
+
+ARRAYS = (*REQUIRED_ARRAYS, *OPTIONAL_ARRAYS)
+VELOCITIES = mend.VELOCITIES
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return get_robot("humanoid")
+
+
+@pytest.fixture(scope="module")
+def walked(robot):
+    track, truth = walk(seconds=3.0)
+    return track, truth, retarget(track, robot).motion
+
+
+def _noisy(robot, motion: Motion, seed: int = 0) -> Motion:
+    """The motion with jitter on joints, root position and root orientation."""
+    rng = np.random.default_rng(seed)
+    T = motion.num_frames
+    joints = motion.joint_pos + rng.normal(0, 0.03, motion.joint_pos.shape)
+    root = motion.root_pos + rng.normal(0, 0.005, (T, 3))
+    rot = Rotation.from_quat(motion.root_quat[:, [1, 2, 3, 0]].astype(np.float64))
+    rot = rot * Rotation.from_rotvec(rng.normal(0, 0.03, (T, 3)))
+    return motion_from_qpos(robot, motion.fps, root, rot.as_quat()[:, [3, 0, 1, 2]], joints,
+                            meta=dict(motion.meta))
+
+
+def _jerk(x: np.ndarray) -> float:
+    return float(np.abs(np.diff(x, 3, axis=0)).mean())
+
+
+def _angular_roughness(quat: np.ndarray) -> float:
+    """Mean change of the frame-to-frame rotation vector (an angular jerk, in rad)."""
+    rot = Rotation.from_quat(np.asarray(quat, np.float64)[:, [1, 2, 3, 0]])
+    step = (rot[:-1].inv() * rot[1:]).as_rotvec()
+    return float(np.linalg.norm(np.diff(step, axis=0), axis=1).mean())
+
+
+def test_trim_keeps_the_frames_exactly_and_chains(robot, walked):
+    track, _, motion = walked
+    cut = mend.trim(motion, 10, 60)
+    assert cut.num_frames == 51
+    for name in ARRAYS:
+        a = getattr(motion, name)
+        if a is not None:
+            assert np.array_equal(getattr(cut, name), a[10:61]), name
+    assert cut.meta["track_first_frame"] == 10
+    assert mend.trim(cut, 5, 20).meta["track_first_frame"] == 15
+    out = mend.apply(motion, robot, {"op": "trim", "first": 10, "last": 60}, track)
+    assert out.after["plausibility"]["frames"] == 51
+    assert out.before["plausibility"]["frames"] == 90
+    # measured against the track's frames 10..60: the same error as those frames had
+    assert 0.0 < out.after["mean_keypoint_error_m"] < 0.1
+    assert sum(out.after["contact_frames"]) < sum(out.before["contact_frames"])
+    assert out.motion.meta["edits"] == [{"op": "trim", "first": 10, "last": 60}]
+    Motion.from_arrays(out.motion.to_arrays())  # the file format holds it
+    for first, last, field in ((-1, 5, "first"), (90, 95, "first"), (20, 10, "last"),
+                               (5, 90, "last"), (7, 7, "last")):
+        with pytest.raises(mend.MendError) as err:
+            mend.trim(motion, first, last)
+        assert err.value.field == field
+
+
+def test_smooth_reduces_jerk_in_the_range_only(robot, walked):
+    _, _, motion = walked
+    noisy = _noisy(robot, motion)
+    first, last = 20, 60
+    out = mend.smooth(noisy, robot, first, last, mend.window_frames(noisy.fps, 0.3))
+    inner = slice(first + 5, last - 4)
+    assert _jerk(out.joint_pos[inner]) < 0.35 * _jerk(noisy.joint_pos[inner])
+    assert _jerk(out.root_pos[inner]) < 0.35 * _jerk(noisy.root_pos[inner])
+    assert _angular_roughness(out.root_quat[inner]) < 0.5 * _angular_roughness(
+        noisy.root_quat[inner])
+    for name in ARRAYS:
+        a, b = getattr(noisy, name), getattr(out, name)
+        if a is None:
+            continue
+        lo, hi = (first - 1, last + 1) if name in VELOCITIES else (first, last)
+        assert np.array_equal(a[:lo], b[:lo]) and np.array_equal(a[hi + 1:], b[hi + 1:]), name
+    for q in (out.root_quat, out.body_quat_w):
+        assert np.allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
+    # continuity: the edge frames step no further than the jitter already did
+    steps = np.abs(np.diff(noisy.joint_pos, axis=0)).max(axis=1)
+    assert np.abs(out.joint_pos[first] - out.joint_pos[first - 1]).max() <= steps.max()
+    assert np.abs(out.joint_pos[last + 1] - out.joint_pos[last]).max() <= steps.max()
+    with pytest.raises(mend.MendError, match="window") as err:
+        mend.smooth(noisy, robot, 0, 10, 4)
+    assert err.value.field == "window_s"
+
+
+def test_smooth_turns_the_root_through_more_than_half_a_turn(robot, walked):
+    """A root spinning a whole turn in the range, with q and -q mixed: smoothed in the tangent
+    space it keeps turning (closer to the clean spin than the jittered input), unlike any
+    average of quaternion components."""
+    _, _, motion = walked
+    T = motion.num_frames
+    yaw = np.linspace(0, 2 * np.pi, T)
+    clean = Rotation.from_euler("z", yaw[:, None])
+    rng = np.random.default_rng(3)
+    jittered = clean * Rotation.from_rotvec(rng.normal(0, 0.04, (T, 3)))
+    quat = jittered.as_quat()[:, [3, 0, 1, 2]]
+    flipped = quat * np.where(np.arange(T) % 2 == 0, 1.0, -1.0)[:, None]
+    base = Motion(**{**motion.__dict__, "root_quat": flipped.astype(np.float32)})
+    out = mend.smooth(base, robot, 10, 80, 9)
+    got = Rotation.from_quat(out.root_quat[:, [1, 2, 3, 0]].astype(np.float64))
+    err_in = (clean[15:76].inv() * jittered[15:76]).magnitude().mean()
+    err_out = (clean[15:76].inv() * got[15:76]).magnitude().mean()
+    assert err_out < 0.6 * err_in, (err_in, err_out)
+
+
+def test_apply_overrides_replaces_the_detector_where_marked():
+    contact = np.array([[True, False], [True, True], [False, False]])
+    ov = np.array([[AUTO, PLANTED], [AIRBORNE, AUTO], [PLANTED, PLANTED]], np.int8)
+    assert apply_overrides(contact, ov).tolist() == [[True, True], [False, True], [True, True]]
+    assert apply_overrides(contact, None).tolist() == contact.tolist()
+    with pytest.raises(ValueError, match="do not match"):
+        apply_overrides(contact, ov[:2])
+    with pytest.raises(ValueError, match="must be -1"):
+        apply_overrides(contact, np.full((3, 2), 5, np.int8))
+    marks = [{"first": 1, "last": 3, "foot": "both", "state": "planted"},
+             {"first": 2, "last": 2, "foot": "left", "state": "airborne"}]
+    mask = mend.override_mask(5, marks)
+    assert mask[:, 0].tolist() == [AUTO, PLANTED, AIRBORNE, PLANTED, AUTO]
+    assert mask[:, 1].tolist() == [AUTO, PLANTED, PLANTED, PLANTED, AUTO]
+
+
+def _missed_stance(track, truth):
+    """The walk with the left foot's keypoints raised 12 cm during one of its stance phases:
+    the detector reads the planted foot as lifted. Returns the track and that range."""
+    a, b = next(r for r in runs(truth[:, 0]) if r[0] > 0 and r[1] - r[0] > 12)
+    a, b = a + 2, b - 2
+    pts = track.positions.copy()
+    feet = [NAMES.index(n) for n in ("left_ankle", "left_heel", "left_foot_index")]
+    pts[a:b + 1, feet, 2] += 0.12
+    return _track(pts, track.fps), a, b
+
+
+def _left_foot(robot, motion: Motion, a: int, b: int) -> tuple[float, float]:
+    """Skating (mm per frame) and highest height (m) of the robot's left foot on a..b."""
+    q = qpos_trajectory(robot, motion.root_pos.astype(np.float64),
+                        motion.root_quat.astype(np.float64), motion.joint_pos.astype(np.float64))
+    p = site_positions(robot, q, [robot.foot_sites[0]])[a:b + 1, 0]
+    return float(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1).mean() * 1000), float(
+        p[:, 2].max())
+
+
+def test_resolve_with_a_foot_marked_planted_holds_it_still(robot, walked):
+    track, truth, _ = walked
+    bad, a, b = _missed_stance(track, truth)
+    assert not detect_contacts(bad).contact[a:b + 1, 0].any()  # the detector missed it
+    motion = retarget(bad, robot).motion
+    skate, height = _left_foot(robot, motion, a, b)
+    assert skate > 5.0 and height > 0.05, (skate, height)
+    first, last = a - 8, b + 8
+    edit = {"op": "resolve", "first": first, "last": last,
+            "contacts": [{"first": a, "last": b, "foot": "left", "state": "planted"}]}
+    out = mend.apply(motion, robot, edit, bad)
+    skate, height = _left_foot(robot, out.motion, a, b)
+    assert skate < 2.0 and height < 0.015, (skate, height)
+    assert out.after["contact_frames"][0] >= out.before["contact_frames"][0] + (b - a + 1)
+    for name in ARRAYS:
+        old, new = getattr(motion, name), getattr(out.motion, name)
+        if old is not None:
+            lo, hi = (first - 1, last + 1) if name in VELOCITIES else (first, last)
+            assert np.array_equal(old[:lo], new[:lo]) and np.array_equal(old[hi + 1:],
+                                                                          new[hi + 1:]), name
+    assert out.motion.meta["contact_overrides"] == [
+        {"first": a, "last": b, "foot": "left", "state": "planted"}]
+    # after a trim the marks are kept in track frames and still hold the foot
+    cut = mend.apply(motion, robot, {"op": "trim", "first": 10, "last": 80}, bad).motion
+    edit = {"op": "resolve", "first": 0, "last": cut.num_frames - 1,
+            "contacts": [{"first": a - 10, "last": b - 10, "foot": "left", "state": "planted"}]}
+    again = mend.apply(cut, robot, edit, bad)
+    assert again.motion.meta["contact_overrides"][0]["first"] == a
+    assert _left_foot(robot, again.motion, a - 10, b - 10)[0] < 2.0
+    assert [e["op"] for e in again.motion.meta["edits"]] == ["trim", "resolve"]
+
+
+def test_resolve_refusals(robot, walked):
+    track, _, motion = walked
+    with pytest.raises(mend.MendError, match="no keypoint track") as err:
+        mend.apply(motion, robot, {"op": "resolve", "first": 0, "last": 10})
+    assert err.value.field == "op"
+    with pytest.raises(mend.MendError, match="must lie in the re-solved range") as err:
+        mend.apply(motion, robot, {"op": "resolve", "first": 10, "last": 20, "contacts": [
+            {"first": 5, "last": 12, "foot": "left", "state": "planted"}]}, track)
+    assert err.value.field == "contacts[0].first"
+    slow = mend.trim(motion, 0, 50)
+    slow.fps = 15.0
+    with pytest.raises(mend.MendError, match="fps"):
+        mend.resolve(slow, robot, track, 0, 10)
+    with pytest.raises(mend.MendError, match="op must be"):
+        mend.apply(motion, robot, {"op": "stretch", "first": 0, "last": 10})
+    with pytest.raises(mend.MendError, match="window_s must be"):
+        mend.apply(motion, robot, {"op": "smooth", "first": 0, "last": 10, "window_s": 5.0})
