@@ -148,6 +148,7 @@ class Job(Base):
     needs_backend: Mapped[str] = mapped_column(String(32), default="mujoco",
                                                server_default="mujoco")
     needs_gpu_mib: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    needs_gpus: Mapped[int] = mapped_column(Integer, default=1, server_default="1")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     message: Mapped[str | None] = mapped_column(Text, nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -170,7 +171,7 @@ class Job(Base):
     def needs(self) -> dict[str, Any]:
         """The job's needs as the API shows them (``JobNeeds``)."""
         return {"device": self.needs_device or "cpu", "backend": self.needs_backend or "mujoco",
-                "min_gpu_memory_mib": self.needs_gpu_mib}
+                "min_gpu_memory_mib": self.needs_gpu_mib, "gpus": self.needs_gpus or 1}
 
 
 class JobMetric(Base):

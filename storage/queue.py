@@ -15,7 +15,8 @@ Scheduling by resources: a job records what it needs (``Needs``: device, physics
 minimum GPU memory), a worker what it has (``Resources``, given at registration). The claim
 filters both in SQL, in the same statement that locks the row, so it stays one indexed
 ``LIMIT 1`` query: the backend among the worker's, and a ``cuda`` job only for a worker with a
-GPU of enough memory. ``waiting_reason`` says why no live worker can run a queued job.
+GPU of enough memory and as many GPUs as it asks for (``gpus``, a distributed train job).
+``waiting_reason`` says why no live worker can run a queued job.
 """
 
 from __future__ import annotations
@@ -55,12 +56,15 @@ class Needs:
     device: str = "cpu"
     backend: str = DEFAULT_BACKEND
     min_gpu_memory_mib: int | None = None  # only for device "cuda"
+    gpus: int = 1  # GPUs on one worker (a distributed train job); > 1 only for device "cuda"
 
     def __post_init__(self) -> None:
         if self.device not in DEVICES:
             raise ValueError(f"device must be one of {', '.join(DEVICES)}, not {self.device!r}")
         if self.min_gpu_memory_mib is not None and self.device != "cuda":
             raise ValueError("min_gpu_memory_mib applies to device 'cuda' only")
+        if self.gpus < 1 or (self.gpus > 1 and self.device != "cuda"):
+            raise ValueError("gpus must be at least 1, and more than 1 only for device 'cuda'")
 
 
 @dataclass(frozen=True)
@@ -102,13 +106,13 @@ class Resources:
             return False
         if needs.device == "cpu":
             return True
-        return bool(self.gpus) and (needs.min_gpu_memory_mib is None
-                                    or needs.min_gpu_memory_mib <= self.max_gpu_mib)
+        return bool(self.gpus) and len(self.gpus) >= needs.gpus and (
+            needs.min_gpu_memory_mib is None or needs.min_gpu_memory_mib <= self.max_gpu_mib)
 
 
 def needs_of(job: Job) -> Needs:
     return Needs(job.needs_device or "cpu", job.needs_backend or DEFAULT_BACKEND,
-                 job.needs_gpu_mib)
+                 job.needs_gpu_mib, job.needs_gpus or 1)
 
 
 def _fits(stmt: Any, resources: Resources) -> Any:
@@ -117,7 +121,8 @@ def _fits(stmt: Any, resources: Resources) -> Any:
     if not resources.gpus:
         return stmt.where(Job.needs_device == "cpu")
     return stmt.where(or_(Job.needs_device == "cpu", Job.needs_gpu_mib.is_(None),
-                          Job.needs_gpu_mib <= resources.max_gpu_mib))
+                          Job.needs_gpu_mib <= resources.max_gpu_mib),
+                      or_(Job.needs_device == "cpu", Job.needs_gpus <= len(resources.gpus)))
 
 
 @dataclass(frozen=True)
@@ -137,7 +142,7 @@ def waiting_reason(kind: str, needs: Needs, live: Iterable[LiveWorker]) -> str |
     """Why no live worker can run a queued job of ``kind`` with ``needs``; None when one can.
 
     The reason names the first need that no worker meets, in the order kind, device, GPU
-    memory, backend (each among the workers that meet the ones before)."""
+    memory, GPU count, backend (each among the workers that meet the ones before)."""
     live = list(live)
     if not live:
         return "no live worker: none has been seen within the lease (start `studio worker`)"
@@ -161,6 +166,13 @@ def waiting_reason(kind: str, needs: Needs, live: Iterable[LiveWorker]) -> str |
                 return (f"needs a GPU with at least {m} MiB; the largest on a live worker "
                         f"has {most} MiB")
             gpu = big
+        if needs.gpus > 1:
+            many = [w for w in gpu if len(w.resources.gpus) >= needs.gpus]
+            if not many:
+                most = max(len(w.resources.gpus) for w in gpu)
+                return (f"needs {needs.gpus} GPUs on one worker; the most on a live worker "
+                        f"is {most}")
+            gpu = many
         cands = gpu
     offered = sorted({b for w in cands for b in w.resources.backends})
     return (f"needs backend {needs.backend}; no live worker offers it "
@@ -174,7 +186,7 @@ def enqueue(session: Session, kind: str, config: dict[str, Any], skill_ids: Sequ
     job = Job(kind=kind, status="queued", config=dict(config), skill_ids=list(skill_ids),
               max_attempts=max_attempts, created_by=created_by, history=[],
               needs_device=needs.device, needs_backend=needs.backend,
-              needs_gpu_mib=needs.min_gpu_memory_mib)
+              needs_gpu_mib=needs.min_gpu_memory_mib, needs_gpus=needs.gpus)
     session.add(job)
     session.flush()
     return job

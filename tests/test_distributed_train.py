@@ -107,3 +107,97 @@ def test_a_rank_that_dies_fails_the_run_with_its_error(library, tmp_path) -> Non
     for pid in pids:  # no rank is left behind
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+# --- gpus: N in the config, the job's needs and the claim -------------------------------------
+
+T0 = "2026-01-01 00:00:00"
+
+
+def _needs_gpus_on(url: str) -> None:
+    """A database at 0003 with a queued 2-GPU train job, upgraded to head (0004 fills in
+    needs_gpus from the config); then jobs enqueued with train's needs: a worker with one GPU
+    claims neither 2-GPU job, one with two claims both, oldest first."""
+    from alembic import command
+    from sqlalchemy import select, text
+
+    from app.db import Database
+    from app.jobkinds import discover
+    from storage import queue
+    from storage.migrate import alembic_config, upgrade
+    from storage.models import Job, Worker
+
+    db = Database(url)
+    try:
+        cfg = alembic_config(url)
+        with db.engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, "0003")
+        with db.engine.begin() as conn:
+            conn.execute(text("INSERT INTO workers (name, kinds, created_at, last_seen_at) "
+                              "VALUES ('w', '[\"train\"]', :t, :t)"), {"t": T0})
+            conn.execute(text(
+                "INSERT INTO jobs (kind, status, config, skill_ids, progress, attempts, "
+                "max_attempts, history, cancel_requested, created_at, updated_at, "
+                "needs_device, needs_backend) VALUES ('train', 'queued', :c, '[]', 0, 0, 3, "
+                "'[]', false, :t, :t, 'cuda', 'mujoco')"),
+                {"c": '{"device": "cuda", "gpus": 2}', "t": T0})
+        upgrade(db.engine)
+        train = discover()["train"]
+        config = train.config_model.model_validate({"device": "cuda", "gpus": 2})
+        needs = train.needs(config.model_dump(mode="json"))
+        assert needs == queue.Needs("cuda", "mujoco", None, 2)
+        one = queue.Resources(gpus=(queue.Gpu("g", 80000),))
+        two = queue.Resources(gpus=(queue.Gpu("g", 80000), queue.Gpu("g", 80000)))
+        assert not one.can_run(needs) and two.can_run(needs)
+        with db.session() as s:
+            old = s.execute(select(Job)).scalar_one()
+            assert old.needs == {"device": "cuda", "backend": "mujoco",
+                                 "min_gpu_memory_mib": None, "gpus": 2}
+            new = queue.enqueue(s, "train", config.model_dump(mode="json"), needs=needs)
+            wid = s.execute(select(Worker)).scalar_one().id
+            s.commit()
+            ids = (old.id, new.id)
+        with db.session() as s:
+            assert queue.claim(s, wid, ["train"], 30.0, one) is None
+            got = [queue.claim(s, wid, ["train"], 30.0, two) for _ in range(2)]
+            assert [j.id for j in got if j is not None] == list(ids)
+        live = [queue.LiveWorker("one", resources=one)]
+        assert queue.waiting_reason("train", needs, live) == (
+            "needs 2 GPUs on one worker; the most on a live worker is 1")
+    finally:
+        db.dispose()
+
+
+def test_needs_gpus_sqlite(tmp_path) -> None:
+    _needs_gpus_on(f"sqlite:///{tmp_path / 'gpus.db'}")
+
+
+def test_needs_gpus_postgres() -> None:
+    from tests.helpers import (
+        PG_REASON,
+        create_pg_database,
+        drop_pg_database,
+        pg_connect,
+        require_or_skip,
+    )
+
+    require_or_skip(pg_connect() is not None, PG_REASON)
+    name = f"studio_gpus_{os.getpid()}"
+    url = create_pg_database(name)
+    try:
+        _needs_gpus_on(url)
+    finally:
+        drop_pg_database(name)
+
+
+def test_gpus_over_one_without_cuda_is_a_422(sqlite_server) -> None:
+    from tests.helpers import problem
+
+    with sqlite_server.client("coach") as c:
+        p = problem(c.post("jobs", json={"kind": "train", "skill_ids": [1], "config": {
+            "gpus": 2}}), 422)
+        assert "gpus" in p["detail"] and "cuda" in p["detail"], p
+        p = problem(c.post("jobs", json={"kind": "train", "skill_ids": [1], "config": {
+            "device": "cuda", "gpus": 0}}), 422)
+        assert "gpus" in p["detail"], p

@@ -168,7 +168,8 @@ def test_cuda_job_waits_for_a_gpu_worker(clients) -> None:  # type: ignore[no-un
     _wait_until_no_live(c)
     cpu = _register(w, "cpu-box", {"cpus": 8, "gpus": [], "backends": ["mujoco"]})
     job = _enqueue(c, device="cuda", tag="cuda")
-    assert job["needs"] == {"device": "cuda", "backend": "mujoco", "min_gpu_memory_mib": None}
+    assert job["needs"] == {"device": "cuda", "backend": "mujoco", "min_gpu_memory_mib": None,
+                            "gpus": 1}
     reason = c.get(f"jobs/{job['id']}").json()["waiting_reason"]
     assert reason is not None and reason.startswith(
         "needs device cuda; no live worker has a GPU ("), reason
@@ -221,7 +222,7 @@ def test_gpu_memory_and_backend_needs(clients) -> None:  # type: ignore[no-untyp
                                          "a live worker has 24576 MiB")
     warp_job = _enqueue(c, device="cuda", backend="mjwarp")
     assert warp_job["needs"] == {"device": "cuda", "backend": "mjwarp",
-                                 "min_gpu_memory_mib": None}
+                                 "min_gpu_memory_mib": None, "gpus": 1}
     reason = warp_job["waiting_reason"]  # earlier tests' GPU workers may still count
     assert reason.startswith("needs backend mjwarp; no live worker offers it ("), reason
     assert reason.endswith(" offer: mujoco)"), reason
@@ -310,7 +311,7 @@ def test_train_job_needs_over_rest(sched: StudioServer, clients) -> None:  # typ
     job = r.json()
     try:
         assert job["needs"] == {"device": "cuda", "backend": "mujoco",
-                                "min_gpu_memory_mib": 16000}
+                                "min_gpu_memory_mib": 16000, "gpus": 1}
         assert job["waiting_reason"] is not None  # no live worker runs train jobs here
         p = problem(c.post("jobs", json={"kind": "train", "skill_ids": [sid], "config": {
             **base, "min_gpu_memory_mib": 16000}}), 422)
@@ -373,9 +374,12 @@ def _at_0002_then_head(url: str) -> None:
             assert worker.resources is None
             jobs = s.execute(select(Job).order_by(Job.id)).scalars().all()
             assert [j.needs for j in jobs] == [
-                {"device": "cuda", "backend": "mujoco", "min_gpu_memory_mib": None},
-                {"device": "cpu", "backend": "mujoco", "min_gpu_memory_mib": None},
-                {"device": "cpu", "backend": "mujoco", "min_gpu_memory_mib": None}]
+                {"device": "cuda", "backend": "mujoco", "min_gpu_memory_mib": None,
+                 "gpus": 1},
+                {"device": "cpu", "backend": "mujoco", "min_gpu_memory_mib": None,
+                 "gpus": 1},
+                {"device": "cpu", "backend": "mujoco", "min_gpu_memory_mib": None,
+                 "gpus": 1}]
             got = queue.claim(s, worker.id, ["train"], 30.0)  # the row's null resources
             assert got is not None and got.id == jobs[1].id
             got = queue.claim(s, worker.id, ["train"], 30.0, Resources(

@@ -182,6 +182,7 @@ class JobNeeds(Out):
     backend: str = Field(examples=["mujoco", "mjwarp"], description="physics backend")
     min_gpu_memory_mib: int | None = Field(None, description="device cuda: the smallest GPU "
                                            "memory that will do")
+    gpus: int = Field(1, description="GPUs on one worker (a distributed train job)")
 
 
 class JobOut(Out):

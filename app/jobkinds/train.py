@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
 from storage.models import Checkpoint, Motion, Skill
+from storage.queue import Needs
 
 KIND = "train"
 MAX_SKILLS = 64
@@ -96,6 +97,9 @@ class Config(BaseModel):
                                            "registered a GPU claims the job")
     min_gpu_memory_mib: int | None = Field(None, ge=1, le=10_000_000, description="with "
                                            "device 'cuda': the worker needs a GPU this large")
+    gpus: int = Field(1, ge=1, le=64, description="train on this many GPUs of one worker, one "
+                      "process each (rsl-rl-lib's multi-GPU PPO); more than 1 needs device "
+                      "'cuda' and a worker with that many GPUs")
     root: Literal["floating", "fixed"] = "floating"
     action_mode: Literal["default", "residual"] = "default"
     action_scale: float = Field(1.0, gt=0.0, le=10.0, **_num)
@@ -137,6 +141,13 @@ class Config(BaseModel):
             raise ValueError("min_gpu_memory_mib applies to device 'cuda' only")
         return v
 
+    @field_validator("gpus")
+    @classmethod
+    def _gpus(cls, v: int, info: ValidationInfo) -> int:
+        if v > 1 and info.data.get("device") != "cuda":
+            raise ValueError("gpus > 1 needs device 'cuda' (one process per GPU)")
+        return v
+
     @field_validator("rewards")
     @classmethod
     def _rewards(cls, v: dict[str, float], info: ValidationInfo) -> dict[str, float]:
@@ -152,6 +163,15 @@ class Config(BaseModel):
             if (k.endswith(("_std", "_soft")) or k == "soft_joint_limit") and x <= 0:
                 raise ValueError(f"reward setting {k} must be positive")
         return v
+
+
+def needs(config: dict[str, Any]) -> Needs:
+    """The usual needs (device, backend, GPU memory) and the GPU count ``gpus``."""
+    from dataclasses import replace
+
+    from app.jobkinds import config_needs
+
+    return replace(config_needs(config), gpus=int(config.get("gpus", 1)))
 
 
 def check(session: Session, skill_ids: list[int], config: dict[str, Any]) -> None:
