@@ -48,6 +48,7 @@ WHO: dict[tuple[str, str], set[str]] = {
     ("GET", "/motions"): READ,
     ("GET", "/motions/{motion_id}"): READ,
     ("GET", "/motions/{motion_id}/file"): READ,
+    ("POST", "/motions/{motion_id}/mend"): COACH,
     ("GET", "/skills"): READ,
     ("POST", "/skills"): COACH,
     ("GET", "/skills/{skill_id}"): READ,

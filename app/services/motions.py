@@ -10,10 +10,11 @@ from sqlalchemy.orm import Session
 
 from app.api.schemas import MotionOut
 from app.errors import NotFound, Unprocessable
+from skills.keypoints import KeypointError, KeypointTrack
 from skills.motion import Motion as MotionData
 from skills.motion import MotionError
 from storage.blobs import BlobStore
-from storage.models import Demo, Motion
+from storage.models import Artifact, Demo, Motion
 
 from .pagination import page
 
@@ -67,3 +68,66 @@ def list_motions(session: Session, limit: int, cursor: str | None, robot: str | 
 
 def motion_to_dict(row: Motion) -> dict[str, Any]:
     return MotionOut.model_validate(row).model_dump()
+
+
+MEND_LABELS = {"trim": "trimmed", "smooth": "smoothed", "resolve": "re-solved"}
+
+
+def motion_track(session: Session, blobs: BlobStore, row: Motion) -> KeypointTrack | None:
+    """The keypoint track the motion was retargeted from: the ``keypoints`` artifact of the
+    reconstruct job that made it (mended motions keep that job), or None."""
+    if row.job_id is None:
+        return None
+    art = session.scalars(select(Artifact).where(Artifact.job_id == row.job_id,
+                                                 Artifact.kind == "keypoints")
+                          .order_by(Artifact.id)).first()
+    if art is None:
+        return None
+    try:
+        return KeypointTrack.load(blobs.path(art.blob_sha))
+    except (OSError, KeypointError, ValueError, KeyError):
+        return None  # an unreadable track: the motion is mended as one without a track
+
+
+def mend_motion(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any]
+                ) -> dict[str, Any]:
+    """Store the motion edited by ``edit`` (POST /motions/{id}/mend) as a new motion whose
+    meta says what it was mended from; the old motion and the skills on it are unchanged.
+    Returns the new motion with ``report_before``."""
+    from skills.mend import MendError, apply
+    from skills.robots import RobotError, get_robot
+
+    row = get_motion(session, motion_id)
+    op = edit["op"]
+    if edit.get("window_s") is not None and op != "smooth":
+        raise Unprocessable(f"window_s: only the smooth op takes a window (op is {op!r})")
+    if edit.get("contacts") and op != "resolve":
+        raise Unprocessable(f"contacts: only the resolve op takes feet marked by hand "
+                            f"(op is {op!r})")
+    try:
+        motion = MotionData.load(blobs.path(row.blob_sha))
+        robot = get_robot(row.robot)
+    except (OSError, MotionError, RobotError) as exc:
+        raise Unprocessable(f"motion {motion_id} cannot be mended: {exc}") from exc
+    clean = {k: v for k, v in edit.items() if v is not None}
+    track = motion_track(session, blobs, row) if op == "resolve" or row.job_id else None
+    try:
+        mended = apply(motion, robot, clean, track)
+    except MendError as exc:
+        msg = str(exc)
+        raise Unprocessable(msg if msg.startswith(exc.field) else f"{exc.field}: {msg}",
+                            errors=[{"loc": ["body", *exc.field.replace("[", ".").replace(
+                                "]", "").split(".")], "msg": msg, "type": "value_error"}]
+                            ) from exc
+    except (MotionError, KeypointError) as exc:
+        raise Unprocessable(f"motion {motion_id} cannot be mended: {exc}") from exc
+    new = mended.motion
+    new.meta = {**new.meta, "mended_from": row.id}
+    base = row.name or f"motion {row.id}"
+    name = f"{base} ({MEND_LABELS[op]} {clean['first']}-{clean['last']})"
+    if len(name) > 200:
+        name = name[:100] + "…" + name[-99:]
+    new_row = add_motion(session, blobs, new, name=name, job_id=row.job_id, report=mended.after)
+    new_row.demo_id = row.demo_id  # the demo keeps pointing at the motion it had
+    session.flush()
+    return {**motion_to_dict(new_row), "report_before": mended.before}

@@ -1,20 +1,23 @@
-"""Motions: metadata, list, and the .npz file (streamed)."""
+"""Motions: metadata, list, the .npz file (streamed), and mending one into a new motion."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
-from app.api.auth import ReaderDep
-from app.api.deps import SessionDep, blob_file
+from app.api.auth import CoachDep, ReaderDep
+from app.api.deps import SessionDep, StateDep, blob_file
 from app.api.routes.artifacts import FILE
 from app.api.schemas import (
     AUTHED,
+    WITH_BODY,
     Cursor,
     IdPath,
     Limit,
+    MendIn,
+    MendOut,
     MotionOut,
     MotionPage,
     problems,
@@ -43,3 +46,14 @@ def motion_file(motion_id: IdPath, request: Request, session: SessionDep,
                 _: ReaderDep) -> FileResponse:
     row = motions.get_motion(session, motion_id)
     return blob_file(request, row.blob_sha, f"motion {motion_id}", f"motion-{motion_id}.npz")
+
+
+@router.post("/motions/{motion_id}/mend", status_code=201, response_model=MendOut,
+             summary="Trim, smooth or re-solve a frame range into a new motion",
+             responses=problems(*WITH_BODY, 404))
+def mend_motion(motion_id: IdPath, body: MendIn, request: Request, response: Response,
+                state: StateDep, session: SessionDep, _: CoachDep) -> dict[str, Any]:
+    out = motions.mend_motion(session, state.blobs, motion_id, body.model_dump())
+    session.commit()  # visible to the next request before this response is sent
+    response.headers["Location"] = f"{request.url.path.rsplit('/', 2)[0]}/{out['id']}"
+    return out
