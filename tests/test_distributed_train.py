@@ -109,6 +109,31 @@ def test_a_rank_that_dies_fails_the_run_with_its_error(library, tmp_path) -> Non
             os.kill(pid, 0)
 
 
+def test_rank0_cancel_stops_every_rank(library, tmp_path) -> None:
+    """The stop decision is rank 0's, broadcast: rank 1 stops at the same iteration."""
+    skills, motions = library
+    seen: list[int] = []
+
+    def on_iteration(it: int, m: dict) -> bool:
+        seen.append(it)
+        return it < 2
+
+    result = run_distributed(skills, motions, dict(CONFIG, iterations=50), tmp_path,
+                             on_iteration, lambda p, it, m: None)
+    assert seen == [1, 2]
+    assert result["stop_reason"] == "cancelled" and result["iterations"] == 2
+
+
+def test_an_error_in_the_ranks_is_reported_with_its_rank(library, tmp_path) -> None:
+    skills, motions = library
+    with pytest.raises(RankFailed) as err:
+        run_distributed(skills, motions, dict(CONFIG, robot="no_such_robot"), tmp_path,
+                        lambda it, m: True, lambda p, it, m: None)
+    assert err.value.rank == 0  # every rank fails alike: the lowest one is named
+    assert str(err.value).startswith("rank 0: RobotError: "), str(err.value)
+    assert "no_such_robot" in str(err.value)
+
+
 # --- gpus: N in the config, the job's needs and the claim -------------------------------------
 
 T0 = "2026-01-01 00:00:00"

@@ -35,6 +35,7 @@ from typing import Any
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+LINGER_S = 60.0  # how long the other ranks may take to exit after rank 0's result
 RANK_DIR = ".ranks"  # the spec and the ranks' error reports, under the job's workdir
 log = logging.getLogger(__name__)
 
@@ -165,8 +166,10 @@ def run_distributed(skills: list, motions: list, config: dict[str, Any], workdir
 def _serve(procs: list[subprocess.Popen], send: Connection, recv: Connection, folder: Path,
            on_iteration: Callable, on_checkpoint: Callable, on_init: Callable | None
            ) -> dict[str, Any]:
-    """Answer rank 0's callbacks until every rank has exited; raise the first failure."""
+    """Answer rank 0's callbacks until every rank has exited; raise the first failure. Ranks
+    still running ``LINGER_S`` after rank 0's result are killed (a stuck teardown)."""
     result: dict[str, Any] | None = None
+    done_at = 0.0
     open_ = True
     try:
         while True:
@@ -175,25 +178,27 @@ def _serve(procs: list[subprocess.Popen], send: Connection, recv: Connection, fo
             if open_ and recv.poll(0.1):
                 try:
                     kind, *args = recv.recv()
-                except EOFError:
+                    if kind == "iteration":
+                        send.send(bool(on_iteration(*args) is not False))
+                    elif kind == "checkpoint":
+                        on_checkpoint(Path(args[0]), *args[1:])
+                        send.send(True)
+                    elif kind == "init":
+                        if on_init is not None:
+                            on_init(*args)
+                        send.send(True)
+                    elif kind == "done":
+                        result, done_at = args[0], time.monotonic()
+                except (EOFError, BrokenPipeError):  # rank 0 is gone: its exit code tells
                     open_ = False
-                    continue
-                if kind == "iteration":
-                    send.send(bool(on_iteration(*args) is not False))
-                elif kind == "checkpoint":
-                    on_checkpoint(Path(args[0]), *args[1:])
-                    send.send(True)
-                elif kind == "init":
-                    if on_init is not None:
-                        on_init(*args)
-                    send.send(True)
-                elif kind == "done":
-                    result = args[0]
             elif not open_:
                 time.sleep(0.05)
             if all(p.poll() == 0 for p in procs):
                 if result is None:
                     raise RankFailed(0, "exited without a result")
+                return result
+            if result is not None and time.monotonic() - done_at > LINGER_S:
+                log.warning("ranks still running %.0f s after the result: killed", LINGER_S)
                 return result
     finally:
         send.close()
@@ -210,6 +215,7 @@ def _raise_failure(procs: list[subprocess.Popen], folder: Path) -> None:
         path = folder / f"rank{r}.error.json"
         if path.is_file():
             reports[r] = json.loads(path.read_text())
+
     def cause(r: int, code: int) -> tuple[bool, int]:
         return (reports.get(r, {}).get("collateral", False), r)
     rank, code = min(failed, key=lambda rc: cause(*rc))
