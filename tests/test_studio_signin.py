@@ -188,7 +188,8 @@ def test_one_time_login_links(studio, tmp_path):
 # every studio action that writes, as the label of its control
 WRITE_ACTIONS = ("Reconstruct", "Create skill", "Save marks and goal", "Rename skill",
                  "Delete skill", "Launch training", "Cancel job", "Run rollout",
-                 "Evaluate checkpoint", "Run robustness sweep", "Throw")
+                 "Evaluate checkpoint", "Run robustness sweep", "Throw", "Trim to range",
+                 "Smooth range", "Mark planted", "Mark airborne", "Re-solve range")
 
 
 def test_studio_actions_by_role(studio):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import operator
 import threading
 import time
 from collections.abc import Callable
@@ -30,12 +31,15 @@ from app.viewer.scene import MotionPlayer, RobotScene
 log = logging.getLogger(__name__)
 
 VIDEO_WIDTH = 320
-# (panel attribute, control attribute) of every control that writes; disabled for a viewer
+# (panel attribute, control attribute or dotted path) of every control that writes; disabled
+# for a viewer
 WRITE_CONTROLS = (
     ("demos", "upload"), ("demos", "reconstruct"),
     ("library", "create"), ("library", "save"), ("library", "rename"), ("library", "delete"),
     ("train", "launch"), ("train", "cancel"),
     ("replay", "run"), ("replay", "evaluate"),
+    ("scrub", "mend.trim"), ("scrub", "mend.smooth"), ("scrub", "mend.planted"),
+    ("scrub", "mend.airborne"), ("scrub", "mend.resolve"),
 )
 
 
@@ -132,7 +136,7 @@ class ClientView:
 
     def write_controls(self) -> list[Any]:
         """Every control of this tab that writes (the sweep and throw sections included)."""
-        out = [getattr(getattr(self, panel), attr) for panel, attr in WRITE_CONTROLS]
+        out = [operator.attrgetter(attr)(getattr(self, panel)) for panel, attr in WRITE_CONTROLS]
         out += [self.replay.sweep.run, self.replay.throws.throw]
         return out
 

@@ -100,6 +100,14 @@ def load_motion(session: Session, motion_id: int) -> Motion:
     return motion
 
 
+def mend_motion(session: Session, settings: Any, motion_id: int, edit: dict[str, Any]
+                ) -> dict[str, Any]:
+    """A motion trimmed, smoothed or re-solved into a new one, exactly as
+    POST /motions/{id}/mend (with ``report_before``)."""
+    return motions_service.mend_motion(session, BlobStore(settings.blob_dir), motion_id,
+                                       {"window_s": None, "contacts": None, **edit})
+
+
 def motion_bytes(motion: Motion) -> io.BytesIO:
     return io.BytesIO(motion.to_bytes())
 

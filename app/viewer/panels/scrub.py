@@ -2,7 +2,8 @@
 
 A motion with a contact channel (``contact[:, 0]``: the hands touch the object) shows it as a
 strip under the timeline, with the current frame marked; the reference object itself is drawn
-by the Mark panel's Object folder, which follows the same frame.
+by the Mark panel's Object folder, which follows the same frame. The Mend folder
+(app/viewer/panels/mend.py) edits the open motion into a new one.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from app.viewer.objects import contact_flags, strip_html
+from app.viewer.panels.mend import MendSection
 from app.viewer.plausibility import fails_at, plausibility_of, verdict_text
 
 CONF_LOW = (230, 60, 50)  # keypoints the pose model was unsure of are red ...
@@ -57,6 +59,7 @@ class ScrubPanel:
         self._edges: list[tuple[int, int]] | None = None
         self._skeleton = None
         self._joints = None
+        self.mend = MendSection(view)  # trim, smooth, mark feet, re-solve: a new motion
 
     def set_visible(self, visible: bool) -> None:
         for handle in (self._skeleton, self._joints):
@@ -102,6 +105,7 @@ class ScrubPanel:
             if handle is not None:
                 handle.remove()
         self._skeleton = self._joints = None
+        self.mend.on_motion()
 
     def on_frame(self, t: int) -> None:
         v = self.view
@@ -126,6 +130,7 @@ class ScrubPanel:
         img = v.video_frame(t)
         if img is not None:
             self.image.image = img
+        self.mend.on_frame(t)
 
     def _draw_skeleton(self, k: int) -> None:
         v = self.view

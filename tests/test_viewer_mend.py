@@ -1,0 +1,94 @@
+"""The Scrub panel's Mend folder: its range defaults to the frames the plausibility check
+failed, "Trim to range" stores a new motion through the mend service, opens it and shows the
+report before and after; bad ranges and a re-solve without a keypoint track are refused with
+the service's reason.
+
+An in-process studio (SQLite, no worker) driven by a plain websocket client that speaks
+viser's protocol, as a browser tab does.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+
+from app.viewer.panels.mend import default_range, report_table
+from tests.studio_ws import RawTab
+from tests.viewer_env import add_motion, env, sign_in, swing_motion  # noqa: F401  (fixture)
+
+NO = {"verdict": "no", "reasons": ["the root needs up to 83 % of body weight of help on "
+                                   "frames 10-20"], "frames_failing": [[10, 20], [40, 45]]}
+
+
+def test_default_range_and_table():
+    assert default_range({"plausibility": NO}, 0, 60) == (10, 20)
+    assert default_range({"plausibility": NO}, 42, 60) == (40, 45)
+    assert default_range({}, 5, 60) == (0, 15)
+    assert default_range(None, 55, 60) == (45, 59)
+    table = report_table({"foot_skating_mm_per_frame": 2.25, "both_feet_off_frames": 3,
+                          "plausibility": {"verdict": "no"}},
+                         {"foot_skating_mm_per_frame": 0.5, "both_feet_off_frames": 0,
+                          "mean_keypoint_error_m": 0.031, "plausibility": {"verdict": "yes"}})
+    assert "| Foot skating (mm/frame) | 2.2 | 0.5 |" in table
+    assert "| Both feet off (frames) | 3 | 0 |" in table
+    assert "| Keypoint error (mm) | – | 31 |" in table
+    assert table.endswith("| Verdict | no | yes |")
+
+
+def _motions(env) -> list[tuple]:  # noqa: F811
+    con = sqlite3.connect(f"file:{env.settings.data_dir / 'studio.db'}?mode=ro", uri=True)
+    try:
+        return con.execute("SELECT id, name, frame_count, meta FROM motions ORDER BY id"
+                           ).fetchall()
+    finally:
+        con.close()
+
+
+def test_trim_through_the_mend_folder(env):  # noqa: F811
+    motion = swing_motion()
+    motion.meta = {**motion.meta, "plausibility": NO}
+    motion_id = add_motion(env, motion, "swing")
+    env.studio.refresh()
+    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
+                 env.base)
+    try:
+        tab.show()
+        tab.set_value("Motion", f"#{motion_id} swing (humanoid)")
+        time.sleep(0.3)
+        tab.click("Open motion")
+        tab.wait_markdown(r"Trackable with a floating base: \*\*no\*\*", 30)
+        deadline = time.monotonic() + 10
+        while (tab.control("Mend first frame")["props"]["value"],
+               tab.control("Mend last frame")["props"]["value"]) != (10, 20):
+            assert time.monotonic() < deadline, "the range did not default to frames 10-20"
+            time.sleep(0.1)
+        seen = len(tab.notifications())
+        tab.click("Trim to range")
+        tab.wait_notification("Motion mended", 60, after=seen)
+        table = tab.wait_markdown(r"\(trimmed 10-20\)\*\* \(from #1\)", 30)
+        assert "| Verdict | no |" in table and "| Foot penetration (mm) |" in table, table
+        tab.wait_markdown(r"\*\*Motion:\*\* #2 swing \(trimmed 10-20\) · robot `humanoid` · "
+                          r"11 frames", 30)
+        rows = _motions(env)
+        assert [(r[0], r[1], r[2]) for r in rows] == [(1, "swing", 60),
+                                                      (2, "swing (trimmed 10-20)", 11)]
+        meta = json.loads(rows[1][3])
+        assert meta["mended_from"] == 1 and meta["edits"][0]["op"] == "trim"
+
+        # the trimmed motion is open: a range past its end, and a re-solve without a track
+        tab.set_value("Mend first frame", 5)
+        tab.set_value("Mend last frame", 2)
+        time.sleep(0.3)
+        seen = len(tab.notifications())
+        tab.click("Smooth range")
+        note = tab.wait_notification("last", 30, after=seen)
+        assert "Unprocessable" in note or "must be a frame" in note, note
+        tab.set_value("Mend last frame", 9)
+        time.sleep(0.3)
+        seen = len(tab.notifications())
+        tab.click("Re-solve range")
+        note = tab.wait_notification("no keypoint track", 30, after=seen)
+        assert len(_motions(env)) == 2, note
+    finally:
+        tab.close()
