@@ -132,8 +132,10 @@ def run_distributed(skills: list, motions: list, config: dict[str, Any], workdir
                      "init_from": init_from}, f)
     to_rank_r, to_rank_w = os.pipe()
     from_rank_r, from_rank_w = os.pipe()
+    root = str(Path(__file__).resolve().parents[2])  # `skills` importable from any cwd
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
     env = dict(os.environ, WORLD_SIZE=str(n), MASTER_ADDR="127.0.0.1",
-               MASTER_PORT=str(free_port()), PYTHONUNBUFFERED="1")
+               MASTER_PORT=str(free_port()), PYTHONUNBUFFERED="1", PYTHONPATH=path)
     procs: list[subprocess.Popen] = []
     try:
         for rank in range(n):
