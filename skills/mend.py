@@ -281,8 +281,11 @@ def report(robot: Robot, motion: Motion, track: KeypointTrack | None = None,
     ov = None
     if track is not None:
         ov = override_mask(track.num_frames, list(motion.meta.get("contact_overrides") or []))
-    out = trajectory_report(robot, qpos, track, first_frame=track_first_frame(motion),
-                            contact_overrides=ov)
+    try:
+        out = trajectory_report(robot, qpos, track, first_frame=track_first_frame(motion),
+                                contact_overrides=ov)
+    except KeypointError:  # a track without usable hips: what the robot motion alone shows
+        out = trajectory_report(robot, qpos)
     if plausibility:
         out["plausibility"] = plausibility_summary(robot, motion)
     return out

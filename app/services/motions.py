@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -89,12 +92,22 @@ def motion_track(session: Session, blobs: BlobStore, row: Motion) -> KeypointTra
         return None  # an unreadable track: the motion is mended as one without a track
 
 
-def mend_motion(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any]
-                ) -> dict[str, Any]:
-    """Store the motion edited by ``edit`` (POST /motions/{id}/mend) as a new motion whose
-    meta says what it was mended from; the old motion and the skills on it are unchanged.
-    Returns the new motion with ``report_before``."""
-    from skills.mend import MendError, apply
+@dataclass
+class MendSource:
+    """What an edit needs of the stored motion, read before the (slow) edit is computed."""
+
+    id: int
+    name: str | None
+    job_id: int | None
+    demo_id: int | None
+    motion: MotionData
+    robot: Any
+    track: KeypointTrack | None
+
+
+def mend_source(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any]
+                ) -> MendSource:
+    """The motion, its robot and (if any) its keypoint track; 404/422 before any work."""
     from skills.robots import RobotError, get_robot
 
     row = get_motion(session, motion_id)
@@ -109,25 +122,55 @@ def mend_motion(session: Session, blobs: BlobStore, motion_id: int, edit: dict[s
         robot = get_robot(row.robot)
     except (OSError, MotionError, RobotError) as exc:
         raise Unprocessable(f"motion {motion_id} cannot be mended: {exc}") from exc
+    return MendSource(id=row.id, name=row.name, job_id=row.job_id, demo_id=row.demo_id,
+                      motion=motion, robot=robot, track=motion_track(session, blobs, row))
+
+
+def compute_mend(src: MendSource, edit: dict[str, Any]) -> Any:
+    """The edit applied (skills.mend.apply: no database); 422 naming the field it refuses."""
+    from skills.mend import MendError, apply
+
     clean = {k: v for k, v in edit.items() if v is not None}
-    track = motion_track(session, blobs, row) if op == "resolve" or row.job_id else None
     try:
-        mended = apply(motion, robot, clean, track)
+        return apply(src.motion, src.robot, clean, src.track)
     except MendError as exc:
         msg = str(exc)
+        loc = ["body", *exc.field.replace("[", ".").replace("]", "").split(".")]
         raise Unprocessable(msg if msg.startswith(exc.field) else f"{exc.field}: {msg}",
-                            errors=[{"loc": ["body", *exc.field.replace("[", ".").replace(
-                                "]", "").split(".")], "msg": msg, "type": "value_error"}]
-                            ) from exc
+                            errors=[{"loc": loc, "msg": msg, "type": "value_error"}]) from exc
     except (MotionError, KeypointError) as exc:
-        raise Unprocessable(f"motion {motion_id} cannot be mended: {exc}") from exc
+        raise Unprocessable(f"motion {src.id} cannot be mended: {exc}") from exc
+
+
+def mend_motion(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any],
+                read_session: Callable[[], AbstractContextManager[Session]] | None = None
+                ) -> dict[str, Any]:
+    """Store the motion edited by ``edit`` (POST /motions/{id}/mend) as a new motion whose
+    meta says what it was mended from; the old motion and the skills on it are unchanged.
+    Returns the new motion with ``report_before``.
+
+    ``read_session`` (a factory of read-only sessions) reads the source there, so that no
+    write transaction (SQLite's one write lock) is held while a re-solve takes seconds;
+    ``session`` is then used for the insert alone."""
+    if read_session is None:
+        src = mend_source(session, blobs, motion_id, edit)
+    else:
+        with read_session() as reader:
+            src = mend_source(reader, blobs, motion_id, edit)
+    return store_mend(session, blobs, src, compute_mend(src, edit), edit)
+
+
+def store_mend(session: Session, blobs: BlobStore, src: MendSource, mended: Any,
+               edit: dict[str, Any]) -> dict[str, Any]:
+    """The edited motion as a new row named after the edit (``<name> (trimmed 10-90)``), on
+    the source's job (its keypoint track) and demo; the response of POST .../mend."""
     new = mended.motion
-    new.meta = {**new.meta, "mended_from": row.id}
-    base = row.name or f"motion {row.id}"
-    name = f"{base} ({MEND_LABELS[op]} {clean['first']}-{clean['last']})"
+    new.meta = {**new.meta, "mended_from": src.id}
+    base = src.name or f"motion {src.id}"
+    name = f"{base} ({MEND_LABELS[edit['op']]} {edit['first']}-{edit['last']})"
     if len(name) > 200:
         name = name[:100] + "…" + name[-99:]
-    new_row = add_motion(session, blobs, new, name=name, job_id=row.job_id, report=mended.after)
-    new_row.demo_id = row.demo_id  # the demo keeps pointing at the motion it had
+    new_row = add_motion(session, blobs, new, name=name, job_id=src.job_id, report=mended.after)
+    new_row.demo_id = src.demo_id  # the demo keeps pointing at the motion it had
     session.flush()
     return {**motion_to_dict(new_row), "report_before": mended.before}

@@ -100,12 +100,17 @@ def load_motion(session: Session, motion_id: int) -> Motion:
     return motion
 
 
-def mend_motion(session: Session, settings: Any, motion_id: int, edit: dict[str, Any]
+def mend_motion(session_scope: Any, settings: Any, motion_id: int, edit: dict[str, Any]
                 ) -> dict[str, Any]:
     """A motion trimmed, smoothed or re-solved into a new one, exactly as
-    POST /motions/{id}/mend (with ``report_before``)."""
-    return motions_service.mend_motion(session, BlobStore(settings.blob_dir), motion_id,
-                                       {"window_s": None, "contacts": None, **edit})
+    POST /motions/{id}/mend (with ``report_before``): read in one session, computed outside
+    any, stored in another (no database lock is held while a re-solve runs)."""
+    with session_scope() as s:
+        src = motions_service.mend_source(s, BlobStore(settings.blob_dir), motion_id, edit)
+    full = {"window_s": None, "contacts": None, **edit}
+    mended = motions_service.compute_mend(src, full)
+    with session_scope() as s:
+        return motions_service.store_mend(s, BlobStore(settings.blob_dir), src, mended, full)
 
 
 def motion_bytes(motion: Motion) -> io.BytesIO:

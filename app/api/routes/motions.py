@@ -53,7 +53,8 @@ def motion_file(motion_id: IdPath, request: Request, session: SessionDep,
              responses=problems(*WITH_BODY, 404))
 def mend_motion(motion_id: IdPath, body: MendIn, request: Request, response: Response,
                 state: StateDep, session: SessionDep, _: CoachDep) -> dict[str, Any]:
-    out = motions.mend_motion(session, state.blobs, motion_id, body.model_dump())
+    out = motions.mend_motion(session, state.blobs, motion_id, body.model_dump(),
+                              read_session=lambda: state.db.session(immediate=False))
     session.commit()  # visible to the next request before this response is sent
     response.headers["Location"] = f"{request.url.path.rsplit('/', 2)[0]}/{out['id']}"
     return out

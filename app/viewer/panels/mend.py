@@ -153,8 +153,7 @@ class MendSection:
     def _run(self, edit: dict[str, Any], motion_id: int, demo: dict[str, Any] | None) -> None:
         v = self.view
         try:
-            with v.studio.session() as s:
-                out = data.mend_motion(s, v.studio.settings, motion_id, edit)
+            out = data.mend_motion(v.studio.session, v.studio.settings, motion_id, edit)
             v.studio.refresh()
             v.load_motion(out["id"], label=f"#{out['id']} {out['name']}", demo=demo)
             self.last_result = out
