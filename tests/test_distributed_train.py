@@ -36,6 +36,16 @@ def library():
     return [replace(ex.skill(motion), id=101, motion_id=7)], [motion]
 
 
+@pytest.fixture(scope="module")
+def single(library, tmp_path_factory) -> Path:
+    """The last checkpoint of the same training in one process (gpus 1)."""
+    skills, motions = library
+    work = tmp_path_factory.mktemp("single")
+    run_training(skills, motions, dict(CONFIG, gpus=1), work, lambda it, m: True,
+                 lambda p, it, m: None)
+    return work / "checkpoint_000002.pt"
+
+
 def _evaluate(path: Path, motions: list) -> dict:
     env, policy, skills = policy_env(path, lambda _id: motions[0], num_envs=4, nthread=1)
     try:
@@ -44,7 +54,7 @@ def _evaluate(path: Path, motions: list) -> dict:
         env.close()
 
 
-def test_two_ranks_train_in_step_and_only_rank0_reports(library, tmp_path) -> None:
+def test_two_ranks_train_in_step_and_only_rank0_reports(library, single, tmp_path) -> None:
     skills, motions = library
     metrics: dict[int, list[dict]] = {}
     saved: list[tuple[Path, int]] = []
@@ -73,16 +83,12 @@ def test_two_ranks_train_in_step_and_only_rank0_reports(library, tmp_path) -> No
     assert any(not torch.equal(first["actor_state_dict"][k], v)
                for k, v in last["actor_state_dict"].items())  # it trained
 
-    single = tmp_path / "single"
-    single.mkdir()
-    one = dict(CONFIG, gpus=1)
-    run_training(skills, motions, one, single, lambda it, m: True, lambda p, it, m: None)
-    ref = torch.load(single / "checkpoint_000002.pt", weights_only=False)
+    ref = torch.load(single, weights_only=False)
     assert set(ref) == set(last) and ref["env_config"] == last["env_config"]
     assert {k: v.shape for k, v in ref["actor_state_dict"].items()} == {
         k: v.shape for k, v in last["actor_state_dict"].items()}
     dist_rep = _evaluate(saved[1][0], motions)
-    single_rep = _evaluate(single / "checkpoint_000002.pt", motions)
+    single_rep = _evaluate(single, motions)
     assert set(dist_rep) == set(single_rep)
     assert [s["skill_id"] for s in dist_rep["skills"]] == [101]
     assert [s["skill_id"] for s in single_rep["skills"]] == [101]
@@ -109,19 +115,26 @@ def test_a_rank_that_dies_fails_the_run_with_its_error(library, tmp_path) -> Non
             os.kill(pid, 0)
 
 
-def test_rank0_cancel_stops_every_rank(library, tmp_path) -> None:
-    """The stop decision is rank 0's, broadcast: rank 1 stops at the same iteration."""
+def test_rank0_cancel_stops_every_rank(library, single, tmp_path) -> None:
+    """Started from a checkpoint (every rank loads it; rank 0 reports it), stopped by rank 0:
+    the decision is broadcast, rank 1 stops at the same iteration."""
     skills, motions = library
-    seen: list[int] = []
+    seen: list[tuple[int, float]] = []
+    inits: list[dict] = []
 
     def on_iteration(it: int, m: dict) -> bool:
-        seen.append(it)
+        seen.append((it, m["dist/actor_param_spread"]))
         return it < 2
 
-    result = run_distributed(skills, motions, dict(CONFIG, iterations=50), tmp_path,
-                             on_iteration, lambda p, it, m: None)
-    assert seen == [1, 2]
+    result = run_distributed(skills, motions, dict(CONFIG, iterations=50,
+                                                   init_checkpoint_id=9), tmp_path,
+                             on_iteration, lambda p, it, m: None, init_from=single,
+                             on_init=inits.append)
+    assert seen == [(1, 0.0), (2, 0.0)]
     assert result["stop_reason"] == "cancelled" and result["iterations"] == 2
+    assert len(inits) == 1 and inits[0]["init_checkpoint_id"] == 9
+    assert inits[0]["init_checkpoint_iteration"] == 2 and inits[0]["optimizer"] == "loaded"
+    assert result["init_checkpoint_id"] == 9
 
 
 def test_an_error_in_the_ranks_is_reported_with_its_rank(library, tmp_path) -> None:
