@@ -226,6 +226,11 @@ class EnvConfig:
     # 0.25 * effort / kp gives ~0.02 rad on stiff arm joints, too little to reshape a swing.
     residual_action_scale: float = 0.1
     nthread: int = 0  # physics threads; 0 = one per CPU core
+    # physics: C MuJoCo ("mujoco", skills.env.backend) or MuJoCo Warp ("mjwarp",
+    # skills.env.warp_backend: all envs in one batched model, on warp's device ``warp_device``,
+    # "cpu" for correctness checks or "cuda:0")
+    backend: Literal["mujoco", "mjwarp"] = "mujoco"
+    warp_device: str = "cpu"
     seed: int = 0
     device: str = "cpu"
     # compile the step's fused task function ahead of time (skills.env.kernels.AotStep): about

@@ -33,7 +33,7 @@ from skills.env.math import (
     quat_apply_inverse,
     quat_to_mat,
 )
-from skills.env.schema import block_spec
+from skills.env.schema import SensorLayout, block_spec
 from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
@@ -285,8 +285,7 @@ class TaskEnv(VecEnv):
                            if self.fixed and robot.root_body in bodies else self.anchor)
         models = self._variants(base_model)
         variant = self.rng.integers(0, len(models), size=n)
-        self.backend = MujocoBackend(models, variant, layout, robot, cfg.decimation,
-                                     nthread=cfg.nthread)
+        self.backend = self._make_backend(models, variant, layout)
         b = self.backend
         self._ee_body = self._end_effector_bodies(base_model)
 
@@ -425,6 +424,21 @@ class TaskEnv(VecEnv):
         if self.cfg.link_contacts:  # then each sensed site's body subtree, ``self.sites`` order
             pairs += [((sub, site_body(site)), obj) for site in self.sites]
         return pairs
+
+    def _make_backend(self, models: list[mujoco.MjModel], variant: np.ndarray,
+                      layout: SensorLayout) -> MujocoBackend:
+        """The physics backend the config names (``EnvConfig.backend``)."""
+        cfg = self.cfg
+        if cfg.backend == "mujoco":
+            return MujocoBackend(models, variant, layout, self.robot, cfg.decimation,
+                                 nthread=cfg.nthread)
+        if cfg.backend == "mjwarp":
+            from skills.env.warp_backend import WarpBackend  # warp only when asked for
+
+            return WarpBackend(models, variant, layout, self.robot, cfg.decimation,
+                               device=cfg.warp_device)
+        raise ValueError(f"unknown physics backend {cfg.backend!r} (known: 'mujoco', "
+                         "'mjwarp')")
 
     def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
         """Model copies with randomised anchor centre of mass and foot friction."""

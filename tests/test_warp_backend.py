@@ -1,0 +1,191 @@
+"""The MuJoCo Warp backend (``skills.env.warp_backend``) against C MuJoCo, on warp's CPU device.
+
+Same model, same start and the same PD targets in both backends; the humanoid pinned (mocap
+root) and floating. Tolerances: warp computes in float32 where C MuJoCo uses float64, and its
+Newton solver stops on a float32 residual, so the two drift apart by rounding; over these 50
+control steps (200 substeps, feet on the floor) that measured below 1e-5 in positions and
+1e-4 in velocities, and the bounds below leave a factor ~10-100 for other CPUs. A large motion
+with impacts (a fall, a swing into a joint limit) amplifies the rounding chaotically, so the
+motions here are gentle. The first run compiles warp's kernels (about 2-3 minutes on 2
+cores, cached per user, see ``kernel_cache_dir``); warm, the file takes well under a minute.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco_warp", reason="mujoco_warp is not installed (backend 'mjwarp')")
+
+from skills.env.backend import MujocoBackend, build_model  # noqa: E402
+from skills.env.warp_backend import WarpBackend  # noqa: E402
+from skills.robots import get_robot  # noqa: E402
+from skills.robots.scene import build_scene_spec  # noqa: E402
+
+QPOS_TOL = 1e-4  # rad / m
+QVEL_TOL = 2e-3  # rad/s, m/s
+N = 4
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return get_robot("humanoid")
+
+
+def _model(robot, fixed: bool):
+    spec = build_scene_spec(robot, None, timestep=0.005)
+    objects = {"body": list(robot.body_names),
+               "site": [next(iter(robot.interaction_links.values()))],
+               "self_contacts": [(robot.root_body, robot.root_body)]}
+    return build_model(robot, spec, objects, root_fixed=fixed)
+
+
+def _start(backend, robot, rng, lift: float = 0.02):
+    """Rows for N envs near the default pose, dropped from ``lift`` above standing."""
+    jp = robot.default_joint_pos + rng.uniform(-0.02, 0.02, (N, robot.num_joints))
+    rp = np.tile([0.0, 0.0, robot.default_root_height + lift], (N, 1))
+    rq = np.tile([1.0, 0.0, 0.0, 0.0], (N, 1))
+    st, mo = backend.make_states(jp, np.zeros_like(jp), rp, rq, np.zeros((N, 3)),
+                                 np.zeros((N, 3)))
+    return st, backend.sensors_of(st, mo), mo
+
+
+def _targets(robot, amp: np.ndarray, k: int) -> np.ndarray:
+    return (robot.default_joint_pos + amp * np.sin(0.2 * k)).astype(np.float32)
+
+
+def _split(backend, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    nq = backend.model.nq
+    return arr[:, 1:1 + nq], arr[:, 1 + nq:1 + nq + backend.model.nv]
+
+
+@pytest.mark.parametrize("fixed", [True, False], ids=["pinned", "floating"])
+def test_warp_follows_c_mujoco(robot, fixed):
+    """50 control steps in both backends: states, the snapshot and its sensors agree. Floating,
+    the feet stand on the floor (contacts compared); pinned, the legs swing free (seed 3 is one
+    where they do not touch each other: a foot-foot box contact is generated differently by
+    warp's collision code, one contact point where C MuJoCo finds two, and a velocity then
+    differs by ~1e-2 for a few steps)."""
+    model, layout = _model(robot, fixed)
+    var = np.zeros(N, dtype=int)
+    c = MujocoBackend([model], var, layout, robot, 4, nthread=1)
+    w = WarpBackend([model], var, layout, robot, 4)
+    rng = np.random.default_rng(3 if fixed else 1)
+    rows = _start(c, robot, rng, lift=0.3 if fixed else 0.02)
+    for b in (c, w):
+        b.set_rows(np.arange(N), *rows)
+    amp = rng.uniform(-0.1, 0.1, (N, robot.num_joints))
+    root = None
+    if fixed:  # the pinned root is carried slowly forward, one pose per substep
+        root = np.tile(rows[2][:, None], (1, 4, 1))
+    moved, contacts = 0.0, 0
+    for k in range(50):
+        if root is not None:
+            root[:, :, 0] = 0.002 * (4 * k + np.arange(1, 5))
+        for b in (c, w):
+            b.step(_targets(robot, amp, k), root)
+        for arr in ("state", "obs_state"):
+            cq, cv = _split(c, getattr(c, arr))
+            wq, wv = _split(w, getattr(w, arr))
+            np.testing.assert_allclose(wq, cq, atol=QPOS_TOL, err_msg=f"{arr} qpos, step {k}")
+            np.testing.assert_allclose(wv, cv, atol=QVEL_TOL, err_msg=f"{arr} qvel, step {k}")
+        np.testing.assert_allclose(w.sensors, c.sensors, atol=QVEL_TOL)
+        moved = max(moved, float(np.abs(_split(c, c.state)[1]).max()))
+        contacts = max(contacts, int(w.wd.nacon.numpy()[0]))
+    assert (contacts == 0) if fixed else (contacts >= N)  # free legs; feet on the floor
+    assert moved > 0.1  # the bodies did move: the comparison is not of two resting robots
+    assert np.allclose(w.mocap_pose, c.mocap_pose)
+    c.close()
+    w.close()
+
+
+def test_masked_reset_restarts_only_its_envs(robot):
+    """Reset envs 1 and 3 after 10 steps: they run as from a fresh start, 0 and 2 go on."""
+    model, layout = _model(robot, False)
+    var = np.zeros(N, dtype=int)
+    w = WarpBackend([model], var, layout, robot, 4)
+    ref = WarpBackend([model], var, layout, robot, 4)  # never reset
+    rng = np.random.default_rng(2)
+    rows = _start(w, robot, rng)
+    for b in (w, ref):
+        b.set_rows(np.arange(N), *rows)
+    tg = _targets(robot, rng.uniform(-0.1, 0.1, (N, robot.num_joints)), 5)
+    fresh = []
+    for k in range(20):
+        for b in (w, ref):
+            b.step(tg)
+        if k < 10:
+            fresh.append(ref.state.copy())
+        if k == 9:
+            ids = np.array([1, 3])
+            w.set_rows(ids, rows[0][ids], rows[1][ids], rows[2][ids])
+    np.testing.assert_allclose(w.state[[0, 2]], ref.state[[0, 2]], atol=1e-9)
+    np.testing.assert_allclose(w.state[[1, 3]], fresh[9][[1, 3]], atol=1e-6)
+    assert np.abs(w.state[[1, 3]] - ref.state[[1, 3]]).max() > 1e-3  # they did restart
+    w.close()
+    ref.close()
+
+
+def test_per_env_mass_is_simulated_like_c_mujoco(robot):
+    """Envs 0 and 1 differ only in the torso's mass: they move apart in warp as in C MuJoCo,
+    and each matches its C twin."""
+    model, layout = _model(robot, False)
+    heavy = copy.copy(model)
+    body = model.body(robot.anchor_body).id
+    heavy.body_mass[body] *= 2.0
+    heavy.body_inertia[body] *= 2.0
+    var = np.array([0, 1, 0, 1])
+    c = MujocoBackend([model, heavy], var, layout, robot, 4, nthread=1)
+    w = WarpBackend([model, heavy], var, layout, robot, 4)
+    assert w.wm.body_mass.shape[0] == N  # one row per world
+    rng = np.random.default_rng(3)
+    st, sens, mo = _start(c, robot, rng)
+    st[:] = st[0]  # all envs start alike
+    for b in (c, w):
+        b.set_rows(np.arange(N), st, sens, mo)
+    amp = np.tile(rng.uniform(-0.1, 0.1, robot.num_joints), (N, 1))
+    for k in range(20):
+        for b in (c, w):
+            b.step(_targets(robot, amp, k))
+    cq, _ = _split(c, c.state)
+    wq, _ = _split(w, w.state)
+    assert np.abs(cq[0] - cq[1]).max() > 1e-3  # the mass shows in C MuJoCo
+    assert np.abs(wq[0] - wq[1]).max() > 1e-3  # and in warp
+    np.testing.assert_allclose(wq, cq, atol=QPOS_TOL)
+    c.close()
+    w.close()
+
+
+def test_task_env_runs_on_warp_like_on_c_mujoco():
+    """A TaskEnv with ``backend: "mjwarp"`` (randomised models: per-world centre of mass and
+    foot friction) steps like the C backend: finite rewards, the same within tolerance."""
+    import torch
+
+    from skills.env.config import EnvConfig
+    from skills.env.task import TaskEnv
+    from skills.examples.library import get_example
+
+    ex = get_example("example-kick")
+    motion = ex.motion()
+    robot, skill = get_robot(ex.robot), ex.skill(motion)
+    rewards = {}
+    for backend in ("mujoco", "mjwarp"):
+        cfg = EnvConfig(num_envs=N, nthread=1, backend=backend, seed=4)
+        cfg.randomization.push_vel = 0.0
+        env = TaskEnv(robot, [skill], [motion], cfg)
+        if backend == "mjwarp":
+            assert isinstance(env.backend, WarpBackend)
+            assert env.backend.wm.geom_friction.shape[0] == N  # randomised per world
+        out = []
+        actions = torch.zeros(N, robot.num_joints)
+        for _ in range(8):
+            _, rew, _, _ = env.step(actions)
+            out.append(rew.clone())
+        rewards[backend] = torch.stack(out)
+        env.close()
+    assert torch.isfinite(rewards["mjwarp"]).all()
+    assert rewards["mujoco"].abs().sum() > 0
+    torch.testing.assert_close(rewards["mjwarp"], rewards["mujoco"], rtol=1e-3, atol=1e-4)
+
