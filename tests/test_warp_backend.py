@@ -189,3 +189,21 @@ def test_task_env_runs_on_warp_like_on_c_mujoco():
     assert rewards["mujoco"].abs().sum() > 0
     torch.testing.assert_close(rewards["mjwarp"], rewards["mujoco"], rtol=1e-3, atol=1e-4)
 
+
+def test_train_config_selects_mjwarp_on_cuda_only():
+    """A train job may ask for mjwarp (needs a worker advertising it) with device 'cuda'; on
+    'cpu' it is refused, naming the reason; the env config carries the choice."""
+    from pydantic import ValidationError
+
+    from app.jobkinds.train import Config, needs
+    from skills.train.job import env_config
+
+    cfg = Config(backend="mjwarp", device="cuda").model_dump()
+    assert needs(cfg).backend == "mjwarp"
+    env = env_config(cfg)
+    assert (env.backend, env.warp_device) == ("mjwarp", "cuda")
+    assert env_config(Config().model_dump()).backend == "mujoco"
+    with pytest.raises(ValidationError, match="backend 'mjwarp' needs device 'cuda'"):
+        Config(backend="mjwarp")
+    with pytest.raises(ValidationError, match="mujoco"):
+        Config(backend="physx", device="cuda")

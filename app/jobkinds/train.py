@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 from sqlalchemy.orm import Session
 
 from app.errors import Unprocessable
@@ -92,7 +92,9 @@ class Config(BaseModel):
     num_envs: int = Field(64, ge=1, le=4096)
     iterations: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    backend: Literal["mujoco"] = "mujoco"
+    backend: Literal["mujoco", "mjwarp"] = Field(
+        "mujoco", description="physics: C MuJoCo, or MuJoCo Warp on the GPU ('mjwarp' needs "
+        "device 'cuda' and a worker that has mujoco_warp)")
     device: Literal["cpu", "cuda"] = Field("cpu", description="'cuda': only a worker that "
                                            "registered a GPU claims the job")
     min_gpu_memory_mib: int | None = Field(None, ge=1, le=10_000_000, description="with "
@@ -140,6 +142,13 @@ class Config(BaseModel):
         if v is not None and info.data.get("device") != "cuda":
             raise ValueError("min_gpu_memory_mib applies to device 'cuda' only")
         return v
+
+    @model_validator(mode="after")
+    def _backend(self) -> Config:
+        if self.backend == "mjwarp" and self.device != "cuda":
+            raise ValueError("backend 'mjwarp' needs device 'cuda' (warp's CPU device is for "
+                             "correctness tests only)")
+        return self
 
     @field_validator("gpus")
     @classmethod

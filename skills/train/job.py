@@ -45,7 +45,9 @@ def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> Env
                     compile=bool(config.get("compile", False)),
                     solver_iterations=int(config.get("solver_iterations", 0)),
                     solver_ls_iterations=int(config.get("solver_ls_iterations", 0)),
-                    device=config.get("device", "cpu"))
+                    device=config.get("device", "cpu"),
+                    backend=config.get("backend", "mujoco"),
+                    warp_device="cuda" if config.get("device") == "cuda" else "cpu")
     rand = dict(config.get("randomization") or {})
     for k in ("push_interval_s", "foot_friction"):
         if k in rand:
