@@ -25,7 +25,9 @@ same kinematics in float64, so a reset row differs from warp's own only by float
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import os
 from pathlib import Path
 from typing import Any
@@ -96,6 +98,7 @@ class WarpBackend(MujocoBackend):
             raise RuntimeError(f"warp device {device!r} asked for, but warp sees no CUDA "
                                "device (use warp_device 'cpu')")
         self.device = wp.get_device(device)
+        self._cuda = bool(self.device.is_cuda)
         m, n, dec = self.model, self.num_envs, self.decimation
         self.sig = int(STATE_SPEC)
         with wp.ScopedDevice(self.device):
@@ -117,17 +120,38 @@ class WarpBackend(MujocoBackend):
         self._t_out_state, self._t_out_sens = to(self._w_out_state), to(self._w_out_sens)
         self._t_ctrl, self._t_warm = to(self.wd.ctrl), to(self.wd.qacc_warmstart)
         self._t_mpos, self._t_mquat = to(self._w_mpos), to(self._w_mquat)
-        self._cuda = self.device.is_cuda
+        self._t_mquat[..., 0] = 1.0  # unit quaternions (wxyz) until the first step sets them
         self._dirty = np.ones(n, dtype=bool)  # worlds whose host state is newer
         self._fresh = np.ones(n, dtype=bool)  # ... and that start over (no warm start)
         self._graph = None
-        self._upload()
-        if self._cuda:  # compile and load every kernel, then capture the substeps
-            self._substeps()
+        with self._on_stream():
+            self._upload()
+        if self._cuda:  # load every kernel, then capture the substeps where CUDA allows it
+            self._substeps()  # (a step thrown away: every world is written again below)
             wp.synchronize_device(self.device)
-            with wp.ScopedCapture(device=self.device) as cap:
+            self._dirty[:] = self._fresh[:] = True
+            if wp.is_mempool_enabled(self.device) and wp.is_conditional_graph_supported():
+                self._graph = self._capture()
+
+    def _capture(self) -> Any:
+        """The substeps as one CUDA graph (the solver's loops are conditional graph nodes).
+        Garbage collection is held meanwhile: a warp object freed during the capture would
+        record its release into the graph."""
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            with self._wp.ScopedCapture(device=self.device) as cap:
                 self._substeps()
-            self._graph = cap.graph
+        finally:
+            if enabled:
+                gc.enable()
+        return cap.graph
+
+    def _on_stream(self) -> contextlib.AbstractContextManager:
+        """Torch work on warp's stream of the device, so that the two are ordered."""
+        if not self._cuda:
+            return contextlib.nullcontext()
+        return torch.cuda.stream(self._wp.stream_to_torch(self.device.stream))
 
     def _per_world_fields(self, mjw: Any, models: list[mujoco.MjModel]) -> None:
         """Give each field in which the variants differ one row per world (its env's variant):
@@ -191,6 +215,10 @@ class WarpBackend(MujocoBackend):
     def step(self, targets: np.ndarray, root_pose: np.ndarray | None = None) -> None:
         """Hold the joint-position targets [N,J] for ``decimation`` physics steps in all envs
         (``MujocoBackend.step``: the same arguments, state and sensor snapshot)."""
+        with self._on_stream():
+            self._step(targets, root_pose)
+
+    def _step(self, targets: np.ndarray, root_pose: np.ndarray | None) -> None:
         self._upload()
         self._t_ctrl.copy_(torch.from_numpy(np.asarray(targets, dtype=np.float32)))
         if self.mocap:
