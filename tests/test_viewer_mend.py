@@ -92,3 +92,24 @@ def test_trim_through_the_mend_folder(env):  # noqa: F811
         assert len(_motions(env)) == 2, note
     finally:
         tab.close()
+
+
+def test_a_trimmed_motion_scrubs_the_track_frames_it_was_cut_from():
+    """Frame 0 of a motion trimmed at frame 10 shows the video and skeleton of frame 10."""
+    import numpy as np
+
+    from app.viewer.client import ClientView
+    from skills.keypoints import BLAZEPOSE_NAMES, KeypointTrack
+    from skills.mend import trim
+
+    source = swing_motion()
+    k = len(BLAZEPOSE_NAMES)
+    track = KeypointTrack(fps=source.fps, names=list(BLAZEPOSE_NAMES),
+                          positions=np.zeros((source.num_frames, k, 3)),
+                          confidence=np.ones((source.num_frames, k)),
+                          detected=np.ones(source.num_frames, bool))
+    view = ClientView.__new__(ClientView)  # only the frame mapping: no tab behind it
+    view.track, view.motion = track, source
+    assert [view.track_frame(t) for t in (0, 5, 59)] == [0, 5, 59]
+    view.motion = trim(source, 10, 20)
+    assert [view.track_frame(t) for t in (0, 5, 10)] == [10, 15, 20]
