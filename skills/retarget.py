@@ -227,7 +227,25 @@ def hand_ball_distance(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[i
     return float(best), best_g, point
 
 
-class BallSurfaceTask(mink.Task):
+class DistanceTask(mink.Task):
+    """A mink task whose error and Jacobian come from one geometric query (``_linearise``):
+    the solver's fused residual path calls it once per iteration, not twice."""
+
+    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[0]
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._linearise(configuration)[1]
+
+    def compute_qp_residual(self, configuration: mink.Configuration
+                            ) -> tuple[np.ndarray, np.ndarray, float]:
+        return self._weighted_residual(*self._linearise(configuration))
+
+
+class BallSurfaceTask(DistanceTask):
     """Drives the signed distance between one hand's geoms and the ball sphere to ``gap``.
 
     A position task on the hand centre cannot know how thick the hand is or how it is turned;
@@ -255,19 +273,9 @@ class BallSurfaceTask(mink.Task):
             row[0] = (u / n) @ jac
         return np.array([d - self.gap]), row
 
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[0]
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[1]
-
-    def compute_qp_residual(self, configuration: mink.Configuration
-                            ) -> tuple[np.ndarray, np.ndarray, float]:
-        """The solver's fused path, with a single distance query."""
-        return self._weighted_residual(*self._linearise(configuration))
 
 
-class SeparationTask(mink.Task):
+class SeparationTask(DistanceTask):
     """Drives the signed distance of each given geom pair up to ``margin``: pushes a limb that
     ended a frame inside the trunk (or the other leg) back out. A collision-avoidance limit
     only forbids approaching; it cannot undo a penetration that a large step let through.
@@ -301,15 +309,6 @@ class SeparationTask(mink.Task):
             jac[i] = n @ (j2 - j1)
         return err, jac
 
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[0]
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[1]
-
-    def compute_qp_residual(self, configuration: mink.Configuration
-                            ) -> tuple[np.ndarray, np.ndarray, float]:
-        return self._weighted_residual(*self._linearise(configuration))
 
 
 def pair_list(model: mujoco.MjModel, groups: list) -> list[tuple[int, int]]:
