@@ -9,15 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from typing import Any, TextIO
 
 from app.cli_train import follow, skill_ids
 from app.http_client import (
-    DEFAULT_SERVER,
-    SERVER_ENV,
-    TOKEN_ENV,
+    add_connection_args,
     cli_client,
     exit_for_problem,
 )
@@ -105,9 +102,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="evaluate a checkpoint: SR, GSR, target errors",
                        description="Submit an evaluate job for a checkpoint, follow it, print "
                        "a per-skill table (stderr) and the job with its report as JSON.")
-    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
-    p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
-                   "admin token in the data dir)")
+    add_connection_args(p)
     p.add_argument("--checkpoint", type=int, required=True, help="checkpoint id")
     p.add_argument("--skill", action="append", default=[],
                    help="skill id or name (repeat; default: all the checkpoint's skills)")

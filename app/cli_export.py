@@ -9,31 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-import httpx
-
-from app.http_client import DEFAULT_SERVER, SERVER_ENV, TOKEN_ENV, cli_client, exit_for_problem
-
-
-def download(c: httpx.Client, path: str, dest: Path) -> int:
-    """Stream GET ``path`` into ``dest`` (through a ``.part`` file); exit on a problem answer.
-    Returns the number of bytes written."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(dest.name + ".part")
-    size = 0
-    with c.stream("GET", path) as resp:
-        if resp.status_code >= 400:
-            resp.read()
-            exit_for_problem(resp)
-        with open(tmp, "wb") as f:
-            for chunk in resp.iter_bytes(1024 * 1024):
-                f.write(chunk)
-                size += len(chunk)
-    tmp.replace(dest)
-    return size
+from app.http_client import add_connection_args, cli_client, download, exit_for_problem
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -41,7 +20,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     out = Path(args.output or f"policy-c{args.checkpoint}.onnx")
     with cli_client(args.server, args.token, timeout=300.0) as c:
-        size = download(c, f"checkpoints/{args.checkpoint}/onnx", out)
+        size = download(c, f"checkpoints/{args.checkpoint}/onnx", out, exit_for_problem)
     meta = read_metadata(out)
     joints = meta.get("joint_names", "").split(",")
     print(f"wrote {out} ({size} bytes): robot {meta.get('robot')}, {len(joints)} joints, "
@@ -61,8 +40,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("checkpoint", type=int, metavar="CHECKPOINT_ID")
     p.add_argument("-o", "--output", default=None,
                    help="file to write (default policy-c<CHECKPOINT_ID>.onnx)")
-    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
-    p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
-                   "admin token in the data dir)")
+    add_connection_args(p)
     p.set_defaults(func=cmd_export)
     return p

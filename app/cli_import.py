@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import httpx
 
 from app.http_client import (
-    DEFAULT_SERVER,
-    SERVER_ENV,
     TOKEN_ENV,
+    add_connection_args,
     api_client,
     find_token,
     problem_of,
@@ -62,8 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help="robot name (humanoid, humanoid_racket, g1)")
     p.add_argument("--fps", type=float, default=None, help="frame rate when the file lacks it")
     p.add_argument("--name", default=None, help="demo name (default: the file name)")
-    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
-    p.add_argument("--token", default=None, help=f"coach/admin token (default ${TOKEN_ENV})")
+    add_connection_args(p, f"coach/admin token (default ${TOKEN_ENV})")
     p.add_argument("--json", action="store_true", help="print the demo as JSON")
     p.set_defaults(func=cmd_import)
     return p

@@ -9,7 +9,6 @@ prints that command with ``--no-launch``). Registered in app/cli.py.
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import shutil
 import subprocess
@@ -19,8 +18,7 @@ from typing import Any
 
 import httpx
 
-from app.cli_export import download
-from app.http_client import DEFAULT_SERVER, SERVER_ENV, TOKEN_ENV, cli_client, exit_for_problem
+from app.http_client import add_connection_args, cli_client, download, exit_for_problem
 from app.services.filenames import base_name
 
 KIND = "tensorboard"
@@ -64,7 +62,7 @@ def cmd_tensorboard(args: argparse.Namespace) -> int:
                              "with each checkpoint and when the job ends")
         for a in arts:
             name = base_name(a["name"]) or f"events-{a['id']}"
-            download(c, f"artifacts/{a['id']}/file", dest / name)
+            download(c, f"artifacts/{a['id']}/file", dest / name, exit_for_problem)
     print(f"downloaded {len(arts)} event file(s) of job {args.job} into {dest}",
           file=sys.stderr)
     cmd = launch_command(logdir)
@@ -84,8 +82,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="folder for the logs (default ./tensorboard-logs)")
     p.add_argument("--no-launch", action="store_true",
                    help="download only; print the tensorboard command")
-    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
-    p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
-                   "admin token in the data dir)")
+    add_connection_args(p)
     p.set_defaults(func=cmd_tensorboard)
     return p

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -18,9 +17,7 @@ from typing import Any, TextIO
 import httpx
 
 from app.http_client import (
-    DEFAULT_SERVER,
-    SERVER_ENV,
-    TOKEN_ENV,
+    add_connection_args,
     cli_client,
     exit_for_problem,
 )
@@ -151,9 +148,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a policy for some skills (a train job)",
                        description="Submit a train job and show its progress bar until it "
                        "ends (or --follow an existing job). Prints the job as JSON at the end.")
-    p.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER))
-    p.add_argument("--token", default=None, help=f"API token (default ${TOKEN_ENV} or the "
-                   "admin token in the data dir)")
+    add_connection_args(p)
     p.add_argument("--skill", action="append", default=[], help="skill id or name (repeat)")
     p.add_argument("--robot", default=None, help="default: the skills' robot")
     p.add_argument("--config", default=None, help="JSON file with the train config")

@@ -11,6 +11,7 @@ TLS: ``STUDIO_TLS_VERIFY`` is unset (verify https against the system CAs), ``0``
 
 from __future__ import annotations
 
+import argparse
 import os
 import ssl
 import time
@@ -64,6 +65,36 @@ def exit_for_problem(resp: httpx.Response) -> None:
     if resp.status_code >= 400:
         detail, _ = problem_of(resp)
         raise SystemExit(f"server refused ({resp.status_code}): {detail}")
+
+
+def download(client: httpx.Client, path: str, dest: Path,
+             on_problem: Callable[[httpx.Response], None] = raise_for_problem) -> int:
+    """Stream GET ``path`` into ``dest`` through a ``.part`` file, so that a broken transfer
+    leaves no file under the final name; returns the bytes written. ``on_problem`` answers a
+    4xx/5xx (``raise_for_problem`` for the worker, ``exit_for_problem`` for the CLI)."""
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(dest.name + ".part")
+    size = 0
+    with client.stream("GET", path.lstrip("/")) as resp:
+        if resp.status_code >= 400:
+            resp.read()
+            on_problem(resp)
+        with open(tmp, "wb") as f:
+            for chunk in resp.iter_bytes(1024 * 1024):
+                f.write(chunk)
+                size += len(chunk)
+    tmp.replace(dest)
+    return size
+
+
+def add_connection_args(parser: argparse.ArgumentParser, token_help: str | None = None
+                        ) -> None:
+    """``--server`` and ``--token``, as every command that talks to a server takes them."""
+    parser.add_argument("--server", default=os.environ.get(SERVER_ENV, DEFAULT_SERVER),
+                        help=f"server base URL (default ${SERVER_ENV} or {DEFAULT_SERVER})")
+    parser.add_argument("--token", default=None, help=token_help or (
+        f"API token (default ${TOKEN_ENV} or the admin token in the data dir)"))
 
 
 def with_retries(send: Callable[[], httpx.Response], retry_for_s: float = RETRY_FOR_S

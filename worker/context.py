@@ -19,6 +19,7 @@ from app.http_client import (  # noqa: F401 (re-exported: the worker's HTTP part
     RETRY_STATUS,
     ServerError,
     api_client,
+    download,
     raise_for_problem,
     with_retries,
 )
@@ -116,18 +117,8 @@ class JobContext:
 
     def download(self, path: str, dest: Path) -> Path:
         """Stream GET /api/v1/<path> into ``dest`` (written to a temporary name first)."""
-        dest = Path(dest)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.with_name(dest.name + ".part")
-        with self.client.stream("GET", path.lstrip("/")) as resp:
-            if resp.status_code >= 400:
-                resp.read()
-                raise_for_problem(resp)
-            with open(tmp, "wb") as f:
-                for chunk in resp.iter_bytes(1024 * 1024):
-                    f.write(chunk)
-        tmp.replace(dest)
-        return dest
+        download(self.client, path, Path(dest))
+        return Path(dest)
 
     def latest_checkpoint(self) -> dict[str, Any] | None:
         """This job's newest checkpoint ({id, iteration, ...}) or None (for resume)."""
