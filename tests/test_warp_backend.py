@@ -6,23 +6,23 @@ Newton solver stops on a float32 residual, so the two drift apart by rounding; o
 control steps (200 substeps, feet on the floor) that measured below 1e-5 in positions and
 1e-4 in velocities, and the bounds below leave a factor ~10-100 for other CPUs. A large motion
 with impacts (a fall, a swing into a joint limit) amplifies the rounding chaotically, so the
-motions here are gentle. The first run compiles warp's kernels (about 2-3 minutes on 2
-cores, cached per user, see ``kernel_cache_dir``); warm, the file takes well under a minute.
+motions here are gentle. The first run compiles warp's kernels (the file took 60 s with an
+empty cache on 2 cores, 17 s warm; the cache is per user, see ``kernel_cache_dir``).
 """
 
 from __future__ import annotations
 
 import copy
+import importlib.util
 
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco_warp", reason="mujoco_warp is not installed (backend 'mjwarp')")
-
-from skills.env.backend import MujocoBackend, build_model  # noqa: E402
-from skills.env.warp_backend import WarpBackend  # noqa: E402
-from skills.robots import get_robot  # noqa: E402
-from skills.robots.scene import build_scene_spec  # noqa: E402
+from skills.env.backend import MujocoBackend, build_model
+from skills.env.warp_backend import INSTALL_HINT, WarpBackend
+from skills.robots import get_robot
+from skills.robots.scene import build_scene_spec
+from tests.helpers import require_or_skip
 
 QPOS_TOL = 1e-4  # rad / m
 QVEL_TOL = 2e-3  # rad/s, m/s
@@ -31,6 +31,9 @@ N = 4
 
 @pytest.fixture(scope="module")
 def robot():
+    """The humanoid; skips (fails under STUDIO_REQUIRE_ALL=1) without mujoco_warp."""
+    require_or_skip(importlib.util.find_spec("mujoco_warp") is not None,
+                    f"mujoco_warp is not installed (backend 'mjwarp'): {INSTALL_HINT}")
     return get_robot("humanoid")
 
 
@@ -158,36 +161,49 @@ def test_per_env_mass_is_simulated_like_c_mujoco(robot):
     w.close()
 
 
-def test_task_env_runs_on_warp_like_on_c_mujoco():
+@pytest.mark.parametrize("example,atol", [("example-kick", 1e-4),
+                                           ("example-ball-pickup", 0.03)])
+def test_task_env_runs_on_warp_like_on_c_mujoco(robot, example, atol):
     """A TaskEnv with ``backend: "mjwarp"`` (randomised models: per-world centre of mass and
-    foot friction) steps like the C backend: finite rewards, the same within tolerance."""
+    foot friction) steps like the C backend: finite rewards, the same within tolerance. With
+    the ball (elliptic cones, hand-ball contact sensors) the ball rests 0.1 mm deeper in warp's
+    soft contact and a hand's contact count can flip a step earlier or later, which moves that
+    env's reward by ~1e-2; the ball's position agrees to 1 mm."""
     import torch
 
-    from skills.env.config import EnvConfig
+    from skills.env.config import EnvConfig, with_object
     from skills.env.task import TaskEnv
     from skills.examples.library import get_example
 
-    ex = get_example("example-kick")
+    ex = get_example(example)
     motion = ex.motion()
-    robot, skill = get_robot(ex.robot), ex.skill(motion)
-    rewards = {}
+    assert ex.robot == robot.name
+    skill = ex.skill(motion)
+    rewards, ball = {}, {}
     for backend in ("mujoco", "mjwarp"):
         cfg = EnvConfig(num_envs=N, nthread=1, backend=backend, seed=4)
+        if skill.object.kind != "none":
+            with_object(cfg)
         cfg.randomization.push_vel = 0.0
         env = TaskEnv(robot, [skill], [motion], cfg)
+        b = env.backend
         if backend == "mjwarp":
-            assert isinstance(env.backend, WarpBackend)
-            assert env.backend.wm.geom_friction.shape[0] == N  # randomised per world
+            assert isinstance(b, WarpBackend)
+            assert b.wm.geom_friction.shape[0] == N  # randomised per world
         out = []
         actions = torch.zeros(N, robot.num_joints)
         for _ in range(8):
             _, rew, _, _ = env.step(actions)
             out.append(rew.clone())
         rewards[backend] = torch.stack(out)
+        if b.has_object:
+            ball[backend] = b.state[:, 1 + b.object_qadr:4 + b.object_qadr].copy()
         env.close()
     assert torch.isfinite(rewards["mjwarp"]).all()
     assert rewards["mujoco"].abs().sum() > 0
-    torch.testing.assert_close(rewards["mjwarp"], rewards["mujoco"], rtol=1e-3, atol=1e-4)
+    torch.testing.assert_close(rewards["mjwarp"], rewards["mujoco"], rtol=1e-3, atol=atol)
+    if ball:
+        np.testing.assert_allclose(ball["mjwarp"], ball["mujoco"], atol=1e-3)
 
 
 def test_train_config_selects_mjwarp_on_cuda_only():
@@ -207,3 +223,14 @@ def test_train_config_selects_mjwarp_on_cuda_only():
         Config(backend="mjwarp")
     with pytest.raises(ValidationError, match="mujoco"):
         Config(backend="physx", device="cuda")
+
+
+def test_cuda_device_without_cuda_is_a_clear_error(robot):
+    """Asking for warp's CUDA device where warp sees none names the problem."""
+    import warp as wp
+
+    if wp.is_cuda_available():
+        pytest.skip("this machine has CUDA (the error path is for machines without it)")
+    model, layout = _model(robot, False)
+    with pytest.raises(RuntimeError, match="warp device 'cuda:0' asked for, but warp sees no"):
+        WarpBackend([model], np.zeros(2, dtype=int), layout, robot, 4, device="cuda:0")
