@@ -6,8 +6,8 @@ Newton solver stops on a float32 residual, so the two drift apart by rounding; o
 control steps (200 substeps, feet on the floor) that measured below 1e-5 in positions and
 1e-4 in velocities, and the bounds below leave a factor ~10-100 for other CPUs. A large motion
 with impacts (a fall, a swing into a joint limit) amplifies the rounding chaotically, so the
-motions here are gentle. The first run compiles warp's kernels (the file took 60 s with an
-empty cache on 2 cores, 17 s warm; the cache is per user, see ``kernel_cache_dir``).
+motions here are gentle. The first run compiles warp's kernels (the file took 67 s with an
+empty cache on 2 cores, 25 s warm; the cache is per user, see ``kernel_cache_dir``).
 """
 
 from __future__ import annotations
