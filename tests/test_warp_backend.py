@@ -67,10 +67,10 @@ def _split(backend, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("fixed", [True, False], ids=["pinned", "floating"])
 def test_warp_follows_c_mujoco(robot, fixed):
     """50 control steps in both backends: states, the snapshot and its sensors agree. Floating,
-    the feet stand on the floor (contacts compared); pinned, the legs swing free (seed 3 is one
-    where they do not touch each other: a foot-foot box contact is generated differently by
-    warp's collision code, one contact point where C MuJoCo finds two, and a velocity then
-    differs by ~1e-2 for a few steps)."""
+    the feet stand on the floor (contacts compared) and env 2 is pushed once; pinned, the legs
+    swing free (seed 3 is one where they do not touch each other: a foot-foot box contact is
+    generated differently by warp's collision code, one contact point where C MuJoCo finds
+    two, and a velocity then differs by ~1e-2 for a few steps)."""
     model, layout = _model(robot, fixed)
     var = np.zeros(N, dtype=int)
     c = MujocoBackend([model], var, layout, robot, 4, nthread=1)
@@ -87,6 +87,9 @@ def test_warp_follows_c_mujoco(robot, fixed):
     for k in range(50):
         if root is not None:
             root[:, :, 0] = 0.002 * (4 * k + np.arange(1, 5))
+        if k == 25 and not fixed:  # a push on env 2 (a write of a state the device holds)
+            for b in (c, w):
+                b.add_root_velocity(np.array([2]), np.array([[0.2, 0.1, 0.0]]))
         for b in (c, w):
             b.step(_targets(robot, amp, k), root)
         for arr in ("state", "obs_state"):
@@ -234,3 +237,17 @@ def test_cuda_device_without_cuda_is_a_clear_error(robot):
     model, layout = _model(robot, False)
     with pytest.raises(RuntimeError, match="warp device 'cuda:0' asked for, but warp sees no"):
         WarpBackend([model], np.zeros(2, dtype=int), layout, robot, 4, device="cuda:0")
+
+
+def test_missing_mujoco_warp_is_named():
+    """Without mujoco_warp the backend's error names the packages and how to install them."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['mujoco_warp'] = None\n"
+            "from skills.env.warp_backend import import_warp\n"
+            "try:\n    import_warp()\nexcept RuntimeError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert "physics backend 'mjwarp' needs the packages mujoco-warp and warp-lang" in out
+    assert "pip install 'mujoco-warp==4.0.0'" in out
