@@ -251,3 +251,81 @@ def test_missing_mujoco_warp_is_named():
                          timeout=120, check=True).stdout
     assert "physics backend 'mjwarp' needs the packages mujoco-warp and warp-lang" in out
     assert "pip install 'mujoco-warp==4.0.0'" in out
+
+
+def _sole_gaps(backend, states: np.ndarray, mocap: np.ndarray) -> np.ndarray:
+    """The height of the lowest foot geom above the floor (C MuJoCo, float64) in each row."""
+    import mujoco
+
+    m = backend.model
+    d = mujoco.MjData(m)
+    floor = m.geom("floor").id
+    feet = [g for g in range(m.ngeom) if "foot" in m.geom(g).name]
+    out = []
+    for st, mo in zip(states, mocap, strict=True):
+        mujoco.mj_setState(m, d, st, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        d.mocap_pos[0], d.mocap_quat[0] = mo[:3], mo[3:]
+        mujoco.mj_kinematics(m, d)
+        out.append(min(mujoco.mj_geomDistance(m, d, g, floor, 1.0, None) for g in feet))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("actions", ["zero", "random"])
+def test_pinned_task_env_replays_alike_off_the_contact_tie(robot, actions):  # noqa: ARG001
+    """The forehand's pinned-root TaskEnv (default action mode) on C MuJoCo, replayed on both
+    backends: its reset rows, PD targets and per-substep root poses, resets included, for 20
+    steps. Every reset row of this motion stands the soles exactly on the floor (C MuJoCo puts
+    them 2e-8 m above it, warp's float32 kinematics 2e-8 m into it), so whether the first
+    substep has foot contacts is decided by rounding, and with the root pinned and stiff leg
+    servos that decides a knee velocity of ~5 rad/s. Lifted 10 um off that tie (the root's
+    path moved up), mocap root, targets, reset rows and sensors agree within float32."""
+    import torch
+
+    from skills.env.config import EnvConfig
+    from skills.env.task import TaskEnv
+    from skills.examples import get_example
+
+    ex = get_example("example-forehand")
+    motion = ex.motion()
+    racket = get_robot(ex.robot)
+    cfg = EnvConfig(num_envs=2, root="fixed", action_mode="default", seed=1, nthread=1)
+    env = TaskEnv(racket, [ex.skill(motion)], [motion], cfg)
+    b = env.backend
+    gaps = _sole_gaps(b, env._ref_states, env._ref_mocap)
+    assert np.abs(gaps).max() < 1e-6  # the tie: every row's soles touch the floor
+    start = (b.state.copy(), b.sensors.copy(), b.mocap_pose.copy())
+    gen = torch.Generator().manual_seed(0)
+    nu, plan = b.model.nu, []
+    for _ in range(20):  # (targets, root poses, the envs reset after the step and their rows)
+        a = torch.zeros(2, env.num_actions)
+        if actions == "random":
+            a = 0.5 * torch.randn(2, env.num_actions, generator=gen)
+        _, _, dones, _ = env.step(a)
+        ids = np.flatnonzero(dones.numpy())
+        plan.append((b._ctrl[:, 0, :nu].copy(), b._ctrl[:, :, nu:].copy(), ids,
+                     (b.state[ids].copy(), b.sensors[ids].copy(), b.mocap_pose[ids].copy())))
+    env.close()
+    assert sum(len(p[2]) for p in plan) > 0  # the replay crosses resets
+
+    lift = np.array([0.0, 0.0, 1e-5, 0.0, 0.0, 0.0, 0.0])
+    var = b.variant_of_env
+    c = MujocoBackend(b.models, var, b.layout, racket, cfg.decimation, nthread=1)
+    w = WarpBackend(b.models, var, b.layout, racket, cfg.decimation)
+    for x in (c, w):
+        x.set_rows(np.arange(2), start[0], start[1], start[2] + lift)
+    moved = 0.0
+    for k, (targets, root, ids, rows) in enumerate(plan):
+        for x in (c, w):
+            x.step(targets.astype(np.float32), root + lift)
+        cq, cv = _split(c, c.state)
+        wq, wv = _split(w, w.state)
+        np.testing.assert_allclose(wq, cq, atol=QPOS_TOL, err_msg=f"qpos, step {k}")
+        np.testing.assert_allclose(wv, cv, atol=QVEL_TOL, err_msg=f"qvel, step {k}")
+        np.testing.assert_allclose(w.sensors, c.sensors, atol=QVEL_TOL, err_msg=f"step {k}")
+        moved = max(moved, float(np.abs(cv).max()))
+        if len(ids):
+            for x in (c, w):
+                x.set_rows(ids, rows[0], rows[1], rows[2] + lift)
+    assert moved > 0.5  # the legs did move (servos pulling them to the default pose)
+    c.close()
+    w.close()
