@@ -52,6 +52,7 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
                randomize: bool = False, seed: int = 0, nthread: int = 0,
                object_change: tuple[str, float] | None = None,
                scene_object: dict[str, Any] | None = None, link_contacts: bool = False,
+               backend: str = "mujoco", warp_device: str = "cpu",
                ) -> tuple[Any, Policy, list[Skill]]:
     """The trained policy, its skills and an environment built exactly as in training.
 
@@ -61,6 +62,9 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
     ``scene_object`` puts a free object in the scene of a library without one and
     ``link_contacts`` senses the skill links against it (``EnvConfig``): the throws of
     ``skills.throws``, which run eager (a short batch does not repay a compile).
+    ``backend`` is the physics the episodes run on, whatever the checkpoint trained on: the
+    model is the same, so a policy trained on MuJoCo Warp (a GPU) evaluates and replays on C
+    MuJoCo (any machine), and the other way round.
     """
     from skills.env.task import TaskEnv
     from skills.robots import get_robot
@@ -82,6 +86,7 @@ def policy_env(checkpoint_path: str | Path, motion_of: Callable[[int], Motion], 
     env_cfg.num_envs = int(num_envs)
     env_cfg.seed = int(seed)
     env_cfg.nthread = int(nthread)
+    env_cfg.backend, env_cfg.warp_device = backend, warp_device  # type: ignore[assignment]
     if scene_object is not None or link_contacts:
         env_cfg.scene_object, env_cfg.link_contacts = scene_object, link_contacts
         env_cfg.compile = False

@@ -253,6 +253,56 @@ def test_missing_mujoco_warp_is_named():
     assert "pip install 'mujoco-warp==4.0.0'" in out
 
 
+def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: ARG001
+    """Trained on one backend, a policy runs on the other: a checkpoint whose env says
+    mjwarp on cuda evaluates on C MuJoCo on this CPU machine, and a C MuJoCo checkpoint runs
+    on warp; the same policy on the same start gives the same episode within float32. (The
+    pinned forehand's reset rows put its soles exactly on the floor, where float32 and float64
+    contact decisions differ: see test_pinned_task_env_replays_alike_off_the_contact_tie.)"""
+    import torch
+
+    from skills.env.config import EnvConfig
+    from skills.evaluate import policy_env
+    from skills.examples import get_example
+    from skills.train.checkpoint import load_checkpoint
+    from skills.train.config import PPOConfig
+    from skills.train.runner import Trainer
+
+    ex = get_example("example-kick")  # floating root: no sole exactly at the contact tie
+    motion = ex.motion()
+    skill = ex.skill(motion)
+    skill.id, skill.motion_id = 5, 1
+    cfg = EnvConfig(num_envs=2, root="floating", action_mode="default", seed=1, nthread=1)
+    tiny = PPOConfig(num_steps_per_env=8, num_learning_epochs=1, num_mini_batches=1,
+                     actor_hidden_dims=[16], critic_hidden_dims=[16])
+    trainer = Trainer(get_robot(ex.robot), [skill], [motion], cfg, tiny)
+    try:
+        trainer.train(1)
+        path = trainer.save(tmp_path / "c.pt")
+    finally:
+        trainer.close()
+    ckpt = load_checkpoint(path)
+    ckpt["env_config"] = {**ckpt["env_config"], "backend": "mjwarp", "warp_device": "cuda:0"}
+    warp_path = tmp_path / "warp.pt"
+    torch.save(ckpt, warp_path)
+
+    final = {}  # the actor observations after 20 policy steps (joint state, goal, phase)
+    for name, ck, backend in (("c", path, "mujoco"), ("warp-trained", warp_path, "mujoco"),
+                              ("on warp", path, "mjwarp")):
+        env, policy, _ = policy_env(ck, lambda _mid: motion, num_envs=2, nthread=1,
+                                    backend=backend)
+        try:
+            obs = env.get_observations()["actor"]
+            for _ in range(20):
+                obs, *_ = env.step(policy(obs))
+                obs = obs["actor"]
+            final[name] = obs.clone()
+        finally:
+            env.close()
+    torch.testing.assert_close(final["warp-trained"], final["c"])
+    torch.testing.assert_close(final["on warp"], final["c"], atol=2e-3, rtol=1e-3)
+
+
 def _sole_gaps(backend, states: np.ndarray, mocap: np.ndarray) -> np.ndarray:
     """The height of the lowest foot geom above the floor (C MuJoCo, float64) in each row."""
     import mujoco
