@@ -3,6 +3,10 @@
 #   docker compose exec api studio token create --role worker   # -> put it in STUDIO_WORKER_TOKEN
 #   STUDIO_WORKER_TOKEN=stu_... docker compose up -d worker
 # The admin token is in the api container at /data/admin-token.
+# The worker gets the host's NVIDIA GPU (NVIDIA driver + the NVIDIA Container Toolkit on the
+# host); it registers its GPU and the mjwarp backend, so train jobs with "device": "cuda" and
+# "backend": "mjwarp" (MuJoCo Warp, one CUDA graph for all envs) or "gpus": N run there, and
+# queued cuda jobs say why they wait while no such worker is up.
 services:
   postgres:
     image: postgres:15
