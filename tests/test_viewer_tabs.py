@@ -86,7 +86,9 @@ def test_two_tabs_see_each_other_and_rest(served, browser, shots, tmp_path):  # 
     assert job["kind"] == "train" and job["status"] == "queued" and job["skill_ids"] == [sid]
     assert job["config"]["iterations"] == 3000
     b.tab("Train")
-    b.wait_text(rf"#{job['id']}\ttrain\tqueued\t0%", 5)
+    # no worker runs: the job table says why it waits, and that no worker has it
+    b.wait_text(rf"#{job['id']}\ttrain\tqueued: waiting, no live worker: none has been seen "
+                r"within the lease \(start studio worker\)\t—\t0%", 5)
     b.select("Job", f"#{job['id']} train · queued")
     b.click("Cancel job")
     b.wait_text(r"Cancel requested", 10)
