@@ -7,11 +7,15 @@ the REST API show up here too.
 
 from __future__ import annotations
 
+import io
+import zipfile
 from typing import Any
 
 import numpy as np
 
 from app.services import jobs as jobs_service
+from app.services.filenames import base_name
+from app.viewer import data
 from app.viewer.plausibility import floating_warning
 
 # quick: a CPU preview in a minute or two (residual actions learn fast); CPU 15 min: what
@@ -71,6 +75,25 @@ def jobs_table(jobs: list[dict[str, Any]], checkpoints: dict[int, list[Any]],
     return "\n".join(lines)
 
 
+def tensorboard_logs(session: Any, job_id: int) -> list[dict[str, Any]]:
+    """The newest ``tensorboard`` artifact of each file name of the job (a file uploaded
+    again at a later checkpoint supersedes the earlier upload), as ``studio tensorboard``."""
+    newest: dict[str, dict[str, Any]] = {}
+    for a in data.job_artifacts(session, job_id, kind="tensorboard"):
+        if a["name"] not in newest or a["id"] > newest[a["name"]]["id"]:
+            newest[a["name"]] = a
+    return [newest[k] for k in sorted(newest)]
+
+
+def zip_logs(job_id: int, files: list[tuple[str, bytes]]) -> bytes:
+    """Event files in a zip under ``job-<id>/``, the layout ``studio tensorboard`` writes."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, content in files:
+            zf.writestr(f"job-{job_id}/{base_name(name) or 'events'}", content)
+    return buf.getvalue()
+
+
 def launch_config(preset: str, robot: str | None, budget_min: float,
                   start: dict[str, Any] | None) -> dict[str, Any]:
     """The train config a launch sends: the preset, the skills' robot, the wall-clock budget
@@ -121,6 +144,10 @@ class TrainPanel:
         self.job_info = gui.add_markdown("")
         self.cancel = gui.add_button("Cancel job", color="red")
         self.cancel.on_click(g(self._cancel))
+        self.tb_md = gui.add_markdown("")
+        self.tb_download = gui.add_button("Download TensorBoard logs")
+        self.tb_download.on_click(g(self._download_logs))
+        self.last_logs: tuple[str, int] | None = None  # (file name, bytes) last sent
         self.plots_folder = gui.add_folder("Live plots")
         self._plots: dict[str, Any] = {}
         self._plot_keys: dict[str, list[str]] = {}
@@ -229,6 +256,39 @@ class TrainPanel:
         if j.get("error"):
             text += f"\n\n**Error:** {j['error']}"
         self.job_info.content = text
+        self.tb_md.content = self._logs_text(j)
+
+    def _logs_text(self, j: dict[str, Any]) -> str:
+        """The job's TensorBoard event files (what the worker uploaded so far)."""
+        if j["kind"] != "train":
+            return ""
+        with self.view.studio.session() as s:
+            logs = tensorboard_logs(s, j["id"])
+        if not logs:
+            return "TensorBoard: no event files yet."
+        size = sum(int(a["size"]) for a in logs)
+        return (f"TensorBoard: {len(logs)} event file(s), {size / 1024:.0f} KiB · "
+                f"`studio tensorboard {j['id']}` opens them")
+
+    def _download_logs(self, _e: Any) -> None:
+        """The selected job's event files as one zip, offered to the browser (a read: every
+        role, as GET /artifacts/{id}/file)."""
+        j = self.selected_job()
+        if j is None:
+            raise ValueError("choose a job first")
+        v = self.view
+        with v.studio.session() as s:
+            logs = tensorboard_logs(s, j["id"])
+            if not logs:
+                raise ValueError(f"job #{j['id']} has no TensorBoard event files yet")
+            files = [(a["name"], data.artifact_bytes(s, v.studio.settings, a["id"]))
+                     for a in logs]
+        name = f"job-{j['id']}-tensorboard.zip"
+        content = zip_logs(j["id"], files)
+        v.client.send_file_download(name, content, save_immediately=True)
+        self.last_logs = (name, len(content))
+        v.notify("TensorBoard logs", f"{name}: {len(files)} event file(s); unzip and run "
+                 "`tensorboard --logdir` on the folder")
 
     def _cancel(self, _e: Any) -> None:
         self.view.authorize("cancelling a job")
