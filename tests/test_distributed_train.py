@@ -239,3 +239,17 @@ def test_gpus_over_one_without_cuda_is_a_422(sqlite_server) -> None:
         p = problem(c.post("jobs", json={"kind": "train", "skill_ids": [1], "config": {
             "device": "cuda", "gpus": 0}}), 422)
         assert "gpus" in p["detail"], p
+
+
+def test_each_rank_gets_its_own_gpu_for_torch_and_for_warp():
+    """A rank's env tensors and its MuJoCo Warp physics both go to ``cuda:{rank}``, with its
+    own seed; on the CPU path both stay on the CPU."""
+    from skills.env.config import EnvConfig
+    from skills.train.distributed import rank_env_config
+
+    gpu = EnvConfig(seed=7, device="cuda", backend="mjwarp", warp_device="cuda")
+    ranks = [rank_env_config(gpu, r) for r in range(3)]
+    assert [(c.seed, c.device, c.warp_device) for c in ranks] == [
+        (7, "cuda:0", "cuda:0"), (8, "cuda:1", "cuda:1"), (9, "cuda:2", "cuda:2")]
+    cpu = rank_env_config(EnvConfig(seed=7), 1)
+    assert (cpu.seed, cpu.device, cpu.warp_device) == (8, "cpu", "cpu")

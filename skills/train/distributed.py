@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,13 @@ def world() -> tuple[int, int]:
 def rank_device(device: str, rank: int) -> str:
     """The device of a rank: ``cuda:{rank}`` (what rsl-rl requires), else the device."""
     return f"cuda:{rank}" if device.startswith("cuda") else device
+
+
+def rank_env_config(cfg: Any, rank: int) -> Any:
+    """A rank's env config: its own seed, and its own GPU for the env's tensors and for the
+    MuJoCo Warp physics (``cuda:{rank}``; the CPU path stays on the CPU)."""
+    return replace(cfg, seed=cfg.seed + rank, device=rank_device(cfg.device, rank),
+                   warp_device=rank_device(cfg.warp_device, rank))
 
 
 def agree(code: int) -> int:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +59,7 @@ class Trainer:
 
     def __init__(self, robot: Robot, skills: list[Skill], motions: list[Motion],
                  env_cfg: EnvConfig, ppo: PPOConfig | None = None, torch_threads: int = 1):
-        from skills.train.distributed import StudioRunner, rank_device, world
+        from skills.train.distributed import StudioRunner, rank_env_config, world
 
         self.ppo = ppo or PPOConfig()
         self.env_cfg = env_cfg
@@ -69,9 +68,7 @@ class Trainer:
         torch.set_num_threads(max(1, int(torch_threads)))
         # a distributed run (skills.train.distributed): each rank its own seed and GPU
         self.rank, self.world_size = world()
-        run_cfg = replace(env_cfg, seed=env_cfg.seed + self.rank,
-                          device=rank_device(env_cfg.device, self.rank)) \
-            if self.world_size > 1 else env_cfg
+        run_cfg = rank_env_config(env_cfg, self.rank) if self.world_size > 1 else env_cfg
         torch.manual_seed(run_cfg.seed)
         self.env = TaskEnv(robot, skills, motions, run_cfg)
         self.robot, self.skills = robot, skills
