@@ -259,6 +259,8 @@ def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: 
     on warp; the same policy on the same start gives the same episode within float32. (The
     pinned forehand's reset rows put its soles exactly on the floor, where float32 and float64
     contact decisions differ: see test_pinned_task_env_replays_alike_off_the_contact_tie.)"""
+    from dataclasses import replace
+
     import torch
 
     from skills.env.config import EnvConfig
@@ -301,6 +303,32 @@ def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: 
             env.close()
     torch.testing.assert_close(final["warp-trained"], final["c"])
     torch.testing.assert_close(final["on warp"], final["c"], atol=2e-3, rtol=1e-3)
+
+    # and a real training iteration on warp (its CPU device here, a GPU in production): the
+    # checkpoint says mjwarp, and it runs on C MuJoCo as on warp
+    trainer = Trainer(get_robot(ex.robot), [skill], [motion],
+                      replace(cfg, backend="mjwarp", warp_device="cpu"), tiny)
+    try:
+        assert type(trainer.env.backend).__name__ == "WarpBackend"
+        trainer.train(1)
+        trained = trainer.save(tmp_path / "trained-on-warp.pt")
+    finally:
+        trainer.close()
+    assert load_checkpoint(trained)["env_config"]["backend"] == "mjwarp"
+    runs = {}
+    for backend in ("mujoco", "mjwarp"):
+        env, policy, _ = policy_env(trained, lambda _mid: motion, num_envs=2, nthread=1,
+                                    backend=backend)
+        try:
+            obs = env.get_observations()["actor"]
+            for _ in range(20):
+                obs, *_ = env.step(policy(obs))
+                obs = obs["actor"]
+            runs[backend] = obs.clone()
+        finally:
+            env.close()
+    assert torch.isfinite(runs["mujoco"]).all()
+    torch.testing.assert_close(runs["mjwarp"], runs["mujoco"], atol=2e-3, rtol=1e-3)
 
 
 def _sole_gaps(backend, states: np.ndarray, mocap: np.ndarray) -> np.ndarray:
