@@ -317,9 +317,10 @@ def usable_track(motion: Motion, track: KeypointTrack | None) -> KeypointTrack |
 
 
 def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
-          track: KeypointTrack | None = None) -> Mended:
+          track: KeypointTrack | None = None, before: dict[str, Any] | None = None) -> Mended:
     """One edit ({op: trim|smooth|resolve, first, last, ...}) and the reports around it.
-    The new motion's meta keeps the old one's and appends the edit to ``edits``."""
+    The new motion's meta keeps the old one's and appends the edit to ``edits``. ``before``:
+    the source's report if already known (``report_before``: a motion never changes)."""
     if motion.robot != robot.name:
         raise MotionError(f"the motion is for robot {motion.robot!r}, not {robot.name!r}")
     op, first, last = edit.get("op"), int(edit["first"]), int(edit["last"])
@@ -338,14 +339,21 @@ def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
         new = resolve(motion, robot, track, first, last, edit.get("contacts") or [])
     else:
         raise MendError("op", f"op must be trim, smooth or resolve, got {op!r}")
-    before_track = usable_track(motion, track)
-    before = report(robot, motion, before_track, plausibility="plausibility" not in motion.meta)
-    if "plausibility" in motion.meta:
-        before["plausibility"] = motion.meta["plausibility"]
+    if before is None:
+        before = report_before(motion, robot, track)
     after = plain(report(robot, new, usable_track(new, track)))
     figures = {k: v for k, v in after.items() if k != "plausibility"}
     edit = plain(dict(edit))
     new.meta = plain({**new.meta, "edits": [*(motion.meta.get("edits") or []), edit],
                       "plausibility": after["plausibility"], "report": figures})
     return Mended(motion=new, edit=edit, before=plain(before), after=after)
+
+
+def report_before(motion: Motion, robot: Robot, track: KeypointTrack | None) -> dict[str, Any]:
+    """The report of a motion about to be edited (its stored plausibility check reused)."""
+    out = report(robot, motion, usable_track(motion, track),
+                 plausibility="plausibility" not in motion.meta)
+    if "plausibility" in motion.meta:
+        out["plausibility"] = motion.meta["plausibility"]
+    return plain(out)
 

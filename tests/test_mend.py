@@ -71,6 +71,16 @@ def test_trim_keeps_the_frames_exactly_and_chains(robot, walked):
     assert sum(out.after["contact_frames"]) < sum(out.before["contact_frames"])
     assert out.motion.meta["edits"] == [{"op": "trim", "first": 10, "last": 60}]
     Motion.from_arrays(out.motion.to_arrays())  # the file format holds it
+    # the report before an edit is the source's alone: a known one is reused as it is
+    def untimed(r):  # the check's own run time differs from run to run
+        return {**r, "plausibility": {k: v for k, v in r["plausibility"].items()
+                                      if k != "seconds"}}
+
+    assert untimed(mend.report_before(motion, robot, track)) == untimed(out.before)
+    again = mend.apply(motion, robot, {"op": "trim", "first": 20, "last": 50}, track,
+                       before=out.before)
+    assert again.before is not out.before and again.before == out.before
+    assert again.after["plausibility"]["frames"] == 31
     for first, last, field in ((-1, 5, "first"), (90, 95, "first"), (20, 10, "last"),
                                (5, 90, "last"), (7, 7, "last")):
         with pytest.raises(mend.MendError) as err:

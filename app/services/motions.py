@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
@@ -103,6 +104,7 @@ class MendSource:
     motion: MotionData
     robot: Any
     track: KeypointTrack | None
+    sha: str = ""  # the motion blob's: its report before an edit is the same for every edit
 
 
 def mend_source(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any]
@@ -123,7 +125,13 @@ def mend_source(session: Session, blobs: BlobStore, motion_id: int, edit: dict[s
     except (OSError, MotionError, RobotError) as exc:
         raise Unprocessable(f"motion {motion_id} cannot be mended: {exc}") from exc
     return MendSource(id=row.id, name=row.name, job_id=row.job_id, demo_id=row.demo_id,
-                      motion=motion, robot=robot, track=motion_track(session, blobs, row))
+                      motion=motion, robot=robot, track=motion_track(session, blobs, row),
+                      sha=row.blob_sha)
+
+
+BEFORE_CACHE = 64  # reports of recently mended source motions, by blob sha and track
+_before_reports: dict[tuple[str, bool], dict[str, Any]] = {}
+_before_lock = threading.Lock()
 
 
 def compute_mend(src: MendSource, edit: dict[str, Any]) -> Any:
@@ -131,8 +139,11 @@ def compute_mend(src: MendSource, edit: dict[str, Any]) -> Any:
     from skills.mend import MendError, apply
 
     clean = {k: v for k, v in edit.items() if v is not None}
+    key = (src.sha, src.track is not None)
     try:
-        return apply(src.motion, src.robot, clean, src.track)
+        with _before_lock:
+            before = _before_reports.get(key)
+        mended = apply(src.motion, src.robot, clean, src.track, before=before)
     except MendError as exc:
         msg = str(exc)
         loc = ["body", *exc.field.replace("[", ".").replace("]", "").split(".")]
@@ -140,6 +151,12 @@ def compute_mend(src: MendSource, edit: dict[str, Any]) -> Any:
                             errors=[{"loc": loc, "msg": msg, "type": "value_error"}]) from exc
     except (MotionError, KeypointError) as exc:
         raise Unprocessable(f"motion {src.id} cannot be mended: {exc}") from exc
+    if src.sha:
+        with _before_lock:  # a coach mends one motion again and again: compute its report once
+            _before_reports[key] = mended.before
+            while len(_before_reports) > BEFORE_CACHE:
+                _before_reports.pop(next(iter(_before_reports)))
+    return mended
 
 
 def mend_motion(session: Session, blobs: BlobStore, motion_id: int, edit: dict[str, Any],
