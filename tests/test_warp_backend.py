@@ -253,6 +253,23 @@ def test_missing_mujoco_warp_is_named():
     assert "pip install 'mujoco-warp==4.0.0'" in out
 
 
+def _policy_run(checkpoint, motion, backend: str, steps: int = 20):
+    """The actor observations (joint state, goal, phase) after ``steps`` policy steps of the
+    checkpoint on ``backend``, 2 envs from the same start."""
+    from skills.evaluate import policy_env
+
+    env, policy, _ = policy_env(checkpoint, lambda _mid: motion, num_envs=2, nthread=1,
+                                backend=backend)
+    try:
+        obs = env.get_observations()["actor"]
+        for _ in range(steps):
+            obs, *_ = env.step(policy(obs))
+            obs = obs["actor"]
+        return obs.clone()
+    finally:
+        env.close()
+
+
 def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: ARG001
     """Trained on one backend, a policy runs on the other: a checkpoint whose env says
     mjwarp on cuda evaluates on C MuJoCo on this CPU machine, and a C MuJoCo checkpoint runs
@@ -264,7 +281,6 @@ def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: 
     import torch
 
     from skills.env.config import EnvConfig
-    from skills.evaluate import policy_env
     from skills.examples import get_example
     from skills.train.checkpoint import load_checkpoint
     from skills.train.config import PPOConfig
@@ -288,19 +304,9 @@ def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: 
     warp_path = tmp_path / "warp.pt"
     torch.save(ckpt, warp_path)
 
-    final = {}  # the actor observations after 20 policy steps (joint state, goal, phase)
-    for name, ck, backend in (("c", path, "mujoco"), ("warp-trained", warp_path, "mujoco"),
-                              ("on warp", path, "mjwarp")):
-        env, policy, _ = policy_env(ck, lambda _mid: motion, num_envs=2, nthread=1,
-                                    backend=backend)
-        try:
-            obs = env.get_observations()["actor"]
-            for _ in range(20):
-                obs, *_ = env.step(policy(obs))
-                obs = obs["actor"]
-            final[name] = obs.clone()
-        finally:
-            env.close()
+    final = {name: _policy_run(ck, motion, backend)
+             for name, ck, backend in (("c", path, "mujoco"), ("warp-trained", warp_path, "mujoco"),
+                                       ("on warp", path, "mjwarp"))}
     torch.testing.assert_close(final["warp-trained"], final["c"])
     torch.testing.assert_close(final["on warp"], final["c"], atol=2e-3, rtol=1e-3)
 
@@ -315,18 +321,7 @@ def test_a_checkpoint_evaluates_on_the_other_backend(robot, tmp_path):  # noqa: 
     finally:
         trainer.close()
     assert load_checkpoint(trained)["env_config"]["backend"] == "mjwarp"
-    runs = {}
-    for backend in ("mujoco", "mjwarp"):
-        env, policy, _ = policy_env(trained, lambda _mid: motion, num_envs=2, nthread=1,
-                                    backend=backend)
-        try:
-            obs = env.get_observations()["actor"]
-            for _ in range(20):
-                obs, *_ = env.step(policy(obs))
-                obs = obs["actor"]
-            runs[backend] = obs.clone()
-        finally:
-            env.close()
+    runs = {backend: _policy_run(trained, motion, backend) for backend in ("mujoco", "mjwarp")}
     assert torch.isfinite(runs["mujoco"]).all()
     torch.testing.assert_close(runs["mjwarp"], runs["mujoco"], atol=2e-3, rtol=1e-3)
 
