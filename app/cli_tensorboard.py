@@ -19,14 +19,14 @@ from typing import Any
 import httpx
 
 from app.http_client import add_connection_args, cli_client, download, exit_for_problem
-from app.services.filenames import base_name
+from app.services.filenames import base_name, newest_per_name
 
 KIND = "tensorboard"
 
 
 def log_artifacts(c: httpx.Client, job_id: int) -> list[dict[str, Any]]:
     """The newest ``tensorboard`` artifact of each file name of the job."""
-    newest: dict[str, dict[str, Any]] = {}
+    items: list[dict[str, Any]] = []
     cursor = None
     while True:
         params: dict[str, Any] = {"kind": KIND, "limit": 200}
@@ -35,12 +35,10 @@ def log_artifacts(c: httpx.Client, job_id: int) -> list[dict[str, Any]]:
         r = c.get(f"jobs/{job_id}/artifacts", params=params)
         exit_for_problem(r)
         page = r.json()
-        for a in page["items"]:
-            if a["name"] not in newest or a["id"] > newest[a["name"]]["id"]:
-                newest[a["name"]] = a
+        items.extend(page["items"])
         cursor = page.get("next")
         if not cursor:
-            return sorted(newest.values(), key=lambda a: a["id"])
+            return newest_per_name(items)
 
 
 def launch_command(logdir: Path) -> list[str]:

@@ -88,7 +88,8 @@ def _mask(rs: list[tuple[int, int]], n: int) -> np.ndarray:
     return out
 
 
-def _ranges(rs: list[tuple[int, int]]) -> str:
+def ranges_text(rs: list[tuple[int, int]]) -> str:
+    """Frame ranges as a coach reads them: ``3-68, 71``."""
     return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in rs)
 
 
@@ -282,7 +283,7 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
         if not rs:
             return
         failing.extend(rs)
-        reasons.append(sentence.format(frames=_ranges(rs)))
+        reasons.append(sentence.format(frames=ranges_text(rs)))
         if level == "no" or verdict == "yes":
             verdict = level
 
@@ -304,7 +305,7 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
                           "the feet on the floor on frames {frames}")
     air = _long_runs(no_foot, max(1, int(round(0.5 * fps))))
     if air and hard:
-        reasons.append(f"no foot touches the floor on frames {_ranges(air)}")
+        reasons.append(f"no foot touches the floor on frames {ranges_text(air)}")
     merged: list[list[int]] = []
     for a, b in sorted(failing):
         if merged and a <= merged[-1][1] + 1:

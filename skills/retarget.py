@@ -29,6 +29,7 @@ surface, and a frame that still ends with one inside gets a few extra IK steps.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -231,8 +232,9 @@ class DistanceTask(mink.Task):
     """A mink task whose error and Jacobian come from one geometric query (``_linearise``):
     the solver's fused residual path calls it once per iteration, not twice."""
 
+    @abc.abstractmethod
     def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """(error [k], Jacobian [k, nv]) from one query of the current configuration."""
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
         return self._linearise(configuration)[0]

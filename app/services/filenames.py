@@ -13,6 +13,7 @@ from __future__ import annotations
 import re
 import unicodedata
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 MAX_NAME = 255
@@ -43,3 +44,13 @@ def content_disposition(name: str | None, fallback: str = "download") -> str:
     base = base_name(name) or fallback
     ascii_name = _ASCII_UNSAFE.sub("_", base).strip(" .") or fallback
     return f"attachment; filename=\"{ascii_name}\"; filename*=UTF-8''{quote(base, safe='')}"
+
+
+def newest_per_name(artifacts: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The newest artifact (highest id) of each name, oldest first: a file a job uploads again
+    (a TensorBoard event file at each checkpoint) supersedes its earlier uploads."""
+    newest: dict[str, dict[str, Any]] = {}
+    for a in artifacts:
+        if a["name"] not in newest or a["id"] > newest[a["name"]]["id"]:
+            newest[a["name"]] = a
+    return sorted(newest.values(), key=lambda a: a["id"])

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from skills.plausibility import ranges_text
+
 VERDICT_WORDS = {"yes": "yes", "doubtful": "doubtful", "no": "no", "unknown": "not checked"}
 
 
@@ -17,10 +19,6 @@ def plausibility_of(meta: dict[str, Any] | None) -> dict[str, Any] | None:
     """The stored check, or None for a motion that never had one (an imported file)."""
     p = (meta or {}).get("plausibility")
     return p if isinstance(p, dict) and isinstance(p.get("verdict"), str) else None
-
-
-def ranges_text(ranges: list[Any]) -> str:
-    return ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in ranges)
 
 
 def verdict_text(p: dict[str, Any] | None) -> str:

@@ -233,6 +233,11 @@ class MujocoBackend:
         self._pool.rollout(self._env_models, self._datas, self.state, self._ctrl,
                            control_spec=self.control_spec, nstep=self.decimation,
                            state=self._out_state, sensordata=self._out_sens, skip_checks=True)
+        self._take_substeps()
+
+    def _take_substeps(self) -> None:
+        """From the substeps' states and sensors (``_out_state``/``_out_sens``): the newest
+        state to continue from, and the consistent snapshot the task observes (module doc)."""
         np.copyto(self.state, self._out_state[:, -1])
         np.copyto(self.sensors, self._out_sens[:, -1])
         if self.decimation > 1:

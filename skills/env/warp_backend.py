@@ -160,8 +160,9 @@ class WarpBackend(MujocoBackend):
         for name, stack in batched_fields(mjw, models).items():
             arr = getattr(self.wm, name)
             if not np.allclose(arr.numpy()[0], stack[0], rtol=1e-6, atol=1e-7):
-                raise NotImplementedError(f"model field {name!r} is transformed by mujoco_warp; "
-                                          "it cannot be randomised per env here")
+                raise ValueError(f"model field {name!r} is transformed by mujoco_warp, so it "
+                                 "cannot be randomised per env on the mjwarp backend: switch "
+                                 "its randomisation off or train on backend 'mujoco'")
             per_env = stack[self.variant_of_env].astype(arr.numpy().dtype)
             setattr(self.wm, name, wp.array(per_env, dtype=arr.dtype, device=self.device))
 
@@ -243,12 +244,7 @@ class WarpBackend(MujocoBackend):
         np.copyto(self._out_state, out_state.numpy().transpose(1, 0, 2))
         if self.model.nsensordata:
             np.copyto(self._out_sens, out_sens.numpy().transpose(1, 0, 2))
-        np.copyto(self.state, self._out_state[:, -1])
-        np.copyto(self.sensors, self._out_sens[:, -1])
-        if self.decimation > 1:
-            np.copyto(self.obs_state, self._out_state[:, -2])
-        else:
-            np.copyto(self.obs_state, self.state)  # decimation 1: sensors lag one step
+        self._take_substeps()
 
     def close(self) -> None:
         super().close()

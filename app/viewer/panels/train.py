@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from app.services import jobs as jobs_service
-from app.services.filenames import base_name
+from app.services.filenames import base_name, newest_per_name
 from app.viewer import data
 from app.viewer.plausibility import floating_warning
 
@@ -78,11 +78,7 @@ def jobs_table(jobs: list[dict[str, Any]], checkpoints: dict[int, list[Any]],
 def tensorboard_logs(session: Any, job_id: int) -> list[dict[str, Any]]:
     """The newest ``tensorboard`` artifact of each file name of the job (a file uploaded
     again at a later checkpoint supersedes the earlier upload), as ``studio tensorboard``."""
-    newest: dict[str, dict[str, Any]] = {}
-    for a in data.job_artifacts(session, job_id, kind="tensorboard"):
-        if a["name"] not in newest or a["id"] > newest[a["name"]]["id"]:
-            newest[a["name"]] = a
-    return [newest[k] for k in sorted(newest)]
+    return newest_per_name(data.job_artifacts(session, job_id, kind="tensorboard"))
 
 
 def zip_logs(job_id: int, files: list[tuple[str, bytes]]) -> bytes:
