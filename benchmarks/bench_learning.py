@@ -10,15 +10,31 @@ is spent; the final policy is then evaluated deterministically (skills.evaluate)
 from the goal region. Writes metrics JSON and a PNG of the curves to --out.
 
     python benchmarks/bench_learning.py --task forehand --minutes 15 --out benchmarks/out
+
+Reproducible results: the summary records the commit (``dirty`` when skills/, app/ or
+benchmarks/ have uncommitted changes), the seed and every setting that affects the run, and
+the files are named by them, ``<task>-<commit>[-dirty][-<slug>]-seed<n>[<tag>]`` where the
+slug lists only the non-default settings (``SETTINGS``). ``--iterations`` is a budget that
+does not depend on machine load; with both budgets the run stops at the first one reached.
+
+TaskNPoint's ablations (section 6; ``benchmarks/bench_ablation.py`` sweeps them):
+``--reward-window W`` gives the skill's window W rewarded policy frames around the contact
+frame (0: the whole motion; see ``reward_window``), ``--target-reward per-frame`` pays the
+paper's per-frame kernel instead of the closest approach (``per_frame_rewards``), and
+``--target-shift CM`` moves the goal region's mean CM cm from the nominal contact
+(``shift_goal``). The evaluation also reports the error at the demonstrated contact time
+(``contact_error_mean_m``, ``contact_sr``), the same measure whatever the window.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -87,10 +103,131 @@ def survival(env, policy, episodes: int) -> float:
     return float(torch.cat(fractions).mean())
 
 
-def main() -> int:
-    p = argparse.ArgumentParser()
+# every argument that affects a run, in file-name order: (short code of the slug, default).
+# The slug names only the settings that differ from these defaults.
+SETTINGS: dict[str, tuple[str, Any]] = {
+    "minutes": ("m", 15.0), "iterations": ("it", None), "num_envs": ("n", 64),
+    "action_mode": ("", "residual"), "steps_per_env": ("spe", 24), "init_std": ("std", 1.0),
+    "hidden": ("h", None), "desired_kl": ("kl", None), "residual_scale": ("rs", None),
+    "compile": ("c", False), "solver": ("s", None), "eval_episodes": ("ev", 128),
+    "reward_mode": ("", "hoi"), "root": ("", None), "reward_window": ("w", None),
+    "target_reward": ("", "closest"), "target_shift": ("sh", None),
+}
+DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
+# the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
+# terms replaced (skills.env.config.default_rewards' docstring), paid at every window frame
+PER_FRAME_TERMS = {"target_pos": (10.0, 0.3), "target_pos_fine": (20.0, 0.05)}
+TRACKED = ("skills", "app", "benchmarks")  # the code a result depends on (``dirty``)
+
+
+def git_commit(root: Path = ROOT) -> tuple[str, bool]:
+    """The short commit of HEAD and whether tracked files under ``TRACKED`` differ from it
+    ("unknown", False outside a git checkout)."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=True,
+                                capture_output=True, text=True).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                 *TRACKED], cwd=root, check=True, capture_output=True,
+                                text=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown", False
+    return commit, bool(status.strip())
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return ""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list | tuple):
+        return "x".join(_fmt(v) for v in value)
+    return str(value)
+
+
+def settings_of(args: argparse.Namespace) -> dict[str, Any]:
+    """The run's settings (``SETTINGS``' keys) as plain data."""
+    out = {}
+    for key in SETTINGS:
+        v = getattr(args, key)
+        out[key] = list(v) if isinstance(v, list | tuple) else v
+    return out
+
+
+def settings_slug(settings: dict[str, Any]) -> str:
+    """The non-default settings, dash separated (``kl0.05-rs0.2``; a flag by its code alone,
+    a choice by its value: ``per-frame``)."""
+    parts = []
+    for key, (code, default) in SETTINGS.items():
+        v = settings.get(key, default)
+        if v is None or v == default:
+            continue
+        parts.append(code if isinstance(v, bool) else f"{code}{_fmt(v)}")
+    return "-".join(parts)
+
+
+def result_stem(task: str, commit: str, dirty: bool, settings: dict[str, Any], seed: int,
+                tag: str = "") -> str:
+    """The result files' name (without extension): task, commit, settings slug, seed, tag."""
+    slug = settings_slug(settings)
+    parts = [task, commit + ("-dirty" if dirty else "")] + ([slug] if slug else [])
+    return "-".join(parts) + f"-seed{seed}{tag}"
+
+
+def reward_window(skill: Any, motion: Any, width: int) -> tuple[int, int]:
+    """The window [first, last] (motion frames) that rewards ``width`` policy frames centred
+    on the contact frame c, clipped to the motion; 0 is the whole motion.
+
+    The contact time is jittered continuously (the goal region's time_jitter_s) and the
+    window moves with it, so a window [lo, hi] holds hi - lo policy steps (at the policy
+    rate of the bundled motions, 50 Hz): W frames are [c - (W-1)//2, c - (W-1)//2 + W], and
+    the one frame of W = 1 is the step at the contact time, the one the contact error is
+    measured at. (A target with no time offset at all puts both bounds on policy steps: W + 1
+    frames; goal regions with a time jitter draw that with probability 0.)"""
+    last = motion.num_frames - 1
+    if width == 0:
+        return 0, last
+    if width < 0:
+        raise ValueError(f"--reward-window must be >= 0 frames, got {width}")
+    c = skill.interaction.contact_frame
+    lo = c - (width - 1) // 2
+    return max(0, lo), min(last, lo + width)
+
+
+def shift_direction(skill: Any) -> Any:
+    """The unit vector a ``--target-shift`` moves the goal mean along: the horizontal part of
+    the link's velocity at contact (the swing's or kick's direction of travel, so the target
+    moves along the strike), or x where that is under 10 % of the speed (a vertical motion)."""
+    import numpy as np
+
+    d = np.asarray(skill.nominal.direction, dtype=np.float64).copy()
+    d[2] = 0.0
+    n = float(np.linalg.norm(d))
+    return d / n if n >= 0.1 else np.array([1.0, 0.0, 0.0])
+
+
+def shift_goal(skill: Any, cm: float) -> None:
+    """Move the skill's goal region mean ``cm`` cm along ``shift_direction`` (in place):
+    training draws its targets, and the evaluation its, around the shifted mean."""
+    skill.goal.offset_mean = skill.goal.offset_mean + 0.01 * cm * shift_direction(skill)
+
+
+def per_frame_rewards(rewards: dict[str, Any]) -> None:
+    """Replace the closest-approach target terms by the per-frame kernel (in place)."""
+    from skills.env import rewards as terms
+    from skills.env.terms import RewardTermCfg
+
+    for name, (weight, std) in PER_FRAME_TERMS.items():
+        rewards[name] = RewardTermCfg(terms.target_pos_frame, {"std": std}, weight=weight)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The benchmark's arguments (bench_ablation parses its runs' with it to name them)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", choices=sorted(TASKS), default="forehand")
-    p.add_argument("--minutes", type=float, default=15.0)
+    p.add_argument("--minutes", type=float, default=None,
+                   help=f"wall-clock budget (default {DEFAULT_MINUTES:g} without --iterations)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="iteration budget (with --minutes: whichever is reached first)")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--action-mode", choices=["default", "residual"], default="residual")
     p.add_argument("--steps-per-env", type=int, default=24)
@@ -109,15 +246,53 @@ def main() -> int:
                    help="object skills: the reward mode (EnvConfig via with_object)")
     p.add_argument("--root", choices=["fixed", "floating"], default=None,
                    help="override the task's root mode")
-    p.add_argument("--tag", default="", help="suffix of the output file names")
+    p.add_argument("--reward-window", type=int, default=None, metavar="W",
+                   help="the interaction window as W rewarded frames around the contact "
+                        "frame (0: the whole motion; default: the skill's own window)")
+    p.add_argument("--target-reward", choices=["closest", "per-frame"], default="closest",
+                   help="closest: the window's closest approach paid once (the default "
+                        "terms); per-frame: exp(-d^2/std^2) at every window frame")
+    p.add_argument("--target-shift", type=float, default=None, metavar="CM",
+                   help="shift the goal region's mean CM cm from the nominal contact along "
+                        "the link's horizontal direction of travel (shift_direction)")
+    p.add_argument("--tag", default="", help="an extra suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
-    args = p.parse_args()
+    return p
+
+
+def budgets(args: argparse.Namespace) -> None:
+    """The default wall-clock budget where no budget is given (in place)."""
+    if args.minutes is None and args.iterations is None:
+        args.minutes = DEFAULT_MINUTES
+
+
+def run_stem(args: argparse.Namespace, commit: str | None = None,
+             dirty: bool = False) -> str:
+    """The output name of a run with these (parsed) arguments, at ``commit`` or the
+    checkout's current one."""
+    if commit is None:
+        commit, dirty = git_commit()
+    budgets(args)
+    return result_stem(args.task, commit, dirty, settings_of(args), args.seed, args.tag)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    budgets(args)
+    if args.iterations is not None and args.iterations < 1:
+        raise SystemExit("--iterations must be at least 1")
+    if args.reward_window is not None and args.reward_window < 0:
+        raise SystemExit(f"--reward-window must be >= 0 frames, got {args.reward_window}")
+    commit, dirty = git_commit()
+    settings = settings_of(args)
+    stem = run_stem(args, commit, dirty)
 
     import torch
 
     from skills.env.config import EnvConfig, with_object
     from skills.evaluate import EvalConfig, evaluate
     from skills.examples.library import get_example
+    from skills.goals import InteractionWindow
     from skills.robots import get_robot
     from skills.train.checkpoint import load_policy
     from skills.train.config import PPOConfig
@@ -131,10 +306,21 @@ def main() -> int:
         motion = ex.motion()
         skill = ex.skill(motion)
         robot = get_robot(ex.robot)
+    if args.reward_window is not None:
+        skill.interaction = InteractionWindow(skill.interaction.link,
+                                              skill.interaction.contact_frame,
+                                              reward_window(skill, motion, args.reward_window))
+    if args.target_shift is not None:
+        shift_goal(skill, args.target_shift)
     cfg = EnvConfig(num_envs=args.num_envs, root=args.root or task["root"],
                     action_mode=args.action_mode, seed=args.seed, compile=args.compile)
     if skill.object.kind != "none":
         with_object(cfg, args.reward_mode)
+    if args.target_reward == "per-frame":
+        if "target_pos" not in cfg.rewards:
+            raise SystemExit(f"--target-reward per-frame: the {args.reward_mode} reward mode "
+                             "has no target_pos term to replace")
+        per_frame_rewards(cfg.rewards)
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
     if args.solver is not None:
@@ -146,12 +332,13 @@ def main() -> int:
         ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = f"{args.task}-{args.action_mode}{args.tag}"
     trainer = Trainer(robot, [skill], [motion], cfg, ppo)
     history: list[dict] = []
     t0 = time.perf_counter()
-    budget = args.minutes * 60.0
-    while time.perf_counter() - t0 < budget:
+    minutes = args.minutes
+    budget = float("inf") if minutes is None else minutes * 60.0
+    max_iterations = args.iterations if args.iterations is not None else float("inf")
+    while time.perf_counter() - t0 < budget and trainer.iteration < max_iterations:
         m = trainer.iterate()
         m["wall_s"] = time.perf_counter() - t0
         m["iteration"] = trainer.iteration
@@ -162,7 +349,7 @@ def main() -> int:
                   f" err {m.get('target_error_m', float('nan')):.3f} fall "
                   f"{m.get('fall_rate', float('nan')):.2f} steps/s {m['env_steps_per_s']:.0f}",
                   flush=True)
-    ckpt = trainer.save(out / f"{tag}.pt")
+    ckpt = trainer.save(out / f"{stem}.pt")
     trainer.close()
 
     # deterministic evaluation of the final policy (no randomisation)
@@ -177,11 +364,22 @@ def main() -> int:
     surv = survival(env, policy, 64)
     env.close()
     summary = {
-        "task": args.task, "action_mode": args.action_mode, "num_envs": args.num_envs,
-        "minutes": args.minutes, "iterations": history[-1]["iteration"] if history else 0,
+        "task": args.task, "commit": commit, **({"dirty": True} if dirty else {}),
+        "seed": args.seed, "settings": settings, "slug": settings_slug(settings),
+        "action_mode": args.action_mode, "num_envs": args.num_envs,
+        "minutes": minutes, "iterations": history[-1]["iteration"] if history else 0,
+        "train_minutes": (history[-1]["wall_s"] / 60.0) if history else 0.0,
         "eval_sr": report["sr"], "eval_gsr": report["gsr"],
         "eval_target_error_mean_m": report["target_error_mean_m"],
         "eval_target_error_p90_m": report["target_error_p90_m"],
+        "eval_contact_error_mean_m": report["contact_error_mean_m"],
+        "eval_contact_sr": report["contact_sr"],
+        "interaction_window": list(skill.interaction.window),
+        "contact_frame": skill.interaction.contact_frame,
+        "goal_offset_mean": [float(x) for x in skill.goal.offset_mean],
+        "target_terms": {k: {"func": cfg.rewards[k].func.__name__,
+                             "weight": cfg.rewards[k].weight, **cfg.rewards[k].params}
+                         for k in ("target_pos", "target_pos_fine") if k in cfg.rewards},
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
         "eval_object_success_rate": report.get("object_success_rate"),
         "object_rule": skill.object.success, "reward_mode": args.reward_mode,
@@ -193,8 +391,8 @@ def main() -> int:
         "desired_kl": ppo.desired_kl,
         "solver": [cfg.solver_iterations, cfg.solver_ls_iterations],
     }
-    (out / f"{tag}.json").write_text(json.dumps({"summary": summary, "history": history},
-                                                indent=1))
+    result = out / f"{stem}.json"
+    result.write_text(json.dumps({"summary": summary, "history": history}, indent=1))
     print(json.dumps(summary, indent=1))
 
     import matplotlib
@@ -220,11 +418,13 @@ def main() -> int:
         a.set_xlabel("wall-clock minutes")
     rule = summary["eval_object_success_rate"]
     rule_text = "" if rule is None else f"{skill.object.success} {rule:.2f}, "
-    fig.suptitle(f"{tag}: {rule_text}eval SR {summary['eval_sr']:.2f}, err "
+    fig.suptitle(f"{stem}: {rule_text}eval SR {summary['eval_sr']:.2f}, err "
                  f"{100 * (summary['eval_target_error_mean_m'] or float('nan')):.1f} cm, "
                  f"survival {surv:.2f}")
     fig.tight_layout()
-    fig.savefig(out / f"{tag}.png", dpi=80)
+    fig.savefig(out / f"{stem}.png", dpi=80)
+    plt.close(fig)
+    print(f"result: {result}", flush=True)
     return 0
 
 

@@ -6,7 +6,10 @@ environment (``skills.env.task.TaskEnv``) with the explicit-goal interface, star
 before the interaction window. A target counts as hit when the interaction link came within
 ``tolerance_m`` of it inside the window and the robot did not fall. Reported per skill and
 overall: SR, GSR, target position error at contact (mean, p90), fall rate, imitation error
-(mean body position error against the reference), and every target's outcome.
+(mean body position error against the reference), and every target's outcome. The distance
+at the demonstrated contact time (``contact_error_m``; overall ``contact_error_mean_m`` and
+``contact_sr``, the share within ``tolerance_m`` there without a fall) measures every window
+the same way, where the window's closest approach depends on its width.
 """
 
 from __future__ import annotations
@@ -167,6 +170,7 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
                 "error_m": err if math.isfinite(err) else None,
                 "min_dist_m": float(r["min_dist"]) if math.isfinite(float(r["min_dist"]))
                 else None,
+                "contact_error_m": _contact_error(r),
                 "fallen": bool(r["fallen"]),
                 "imitation_error_m": float(imit_sum[e] / max(1.0, float(imit_n[e]))),
                 "finished": True,
@@ -174,6 +178,17 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
             if record and e == 0:
                 out[-1]["frames"] = frames
     return out
+
+
+def _contact_error(r: dict[str, torch.Tensor]) -> float | None:
+    """The link-target distance at the demonstrated (jittered) contact time, whatever the
+    window: the measure that compares windows of different widths (None if the motion ended
+    before it, or the env records no such outcome)."""
+    v = r.get("dist_at_contact_time")
+    if v is None:
+        return None
+    x = float(v)
+    return x if math.isfinite(x) else None
 
 
 def _object_outcome(skill: Skill, r: dict[str, torch.Tensor]) -> dict[str, Any]:
@@ -217,6 +232,10 @@ def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
     for o, h in zip(outcomes, hits, strict=True):
         o["success"] = bool(h)
     errs = np.array([o["error_m"] for o in outcomes if o.get("error_m") is not None])
+    contact = np.array([o["contact_error_m"] for o in outcomes
+                        if o.get("contact_error_m") is not None])
+    contact_hits = [o.get("contact_error_m") is not None and o["contact_error_m"] < tol
+                    and not o["fallen"] for o in outcomes]
     imit = np.array([o["imitation_error_m"] for o in outcomes if "imitation_error_m" in o])
     n = max(1, len(outcomes))
     rules = [float(o["rule_success"]) for o in outcomes if "rule_success" in o]
@@ -228,6 +247,8 @@ def _summary(outcomes: list[dict[str, Any]], tol: float) -> dict[str, Any]:
         "target_error_p90_m": float(np.percentile(errs, 90)) if errs.size else None,
         "fall_rate": float(np.mean([o["fallen"] for o in outcomes])) if outcomes else 0.0,
         "imitation_error_m": float(imit.mean()) if imit.size else None,
+        "contact_error_mean_m": float(contact.mean()) if contact.size else None,
+        "contact_sr": float(np.sum(contact_hits)) / n,
     }
 
 
@@ -276,6 +297,8 @@ def evaluate(env: Any, policy: Policy, skills: list[Skill], cfg: EvalConfig,
         "target_error_mean_m": overall["target_error_mean_m"],
         "target_error_p90_m": overall["target_error_p90_m"],
         "fall_rate": overall["fall_rate"], "imitation_error_m": overall["imitation_error_m"],
+        "contact_error_mean_m": overall["contact_error_mean_m"],
+        "contact_sr": overall["contact_sr"],
         **({"object_success_rate": overall["object_success_rate"]}
            if "object_success_rate" in overall else {}),
         "skills": per_skill,

@@ -130,6 +130,16 @@ def target_pos(ctx: Context, std: float) -> torch.Tensor:
 
 
 @term
+def target_pos_frame(ctx: Context, std: float) -> torch.Tensor:
+    """The per-frame form of the target reward (the TaskNPoint paper's): exp(-d^2 / std^2) of
+    the link's distance to the target over the last step (its segment, ``step_dist``) at
+    every window frame, times the skill's reward scale. Paid at each in-window frame, so a
+    wider window also pays for staying near the target (the window ablation's variable)."""
+    return kernel(ctx["step_dist"] ** 2, std) * (ctx["reward_scale"]
+                                                 * ctx["in_window"].float())
+
+
+@term
 def target_dir(ctx: Context, std: float) -> torch.Tensor:
     """Alignment of the link's velocity with the target direction, every window frame."""
     ang = angle_between(ctx["link_vel"], ctx["target_dir"])

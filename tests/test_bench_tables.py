@@ -1,0 +1,162 @@
+"""Reproducible learning results: named by commit, settings and seed, carrying them, and the
+README's tables regenerated from the files (benchmarks/bench_learning.py, bench_ablation.py,
+tables.py).
+
+One real (tiny) offset study of two bench_learning runs on the forehand; about 40 s.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import bench_ablation  # noqa: E402
+import bench_learning  # noqa: E402
+import tables  # noqa: E402
+
+OLD_RESULT = ROOT / "benchmarks" / "results" / "forehand-residual-8d5fd78-seed0.json"
+
+
+def _settings(**kw) -> dict:  # noqa: ANN003
+    ns = bench_learning.build_parser().parse_args(
+        [x for k, v in kw.items() for x in ("--" + k.replace("_", "-"), str(v))])
+    bench_learning.budgets(ns)
+    return bench_learning.settings_of(ns)
+
+
+def test_the_slug_names_only_non_default_settings():
+    assert bench_learning.settings_slug(_settings()) == ""
+    s = _settings(desired_kl=0.05, residual_scale=0.2)
+    assert bench_learning.result_stem("kick", "5a55259", False, s, 0) == \
+        "kick-5a55259-kl0.05-rs0.2-seed0"
+    # an explicit default is no setting; a dirty tree and a tag show
+    s = _settings(num_envs=64, minutes=15, target_reward="per-frame", reward_window=0)
+    assert bench_learning.result_stem("forehand", "abc1234", True, s, 2, "-x") == \
+        "forehand-abc1234-dirty-w0-per-frame-seed2-x"
+    assert bench_learning.settings_slug(_settings(iterations=300, target_shift=0)) == \
+        "it300-sh0"
+    # every argument that changes a run is a setting (not the output folder, tag or seed)
+    names = {a.dest for a in bench_learning.build_parser()._actions} - {"help"}
+    assert names - set(bench_learning.SETTINGS) == {"task", "seed", "tag", "out"}
+
+
+def test_iterations_to_converge():
+    def hist(errs: list[float]) -> list[dict]:
+        return [{"iteration": i + 1, "target_error_m": e} for i, e in enumerate(errs)]
+
+    # falls to 2 cm, with one excursion above 2 x final at iteration 5
+    errs = [0.3, 0.2, 0.1, 0.03, 0.06, 0.035, 0.03] + [0.02] * 13
+    assert tables.iterations_to_converge(hist(errs)) == 6
+    assert tables.iterations_to_converge(hist([0.3] * 20)) is None  # never under 10 cm
+    assert tables.iterations_to_converge([{"iteration": 1}]) is None
+
+
+def _git_commit() -> str:
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
+                            capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                            "skills", "app", "benchmarks"], cwd=ROOT, check=True,
+                           capture_output=True, text=True).stdout.strip()
+    return commit + ("-dirty" if dirty else "")
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real offset study, 0 and 5 cm, one PPO iteration each (the forehand's preset with
+    8 envs and no compile)."""
+    out = tmp_path_factory.mktemp("results")
+    argv = ["--study", "offset", "--values", "0", "5", "--iterations", "1", "--num-envs", "8",
+            "--eval-episodes", "4", "--no-compile", "--out", str(out)]
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_ablation.py"),
+                           *argv], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+def test_results_carry_commit_seed_and_settings_and_are_named_by_them(study: Path):
+    commit = _git_commit()
+    slug = "it1-n8-std0.3-h256x128x64-kl0.05-rs0.2-s10x20-ev4"
+    for cm in (0, 5):
+        path = study / f"forehand-{commit}-{slug}-sh{cm}-seed0.json"
+        assert path.exists(), sorted(p.name for p in study.iterdir())
+        s = json.loads(path.read_text())["summary"]
+        assert f"{s['commit']}{'-dirty' if s.get('dirty') else ''}" == commit
+        assert s["seed"] == 0 and s["iterations"] == 1
+        assert s["settings"]["target_shift"] == cm and s["settings"]["compile"] is False
+        assert s["settings"]["hidden"] == [256, 128, 64]
+        assert s["eval_contact_error_mean_m"] is not None and 0 <= s["eval_contact_sr"] <= 1
+        assert s["goal_offset_mean"] == pytest.approx(
+            [0.01 * cm * x for x in _horizontal()], abs=1e-9)
+    summary = json.loads((study / f"offset-ablation-{commit}.json").read_text())
+    assert [r["value"] for r in summary["rows"]] == [0.0, 5.0]
+    assert (study / f"offset-ablation-{commit}.png").stat().st_size > 0
+    # resumable: a second call finds both results and runs nothing
+    before = {p.name: p.stat().st_mtime_ns for p in study.glob("forehand-*.json")}
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_ablation.py"),
+                           "--study", "offset", "--values", "0", "5", "--iterations", "1",
+                           "--num-envs", "8", "--eval-episodes", "4", "--no-compile",
+                           "--out", str(study)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("exists, skipped") == 2
+    assert {p.name: p.stat().st_mtime_ns for p in study.glob("forehand-*.json")} == before
+
+
+def _horizontal() -> list[float]:
+    """The forehand's horizontal direction of travel at contact (the shift's direction)."""
+    from skills.examples.library import get_example
+
+    ex = get_example("example-forehand")
+    skill = ex.skill(ex.motion())
+    return [float(x) for x in bench_learning.shift_direction(skill)]
+
+
+def test_the_readme_tables_are_regenerated_from_the_result_files(study: Path, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture):
+    results = tmp_path / "results"
+    shutil.copytree(study, results)
+    shutil.copy(OLD_RESULT, results / OLD_RESULT.name)  # no commit nor seed: skipped
+    readme = tmp_path / "README.md"
+    readme.write_text("# Studio\n\n<!-- table:offset-ablation -->\nby hand\n"
+                      "<!-- /table:offset-ablation -->\n\n<!-- table:learning -->\n"
+                      "<!-- /table:learning -->\ntail\n")
+    base = ["--results", str(results), "--readme", str(readme)]
+    assert tables.main([*base, "--check"]) == 1  # "by hand" is not what the files say
+    assert tables.main([*base, "--verbose"]) == 0
+    err = capsys.readouterr().err
+    assert f"skipped {OLD_RESULT.name}" in err and "no <!-- table:window-ablation" in err
+    text = readme.read_text()
+    assert "by hand" not in text and text.endswith("<!-- /table:learning -->\ntail\n")
+    block = text.split("<!-- table:offset-ablation -->\n")[1].split("<!-- /table")[0]
+    lines = block.strip().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header[:5] == ["task", "commit", "settings", "seed", "offset (cm)"]
+    assert {"contact error (cm)", "contact SR", "eval SR", "GSR", "falls",
+            "converged at"} <= set(header)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert [r[4] for r in rows] == ["0", "5"] and all(r[0] == "forehand" for r in rows)
+    assert all(r[1] == _git_commit() and "sh" not in r[2] for r in rows)
+    learning = text.split("<!-- table:learning -->\n")[1].split("<!-- /table")[0]
+    assert len(learning.strip().splitlines()) == 2  # header only: no plain learning run
+    assert tables.main([*base, "--check"]) == 0
+    # a README without markers is left alone
+    plain = tmp_path / "PLAIN.md"
+    plain.write_text("no tables here\n")
+    assert tables.main(["--results", str(results), "--readme", str(plain)]) == 0
+    assert plain.read_text() == "no tables here\n"
+    # --print writes nothing and prints every table
+    capsys.readouterr()
+    assert tables.main([*base, "--print"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"<!-- table:{n} -->" in out for n in tables.TABLES)
+
+
+def test_an_ablation_needs_a_budget():
+    with pytest.raises(SystemExit, match="budget"):
+        bench_ablation.main(["--study", "window"])
