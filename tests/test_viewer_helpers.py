@@ -11,16 +11,19 @@ from app.viewer.panels.goal import ellipsoid_pose
 from app.viewer.panels.library import skill_warnings
 from app.viewer.panels.replay import evaluation_table
 from app.viewer.panels.scrub import confidence_colors
-from app.viewer.panels.train import metric_groups
+from app.viewer.panels.train import plot_layout
 
 
-def test_metric_groups_split_rewards_success_and_error():
+def test_plot_layout_splits_progress_rewards_and_diagnostics():
     keys = ["reward/anchor_pos", "reward/target_pos", "success_rate", "target_error_m",
-            "episode_length", "env_steps_per_s"]
-    groups = metric_groups(keys)
-    assert groups == {"Rewards": ["reward/anchor_pos", "reward/target_pos"],
-                      "Success rate": ["success_rate"], "Target error": ["target_error_m"]}
-    assert metric_groups(["loss/value"]) == {}
+            "episode_length_s", "env_steps_per_s"]
+    layout = plot_layout([{"iteration": 1, "values": {k: 1.0 for k in keys}}])
+    assert [(p.section, [ln.key for ln in p.lines]) for p in layout] == [
+        ("Training progress", ["success_rate"]), ("Training progress", ["target_error_m"]),
+        ("Reward terms", ["reward/anchor_pos", "reward/target_pos"]),
+        ("Diagnostics", ["env_steps_per_s"]), ("Diagnostics", ["episode_length_s"])]
+    assert [p.section for p in plot_layout([{"iteration": 1, "values": {"loss/value": 0.1}}])
+            ] == ["Diagnostics"]
 
 
 def test_evaluation_table_has_a_row_per_skill_and_a_total():

@@ -153,7 +153,7 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     assert job["status"] == "succeeded", job.get("error") or served.log_tail()
     assert cks
     page.wait_text(rf"Job #{tr['id']} \(train\) is succeeded, 100% .*{len(cks)} checkpoint", 10)
-    page.wait_text(r"Rewards", 10)
+    page.wait_text(r"Iteration \d+", 10)  # the Train panel's verdict over the job's metrics
     page.screenshot(shots, "train")
     phase("train")
 

@@ -3,12 +3,20 @@
 A launch is ``app.services.jobs.create_job`` (the same validation as POST /jobs); progress and
 metrics are read back from the service layer by the studio's poller, so jobs started through
 the REST API show up here too.
+
+The plots answer "does training work?" first: a verdict and the training-progress curves
+(return, success, target error, falls; training next to the evaluation probe), then the
+weighted reward terms and the optimiser's diagnostics in folders folded away by default.
+The pure parts (presets, plot layout, verdict) sit above the panel class so tests read them
+on real metric dicts.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import zipfile
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,26 +26,262 @@ from app.services.filenames import base_name, newest_per_name
 from app.viewer import data
 from app.viewer.plausibility import floating_warning
 
-# quick: a CPU preview in a minute or two (residual actions learn fast); CPU 15 min: what
-# learns an upper-body skill on 2 cores; full: the paper's run
-PRESETS: dict[str, dict[str, Any]] = {
-    "quick CPU preview": {"iterations": 3, "num_envs": 8, "action_mode": "residual",
-                          "checkpoint_interval": 1, "episode_s": 4.0,
-                          "ppo": {"num_steps_per_env": 16, "num_learning_epochs": 2,
-                                  "num_mini_batches": 2}},
-    # the settings of the forehand learning benchmark (SR 0.96, 3.5 cm in 15 min on 2 cores)
-    "CPU 15 min, upper body (pinned pelvis)": {
-        "iterations": 1000, "num_envs": 128, "root": "fixed", "action_mode": "residual",
-        "residual_action_scale": 0.2, "compile": True, "checkpoint_interval": 100,
-        "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05, "actor_hidden_dims": [256, 128, 64],
-                "critic_hidden_dims": [256, 128, 64]}},
-    "full": {"iterations": 3000, "num_envs": 64, "action_mode": "default",
-             "checkpoint_interval": 100},
-}
+
+@dataclass(frozen=True)
+class Preset:
+    """A launch preset: its name (the dropdown's label, also what tests and coaches call
+    it), the train config it sends, and what a coach should expect from it."""
+
+    name: str
+    config: dict[str, Any]
+    hint: str
+
+
+PRESET_LIST: tuple[Preset, ...] = (
+    Preset("quick CPU preview",
+           {"iterations": 3, "num_envs": 8, "action_mode": "residual", "checkpoint_interval": 1,
+            "episode_s": 4.0,
+            "ppo": {"num_steps_per_env": 16, "num_learning_epochs": 2, "num_mini_batches": 2}},
+           "About a minute on CPU. Learns nothing useful: it checks the path from skill to "
+           "checkpoint (launch, metrics, checkpoints, replay)."),
+    # the settings of the forehand learning benchmark
+    Preset("CPU 15 min, upper body (pinned pelvis)",
+           {"iterations": 1000, "num_envs": 128, "root": "fixed", "action_mode": "residual",
+            "residual_action_scale": 0.2, "compile": True, "checkpoint_interval": 100,
+            "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
+                    "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
+           "About 15 min on 2 CPU cores; upper body only (the pelvis is pinned). Measured on "
+           "the forehand (3 seeds): evaluation SR 0.93-0.97, target error 3.5-4.5 cm."),
+    Preset("full",
+           {"iterations": 3000, "num_envs": 64, "action_mode": "default",
+            "checkpoint_interval": 100},
+           "The paper's run (3000 iterations, whole body): sized for a GPU, far too long for "
+           "a CPU."),
+)
+PRESETS: dict[str, dict[str, Any]] = {p.name: p.config for p in PRESET_LIST}
+PRESET_HINTS: dict[str, str] = {p.name: p.hint for p in PRESET_LIST}
 NONE = "(none)"
 MAX_BUDGET_MIN = 7 * 24 * 60.0  # what the train config accepts (a week)
-PLOT_GROUPS = (("Rewards", ("rew",)), ("Success rate", ("success",)),
-               ("Target error", ("error",)))
+
+# --- plot layout and verdict (pure: metric rows in, plot specs and text out) -------------------
+
+PROGRESS, REWARDS, DIAGNOSTICS = "Training progress", "Reward terms", "Diagnostics"
+TRAIN_LABEL = "training (stochastic, randomised)"
+EVAL_LABEL = "evaluation (deterministic, as Evaluate)"
+LR_FLOOR = 1.01e-5  # the adaptive schedule's floor (1e-5) and a rounding margin
+LR_WINDOW = 100  # iterations the learning-rate warning looks back over
+SR_GAP = 0.2  # training SR this far below the evaluation SR gets explained
+
+
+@dataclass(frozen=True)
+class Line:
+    """One plotted series: a metric key, its legend label and a display scale (m -> cm).
+    ``sparse`` lines (the evaluation probe) exist only every N iterations: drawn as dots
+    joined across the iterations between them."""
+
+    key: str
+    label: str
+    scale: float = 1.0
+    sparse: bool = False
+
+
+@dataclass(frozen=True)
+class Plot:
+    title: str
+    section: str  # PROGRESS, REWARDS or DIAGNOSTICS
+    lines: tuple[Line, ...]
+    rate: bool = False  # a fraction of episodes: the y axis spans 0..1
+
+
+PROGRESS_PLOTS: tuple[tuple[str, tuple[Line, ...]], ...] = (
+    ("Episode return (training)", (Line("episode_return", TRAIN_LABEL),)),
+    ("Success rate: training vs evaluation",
+     (Line("success_rate", TRAIN_LABEL),
+      Line("object_success_rate", "training, the object's own success rule"),
+      Line("eval/success_rate", EVAL_LABEL, sparse=True),
+      Line("eval/object_success_rate", "evaluation, the object's own success rule",
+           sparse=True))),
+    ("Target error (cm): training vs evaluation",
+     (Line("target_error_m", TRAIN_LABEL, 100.0),
+      Line("eval/target_error_m", EVAL_LABEL, 100.0, sparse=True))),
+    ("Falls (fraction of episodes): training vs evaluation",
+     (Line("fall_rate", TRAIN_LABEL), Line("eval/fall_rate", EVAL_LABEL, sparse=True))),
+)
+PROGRESS_KEYS = frozenset(line.key for _, lines in PROGRESS_PLOTS for line in lines)
+REWARD_TITLE = "Reward terms, largest first, and reward/total"
+REWARD_NOTE = ("Each `reward/<term>` as the job stored it: newer jobs store the term's weighted "
+               "contribution (sign included, penalties negative; the terms sum to "
+               "`reward/total`), older jobs the raw term value.")
+DIAGNOSTIC_FIRST = ("learning_rate", "action_std", "loss", "env_steps_per_s", "term")
+RECENT = 50  # iterations a reward term's magnitude is averaged over
+
+
+def metric_keys(metrics: list[dict[str, Any]]) -> list[str]:
+    """Every metric name any row carries, sorted."""
+    return sorted({k for m in metrics for k in m["values"]})
+
+
+def reward_order(metrics: list[dict[str, Any]]) -> list[str]:
+    """The ``reward/<term>`` keys, largest mean magnitude over the last ``RECENT`` iterations
+    first (a term absent there counts as 0); ``reward/total`` is not a term and is left out."""
+    keys = [k for k in metric_keys(metrics) if k.startswith("reward/") and k != "reward/total"]
+    recent = metrics[-RECENT:]
+
+    def size(k: str) -> float:
+        vals = [abs(float(m["values"][k])) for m in recent if k in m["values"]]
+        return float(np.mean(vals)) if vals else 0.0
+
+    return sorted(keys, key=lambda k: (-size(k), k))
+
+
+def _diagnostic_group(key: str) -> str:
+    return key.split("/", 1)[0] if "/" in key else key
+
+
+def plot_layout(metrics: list[dict[str, Any]]) -> list[Plot]:
+    """The plots for these metric rows, in display order: the progress plots that have data,
+    the reward terms (``reward/total`` first, then the terms by magnitude), then one
+    diagnostics plot per remaining metric or ``prefix/`` family (losses, terminations...)."""
+    keys = set(metric_keys(metrics))
+    plots = [Plot(title, PROGRESS, tuple(ln for ln in lines if ln.key in keys),
+                  rate=title.startswith(("Success", "Falls")))
+             for title, lines in PROGRESS_PLOTS if any(ln.key in keys for ln in lines)]
+    terms = reward_order(metrics)
+    reward_lines = ((Line("reward/total", "reward/total"),) if "reward/total" in keys else ())
+    reward_lines += tuple(Line(k, k) for k in terms)
+    if reward_lines:
+        plots.append(Plot(REWARD_TITLE, REWARDS, reward_lines))
+    rest = sorted(k for k in keys if k not in PROGRESS_KEYS and not k.startswith("reward/"))
+    groups: dict[str, list[str]] = {}
+    for k in rest:
+        groups.setdefault(_diagnostic_group(k), []).append(k)
+    rank = {name: i for i, name in enumerate(DIAGNOSTIC_FIRST)}
+    for name in sorted(groups, key=lambda g: (rank.get(g, len(rank)), g)):
+        ks = groups[name]
+        title = name if ks == [name] else f"{name}/*"
+        plots.append(Plot(title, DIAGNOSTICS,
+                          tuple(Line(k, k, sparse=k.startswith("eval/")) for k in ks)))
+    return plots
+
+
+def plot_data(metrics: list[dict[str, Any]], plot: Plot) -> tuple[np.ndarray, ...]:
+    """(iterations, one array per line): scaled values, NaN where a row lacks the key."""
+    x = np.array([m["iteration"] for m in metrics], dtype=np.float64)
+    ys = tuple(np.array([float(m["values"].get(ln.key, np.nan)) * ln.scale for m in metrics],
+                        dtype=np.float64) for ln in plot.lines)
+    return (x, *ys)
+
+
+def y_range(plot: Plot, values: tuple[np.ndarray, ...]) -> tuple[float, float]:
+    """The y axis's fixed bounds. uPlot's auto-range turns NaN (an iteration without the
+    metric, e.g. between evaluation probes) into an empty chart, so the bounds are computed
+    here: 0..1 for rates, else the finite data widened to round steps (the bounds, and so
+    the chart's options, change only when the data crosses a step)."""
+    if plot.rate:
+        return (-0.02, 1.02)
+    ys = np.concatenate([np.asarray(y, dtype=np.float64) for y in values[1:]] or [np.zeros(0)])
+    ys = ys[np.isfinite(ys)]
+    if not len(ys):
+        return (0.0, 1.0)
+    lo, hi = float(ys.min()), float(ys.max())
+    span = hi - lo if hi > lo else (abs(hi) * 0.1 or 1.0)
+    step = 10.0 ** math.floor(math.log10(span))
+    lo, hi = math.floor(lo / step - 0.05) * step, math.ceil(hi / step + 0.05) * step
+    return (round(lo, 12), round(hi, 12))
+
+
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+           "#bcbd22", "#7f7f7f", "#aec7e8", "#ffbb78", "#98df8a", "#c5b0d5", "#c49c94")
+TRAIN_COLOUR, EVAL_COLOUR, EVAL_OTHER_COLOUR = "#1f77b4", "#d62728", "#7b1fa2"
+TOTAL_COLOUR = "#222222"
+
+
+def plot_series(plot: Plot) -> tuple[dict[str, Any], ...]:
+    """uPlot series for ``plot``: the x series, then one per line. Evaluation lines are red,
+    dotted at every probe and joined across the iterations between probes (``spanGaps``);
+    ``reward/total`` is black and thicker than its terms."""
+    out: list[dict[str, Any]] = [{"label": "iteration"}]
+    for i, ln in enumerate(plot.lines):
+        if ln.sparse:
+            colour = EVAL_COLOUR if ln.label == EVAL_LABEL else EVAL_OTHER_COLOUR
+            out.append({"label": ln.label, "stroke": colour, "width": 2, "spanGaps": True,
+                        "points": {"show": True, "size": 7, "fill": colour}})
+        elif ln.key == "reward/total":
+            out.append({"label": ln.label, "stroke": TOTAL_COLOUR, "width": 3})
+        elif plot.section == PROGRESS and i == 0:
+            out.append({"label": ln.label, "stroke": TRAIN_COLOUR, "width": 2})
+        else:
+            out.append({"label": ln.label, "stroke": PALETTE[i % len(PALETTE)], "width": 2})
+    return tuple(out)
+
+
+def preset_text(name: str) -> str:
+    """The line under the preset dropdown: what the chosen preset costs and learns."""
+    return f"*{PRESET_HINTS[name]}*" if name in PRESET_HINTS else ""
+
+
+def latest(metrics: list[dict[str, Any]], key: str) -> tuple[int, float] | None:
+    """(iteration, value) of the newest row that has ``key``."""
+    for m in reversed(metrics):
+        if key in m["values"]:
+            return int(m["iteration"]), float(m["values"][key])
+    return None
+
+
+def lr_at_floor(metrics: list[dict[str, Any]], window: int = LR_WINDOW) -> tuple[int, int]:
+    """(iterations at the learning-rate floor, iterations with a learning rate) over the last
+    ``window`` rows."""
+    lrs = [float(m["values"]["learning_rate"]) for m in metrics[-window:]
+           if "learning_rate" in m["values"]]
+    return sum(lr <= LR_FLOOR for lr in lrs), len(lrs)
+
+
+def _outcome(metrics: list[dict[str, Any]], prefix: str, it: int) -> str:
+    """"SR 0.95 · target error 3.8 cm · falls 0%" from the row of iteration ``it``."""
+    row = next(m["values"] for m in reversed(metrics) if m["iteration"] == it)
+    parts = []
+    if f"{prefix}success_rate" in row:
+        parts.append(f"SR **{float(row[f'{prefix}success_rate']):.2f}**")
+    if f"{prefix}target_error_m" in row:
+        parts.append(f"target error **{100 * float(row[f'{prefix}target_error_m']):.1f} cm**")
+    if f"{prefix}object_success_rate" in row:
+        parts.append(f"object rule SR {float(row[f'{prefix}object_success_rate']):.2f}")
+    if f"{prefix}fall_rate" in row:
+        parts.append(f"falls {100 * float(row[f'{prefix}fall_rate']):.0f}%")
+    if not prefix and "episode_return" in row:
+        parts.append(f"episode return {float(row['episode_return']):.3g}")
+    return " · ".join(parts)
+
+
+def verdict(metrics: list[dict[str, Any]]) -> str:
+    """A few markdown lines on whether training works: the newest evaluation probe and
+    training figures, then warnings a coach can act on."""
+    if not metrics:
+        return "No metrics yet: the plots appear after the first iteration."
+    lines = [f"**Iteration {int(metrics[-1]['iteration'])}**"]
+    ev = latest(metrics, "eval/success_rate") or latest(metrics, "eval/target_error_m")
+    if ev is not None:
+        lines.append(f"Evaluation (deterministic, as Evaluate) at iteration {ev[0]}: "
+                     f"{_outcome(metrics, 'eval/', ev[0])}")
+    else:
+        lines.append("Evaluation (deterministic, as Evaluate): no probe yet; it runs at "
+                     "checkpoints.")
+    tr = next((m for m in reversed(metrics)
+               if {"success_rate", "target_error_m", "episode_return"} & set(m["values"])), None)
+    if tr is not None:
+        lines.append(f"Training (stochastic, randomised episodes) at iteration "
+                     f"{int(tr['iteration'])}: {_outcome(metrics, '', int(tr['iteration']))}")
+    floor, n = lr_at_floor(metrics)
+    if n and 2 * floor > n:
+        lines.append(f"⚠ **The policy is barely learning**: the adaptive learning rate sat at "
+                     f"its floor (1e-5) in {floor} of the last {n} iterations. Raise "
+                     "`ppo.desired_kl` (0.05 with `init_noise_std` 0.3).")
+    ev_sr, tr_sr = latest(metrics, "eval/success_rate"), latest(metrics, "success_rate")
+    if ev_sr is not None and tr_sr is not None and ev_sr[1] - tr_sr[1] >= SR_GAP:
+        lines.append(f"⚠ Training SR {tr_sr[1]:.2f} is far below the evaluation SR "
+                     f"{ev_sr[1]:.2f}: the training curve counts stochastic, randomised "
+                     "episodes; the evaluation is what to trust.")
+    return "\n\n".join(lines)
 
 
 def job_label(j: dict[str, Any]) -> str:
@@ -105,16 +349,6 @@ def launch_config(preset: str, robot: str | None, budget_min: float,
     return config
 
 
-def metric_groups(keys: list[str]) -> dict[str, list[str]]:
-    """Split metric names into the plot panels (reward terms, success, target error)."""
-    groups: dict[str, list[str]] = {}
-    for title, needles in PLOT_GROUPS:
-        ks = [k for k in keys if any(n in k.lower() for n in needles)]
-        if ks:
-            groups[title] = ks
-    return groups
-
-
 class TrainPanel:
     def __init__(self, view: Any) -> None:
         self.view = view
@@ -124,7 +358,10 @@ class TrainPanel:
         self._checks: dict[int, Any] = {}
         with self.skills_folder:
             self._empty = gui.add_markdown("No skills yet: create one in the Library.")
-        self.preset = gui.add_dropdown("Preset", options=tuple(PRESETS))
+        self.preset = gui.add_dropdown("Preset", options=tuple(PRESETS),
+                                       hint="what each preset costs and learns: the line below")
+        self.preset_md = gui.add_markdown(preset_text(self.preset.value))
+        self.preset.on_update(g(lambda _e: self._show_preset()))
         self.budget = gui.add_number("Time budget (min)", initial_value=0.0, min=0.0,
                                      max=MAX_BUDGET_MIN, step=1.0,
                                      hint="0: the preset's iterations, no time limit")
@@ -144,14 +381,28 @@ class TrainPanel:
         self.tb_download = gui.add_button("Download TensorBoard logs")
         self.tb_download.on_click(g(self._download_logs))
         self.last_logs: tuple[str, int] | None = None  # (file name, bytes) last sent
-        self.plots_folder = gui.add_folder("Live plots")
+        # the verdict and progress curves first; the long legends folded away below
+        self.plots_folder = gui.add_folder(PROGRESS)
+        with self.plots_folder:
+            self.verdict_md = gui.add_markdown("", order=0.0)
+        self.rewards_folder = gui.add_folder(REWARDS, expand_by_default=False, visible=False)
+        with self.rewards_folder:
+            gui.add_markdown(REWARD_NOTE, order=0.0)
+        self.diag_folder = gui.add_folder(DIAGNOSTICS, expand_by_default=False, visible=False)
+        self._folders = {PROGRESS: self.plots_folder, REWARDS: self.rewards_folder,
+                         DIAGNOSTICS: self.diag_folder}
         self._plots: dict[str, Any] = {}
-        self._plot_keys: dict[str, list[str]] = {}
+        self._plot_lines: dict[str, tuple[Line, ...]] = {}
+        self._plot_section: dict[str, str] = {}
+        self._sorted_at: dict[str, int] = {}  # rows when a plot's line order was last set
         self._jobs: dict[str, dict[str, Any]] = {}
         self._metrics_job: int | None = None
         self._metrics: list[dict[str, Any]] = []
 
     # --- skills and launch -------------------------------------------------------------------
+
+    def _show_preset(self) -> None:
+        self.preset_md.content = preset_text(self.preset.value)
 
     def _sync_skill_checks(self, skills: list[dict[str, Any]]) -> None:
         gui = self.view.client.gui
@@ -316,33 +567,51 @@ class TrainPanel:
     def _clear_plots(self) -> None:
         for h in self._plots.values():
             h.remove()
-        self._plots, self._plot_keys = {}, {}
+        self._plots, self._plot_lines, self._plot_section, self._sorted_at = {}, {}, {}, {}
+        self.verdict_md.content = ""
+        self.rewards_folder.visible = self.diag_folder.visible = False
 
     def _draw_plots(self) -> None:
         if not self._metrics:
+            j = self.selected_job()
+            text = verdict([]) if j is not None and j["kind"] == "train" else ""
+            if self.verdict_md.content != text:
+                self.verdict_md.content = text
             return
-        import viser.uplot as uplot
-
-        keys = sorted({k for m in self._metrics for k in m["values"]})
-        x = np.array([m["iteration"] for m in self._metrics], dtype=np.float64)
         gui = self.view.client.gui
-        palette = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b",
-                   "#e377c2", "#17becf"]
-        for title, ks in metric_groups(keys).items():
-            ys = tuple(np.array([float(m["values"].get(k, np.nan)) for m in self._metrics])
-                       for k in ks)
-            data = (x, *ys)
-            if title in self._plots and self._plot_keys.get(title) == ks:
-                self._plots[title].data = data
+        n = len(self._metrics)
+        self.verdict_md.content = verdict(self._metrics)
+        counters = {PROGRESS: 1.0, REWARDS: 1.0, DIAGNOSTICS: 0.0}  # after verdict and note
+        for plot in plot_layout(self._metrics):
+            order = counters[plot.section]
+            counters[plot.section] += 1.0
+            old = self._plot_lines.get(plot.title)
+            if old is not None and old != plot.lines and plot.section == REWARDS \
+                    and {ln.key for ln in old} == {ln.key for ln in plot.lines} \
+                    and n < 1.5 * self._sorted_at.get(plot.title, 0):
+                plot = Plot(plot.title, plot.section, old)  # re-sorted only as the run grows
+            values = plot_data(self._metrics, plot)
+            scales = {"x": {"time": False, "auto": True},
+                      "y": {"range": y_range(plot, values)}}
+            handle = self._plots.get(plot.title)
+            if handle is not None and self._plot_lines.get(plot.title) == plot.lines:
+                handle.data = values
+                if handle.scales != scales:
+                    handle.scales = scales
+                if handle.order != order:  # a plot that appeared since, above this one
+                    handle.order = order
                 continue
-            if title in self._plots:
-                self._plots[title].remove()
-            series = (uplot.Series(label="iteration"),
-                      *(uplot.Series(label=k, stroke=palette[i % len(palette)], width=2)
-                        for i, k in enumerate(ks)))
-            with self.plots_folder:
-                self._plots[title] = gui.add_uplot(
-                    data, series, title=title, aspect=1.6,
-                    scales={"x": uplot.Scale(time=False, auto=True)},
-                    axes=(uplot.Axis(label="iteration"), uplot.Axis()))
-            self._plot_keys[title] = ks
+            if handle is not None:
+                handle.remove()
+            with self._folders[plot.section]:
+                self._plots[plot.title] = gui.add_uplot(
+                    values, plot_series(plot), title=plot.title, aspect=1.6, order=order,
+                    padding=(12, 12, 0, 0),  # room for the top tick label
+                    scales=scales,
+                    axes=({"label": "iteration"}, {}))
+            self._plot_lines[plot.title] = plot.lines
+            self._plot_section[plot.title] = plot.section
+            self._sorted_at[plot.title] = n
+        shown = {self._plot_section[t] for t in self._plots}
+        self.rewards_folder.visible = REWARDS in shown
+        self.diag_folder.visible = DIAGNOSTICS in shown
