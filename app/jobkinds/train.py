@@ -110,6 +110,13 @@ class Config(BaseModel):
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)
+    eval_interval: int | None = Field(
+        None, ge=0, le=100_000, description="every this many iterations (and at the last) a "
+        "deterministic evaluation like an Evaluate job's is logged as eval/success_rate, "
+        "eval/target_error_m, eval/fall_rate; default: the checkpoint interval; 0 disables")
+    eval_episodes: int = Field(16, ge=0, le=256, description="goal-region targets per skill "
+                               "of that evaluation (fixed seed, so successive ones compare); "
+                               "0 disables it")
     max_minutes: float | None = Field(None, gt=0.0, le=10_080.0, description="wall-clock "
                                       "budget in minutes: training stops after it with a "
                                       "final checkpoint and succeeds", **_num)

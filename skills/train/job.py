@@ -25,11 +25,13 @@ from skills.robots import get_robot
 from skills.skill import Skill
 from skills.train.config import PPOConfig
 from skills.train.distributed import agree
+from skills.train.probe import Probe
 from skills.train.runner import Trainer
 
 PPO_FIELDS = {f.name for f in fields(PPOConfig)}
 TB_DIR = "tensorboard"  # the TensorBoard event files of a run, under its workdir
 STOP_REASONS = {1: "cancelled", 2: "max_minutes"}
+DEFAULT_EVAL_EPISODES = 16  # the probe's targets per skill (train config ``eval_episodes``)
 
 
 def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> EnvConfig:
@@ -66,6 +68,15 @@ def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> Env
     return cfg
 
 
+def eval_schedule(config: dict[str, Any]) -> tuple[int, int]:
+    """(every how many iterations, episodes per skill) of the deterministic probe
+    (skills.train.probe): ``eval_interval`` defaults to the checkpoint interval, 0 of either
+    disables it."""
+    every = config.get("eval_interval")
+    every = int(config.get("checkpoint_interval", 50)) if every is None else int(every)
+    return max(0, every), max(0, int(config.get("eval_episodes", DEFAULT_EVAL_EPISODES)))
+
+
 def ppo_config(config: dict[str, Any]) -> PPOConfig:
     ppo = {k: v for k, v in (config.get("ppo") or {}).items() if k in PPO_FIELDS}
     return PPOConfig(**ppo)
@@ -88,6 +99,9 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
                  on_init: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Train to ``config["iterations"]``; checkpoint every ``checkpoint_interval`` and at the
     end, also when the wall-clock budget ``max_minutes`` (counted from this call) runs out.
+    Every ``eval_interval`` iterations and at the last one, rank 0 adds the deterministic
+    evaluation ``eval/*`` of ``eval_episodes`` targets per skill (skills.train.probe) to the
+    iteration's metrics before ``on_iteration`` hears them.
     Every iteration's metrics also go to TensorBoard event files in ``workdir/TB_DIR``
     (flushed before each checkpoint is handed to ``on_checkpoint``). ``stop_reason`` of the
     result: ``iterations``, ``max_minutes`` or ``cancelled`` (``on_iteration`` said stop).
@@ -118,9 +132,13 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
         raise
     main = trainer.rank == 0  # a distributed run: only rank 0 reports and writes files
     writer = _writer(Path(workdir) / TB_DIR) if main else None
+    probe: Probe | None = None
     try:
         total = int(config["iterations"])
         interval = int(config.get("checkpoint_interval", 50))
+        eval_every, episodes = eval_schedule(config)
+        if main and eval_every and episodes:
+            probe = Probe(robot, skills, motions, trainer.env_cfg, episodes)
         last: dict[str, float] = {}
         saved = start
 
@@ -138,6 +156,9 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
         while trainer.iteration < total:
             last = trainer.iterate()
             it = trainer.iteration
+            out_of_time = budget_s is not None and time.monotonic() - started >= budget_s
+            if probe is not None and (it % eval_every == 0 or it == total or out_of_time):
+                last.update(trainer.probe(probe))  # before anyone hears of the iteration
             if writer is not None:
                 for key, value in last.items():
                     writer.add_scalar(key, value, it)
@@ -147,7 +168,7 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
             stop = 0  # rank 0 decides for all ranks (skills.train.distributed.agree)
             if keep_going is False:
                 stop = 1
-            elif budget_s is not None and time.monotonic() - started >= budget_s:
+            elif out_of_time:  # decided before the probe, so the last iteration had one
                 stop = 2
             stop = agree(stop) if trainer.distributed else stop
             if stop:
@@ -162,4 +183,6 @@ def run_training(skills: list[Skill], motions: list[Motion], config: dict[str, A
     finally:
         if writer is not None:
             writer.close()
+        if probe is not None:
+            probe.close()
         trainer.close()

@@ -4,6 +4,13 @@ rsl-rl's ``learn()`` runs all iterations in one call; the studio needs a hook af
 iteration (metrics to the server, checkpoints at an interval, cancellation, resume with the
 iteration count carried on), so ``Trainer.iterate`` runs the same rollout/update steps that
 ``learn()`` does, one iteration per call, on the runner's own algorithm object.
+
+Metrics of an iteration: ``reward/<term>`` is the term's weighted per-step contribution
+(``weight * step_dt * raw``, what the env adds into the reward: the terms sum to
+``reward/total``), ``term/<term>`` its raw mean; ``episode_return`` the mean undiscounted
+return of the episodes that ended in it; ``success_rate``, ``fall_rate``, ``target_error_m``
+are over the last decided training motions (stochastic actions, randomised, RSI starts).
+The deterministic evaluation figures ``eval/*`` come from skills.train.probe.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from skills.train.checkpoint import build_checkpoint, load_checkpoint
 from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
 from skills.train.export import deployment_data
 from skills.train.grow import check_compatible, grow_state, plan
+from skills.train.probe import Probe
 
 RECENT_OUTCOMES = 64  # success rate / target error are over the last this many motions
 
@@ -81,6 +89,8 @@ class Trainer:
         self._recent: list[dict[str, torch.Tensor]] = []
         self._rules = [s.object.success for s in skills]  # each skill's object success rule
         self._obs = self.env.get_observations()
+        # each env's undiscounted return of its current episode (carried across iterations)
+        self._ep_return = torch.zeros(self.env.num_envs, device=self.env.device)
         self.alg.train_mode()
 
     @property
@@ -99,9 +109,12 @@ class Trainer:
         """Collect one rollout and update the policy; returns this iteration's metrics."""
         env, alg = self.env, self.alg
         t0 = time.perf_counter()
-        term_sums = torch.zeros(len(env.reward_names))
+        dev = env.device
+        term_sums = torch.zeros(len(env.reward_names), device=dev)  # unweighted means
+        weighted_sums = torch.zeros(len(env.reward_names), device=dev)  # what the reward adds
         ep_lengths: list[torch.Tensor] = []
-        rew_sum = 0.0
+        ep_returns: list[torch.Tensor] = []
+        rew_sum = torch.zeros((), device=dev)
         steps = self.ppo.num_steps_per_env
         with torch.inference_mode():
             obs = self._obs
@@ -110,20 +123,31 @@ class Trainer:
                 lengths = env.episode_length_buf.clone()
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
-                term_sums += env.term_means
-                rew_sum += float(rewards.mean())
+                means = env.term_means.to(dev)
+                term_sums += means
+                weighted_sums += means * env.reward_weights.to(dev)
+                rew_sum += rewards.mean()
+                self._ep_return += rewards.to(dev)
                 if bool(dones.any()):
                     ep_lengths.append(lengths[dones] + 1)
+                    ep_returns.append(self._ep_return[dones].clone())
+                    self._ep_return[dones] = 0.0
             collect = time.perf_counter() - t0
             alg.compute_returns(obs)
         self._obs = obs
         losses = alg.update()
         self.iteration += 1
         elapsed = time.perf_counter() - t0
-        metrics: dict[str, float] = {
-            f"reward/{k}": float(v) / steps
-            for k, v in zip(env.reward_names, term_sums, strict=True)}
-        metrics["reward/total"] = rew_sum / steps
+        # reward/<term>: the weighted per-step contribution (weight * step_dt * raw), so the
+        # declared terms sum to reward/total; term/<term>: the raw term, for diagnosis
+        metrics: dict[str, float] = {}
+        for k, w, raw in zip(env.reward_names, weighted_sums.tolist(), term_sums.tolist(),
+                             strict=True):
+            metrics[f"reward/{k}"] = w / steps
+            metrics[f"term/{k}"] = raw / steps
+        metrics["reward/total"] = float(rew_sum) / steps
+        if ep_returns:  # the episodes that ended this iteration (reset on done)
+            metrics["episode_return"] = float(torch.cat(ep_returns).float().mean())
         done = env.pop_completed()
         if done is not None:  # training SR: only motions whose outcome was decided
             done = {k: v[done["decided"]] for k, v in done.items()}
@@ -159,6 +183,10 @@ class Trainer:
             metrics["dist/actor_param_spread"] = param_spread(self.alg.get_policy())
             metrics["dist/world_size"] = float(self.world_size)
         return metrics
+
+    def probe(self, probe: Probe) -> dict[str, float]:
+        """The ``eval/*`` metrics of the current deterministic actor (skills.train.probe)."""
+        return probe.run(self.alg.get_policy())
 
     def train(self, iterations: int, on_iteration: Callable[[int, dict], bool] | None = None,
               ) -> int:

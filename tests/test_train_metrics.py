@@ -1,0 +1,170 @@
+"""What the training metrics mean, on real PPO and the real environment.
+
+``reward/<term>`` is the weighted contribution (the terms sum to ``reward/total``, the raw
+means stay as ``term/<term>``); ``episode_return`` is the undiscounted return of the episodes
+that ended; ``eval/*`` (skills.train.probe) is exactly what ``skills.evaluate`` gives on the
+checkpoint saved at that iteration; bad probe settings are refused naming the field.
+About 30 s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from skills.env.config import EnvConfig
+from skills.evaluate import EvalConfig, evaluate, policy_env
+from skills.examples.library import get_example
+from skills.robots import get_robot
+from skills.train.checkpoint import load_policy
+from skills.train.config import PPOConfig
+from skills.train.job import run_training
+from skills.train.probe import deterministic_policy
+from skills.train.runner import Trainer
+from tests.helpers import problem
+from tests.test_train_budget import forehand_skill
+
+STEPS = 16
+TINY = PPOConfig(num_steps_per_env=STEPS, num_learning_epochs=2, num_mini_batches=2,
+                 actor_hidden_dims=[32, 32], critic_hidden_dims=[32, 32])
+# the "quick CPU preview" preset of the Train panel, smaller networks, one physics thread
+QUICK = {"robot": "humanoid_racket", "num_envs": 8, "seed": 3, "action_mode": "residual",
+         "episode_s": 4.0, "nthread": 1, "iterations": 2, "checkpoint_interval": 1,
+         "ppo": {"num_steps_per_env": STEPS, "num_learning_epochs": 2, "num_mini_batches": 2,
+                 "actor_hidden_dims": [32, 32], "critic_hidden_dims": [32, 32]}}
+
+
+@pytest.fixture(scope="module")
+def library():
+    ex = get_example("example-forehand")
+    motion = ex.motion()
+    return [replace(ex.skill(motion), id=21, motion_id=4)], [motion]
+
+
+@pytest.fixture(scope="module")
+def fixed_run(library):
+    """Four iterations on a pinned pelvis, episodes exactly two iterations long: nothing
+    falls, every env times out on the last step of iterations 2 and 4."""
+    skills, motions = library
+    cfg = EnvConfig(num_envs=8, root="fixed", action_mode="residual", seed=4, nthread=1)
+    cfg.terminations.episode_s = 2 * STEPS * cfg.step_dt
+    trainer = Trainer(get_robot("humanoid_racket"), skills, motions, cfg, TINY)
+    seen: list[dict[str, float]] = []
+    try:
+        trainer.train(4, lambda it, m: seen.append(m) is None)
+        yield trainer, seen
+    finally:
+        trainer.close()
+
+
+def test_weighted_terms_sum_to_the_total_reward(fixed_run) -> None:
+    trainer, seen = fixed_run
+    env = trainer.env
+    weights = dict(zip(env.reward_names, env.reward_weights.tolist(), strict=True))
+    assert weights["action_rate"] < 0 < weights["body_pos"]
+    for m in seen:
+        parts = [m[f"reward/{k}"] for k in env.reward_names]
+        assert math.isclose(sum(parts), m["reward/total"], rel_tol=1e-4, abs_tol=1e-6), m
+        for k, w in weights.items():  # weighted = weight * step_dt * raw mean
+            assert math.isclose(m[f"reward/{k}"], w * m[f"term/{k}"], rel_tol=1e-4,
+                                abs_tol=1e-7), k
+        assert m["reward/action_rate"] <= 0.0 and m["term/action_rate"] >= 0.0
+
+
+def test_episode_return_is_the_undiscounted_sum_over_the_episode(fixed_run) -> None:
+    _, seen = fixed_run
+    # no episode ended in iterations 1 and 3; every env's ended on the last step of 2 and 4,
+    # so the mean return is the sum of the per-step mean rewards since the start
+    assert "episode_return" not in seen[0] and "episode_return" not in seen[2]
+    for a, b in ((0, 1), (2, 3)):
+        expected = (seen[a]["reward/total"] + seen[b]["reward/total"]) * STEPS
+        assert math.isclose(seen[b]["episode_return"], expected, rel_tol=1e-4, abs_tol=1e-5)
+    assert seen[1]["episode_return"] != seen[3]["episode_return"]  # reset on done
+
+
+def test_probe_actor_gives_the_checkpoint_policy_actions(fixed_run, tmp_path) -> None:
+    trainer, _ = fixed_run
+    path = trainer.save(tmp_path / "now.pt")
+    policy, _ = load_policy(path)
+    live = deterministic_policy(trainer.alg.get_policy())
+    obs = trainer.env.get_observations()["actor"]
+    assert torch.equal(live(obs), policy(obs))
+    assert trainer.alg.get_policy().training  # the live actor stays in train mode
+
+
+@pytest.fixture(scope="module")
+def probed(library, tmp_path_factory):
+    """``run_training`` with the probe at every checkpoint (a loose tolerance, so the
+    untrained policy hits some targets and misses others)."""
+    skills, motions = library
+    work = tmp_path_factory.mktemp("probed")
+    seen: dict[int, dict[str, float]] = {}
+    saved: dict[int, tuple[Path, dict[str, float]]] = {}
+    cfg = {**QUICK, "eval_episodes": 8, "success_tol": 0.5}
+    run_training(skills, motions, cfg, work, lambda it, m: seen.__setitem__(it, dict(m)) is None,
+                 lambda p, it, m: saved.__setitem__(it, (p, dict(m))))
+    return seen, saved, motions
+
+
+def test_probe_equals_evaluation_of_the_saved_checkpoint(probed) -> None:
+    seen, saved, motions = probed
+    assert sorted(seen) == sorted(saved) == [1, 2]
+    for it in (1, 2):
+        m = seen[it]
+        assert saved[it][1]["eval/success_rate"] == m["eval/success_rate"]  # checkpoint metrics
+        env, policy, skills = policy_env(saved[it][0], lambda _id: motions[0], num_envs=8,
+                                         seed=0, nthread=1)
+        try:
+            rep = evaluate(env, policy, skills,
+                           EvalConfig(episodes=8, num_envs=8, seed=0, tolerance_m=0.5),
+                           wide=False)
+        finally:
+            env.close()
+        assert m["eval/success_rate"] == rep["sr"]
+        assert m["eval/fall_rate"] == rep["fall_rate"]
+        assert m["eval/target_error_m"] == pytest.approx(rep["target_error_mean_m"], abs=1e-9)
+        assert "eval/object_success_rate" not in m  # the forehand has no object rule
+        assert m["eval/seconds"] > 0
+    # some targets hit, some missed: the equality is not 0 == 0 or 1 == 1
+    assert any(0.0 < seen[it]["eval/success_rate"] < 1.0 for it in (1, 2)), seen
+
+
+def test_no_probe_with_zero_episodes_or_interval(library, tmp_path) -> None:
+    skills, motions = library
+    for n, off in enumerate(({"eval_episodes": 0}, {"eval_interval": 0})):
+        seen: list[dict[str, float]] = []
+        run_training(skills, motions, {**QUICK, "iterations": 1, **off}, tmp_path / str(n),
+                     lambda it, m, seen=seen: seen.append(m) is None, lambda p, it, m: None)
+        assert len(seen) == 1 and "reward/total" in seen[0]
+        assert not [k for k in seen[0] if k.startswith("eval/")], off
+
+
+def test_probe_interval_and_final_iteration(library, tmp_path) -> None:
+    skills, motions = library
+    seen: dict[int, dict[str, float]] = {}
+    run_training(skills, motions, {**QUICK, "iterations": 3, "checkpoint_interval": 1,
+                                   "eval_interval": 2, "eval_episodes": 2},
+                 tmp_path, lambda it, m: seen.__setitem__(it, m) is None,
+                 lambda p, it, m: None)
+    assert [it for it in sorted(seen) if "eval/success_rate" in seen[it]] == [2, 3]
+
+
+@pytest.mark.parametrize(("field", "value", "says"), [
+    ("eval_interval", -1, "greater than or equal to 0"),
+    ("eval_interval", 1.5, "integer"),
+    ("eval_episodes", 257, "less than or equal to 256"),
+    ("eval_episodes", -2, "greater than or equal to 0"),
+    ("eval_episodes", "16", "integer"),
+])
+def test_bad_probe_settings_are_refused_naming_the_field(sqlite_server, field, value, says
+                                                         ) -> None:  # type: ignore[no-untyped-def]
+    sid = forehand_skill(sqlite_server, "metrics-forehand")
+    with sqlite_server.client("coach") as c:
+        r = c.post("jobs", json={"kind": "train", "skill_ids": [sid],
+                                 "config": {**QUICK, field: value}})
+    p = problem(r, 422)
+    assert field in p["detail"] and says in p["detail"], p
