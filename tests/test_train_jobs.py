@@ -102,6 +102,13 @@ def test_train_job_streams_metrics_and_stores_checkpoints(sqlite_server, start_w
     ck = torch.load(path, weights_only=True)
     assert ck["iteration"] == 3 and ck["robot"] == "humanoid_racket"
     assert done["progress"] == pytest.approx(1.0)
+    # the deterministic probe at each checkpoint: in its meta, the metrics and the result
+    for c in cks:
+        assert 0.0 <= c["meta"]["eval/success_rate"] <= 1.0, c["meta"]
+    probed = {m["iteration"] for m in items if "eval/success_rate" in m["values"]}
+    assert probed == {2, 3}
+    assert done["result"]["final"]["eval/success_rate"] == last["meta"]["eval/success_rate"]
+    assert "evaluation SR" in done["message"]
 
 
 @pytest.mark.slow

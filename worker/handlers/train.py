@@ -19,6 +19,9 @@ from typing import Any
 
 KIND = "train"
 TB_KIND = "tensorboard"
+# what a checkpoint's meta and the job's final result carry: training and evaluation figures
+SUMMARY_METRICS = ("success_rate", "target_error_m", "reward/total", "episode_return",
+                   "eval/success_rate", "eval/target_error_m", "eval/fall_rate")
 
 
 def _fetch(ctx, skill_ids: list[int]) -> tuple[list, list]:
@@ -117,10 +120,15 @@ def run(ctx) -> dict[str, Any]:
         ctx.progress(0.0, init_message(info))
         ctx.flush_progress()
 
+    probed: dict[str, float] = {}
+
     def on_iteration(it: int, metrics: dict[str, float]) -> bool:
         ctx.log_metrics(it, {k: v for k, v in metrics.items() if math.isfinite(v)})
         sr = metrics.get("success_rate")
-        msg = f"iteration {it}/{total}" + (f", SR {sr:.2f}" if sr is not None else "")
+        msg = f"iteration {it}/{total}" + (f", training SR {sr:.2f}" if sr is not None else "")
+        probed.update({k: v for k, v in metrics.items() if k == "eval/success_rate"})
+        if probed:  # the latest deterministic probe's figure (every eval_interval iterations)
+            msg += f", evaluation SR {probed['eval/success_rate']:.2f}"
         ctx.progress(it / total, msg)
         ctx.flush_progress()  # also fetches the cancel flag
         return not ctx.cancelled()
@@ -129,7 +137,7 @@ def run(ctx) -> dict[str, Any]:
 
     def on_checkpoint(path: Path, it: int, metrics: dict[str, float]) -> None:
         meta = {"iteration": it, "robot": cfg["robot"], "skill_ids": list(ctx.skill_ids)}
-        for k in ("success_rate", "target_error_m", "reward/total"):
+        for k in SUMMARY_METRICS:
             if k in metrics and math.isfinite(metrics[k]):
                 meta[k] = metrics[k]
         ctx.upload_artifact(path, "checkpoint", path.name, meta=meta)
@@ -145,7 +153,6 @@ def run(ctx) -> dict[str, Any]:
         raise JobFailed(str(exc)) from exc
     upload_logs(ctx, result["iterations"], sent)  # the writer is closed: the files are complete
     final = {k: v for k, v in result.pop("final_metrics").items() if math.isfinite(v)}
-    result["final"] = {k: final[k] for k in ("success_rate", "target_error_m", "reward/total",
-                                             "episode_length_s", "env_steps_per_s")
-                       if k in final}
+    result["final"] = {k: final[k] for k in (*SUMMARY_METRICS, "episode_length_s",
+                                             "env_steps_per_s") if k in final}
     return result
