@@ -216,7 +216,9 @@ def viewer_replays_stored_rollout(studio, job_id: int, ck: dict, stored: dict) -
                  sign_in(studio.viewer, r.json()["token"]), studio.base)
     try:
         tab.show()
-        assert tab.control("Run rollout")["props"]["disabled"] is True
+        # the role's controls are set once the tab has its session (a moment after show)
+        wait_until(lambda: tab.control("Run rollout")["props"]["disabled"] is True, 30,
+                   "a viewer's Run rollout disabled")
         assert tab.control("Replay stored rollout")["props"]["disabled"] is False
         tab.set_value("Training job", f"#{job_id} succeeded")
         time.sleep(0.5)
