@@ -112,12 +112,26 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "compile": ("c", False), "solver": ("s", None), "eval_episodes": ("ev", 128),
     "reward_mode": ("", "hoi"), "root": ("", None), "reward_window": ("w", None),
     "target_reward": ("", "closest"), "target_shift": ("sh", None),
+    "probe_every": ("pe", 100), "probe_episodes": ("pep", 32),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
 # terms replaced (skills.env.config.default_rewards' docstring), paid at every window frame
 PER_FRAME_TERMS = {"target_pos": (10.0, 0.3), "target_pos_fine": (20.0, 0.05)}
 TRACKED = ("skills", "app", "benchmarks")  # the code a result depends on (``dirty``)
+
+
+def to_success(history: list[dict[str, Any]], samples_per_iteration: int,
+               sr: float = 0.8) -> dict[str, Any]:
+    """Sample efficiency: the first probe (deterministic evaluation during training) at SR
+    ``sr`` or above, as iterations, env-steps (samples) and wall-clock minutes; None where no
+    probe reached it."""
+    for h in history:
+        if h.get("eval/success_rate", -1.0) >= sr:
+            it = int(h["iteration"])
+            return {"to_sr08_iterations": it, "to_sr08_env_steps": it * samples_per_iteration,
+                    "to_sr08_minutes": float(h["wall_s"]) / 60.0}
+    return {"to_sr08_iterations": None, "to_sr08_env_steps": None, "to_sr08_minutes": None}
 
 
 def git_commit(root: Path = ROOT) -> tuple[str, bool]:
@@ -242,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
+    p.add_argument("--probe-every", type=int, default=100, metavar="N",
+                   help="the deterministic evaluation probe (skills.train.probe) every N "
+                        "iterations into the history (eval/*: the curve to SR 0.8); 0: none")
+    p.add_argument("--probe-episodes", type=int, default=32,
+                   help="the probe's goal-region targets")
     p.add_argument("--reward-mode", choices=["additive", "hoi"], default="hoi",
                    help="object skills: the reward mode (EnvConfig via with_object)")
     p.add_argument("--root", choices=["fixed", "floating"], default=None,
@@ -296,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     from skills.robots import get_robot
     from skills.train.checkpoint import load_policy
     from skills.train.config import PPOConfig
+    from skills.train.probe import Probe
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
@@ -338,8 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     minutes = args.minutes
     budget = float("inf") if minutes is None else minutes * 60.0
     max_iterations = args.iterations if args.iterations is not None else float("inf")
+    probe = (Probe(robot, [skill], [motion], cfg, args.probe_episodes)
+             if args.probe_every > 0 else None)
     while time.perf_counter() - t0 < budget and trainer.iteration < max_iterations:
         m = trainer.iterate()
+        if probe is not None and trainer.iteration % args.probe_every == 0:
+            m.update(trainer.probe(probe))  # its seconds count in the wall clock
         m["wall_s"] = time.perf_counter() - t0
         m["iteration"] = trainer.iteration
         history.append(m)
@@ -351,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
     ckpt = trainer.save(out / f"{stem}.pt")
     trainer.close()
+    if probe is not None:
+        probe.close()
 
     # deterministic evaluation of the final policy (no randomisation)
     policy, env_cfg = load_policy(ckpt)
@@ -381,6 +407,7 @@ def main(argv: list[str] | None = None) -> int:
                              "weight": cfg.rewards[k].weight, **cfg.rewards[k].params}
                          for k in ("target_pos", "target_pos_fine") if k in cfg.rewards},
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
+        **to_success(history, args.num_envs * args.steps_per_env),
         "eval_object_success_rate": report.get("object_success_rate"),
         "object_rule": skill.object.success, "reward_mode": args.reward_mode,
         "root": cfg.root,
@@ -402,17 +429,27 @@ def main(argv: list[str] | None = None) -> int:
 
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
     w = [h["wall_s"] / 60 for h in history]
-    ax[0].plot(w, [h.get("success_rate", float("nan")) for h in history])
-    ax[0].set_title("training success rate (recent motions)")
-    ax[1].plot(w, [100 * h.get("target_error_m", float("nan")) for h in history])
-    ax[1].set_title("target error at contact (cm)")
+    probed = [h for h in history if "eval/success_rate" in h]
+    pw = [h["wall_s"] / 60 for h in probed]
+    ax[0].plot(w, [h.get("success_rate", float("nan")) for h in history],
+               label="training (stochastic, randomised)")
+    ax[0].plot(pw, [h["eval/success_rate"] for h in probed], "o-", color="tab:red",
+               label="evaluation probe (deterministic)")
+    ax[0].set_title("success rate")
+    ax[0].legend()
+    ax[1].plot(w, [100 * h.get("target_error_m", float("nan")) for h in history],
+               label="training")
+    ax[1].plot(pw, [100 * h.get("eval/target_error_m", float("nan")) for h in probed], "o-",
+               color="tab:red", label="evaluation probe")
+    ax[1].set_title("target error (cm)")
+    ax[1].legend()
     ax[2].plot(w, [h.get("fall_rate", float("nan")) for h in history], label="fall rate")
     main_reward = "reward/hoi" if "reward/hoi" in history[-1] else "reward/body_pos"
     ax[2].plot(w, [h.get(main_reward, float("nan")) for h in history], label=main_reward)
     if skill.object.success != "none":
         ax[0].plot(w, [h.get("object_success_rate", float("nan")) for h in history],
                    label=f"{skill.object.success} rule")
-        ax[0].legend()
+        ax[0].legend()  # again, with the rule
     ax[2].legend()
     for a in ax:
         a.set_xlabel("wall-clock minutes")

@@ -152,11 +152,22 @@ def _converged(r: dict[str, Any]) -> str:
     return "never" if it is None else str(it)
 
 
+def _to_sr08(r: dict[str, Any]) -> str:
+    """Sample efficiency: env-steps (millions) and minutes to the first evaluation probe at
+    SR >= 0.8 (bench_learning ``to_success``); "not reached", or "-" for runs without probes."""
+    s = r["summary"]
+    if "to_sr08_env_steps" not in s:
+        return "-"
+    if s["to_sr08_env_steps"] is None:
+        return "not reached"
+    return f"{s['to_sr08_env_steps'] / 1e6:.1f} M / {float(s['to_sr08_minutes']):.1f} min"
+
+
 def columns(name: str) -> list[Column]:
     """The table's columns (header, cell of a result)."""
     if name == "learning":
         head, tail = _base(None)
-        return head + tail + [FALLS]
+        return head + tail + [FALLS, ("to SR 0.8 (env-steps / wall)", _to_sr08)]
     if name == "window-ablation":
         head, tail = _base("reward_window")
         return head + [("window (frames)", _width)] + tail + CONTACT + [FALLS]

@@ -160,3 +160,20 @@ def test_the_readme_tables_are_regenerated_from_the_result_files(study: Path, tm
 def test_an_ablation_needs_a_budget():
     with pytest.raises(SystemExit, match="budget"):
         bench_ablation.main(["--study", "window"])
+
+
+def test_sample_efficiency_is_the_first_probe_at_sr_08():
+    """Env-steps and wall-clock to SR 0.8 come from the evaluation probe, not the training
+    curve, and from the first probe that reaches it."""
+    history = [{"iteration": 100, "wall_s": 60.0, "success_rate": 0.9,
+                "eval/success_rate": 0.5},
+               {"iteration": 150, "wall_s": 90.0, "success_rate": 0.95},
+               {"iteration": 200, "wall_s": 120.0, "eval/success_rate": 0.81},
+               {"iteration": 300, "wall_s": 180.0, "eval/success_rate": 0.9}]
+    got = bench_learning.to_success(history, samples_per_iteration=128 * 24)
+    assert got == {"to_sr08_iterations": 200, "to_sr08_env_steps": 200 * 128 * 24,
+                   "to_sr08_minutes": 2.0}
+    assert bench_learning.to_success(history[:2], 3072)["to_sr08_env_steps"] is None
+    row = {"summary": got}
+    assert tables._to_sr08(row) == "0.6 M / 2.0 min"
+    assert tables._to_sr08({"summary": {}}) == "-"
