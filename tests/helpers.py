@@ -275,3 +275,15 @@ def problem(resp: httpx.Response, status: int) -> dict[str, Any]:
     body = resp.json()
     assert body["status"] == status and body["title"] and isinstance(body["detail"], str), body
     return body
+
+
+def example_library(name: str, skill_id: int, motion_id: int) -> tuple[list[Any], list[Any]]:
+    """A bundled example as a one-skill library (skills, motions) with the ids a stored skill
+    would carry: what a training run or a checkpoint's evaluation needs."""
+    from dataclasses import replace
+
+    from skills.examples.library import get_example
+
+    ex = get_example(name)
+    motion = ex.motion()
+    return [replace(ex.skill(motion), id=skill_id, motion_id=motion_id)], [motion]

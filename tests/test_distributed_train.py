@@ -11,16 +11,15 @@ from __future__ import annotations
 
 import os
 import signal
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import torch
 
 from skills.evaluate import EvalConfig, evaluate, policy_env
-from skills.examples.library import get_example
 from skills.train.distributed import RankFailed, run_distributed
 from skills.train.job import TB_DIR, run_training
+from tests.helpers import example_library
 
 CONFIG = {"robot": "humanoid_racket", "num_envs": 8, "seed": 5, "root": "fixed",
           "action_mode": "residual", "nthread": 1, "iterations": 2, "checkpoint_interval": 1,
@@ -31,9 +30,7 @@ CONFIG = {"robot": "humanoid_racket", "num_envs": 8, "seed": 5, "root": "fixed",
 
 @pytest.fixture(scope="module")
 def library():
-    ex = get_example("example-forehand")
-    motion = ex.motion()
-    return [replace(ex.skill(motion), id=101, motion_id=7)], [motion]
+    return example_library("example-forehand", skill_id=101, motion_id=7)
 
 
 @pytest.fixture(scope="module")

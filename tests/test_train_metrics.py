@@ -10,7 +10,6 @@ About 30 s on 2 cores.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -18,14 +17,13 @@ import torch
 
 from skills.env.config import EnvConfig
 from skills.evaluate import EvalConfig, evaluate, policy_env
-from skills.examples.library import get_example
 from skills.robots import get_robot
 from skills.train.checkpoint import load_policy
 from skills.train.config import PPOConfig
 from skills.train.job import run_training
 from skills.train.probe import deterministic_policy
 from skills.train.runner import Trainer
-from tests.helpers import problem
+from tests.helpers import example_library, problem
 from tests.test_train_budget import forehand_skill
 
 STEPS = 16
@@ -40,9 +38,7 @@ QUICK = {"robot": "humanoid_racket", "num_envs": 8, "seed": 3, "action_mode": "r
 
 @pytest.fixture(scope="module")
 def library():
-    ex = get_example("example-forehand")
-    motion = ex.motion()
-    return [replace(ex.skill(motion), id=21, motion_id=4)], [motion]
+    return example_library("example-forehand", skill_id=21, motion_id=4)
 
 
 @pytest.fixture(scope="module")
