@@ -52,6 +52,19 @@ PRESET_LIST: tuple[Preset, ...] = (
                     "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
            "About 15 min on 2 CPU cores; upper body only (the pelvis is pinned). Measured on "
            "the forehand (3 seeds): evaluation SR 0.93-0.97, target error 3.5-4.5 cm."),
+    # the settings of the floating-base kick benchmark (benchmarks/RESULTS-train.md, "The
+    # kick's accuracy"): balance is learned, aiming at the target is not yet
+    Preset("CPU 60 min, whole body (floating base)",
+           {"iterations": 100_000, "max_minutes": 60.0, "num_envs": 128, "root": "floating",
+            "action_mode": "residual", "residual_action_scale": 0.2, "compile": True,
+            "solver_iterations": 10, "solver_ls_iterations": 20, "checkpoint_interval": 250,
+            "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
+                    "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
+           "60 min on 2 CPU cores (the time budget; about 5600 iterations), whole body on a "
+           "floating base. Measured on the kick (1 seed): the robot keeps its balance (100 % "
+           "of the motion survived, 3 % falls from 1 s before the window), but it aims poorly: "
+           "SR 0.39, target error 11.5 cm (the body drifts ~10 cm from the reference before "
+           "the window)."),
     Preset("full",
            {"iterations": 3000, "num_envs": 64, "action_mode": "default",
             "checkpoint_interval": 100},
@@ -364,7 +377,7 @@ class TrainPanel:
         self.preset.on_update(g(lambda _e: self._show_preset()))
         self.budget = gui.add_number("Time budget (min)", initial_value=0.0, min=0.0,
                                      max=MAX_BUDGET_MIN, step=1.0,
-                                     hint="0: the preset's iterations, no time limit")
+                                     hint="0: the preset's own iterations and budget")
         self.start_from = gui.add_dropdown("Start from checkpoint", options=(NONE,))
         self._starts: dict[str, dict[str, Any]] = {}
         self._warned: tuple[Any, ...] | None = None  # the launch a warning was shown for
