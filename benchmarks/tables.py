@@ -163,11 +163,24 @@ def _to_sr08(r: dict[str, Any]) -> str:
     return f"{s['to_sr08_env_steps'] / 1e6:.1f} M / {float(s['to_sr08_minutes']):.1f} min"
 
 
+LR_FLOOR = 1.01e-5  # rsl-rl's adaptive schedule floor (1e-5) and a rounding margin
+
+
+def _lr_floor(r: dict[str, Any]) -> str:
+    """The share of iterations whose learning rate sat at the adaptive schedule's floor: a
+    run stuck there barely learns (the kick before desired_kl 0.05)."""
+    lrs = [float(h["learning_rate"]) for h in r["history"] if "learning_rate" in h]
+    return "-" if not lrs else f"{sum(lr <= LR_FLOOR for lr in lrs) / len(lrs):.0%}"
+
+
 def columns(name: str) -> list[Column]:
     """The table's columns (header, cell of a result)."""
     if name == "learning":
         head, tail = _base(None)
-        return head + tail + [FALLS, ("to SR 0.8 (env-steps / wall)", _to_sr08)]
+        survival: Column = ("survival", lambda r: _f(r["summary"].get("survival_fraction"),
+                                                     ".2f"))
+        return head + tail + [FALLS, survival, ("LR at floor", _lr_floor),
+                              ("to SR 0.8 (env-steps / wall)", _to_sr08)]
     if name == "window-ablation":
         head, tail = _base("reward_window")
         return head + [("window (frames)", _width)] + tail + CONTACT + [FALLS]

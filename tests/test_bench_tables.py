@@ -21,7 +21,7 @@ import bench_ablation  # noqa: E402
 import bench_learning  # noqa: E402
 import tables  # noqa: E402
 
-OLD_RESULT = ROOT / "benchmarks" / "results" / "forehand-residual-8d5fd78-seed0.json"
+OLD_RESULT = ROOT / "benchmarks" / "results" / "forehand-residual-1a1db27-seed1.json"
 
 
 def _settings(**kw) -> dict:  # noqa: ANN003
@@ -177,3 +177,18 @@ def test_sample_efficiency_is_the_first_probe_at_sr_08():
     row = {"summary": got}
     assert tables._to_sr08(row) == "0.6 M / 2.0 min"
     assert tables._to_sr08({"summary": {}}) == "-"
+
+
+def test_the_learning_rate_floor_share_comes_from_the_history():
+    """A run whose adaptive learning rate sat at rsl-rl's 1e-5 floor shows it (the kick's
+    cause), one that moved does not."""
+    stuck = {"history": [{"learning_rate": 1e-5}] * 3 + [{"learning_rate": 3e-4}]}
+    assert tables._lr_floor(stuck) == "75%"
+    assert tables._lr_floor({"history": [{"learning_rate": 2e-4}]}) == "0%"
+    assert tables._lr_floor({"history": []}) == "-"
+
+
+def test_the_readme_tables_match_the_committed_result_files():
+    """README.md's marked tables are what benchmarks/tables.py makes of benchmarks/results:
+    a result added without regenerating them (or a table edited by hand) fails here."""
+    assert tables.main(["--check"]) == 0
