@@ -112,13 +112,28 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "compile": ("c", False), "solver": ("s", None), "eval_episodes": ("ev", 128),
     "reward_mode": ("", "hoi"), "root": ("", None), "reward_window": ("w", None),
     "target_reward": ("", "closest"), "target_shift": ("sh", None),
-    "probe_every": ("pe", 100), "probe_episodes": ("pep", 32),
+    "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
 # terms replaced (skills.env.config.default_rewards' docstring), paid at every window frame
 PER_FRAME_TERMS = {"target_pos": (10.0, 0.3), "target_pos_fine": (20.0, 0.05)}
 TRACKED = ("skills", "app", "benchmarks")  # the code a result depends on (``dirty``)
+
+
+def reward_settings(items: list[str]) -> dict[str, float]:
+    """``["anchor_pos_std=0.1"]`` as the flat reward settings of a train config."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not key.strip():
+            raise SystemExit(f"--reward {item!r}: expected SETTING=NUMBER "
+                             "(e.g. anchor_pos_std=0.1)")
+    return out
 
 
 def to_success(history: list[dict[str, Any]], samples_per_iteration: int,
@@ -256,6 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
+    p.add_argument("--reward", action="append", default=None, metavar="SETTING=VALUE",
+                   help="a reward setting as a train job's \"rewards\" takes it "
+                        "(anchor_pos_std=0.1, target_pos_weight=60); repeatable")
     p.add_argument("--probe-every", type=int, default=100, metavar="N",
                    help="the deterministic evaluation probe (skills.train.probe) every N "
                         "iterations into the history (eval/*: the curve to SR 0.8); 0: none")
@@ -308,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from skills.env.config import EnvConfig, with_object
+    from skills.env.config import EnvConfig, apply_reward_overrides, with_object
     from skills.evaluate import EvalConfig, evaluate
     from skills.examples.library import get_example
     from skills.goals import InteractionWindow
@@ -341,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--target-reward per-frame: the {args.reward_mode} reward mode "
                              "has no target_pos term to replace")
         per_frame_rewards(cfg.rewards)
+    if args.reward:
+        apply_reward_overrides(cfg.rewards, reward_settings(args.reward))
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
     if args.solver is not None:
