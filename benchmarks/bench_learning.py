@@ -136,6 +136,28 @@ def reward_settings(items: list[str]) -> dict[str, float]:
     return out
 
 
+HISTORY_EVERY = 8  # result files keep every this many iterations (and every probe, the last)
+
+
+def thin_history(history: list[dict[str, Any]], every: int = HISTORY_EVERY
+                 ) -> list[dict[str, Any]]:
+    """The rows a result file keeps: a 60-minute run has ~5600 iterations of ~40 metrics
+    (6 MB of JSON); every ``every``-th iteration, each evaluation probe and the last row
+    draw the same curves."""
+    return [h for i, h in enumerate(history)
+            if i % every == every - 1 or "eval/success_rate" in h or i == len(history) - 1]
+
+
+LR_FLOOR = 1.01e-5  # rsl-rl's adaptive schedule floor (1e-5) and a rounding margin
+
+
+def lr_at_floor_share(history: list[dict[str, Any]]) -> float | None:
+    """The share of iterations whose learning rate sat at the adaptive schedule's floor, over
+    the whole run (the file keeps a thinned history): a run stuck there barely learns."""
+    lrs = [float(h["learning_rate"]) for h in history if "learning_rate" in h]
+    return sum(lr <= LR_FLOOR for lr in lrs) / len(lrs) if lrs else None
+
+
 def to_success(history: list[dict[str, Any]], samples_per_iteration: int,
                sr: float = 0.8) -> dict[str, Any]:
     """Sample efficiency: the first probe (deterministic evaluation during training) at SR
@@ -428,6 +450,7 @@ def main(argv: list[str] | None = None) -> int:
                          for k in ("target_pos", "target_pos_fine") if k in cfg.rewards},
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
         **to_success(history, args.num_envs * args.steps_per_env),
+        "lr_at_floor_share": lr_at_floor_share(history),
         "eval_object_success_rate": report.get("object_success_rate"),
         "object_rule": skill.object.success, "reward_mode": args.reward_mode,
         "root": cfg.root,
@@ -439,7 +462,9 @@ def main(argv: list[str] | None = None) -> int:
         "solver": [cfg.solver_iterations, cfg.solver_ls_iterations],
     }
     result = out / f"{stem}.json"
-    result.write_text(json.dumps({"summary": summary, "history": history}, indent=1))
+    result.write_text(json.dumps({"summary": summary, "history": thin_history(history),
+                                  "history_note": f"every {HISTORY_EVERY}th iteration, each "
+                                                  "probe and the last"}, indent=1))
     print(json.dumps(summary, indent=1))
 
     import matplotlib

@@ -163,14 +163,14 @@ def _to_sr08(r: dict[str, Any]) -> str:
     return f"{s['to_sr08_env_steps'] / 1e6:.1f} M / {float(s['to_sr08_minutes']):.1f} min"
 
 
-LR_FLOOR = 1.01e-5  # rsl-rl's adaptive schedule floor (1e-5) and a rounding margin
-
-
 def _lr_floor(r: dict[str, Any]) -> str:
     """The share of iterations whose learning rate sat at the adaptive schedule's floor: a
-    run stuck there barely learns (the kick before desired_kl 0.05)."""
-    lrs = [float(h["learning_rate"]) for h in r["history"] if "learning_rate" in h]
-    return "-" if not lrs else f"{sum(lr <= LR_FLOOR for lr in lrs) / len(lrs):.0%}"
+    run stuck there barely learns (the kick before desired_kl 0.05). From the summary (the
+    whole run) where it has it, else from the history the file keeps."""
+    share = r["summary"].get("lr_at_floor_share")
+    if share is None:
+        share = bench_learning.lr_at_floor_share(r["history"])
+    return "-" if share is None else f"{share:.0%}"
 
 
 def columns(name: str) -> list[Column]:

@@ -182,10 +182,10 @@ def test_sample_efficiency_is_the_first_probe_at_sr_08():
 def test_the_learning_rate_floor_share_comes_from_the_history():
     """A run whose adaptive learning rate sat at rsl-rl's 1e-5 floor shows it (the kick's
     cause), one that moved does not."""
-    stuck = {"history": [{"learning_rate": 1e-5}] * 3 + [{"learning_rate": 3e-4}]}
+    stuck = {"summary": {}, "history": [{"learning_rate": 1e-5}] * 3 + [{"learning_rate": 3e-4}]}
     assert tables._lr_floor(stuck) == "75%"
-    assert tables._lr_floor({"history": [{"learning_rate": 2e-4}]}) == "0%"
-    assert tables._lr_floor({"history": []}) == "-"
+    assert tables._lr_floor({"summary": {}, "history": [{"learning_rate": 2e-4}]}) == "0%"
+    assert tables._lr_floor({"summary": {}, "history": []}) == "-"
 
 
 def test_the_readme_tables_match_the_committed_result_files():
