@@ -148,12 +148,11 @@ def thin_history(history: list[dict[str, Any]], every: int = HISTORY_EVERY
             if i % every == every - 1 or "eval/success_rate" in h or i == len(history) - 1]
 
 
-LR_FLOOR = 1.01e-5  # rsl-rl's adaptive schedule floor (1e-5) and a rounding margin
-
-
 def lr_at_floor_share(history: list[dict[str, Any]]) -> float | None:
     """The share of iterations whose learning rate sat at the adaptive schedule's floor, over
     the whole run (the file keeps a thinned history): a run stuck there barely learns."""
+    from skills.train.config import LR_FLOOR
+
     lrs = [float(h["learning_rate"]) for h in history if "learning_rate" in h]
     return sum(lr <= LR_FLOOR for lr in lrs) / len(lrs) if lrs else None
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+# rsl-rl's adaptive schedule never goes below 1e-5; a learning rate at or under this (with a
+# rounding margin) sat at that floor, where a run barely learns (too small a desired_kl)
+LR_FLOOR = 1.01e-5
+
 
 @dataclass
 class PPOConfig:

@@ -25,6 +25,7 @@ from app.services import jobs as jobs_service
 from app.services.filenames import base_name, newest_per_name
 from app.viewer import data
 from app.viewer.plausibility import floating_warning
+from skills.train.config import LR_FLOOR
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,6 @@ MAX_BUDGET_MIN = 7 * 24 * 60.0  # what the train config accepts (a week)
 PROGRESS, REWARDS, DIAGNOSTICS = "Training progress", "Reward terms", "Diagnostics"
 TRAIN_LABEL = "training (stochastic, randomised)"
 EVAL_LABEL = "evaluation (deterministic, as Evaluate)"
-LR_FLOOR = 1.01e-5  # the adaptive schedule's floor (1e-5) and a rounding margin
 LR_WINDOW = 100  # iterations the learning-rate warning looks back over
 SR_GAP = 0.2  # training SR this far below the evaluation SR gets explained
 
