@@ -50,13 +50,55 @@ TASKS = {
                         "success": "pickup"},
     "ballplay-layup": {"clip": "031_015pickle_layup_001_001.pt", "root": "floating",
                        "success": "layup"},
+    # a whole-body skill from a phone video (target: survives >= 80 % of its motion with
+    # <= 10 % falls and SR >= 0.5 within 60 min on 2 cores)
+    "dancer": {"video": "dancer_600x600_20fps.mp4", "root": "floating"},
 }
+
+
+def shared_data() -> Path:
+    import os
+
+    return Path(os.environ.get("STUDIO_SHARED_DATA", ROOT.parent / "shared" / "data"))
+
+
+def video_skill(video: str):
+    """A video of the shared data reconstructed onto the humanoid as the reconstruct job does
+    (MediaPipe pose, retargeting), marked as a coach marks a leg kick of a dance: the foot
+    that rises highest, its highest frame the contact, a window of 0.1 s either side."""
+    import mujoco
+    import numpy as np
+
+    from skills.kinematics import qpos_trajectory, robot_model
+    from skills.pose import reconstruct_track
+    from skills.retarget import retarget
+    from skills.robots import get_robot
+    from skills.skill import build_skill
+
+    robot = get_robot("humanoid")
+    track, _ = reconstruct_track(shared_data() / "video" / video)
+    motion = retarget(track, robot).motion
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    height = np.zeros((len(q), len(robot.foot_sites)))
+    for t, qt in enumerate(q):
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(model, data)
+        height[t] = [data.site_xpos[model.site(s).id][2] for s in robot.foot_sites]
+    frame, foot = np.unravel_index(int(np.argmax(height)), height.shape)
+    half = max(2, int(round(0.1 * motion.fps)))
+    window = [max(0, int(frame) - half), min(motion.num_frames - 1, int(frame) + half)]
+    link = robot.foot_sites[int(foot)]  # the foot site is named for its foot body
+    skill = build_skill(f"dancer-{link}", robot, motion,
+                        {"link": link, "contact_frame": int(frame), "window": window})
+    return robot, skill, motion
 
 
 def ballplay_skill(clip: str, success: str):
     """A BallPlay-M clip of the shared data imported onto the humanoid as a coach would:
     the importer's motion, its ball, and the window around the first hand-ball contact."""
-    import os
 
     import numpy as np
 
@@ -64,8 +106,8 @@ def ballplay_skill(clip: str, success: str):
     from skills.robots import get_robot
     from skills.skill import build_skill
 
-    data = Path(os.environ.get("STUDIO_SHARED_DATA", ROOT.parent / "shared" / "data"))
-    motion = import_motion_file(data / "ballplay" / clip, "ballplay_pt", "humanoid").motion
+    motion = import_motion_file(shared_data() / "ballplay" / clip, "ballplay_pt",
+                                "humanoid").motion
     on = np.flatnonzero(motion.contact[:, 0] > 0.5)
     first = int(on[0]) if len(on) else motion.num_frames // 2
     half = max(2, int(round(0.1 * motion.fps)))
@@ -360,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
     task = TASKS[args.task]
     if "clip" in task:
         robot, skill, motion = ballplay_skill(task["clip"], task["success"])
+    elif "video" in task:
+        robot, skill, motion = video_skill(task["video"])
     else:
         ex = get_example(task["example"])
         motion = ex.motion()
