@@ -53,7 +53,35 @@ TASKS = {
     # a whole-body skill from a phone video (target: survives >= 80 % of its motion with
     # <= 10 % falls and SR >= 0.5 within 60 min on 2 cores)
     "dancer": {"video": "dancer_600x600_20fps.mp4", "root": "floating"},
+    # the G1 (targets: fixed root SR >= 0.9, GSR >= 0.7, < 3 cm within 20 min; floating
+    # SR >= 0.6 with <= 10 % falls within 60 min)
+    "g1-throw": {"g1_csv": "throw_g1_30fps.csv", "root": "fixed"},
+    "g1-throw-floating": {"g1_csv": "throw_g1_30fps.csv", "root": "floating"},
 }
+
+
+def g1_throw_skill(csv: str):
+    """The shared G1 recording of a throw, imported as a coach imports it (``g1_csv``), the
+    right hand marked at the release (its fastest frame), a window of 0.1 s either side."""
+    import numpy as np
+
+    from skills.importers import import_motion_file
+    from skills.kinematics import qpos_trajectory, site_positions
+    from skills.robots import get_robot
+    from skills.skill import build_skill
+
+    robot = get_robot("g1")
+    motion = import_motion_file(shared_data() / "g1" / csv, "g1_csv", "g1").motion
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    hand = site_positions(robot, q, [robot.interaction_links["right_hand"]])[:, 0]
+    speed = np.linalg.norm(np.diff(hand, axis=0), axis=1)
+    frame = int(np.argmax(speed)) + 1
+    half = max(2, int(round(0.1 * motion.fps)))
+    window = [max(0, frame - half), min(motion.num_frames - 1, frame + half)]
+    skill = build_skill("g1-throw", robot, motion,
+                        {"link": "right_hand", "contact_frame": frame, "window": window})
+    return robot, skill, motion
 
 
 def shared_data() -> Path:
@@ -404,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
         robot, skill, motion = ballplay_skill(task["clip"], task["success"])
     elif "video" in task:
         robot, skill, motion = video_skill(task["video"])
+    elif "g1_csv" in task:
+        robot, skill, motion = g1_throw_skill(task["g1_csv"])
     else:
         ex = get_example(task["example"])
         motion = ex.motion()

@@ -16,11 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import mink
+import mujoco
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
-from skills.contacts import AIRBORNE, AUTO, PLANTED
+from skills.contacts import AIRBORNE, AUTO, PLANTED, runs
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import (
     joint_qpos_indices,
@@ -29,7 +31,7 @@ from skills.kinematics import (
     robot_model,
 )
 from skills.motion import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, Motion, MotionError
-from skills.retarget import RetargetConfig, solve, trajectory_report
+from skills.retarget import RetargetConfig, floor_model, lowest_point, solve, trajectory_report
 from skills.robots.base import Robot
 
 FEET = {"left": (0,), "right": (1,), "both": (0, 1)}
@@ -190,7 +192,90 @@ def smooth(motion: Motion, robot: Robot, first: int, last: int, window: int) -> 
     smoothed = centre * Rotation.from_rotvec(tangent)
     quat = np.array(motion.root_quat, np.float64)
     quat[sl] = _wxyz(_slerp_to(centre, smoothed, w))
+    root, quat, joints = replant(motion, robot, first, last, root, quat, joints)
     return _splice(motion, robot, first, last, root, quat, joints, dict(motion.meta))
+
+
+PLANTED_HEIGHT_M = 0.015  # a sole this close to the floor, ...
+PLANTED_MIN_FRAMES = 4  # ... this many frames in a row, stands on it
+REPLANT_ITERATIONS = 8
+
+
+def planted_runs(motion: Motion, robot: Robot) -> dict[str, list[tuple[int, int]]]:
+    """Per foot site, the runs of frames on which its sole stands on the floor."""
+    model = floor_model(robot)
+    data = mujoco.MjData(model)
+    q = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
+                        np.asarray(motion.root_quat, np.float64),
+                        np.asarray(motion.joint_pos, np.float64))
+    soles = {s: [g for g in range(model.ngeom)
+                 if model.geom_bodyid[g] == model.site_bodyid[model.site(s).id]
+                 and (model.geom_contype[g] or model.geom_conaffinity[g])]
+             for s in robot.foot_sites}
+    down = np.zeros((len(q), len(soles)), bool)
+    for t, qt in enumerate(q):
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(model, data)
+        down[t] = [bool(g) and lowest_point(model, data, g) < PLANTED_HEIGHT_M
+                   for g in soles.values()]
+    return {s: [(a, b) for a, b in runs(down[:, i]) if b - a + 1 >= PLANTED_MIN_FRAMES]
+            for i, s in enumerate(soles)}
+
+
+def replant(motion: Motion, robot: Robot, first: int, last: int, root: np.ndarray,
+            quat: np.ndarray, joints: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smoothing moves the feet: joint angles and root averaged over a window slide a planted
+    foot. Each foot that stands on the floor in ``motion`` is put back, on ``first..last``,
+    at its mean position over that stand (the robot's legs re-solved by IK, the smoothed pose
+    the posture target), so a smoothed range keeps its planted feet planted."""
+    stands = planted_runs(motion, robot)
+    if not any(stands.values()):
+        return root, quat, joints
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    jq = joint_qpos_indices(model, robot.joint_names)
+    q_old = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
+                            np.asarray(motion.root_quat, np.float64),
+                            np.asarray(motion.joint_pos, np.float64))
+    held: dict[str, np.ndarray] = {}  # site -> [T, 3] where it stands (NaN: not standing)
+    for site, rs in stands.items():
+        sid = model.site(site).id
+        pos = np.full((motion.num_frames, 3), np.nan)
+        for a, b in rs:
+            pts = []
+            for t in range(a, b + 1):
+                data.qpos[:] = q_old[t]
+                mujoco.mj_kinematics(model, data)
+                pts.append(data.site_xpos[sid].copy())
+            pos[a:b + 1] = np.mean(pts, axis=0)
+        held[site] = pos
+    q_new = qpos_trajectory(robot, root, quat, joints)
+    config = mink.Configuration(model)
+    feet = {s: mink.FrameTask(s, "site", position_cost=100.0, orientation_cost=0.0)
+            for s in held}
+    # the root keeps its smoothed path: the legs, not the pelvis, reach back to the feet
+    pelvis = mink.FrameTask(robot.root_body, "body", position_cost=50.0, orientation_cost=50.0)
+    posture = mink.PostureTask(model, cost=1.0)
+    limits = [mink.ConfigurationLimit(model)]
+    dt = 1.0 / float(motion.fps)
+    for t in range(first, last + 1):
+        standing = [s for s in held if np.all(np.isfinite(held[s][t]))]
+        if not standing:
+            continue
+        config.update(q_new[t])
+        pelvis.set_target(config.get_transform_frame_to_world(robot.root_body, "body"))
+        posture.set_target(q_new[t])
+        tasks = [pelvis, posture]
+        for s in standing:
+            feet[s].set_target(mink.SE3.from_rotation_and_translation(
+                config.get_transform_frame_to_world(s, "site").rotation(), held[s][t]))
+            tasks.append(feet[s])
+        for _ in range(REPLANT_ITERATIONS):
+            vel = mink.solve_ik(config, tasks, dt, "daqp", damping=1e-3, limits=limits)
+            config.integrate_inplace(vel, dt)
+        q_new[t] = config.q
+    return q_new[:, :3], q_new[:, 3:7], q_new[:, jq]
 
 
 def override_mask(num_frames: int, marks: list[dict[str, Any]]) -> np.ndarray:

@@ -117,6 +117,7 @@ class RetargetConfig:
     # a foot not planted keeps its heel and toe this far above the floor: touching the floor
     # unplanted, it would slide (and a policy tracking it slip)
     swing_clearance_m: float = 0.015
+    swing_lift_cost: float = 30.0  # ... lifting it there when its contact ends
     min_keypoint_fraction: float = 0.5  # a frame with fewer trusted keypoints is held
     self_push_iterations: int = 4  # extra steps on a frame that ends with a limb in the body
     self_tolerance_m: float = 0.001  # self-penetration that needs no extra step
@@ -799,6 +800,24 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
             model, geom_pairs=self_pairs, minimum_distance_from_collisions=cfg.self_margin_m,
             collision_detection_distance=0.1))
     fallback = [conf_limit] + ([floor_limit] if foot_geoms and cfg.floor_limit else [])
+    # a foot that is not planted is lifted ``swing_clearance_m`` off the floor (a task: a
+    # collision limit only forbids approaching) and kept there (a limit). The soft heel/toe
+    # targets alone let a sweeping foot drag along the floor: the dancer's toe skims it, and
+    # the reference's foot slid 30 cm on the floor, which a policy's foot would slip through.
+    swing_limits: dict[int, mink.CollisionAvoidanceLimit] = {}
+    swing_tasks: dict[int, SeparationTask] = {}
+    if contact_mask is not None and cfg.floor_limit and cfg.swing_clearance_m > 0:
+        floor_id = model.geom(FLOOR_GEOM).id
+        for i, site in enumerate(robot.foot_sites[:len(HAND_SIDES)]):
+            body = model.site_bodyid[model.site(site).id]
+            sole = [g for g in foot_geoms if model.geom_bodyid[g] == body]
+            if sole:
+                swing_limits[i] = mink.CollisionAvoidanceLimit(
+                    model, geom_pairs=[(sole, [FLOOR_GEOM])],
+                    minimum_distance_from_collisions=cfg.swing_clearance_m,
+                    collision_detection_distance=0.05)
+                swing_tasks[i] = SeparationTask([(floor_id, g) for g in sole],
+                                                cfg.swing_lift_cost, cfg.swing_clearance_m)
     relaxed = 0
     ball_tasks: dict[int, BallSurfaceTask] = {}
     ball_relaxed, ball_task_frames = 0, 0
@@ -952,7 +971,10 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         # (small steps under every limit end in other local minima: an arm the trunk's
         # limit keeps on the wrong side); what that leaves inside the body is pushed out below
         n_iter = cfg.first_frame_iterations if t == first else cfg.iterations
-        limits = conf_limit_list if t == first else [*conf_limit_list, vel_limit]
+        swing = [lim for i, lim in swing_limits.items() if not contact_mask[t, i]]
+        active += [task for i, task in swing_tasks.items() if not contact_mask[t, i]]
+        limits = ([*conf_limit_list, *swing] if t == first
+                  else [*conf_limit_list, *swing, vel_limit])
         step = dt if t == first else dt / n_iter
         is_first = t == first
         for _ in range(n_iter):

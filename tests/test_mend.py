@@ -115,6 +115,37 @@ def test_smooth_reduces_jerk_in_the_range_only(robot, walked):
     assert err.value.field == "window_s"
 
 
+def _stand_skating(robot, motion: Motion, stands: dict, first: int, last: int) -> float:
+    """Mean horizontal motion per frame (m) of each foot site over its stands in the range."""
+    pos = site_positions(robot, qpos_trajectory(robot, motion.root_pos.astype(float),
+                                                motion.root_quat.astype(float),
+                                                motion.joint_pos.astype(float)),
+                         robot.foot_sites)
+    steps = []
+    for i, site in enumerate(robot.foot_sites):
+        for a, b in stands[site]:
+            a, b = max(a, first), min(b, last)
+            if b > a:
+                steps.append(np.linalg.norm(np.diff(pos[a:b + 1, i, :2], axis=0), axis=1))
+    return float(np.concatenate(steps).mean())
+
+
+def test_smooth_keeps_planted_feet_planted(robot, walked):
+    """Averaging joint angles over a window slides a foot that stands on the floor; the
+    smoothed range puts each standing foot back where it stands, still."""
+    _, _, motion = walked
+    noisy = _noisy(robot, motion, seed=1)
+    first, last = 15, 75
+    stands = mend.planted_runs(noisy, robot)
+    assert sum(b - a + 1 for rs in stands.values() for a, b in rs) > 30, stands
+    out = mend.smooth(noisy, robot, first, last, mend.window_frames(noisy.fps, 0.3))
+    before = _stand_skating(robot, noisy, stands, first, last)
+    after = _stand_skating(robot, out, stands, first, last)
+    assert after < 0.001 and after < 0.2 * before, (before, after)
+    inner = slice(first + 5, last - 4)
+    assert _jerk(out.joint_pos[inner]) < 0.5 * _jerk(noisy.joint_pos[inner])
+
+
 def test_smooth_turns_the_root_through_more_than_half_a_turn(robot, walked):
     """A root spinning a whole turn in the range, with q and -q mixed: smoothed in the tangent
     space it keeps turning (closer to the clean spin than the jittered input), unlike any

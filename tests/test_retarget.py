@@ -332,5 +332,9 @@ def test_dancer_video_planted_feet(dancer_track, robot_name):
     # of slack for a sole a hair above the 1 cm the report counts as on the floor)
     assert rep["both_feet_off_frames_while_planted"] <= 1
     assert rep["mean_keypoint_error_m"] < 0.08
+    # a foot that is not planted is lifted off the floor: no sole drags along it (the
+    # dancer's sweeping toe slid a humanoid foot 30 cm over the floor, 5.0 mm/frame on average;
+    # 1.4 measured, 0.3 on the G1)
+    assert rep["foot_skating_mm_per_frame"] <= 2.0
     old = retarget(dancer_track, robot, RetargetConfig(contact_constraints=False)).report
     assert old["self_penetration_max_mm"] > 10 and old["both_feet_off_frames"] > 30
