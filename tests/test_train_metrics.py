@@ -82,6 +82,26 @@ def test_episode_return_is_the_undiscounted_sum_over_the_episode(fixed_run) -> N
     assert seen[1]["episode_return"] != seen[3]["episode_return"]  # reset on done
 
 
+def test_termination_shares_say_which_termination_ended_the_episodes(fixed_run) -> None:
+    """Pinned, nothing is terminated (every episode times out); floating with the anchor's
+    height allowed 0.1 mm off the reference, that termination ends every episode."""
+    trainer, seen = fixed_run
+    names = trainer.env.termination_names
+    assert names and all(seen[1][f"termination/{k}"] == 0.0 for k in names)
+    ex_skills, ex_motions = example_library("example-kick", skill_id=22, motion_id=5)
+    cfg = EnvConfig(num_envs=8, root="floating", action_mode="residual", seed=5, nthread=1)
+    cfg.terminations.terms["anchor_height"].params["threshold"] = 1e-4
+    kick = Trainer(get_robot("humanoid"), ex_skills, ex_motions, cfg, TINY)
+    try:
+        m = kick.iterate()
+        assert kick.env.termination_names == ["end_effector_height", "anchor_height",
+                                              "anchor_ori"]
+        assert m["termination/anchor_height"] == 1.0, m
+        assert 0.0 <= m["termination/anchor_ori"] <= 1.0
+    finally:
+        kick.close()
+
+
 def test_probe_actor_gives_the_checkpoint_policy_actions(fixed_run, tmp_path) -> None:
     trainer, _ = fixed_run
     path = trainer.save(tmp_path / "now.pt")

@@ -142,8 +142,9 @@ TASK_FIELDS: tuple[tuple[str, int, tuple[Any, ...], Any], ...] = (
     ("obj_max_z", F32, (), float("-inf")), ("obj_valid_steps", F32, (), 0.0),
 )
 TERM_MAJOR = ("terms", "episode_sums")
-# state that is not per env (failure bins, goal-block cursors, the step's mean terms)
-GLOBAL_FIELDS = ("bin_fail", "goal_cursor", "term_means")
+# state that is not per env (failure bins, goal-block cursors, the step's mean terms, how many
+# envs each declared termination ended this step)
+GLOBAL_FIELDS = ("bin_fail", "goal_cursor", "term_means", "termination_hits")
 GROUP_DTYPES = (torch.float32, torch.int64, torch.bool)
 
 
@@ -380,8 +381,11 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
     terms = torch.stack(evaluate_terms(c.rewards, ctx))
     weighted = terms * tab["reward_weights"][:, None]
     bad = torch.zeros_like(ctx["in_window"])
-    for hit in evaluate_terms(c.terminations, ctx):
+    hits = evaluate_terms(c.terminations, ctx)
+    for hit in hits:
         bad = bad | hit
+    termination_hits = (torch.stack(hits).sum(dim=1).to(torch.float32) if hits
+                        else st["termination_hits"])
     # the plain distance at the contact time
     t, target_pos, best = ctx["t"], st["target_pos"], ctx["best"]
     dist = torch.sqrt(torch.sum((ctx["link_pos"] - target_pos) ** 2, dim=-1))
@@ -420,7 +424,8 @@ def advance(sens: torch.Tensor, joints: torch.Tensor, st: dict[str, torch.Tensor
     out.update(robot)
     out.update(
         episode_length_buf=episode_length, pause=pause, step_idx=step_idx, hold=hold,
-        terms=terms, term_means=terms.mean(dim=1), episode_sums=st["episode_sums"] + weighted,
+        terms=terms, term_means=terms.mean(dim=1), termination_hits=termination_hits,
+        episode_sums=st["episode_sums"] + weighted,
         step_dist=ctx["step_dist"], min_dist=best, prev_link_pos=ctx["link_pos"],
         contact_dist=contact_dist, contact_seen=contact_seen | at_contact,
         fallen=st["fallen"] | bad, prev_action=st["action"], action=action)

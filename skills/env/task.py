@@ -310,6 +310,7 @@ class TaskEnv(VecEnv):
                                        for g, group in cfg.observations.items())
         self.outcome_terms = tuple(bind(k, t) for k, t in cfg.outcomes.items())
         self.reward_names = [t.name for t in self.reward_terms]
+        self.termination_names = [t.name for t in self.termination_terms]
         if not self.reward_terms:
             raise ValueError("a training environment needs at least one reward term")
         if "actor" not in cfg.observations or "critic" not in cfg.observations:
@@ -332,6 +333,7 @@ class TaskEnv(VecEnv):
         self.num_bins = torch.tensor(nb, device=dev)
         st0["bin_fail"] = torch.zeros(int(sum(nb)), **f32)
         st0["term_means"] = torch.zeros(R, **f32)
+        st0["termination_hits"] = torch.zeros(len(self.termination_terms), **f32)
         self._bin_skill = torch.repeat_interleave(torch.arange(len(nb), device=dev),
                                                   self.num_bins)
         self._bin_last = torch.zeros(int(sum(nb)), dtype=torch.bool, device=dev)
@@ -543,7 +545,8 @@ class TaskEnv(VecEnv):
 
     def __getattr__(self, name: str) -> torch.Tensor:
         """The state by name (``env.step_idx``): a view in which in-place writes land (packed
-        or not), or a global field (``bin_fail``, ``goal_cursor``, ``term_means``)."""
+        or not), or a global field (``bin_fail``, ``goal_cursor``, ``term_means``,
+        ``termination_hits``)."""
         st = self.__dict__.get("_st")
         if st is not None and name in st:
             return st[name]

@@ -8,8 +8,10 @@ iteration count carried on), so ``Trainer.iterate`` runs the same rollout/update
 Metrics of an iteration: ``reward/<term>`` is the term's weighted per-step contribution
 (``weight * step_dt * raw``, what the env adds into the reward: the terms sum to
 ``reward/total``), ``term/<term>`` its raw mean; ``episode_return`` the mean undiscounted
-return of the episodes that ended in it; ``success_rate``, ``fall_rate``, ``target_error_m``
-are over the last decided training motions (stochastic actions, randomised, RSI starts).
+return of the episodes that ended in it, ``termination/<term>`` the share of them that each
+declared termination ended (why a floating-base policy "falls"); ``success_rate``,
+``fall_rate``, ``target_error_m`` are over the last decided training motions (stochastic
+actions, randomised, RSI starts).
 The deterministic evaluation figures ``eval/*`` come from skills.train.probe.
 """
 
@@ -114,6 +116,7 @@ class Trainer:
         weighted_sums = torch.zeros(len(env.reward_names), device=dev)  # what the reward adds
         ep_lengths: list[torch.Tensor] = []
         ep_returns: list[torch.Tensor] = []
+        ended_by = torch.zeros(len(env.termination_names), device=dev)
         rew_sum = torch.zeros((), device=dev)
         steps = self.ppo.num_steps_per_env
         with torch.inference_mode():
@@ -127,6 +130,7 @@ class Trainer:
                 term_sums += means
                 weighted_sums += means * env.reward_weights.to(dev)
                 rew_sum += rewards.mean()
+                ended_by += env.termination_hits.to(dev)
                 self._ep_return += rewards.to(dev)
                 if bool(dones.any()):
                     ep_lengths.append(lengths[dones] + 1)
@@ -148,6 +152,11 @@ class Trainer:
         metrics["reward/total"] = float(rew_sum) / steps
         if ep_returns:  # the episodes that ended this iteration (reset on done)
             metrics["episode_return"] = float(torch.cat(ep_returns).float().mean())
+            # termination/<term>: the share of those episodes that this termination ended
+            # (time-outs and motion ends are the rest; several may end one episode)
+            ended = float(sum(len(r) for r in ep_returns))
+            for k, n in zip(env.termination_names, ended_by.tolist(), strict=True):
+                metrics[f"termination/{k}"] = n / ended
         done = env.pop_completed()
         if done is not None:  # training SR: only motions whose outcome was decided
             done = {k: v[done["decided"]] for k, v in done.items()}
