@@ -11,6 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from skills.grounding import ground_root, lowest_sole
 from skills.importers import import_motion_file
 from skills.importers.ballplay import hand_ball_gap, hand_ball_gaps
 from skills.kinematics import resample, robot_model
@@ -58,10 +59,20 @@ def test_g1_csv_import():
     t = 100
     q_wxyz = Rotation.from_quat(rows[t, 3:7]).as_quat()[[3, 0, 1, 2]]
     assert abs(np.dot(motion.root_quat[t], q_wxyz)) == pytest.approx(1.0, abs=1e-6)
+    # the root as recorded, its height stood on the floor: the soles were up to 16 mm inside
+    # it and 28 mm above it while standing; now none is inside, and standing ones touch it
+    np.testing.assert_allclose(motion.root_pos[:, :2], rows[:, :2], atol=1e-6)
+    assert np.abs(motion.root_pos[:, 2] - rows[:, 2]).max() < 0.03
+    rep = result.report
+    assert rep["sole_penetration_before_mm"] > 10 and rep["sole_hover_before_mm"] > 20
+    assert rep["sole_penetration_after_mm"] < 0.5 and rep["sole_hover_after_mm"] < 6
+    low = lowest_sole(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                      motion.joint_pos.astype(float))
+    assert low.min() > -5e-4 and np.percentile(low, 50) < 0.003
     # a body position against MuJoCo after setting qpos directly
     model = mujoco.MjModel.from_xml_string(robot.mjcf_xml)
     data = mujoco.MjData(model)
-    data.qpos[:3] = rows[t, :3]
+    data.qpos[:3] = motion.root_pos[t]
     data.qpos[3:7] = q_wxyz
     data.qpos[7:] = rows[t, 7:]
     mujoco.mj_kinematics(model, data)
@@ -147,6 +158,26 @@ def test_npz_round_trip_and_robot_check(tmp_path):
 def write_csv(path: Path, rows: np.ndarray) -> Path:
     path.write_text("\n".join(",".join(f"{v:.6f}" for v in r) for r in rows) + "\n")
     return path
+
+
+def test_grounding_keeps_a_jump_in_the_air():
+    """A recorded motion lifted 2 cm with a 20 cm hop in the middle: the standing frames come
+    down onto the floor, the hop keeps its height above them."""
+    need_g1()
+    need_data(G1_CSV)
+    robot = get_robot("g1")
+    rows = np.loadtxt(G1_CSV, delimiter=",")[:60]
+    quat = rows[:, [6, 3, 4, 5]]
+    root, _ = ground_root(robot, rows[:, :3], quat, rows[:, 7:], 30.0)
+    lifted = root.copy()
+    lifted[:, 2] += 0.02
+    hop = np.zeros(60)
+    hop[25:35] = 0.2 * np.sin(np.linspace(0, np.pi, 10))
+    lifted[:, 2] += hop
+    back, rep = ground_root(robot, lifted, quat, rows[:, 7:], 30.0)
+    assert rep["sole_hover_before_mm"] > 15
+    assert np.abs(back[:20, 2] - root[:20, 2]).max() < 0.004
+    assert np.abs(back[28:32, 2] - (root[28:32, 2] + hop[28:32])).max() < 0.01
 
 
 def test_g1_csv_refusals(tmp_path):

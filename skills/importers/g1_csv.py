@@ -1,5 +1,8 @@
 """The G1 CSV layout: per row root position (3), root quaternion x, y, z, w (4) and the 29 G1
-joint angles in the MJCF's joint order (mjlab's csv_to_npz / LAFAN1-on-G1 layout), no header."""
+joint angles in the MJCF's joint order (mjlab's csv_to_npz / LAFAN1-on-G1 layout), no header.
+
+The recorded root height is a state estimate that drifts by centimetres; the importer stands
+the motion on the floor (``skills.grounding``) and reports how far it moved it."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from skills.grounding import ground_root
 from skills.importers import MIN_FRAMES, ImportResult
 from skills.kinematics import motion_from_qpos
 from skills.motion import MotionError
@@ -55,8 +59,10 @@ def import_g1_csv(path: Path, robot: Robot, fps: float | None) -> ImportResult:
                           "expected unit quaternions in x, y, z, w order")
     quat_wxyz = quat_xyzw[:, [3, 0, 1, 2]] / norm[:, None]
     rate = float(fps) if fps is not None else DEFAULT_FPS
-    motion = motion_from_qpos(robot, rate, data[:, :3], quat_wxyz, data[:, 7:],
+    root, grounded = ground_root(robot, data[:, :3], quat_wxyz, data[:, 7:], rate)
+    motion = motion_from_qpos(robot, rate, root, quat_wxyz, data[:, 7:],
                               meta={"source": Path(path).name, "format": "g1_csv"})
     report = {"format": "g1_csv", "frames": motion.num_frames, "fps": rate,
-              "duration_s": motion.duration_s, "max_quat_norm_error": float(np.abs(norm - 1).max())}
+              "duration_s": motion.duration_s, "max_quat_norm_error": float(np.abs(norm - 1).max()),
+              **grounded}
     return ImportResult(motion=motion, report=report)
