@@ -12,7 +12,13 @@ frame:
   robot can do needs little; a root lifted into the air needs the whole weight);
 * whether the reference's centre of mass projects outside the support polygon of the feet on
   the floor (kinematics of the reference);
-* whether feet on the floor slide in the reference (a stance foot must hold).
+* whether feet on the floor slide in the reference (a stance foot must hold);
+* the external force the motion itself needs, robot aside: MuJoCo's inverse dynamics of the
+  reference (contacts off) gives the wrench on the root that moving the whole body this way
+  takes; the part of it that the feet on the floor cannot push (forces inside a friction
+  pyramid at the corners of their soles, by non-negative least squares) is help no controller
+  can supply. The PD tracking's help also counts servos that cannot follow (a fast or deep
+  move at the robot's gains); this one is the motion's physics alone.
 
 The verdict is "yes", "doubtful" or "no" with sentences saying which frames fail and why.
 """
@@ -25,6 +31,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
 from skills.contacts import runs
@@ -59,6 +66,7 @@ class PlausibilityConfig:
     com_margin_m: float = 0.02  # outside the support polygon by more than this
     com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
     foot_half_width_m: float = 0.035  # the support polygon: heel-to-toe, this wide either side
+    friction: float = 0.8  # the feet's friction pyramid for the external-force figure
 
 
 def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
@@ -166,6 +174,68 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     return {"down": down, "slip": speed, "com_out": com_out}
 
 
+def _finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """[T, nv] velocities and accelerations of a qpos trajectory by central differences
+    (``mj_differentiatePos``: the free joint's rotation on the manifold)."""
+    T, dt = len(q), 1.0 / fps
+    qvel = np.zeros((T, model.nv))
+    for t in range(T):
+        a, b = max(0, t - 1), min(T - 1, t + 1)
+        if b > a:
+            mujoco.mj_differentiatePos(model, qvel[t], (b - a) * dt, q[a], q[b])
+    qacc = np.zeros_like(qvel)
+    for t in range(T):
+        a, b = max(0, t - 1), min(T - 1, t + 1)
+        if b > a:
+            qacc[t] = (qvel[b] - qvel[a]) / ((b - a) * dt)
+    return qvel, qacc
+
+
+def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
+                   cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``
+    [T, F] cannot supply: its force / the body weight and its torque / (weight x COM height)
+    (see the module doc). The soles push at their corners on the floor (z = 0)."""
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    T, nq = q.shape
+    qvel, qacc = _finite_qvel_qacc(model, q, float(motion.fps))
+    data = mujoco.MjData(model)
+    root = model.body(robot.root_body).id
+    weight = float(model.body_subtreemass[root]) * GRAVITY
+    data.qpos[:nq] = q[0]
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    height = max(0.3, float(data.subtree_com[root][2]))
+    mu = cfg.friction
+    edges = np.array([[mu * np.cos(a), mu * np.sin(a), 1.0] for a in np.arange(4) * np.pi / 2])
+    edges /= np.linalg.norm(edges, axis=1, keepdims=True)
+    force, torque = np.zeros(T), np.zeros(T)
+    flags = model.opt.disableflags
+    model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    try:
+        for t in range(T):
+            data.qpos[:nq], data.qvel[:], data.qacc[:] = q[t], qvel[t], qacc[t]
+            mujoco.mj_inverse(model, data)
+            p = data.xpos[root]
+            R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
+            wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
+            cols = [np.concatenate([e, np.cross(np.array([c[0], c[1], 0.0]) - p, e)])
+                    for i, s in enumerate(robot.foot_sites) if down[t, i]
+                    for c in _footprint(data, model, robot, s, cfg.foot_half_width_m)
+                    for e in edges]
+            if cols:
+                A = np.array(cols).T
+                x, _ = nnls(A, wrench)
+                wrench = wrench - A @ x
+            force[t] = float(np.linalg.norm(wrench[:3])) / weight
+            torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
+    finally:
+        model.opt.disableflags = flags
+    return force, torque
+
+
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
     """The scene with the training env's PD servos (``add_pd_servos``), built without the
     training environment, whose import costs a second (torch) on every reconstruct job."""
@@ -265,8 +335,10 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     model = sim_model(robot, cfg)
     ref = reference_figures(robot, motion, model, cfg)
     force, torque, mass = simulate_help(robot, motion, cfg)
+    ext_f, ext_t = external_force(robot, motion, model, ref["down"], cfg)
     fps = float(motion.fps)
     n_smooth = max(1, int(round(cfg.smooth_s * fps)))
+    external = np.maximum(_smooth(ext_f, n_smooth), _smooth(ext_t, n_smooth))
     n_bad = max(1, int(round(cfg.min_bad_s * fps)))
     help_ = np.maximum(_smooth(force, n_smooth), _smooth(torque, n_smooth))
     help_ = np.where(np.isfinite(help_), help_, 10.0)  # a simulation that blew up: no help holds
@@ -294,6 +366,16 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     soft = _long_runs((help_ >= cfg.help_doubtful) & ~_mask(hard, len(help_)), n_bad)
     flag("doubtful", soft, f"the root needs {100 * cfg.help_doubtful:.0f}-"
                            f"{100 * cfg.help_no:.0f} % of body weight of help on frames {{frames}}")
+    ext_no = _long_runs(external >= cfg.help_no, n_bad)
+    flag("no", ext_no, f"the motion itself needs up to {100 * float(external.max()):.0f} % of "
+                       "body weight of external force (more than the feet on the floor can "
+                       "push: a centre of mass the feet cannot hold, or a body held up) on "
+                       "frames {frames}")
+    ext_soft = _long_runs((external >= cfg.help_doubtful) & ~_mask(ext_no, len(external)),
+                          n_bad)
+    flag("doubtful", ext_soft, f"the motion itself needs {100 * cfg.help_doubtful:.0f}-"
+                               f"{100 * cfg.help_no:.0f} % of body weight of external force on "
+                               "frames {frames}")
     slide = _long_runs(slip_s >= cfg.slip_no_mps, n_bad)
     flag("no", slide, f"a foot on the floor slides at up to {slip.max():.2f} m/s on frames "
                       "{frames}: a stance foot must hold")
@@ -321,6 +403,9 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
         "root_help_p95": float(np.percentile(help_, 95)),
         "root_force_max": float(force.max()),
         "root_torque_max": float(torque.max()),
+        "external_force_max": float(external.max()),
+        "external_force_mean": float(external.mean()),
+        "external_force_p95": float(np.percentile(external, 95)),
         "foot_slip_max_mps": float(slip.max()),
         "com_outside_max_m": float(com_out.max()),
         "com_outside_frames": int((com_out > cfg.com_margin_m).sum()),

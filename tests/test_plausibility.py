@@ -28,6 +28,7 @@ def test_clean_example_is_plausible(forehand):
     assert r["verdict"] == "yes", r["reasons"]
     assert r["reasons"] == [] and r["frames_failing"] == []
     assert r["root_help_max"] < 0.25
+    assert r["external_force_max"] < 0.1  # its inverse dynamics: the feet push all it needs
     assert r["foot_slip_max_mps"] < 0.05
     assert r["frames_without_foot_on_floor"] == 0
     assert r["mass_kg"] > 10 and r["frames"] == motion.num_frames
@@ -40,6 +41,9 @@ def test_root_in_the_air_is_not(forehand):
     r = check_motion(robot, up)
     assert r["verdict"] == "no"
     assert r["root_help_max"] > 0.9  # the spring carries about the whole weight
+    # with no foot on the floor, the motion itself needs its whole weight held up
+    assert 0.9 < r["external_force_mean"] < 1.1
+    assert any("the motion itself needs" in s for s in r["reasons"])
     assert any("% of body weight of help" in s for s in r["reasons"])
     assert any("no foot touches the floor" in s for s in r["reasons"])
     first, last = r["frames_failing"][0][0], r["frames_failing"][-1][1]
