@@ -26,11 +26,19 @@ CONTACT_GAP_M = 0.03  # a lowest sole this close to the floor (either side) is o
 SMOOTH_S = 0.1  # the correction's Gaussian smoothing (sigma)
 
 
+def soles_by_site(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
+    """Per foot site, the collision geoms of the body that carries it."""
+    out = {}
+    for s in robot.foot_sites:
+        body = int(model.site_bodyid[model.site(s).id])
+        out[s] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
+                  and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    return out
+
+
 def sole_geoms(model: mujoco.MjModel, robot: Robot) -> list[int]:
     """The collision geoms of the bodies that carry the robot's foot sites."""
-    bodies = {int(model.site_bodyid[model.site(s).id]) for s in robot.foot_sites}
-    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
-            and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    return [g for geoms in soles_by_site(model, robot).values() for g in geoms]
 
 
 def lowest_sole(robot: Robot, root_pos: np.ndarray, root_quat: np.ndarray,

@@ -23,6 +23,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
 from skills.contacts import AIRBORNE, AUTO, PLANTED, runs
+from skills.grounding import soles_by_site
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import (
     joint_qpos_indices,
@@ -208,10 +209,7 @@ def planted_runs(motion: Motion, robot: Robot) -> dict[str, list[tuple[int, int]
     q = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
                         np.asarray(motion.root_quat, np.float64),
                         np.asarray(motion.joint_pos, np.float64))
-    soles = {s: [g for g in range(model.ngeom)
-                 if model.geom_bodyid[g] == model.site_bodyid[model.site(s).id]
-                 and (model.geom_contype[g] or model.geom_conaffinity[g])]
-             for s in robot.foot_sites}
+    soles = soles_by_site(model, robot)
     down = np.zeros((len(q), len(soles)), bool)
     for t, qt in enumerate(q):
         data.qpos[:] = qt

@@ -35,6 +35,7 @@ from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
 from skills.contacts import runs
+from skills.grounding import soles_by_site
 from skills.kinematics import qpos_trajectory
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
@@ -67,16 +68,6 @@ class PlausibilityConfig:
     com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
     foot_half_width_m: float = 0.035  # the support polygon: heel-to-toe, this wide either side
     friction: float = 0.8  # the feet's friction pyramid for the external-force figure
-
-
-def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
-    """Collision geoms of each foot site's body."""
-    out = {}
-    for s in robot.foot_sites:
-        body = int(model.site_bodyid[model.site(s).id])
-        out[s] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
-                  and (model.geom_contype[g] or model.geom_conaffinity[g])]
-    return out
 
 
 def _smooth(x: np.ndarray, n: int) -> np.ndarray:
@@ -137,7 +128,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     data = mujoco.MjData(model)
-    feet = _foot_geoms(model, robot)
+    feet = soles_by_site(model, robot)
     floor = model.geom(FLOOR_GEOM).id
     T, F = len(q), len(robot.foot_sites)
     down = np.zeros((T, F), bool)
