@@ -87,6 +87,31 @@ def floor_run() -> Rows:
     return _train(40, desired_kl=1e-7)
 
 
+@pytest.fixture(scope="module")
+def falling_run() -> Rows:
+    """The kick on a floating base with the anchor allowed 0.1 mm off the reference height:
+    every episode is ended by that termination, every motion counts as a fall."""
+    from skills.env.config import EnvConfig
+    from skills.examples.library import get_example
+    from skills.robots import get_robot
+    from skills.train.config import PPOConfig
+    from skills.train.runner import Trainer
+
+    ex = get_example("example-kick")
+    motion = ex.motion()
+    cfg = EnvConfig(num_envs=4, root="floating", action_mode="residual", seed=2, nthread=1)
+    cfg.terminations.terms["anchor_height"].params["threshold"] = 1e-4
+    ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=2, num_mini_batches=2,
+                    actor_hidden_dims=[16], critic_hidden_dims=[16])
+    trainer = Trainer(get_robot(ex.robot), [ex.skill(motion)], [motion], cfg, ppo)
+    rows: Rows = []
+    try:
+        trainer.train(6, lambda it, m: rows.append({"iteration": it, "values": dict(m)}) is None)
+    finally:
+        trainer.close()
+    return rows
+
+
 def test_the_floor_run_really_sits_at_the_learning_rate_floor(default_run, floor_run):
     assert lr_at_floor(default_run) == (0, 40)
     at_floor, n = lr_at_floor(floor_run)
@@ -191,6 +216,17 @@ def test_verdict_explains_a_training_sr_far_below_the_evaluation(default_run):
         in low
     close = verdict(_with_eval(default_run, train_sr, 0.04))
     assert "far below" not in close
+
+
+def test_verdict_names_the_termination_that_ends_most_falling_episodes(default_run,
+                                                                       falling_run):
+    text = verdict(falling_run)
+    assert falling_run[-1]["values"]["fall_rate"] == 1.0
+    assert "**100 % of training motions fall.** Most episodes end by `anchor_height` (100 %" \
+        in text
+    assert "the torso's height leaves the reference's" in text
+    assert "plausibility" in text
+    assert "of training motions fall" not in verdict(default_run)  # pinned: nothing falls
 
 
 def test_every_preset_says_what_to_expect():

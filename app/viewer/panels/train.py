@@ -84,6 +84,14 @@ TRAIN_LABEL = "training (stochastic, randomised)"
 EVAL_LABEL = "evaluation (deterministic, as Evaluate)"
 LR_WINDOW = 100  # iterations the learning-rate warning looks back over
 SR_GAP = 0.2  # training SR this far below the evaluation SR gets explained
+FALLS_WARN = 0.3  # a training fall rate this high gets the termination that ends most episodes
+# what each declared termination (skills.env.config.default_terminations) means to a coach
+TERMINATION_TEXT = {
+    "end_effector_height": "a foot or the interaction link strays too far above or below "
+                           "its reference height",
+    "anchor_height": "the torso's height leaves the reference's (the robot sinks or falls)",
+    "anchor_ori": "the torso tilts away from the reference's tilt (the robot topples)",
+}
 
 
 @dataclass(frozen=True)
@@ -249,6 +257,21 @@ def lr_at_floor(metrics: list[dict[str, Any]], window: int = LR_WINDOW) -> tuple
     return sum(lr <= LR_FLOOR for lr in lrs), len(lrs)
 
 
+def top_termination(metrics: list[dict[str, Any]], window: int = RECENT
+                    ) -> tuple[str, float, int] | None:
+    """(termination, its mean share of the ended episodes, rows averaged) of the
+    ``termination/<term>`` metric with the largest mean over the last ``window`` rows."""
+    rows = [m["values"] for m in metrics[-window:]]
+    keys = sorted({k for v in rows for k in v if k.startswith("termination/")})
+    best = None
+    for k in keys:
+        vals = [float(v[k]) for v in rows if k in v]
+        share = sum(vals) / len(vals)
+        if best is None or share > best[1]:
+            best = (k.split("/", 1)[1], share, len(vals))
+    return best
+
+
 def _outcome(metrics: list[dict[str, Any]], prefix: str, it: int) -> str:
     """"SR 0.95 · target error 3.8 cm · falls 0%" from the row of iteration ``it``."""
     row = next(m["values"] for m in reversed(metrics) if m["iteration"] == it)
@@ -289,6 +312,14 @@ def verdict(metrics: list[dict[str, Any]]) -> str:
         lines.append(f"⚠ **The policy is barely learning**: the adaptive learning rate sat at "
                      f"its floor (1e-5) in {floor} of the last {n} iterations. Raise "
                      "`ppo.desired_kl` (0.05 with `init_noise_std` 0.3).")
+    falls, top = latest(metrics, "fall_rate"), top_termination(metrics)
+    if falls is not None and falls[1] >= FALLS_WARN and top is not None and top[1] > 0:
+        name, share, n = top
+        why = TERMINATION_TEXT.get(name, "its condition holds")
+        lines.append(f"⚠ **{100 * falls[1]:.0f} % of training motions fall.** Most episodes "
+                     f"end by `{name}` ({100 * share:.0f} % of those that ended, last {n} "
+                     f"iterations): {why}. On a floating base, check the motion's "
+                     "plausibility in Scrub first.")
     ev_sr, tr_sr = latest(metrics, "eval/success_rate"), latest(metrics, "success_rate")
     if ev_sr is not None and tr_sr is not None and ev_sr[1] - tr_sr[1] >= SR_GAP:
         lines.append(f"⚠ Training SR {tr_sr[1]:.2f} is far below the evaluation SR "
