@@ -212,12 +212,14 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
             p = data.xpos[root]
             R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
             wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
-            cols = [np.concatenate([e, np.cross(np.array([c[0], c[1], 0.0]) - p, e)])
-                    for i, s in enumerate(robot.foot_sites) if down[t, i]
-                    for c in _footprint(data, model, robot, s, cfg.foot_half_width_m)
-                    for e in edges]
-            if cols:
-                A = np.array(cols).T
+            corners = [_footprint(data, model, robot, s, cfg.foot_half_width_m)
+                       for i, s in enumerate(robot.foot_sites) if down[t, i]]
+            if corners:  # one column per (sole corner, pyramid edge): force, torque about p
+                c = np.concatenate(corners)
+                arm = np.column_stack([c, np.zeros(len(c))]) - p
+                torques = np.cross(arm[:, None, :], edges[None, :, :]).reshape(-1, 3)
+                forces = np.broadcast_to(edges, (len(c), 4, 3)).reshape(-1, 3)
+                A = np.concatenate([forces, torques], axis=1).T
                 x, _ = nnls(A, wrench)
                 wrench = wrench - A @ x
             force[t] = float(np.linalg.norm(wrench[:3])) / weight
