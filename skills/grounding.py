@@ -19,41 +19,33 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from skills.kinematics import qpos_trajectory
-from skills.retarget import floor_model, lowest_point
+from skills.retarget import floor_model, lowest_point, soles_by_site
 from skills.robots.base import Robot
 
 CONTACT_GAP_M = 0.03  # a lowest sole this close to the floor (either side) is on it
 SMOOTH_S = 0.1  # the correction's Gaussian smoothing (sigma)
 
 
-def soles_by_site(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
-    """Per foot site, the collision geoms of the body that carries it."""
-    out = {}
-    for s in robot.foot_sites:
-        body = int(model.site_bodyid[model.site(s).id])
-        out[s] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
-                  and (model.geom_contype[g] or model.geom_conaffinity[g])]
+def sole_heights(robot: Robot, root_pos: np.ndarray, root_quat: np.ndarray,
+                 joint_pos: np.ndarray) -> np.ndarray:
+    """[T, F] the signed height of each foot site's sole above the floor per frame (MuJoCo;
+    2 m for a foot without collision geoms)."""
+    model = floor_model(robot)
+    data = mujoco.MjData(model)
+    soles = list(soles_by_site(model, robot).values())
+    q = qpos_trajectory(robot, root_pos, root_quat, joint_pos)
+    out = np.zeros((len(q), len(soles)))
+    for t, qt in enumerate(q):
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(model, data)
+        out[t] = [lowest_point(model, data, g) for g in soles]
     return out
-
-
-def sole_geoms(model: mujoco.MjModel, robot: Robot) -> list[int]:
-    """The collision geoms of the bodies that carry the robot's foot sites."""
-    return [g for geoms in soles_by_site(model, robot).values() for g in geoms]
 
 
 def lowest_sole(robot: Robot, root_pos: np.ndarray, root_quat: np.ndarray,
                 joint_pos: np.ndarray) -> np.ndarray:
-    """[T] the signed height of the lowest sole above the floor on each frame (MuJoCo)."""
-    model = floor_model(robot)
-    data = mujoco.MjData(model)
-    geoms = sole_geoms(model, robot)
-    q = qpos_trajectory(robot, root_pos, root_quat, joint_pos)
-    out = np.zeros(len(q))
-    for t, qt in enumerate(q):
-        data.qpos[:] = qt
-        mujoco.mj_kinematics(model, data)
-        out[t] = lowest_point(model, data, geoms)
-    return out
+    """[T] the signed height of the lowest sole above the floor on each frame."""
+    return sole_heights(robot, root_pos, root_quat, joint_pos).min(axis=1)
 
 
 def ground_root(robot: Robot, root_pos: np.ndarray, root_quat: np.ndarray,

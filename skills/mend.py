@@ -23,7 +23,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
 from skills.contacts import AIRBORNE, AUTO, PLANTED, runs
-from skills.grounding import soles_by_site
+from skills.grounding import sole_heights
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import (
     joint_qpos_indices,
@@ -32,7 +32,7 @@ from skills.kinematics import (
     robot_model,
 )
 from skills.motion import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, Motion, MotionError
-from skills.retarget import RetargetConfig, floor_model, lowest_point, solve, trajectory_report
+from skills.retarget import RetargetConfig, solve, trajectory_report
 from skills.robots.base import Robot
 
 FEET = {"left": (0,), "right": (1,), "both": (0, 1)}
@@ -204,20 +204,11 @@ REPLANT_ITERATIONS = 8
 
 def planted_runs(motion: Motion, robot: Robot) -> dict[str, list[tuple[int, int]]]:
     """Per foot site, the runs of frames on which its sole stands on the floor."""
-    model = floor_model(robot)
-    data = mujoco.MjData(model)
-    q = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
+    down = sole_heights(robot, np.asarray(motion.root_pos, np.float64),
                         np.asarray(motion.root_quat, np.float64),
-                        np.asarray(motion.joint_pos, np.float64))
-    soles = soles_by_site(model, robot)
-    down = np.zeros((len(q), len(soles)), bool)
-    for t, qt in enumerate(q):
-        data.qpos[:] = qt
-        mujoco.mj_kinematics(model, data)
-        down[t] = [bool(g) and lowest_point(model, data, g) < PLANTED_HEIGHT_M
-                   for g in soles.values()]
+                        np.asarray(motion.joint_pos, np.float64)) < PLANTED_HEIGHT_M
     return {s: [(a, b) for a, b in runs(down[:, i]) if b - a + 1 >= PLANTED_MIN_FRAMES]
-            for i, s in enumerate(soles)}
+            for i, s in enumerate(robot.foot_sites)}
 
 
 def replant(motion: Motion, robot: Robot, first: int, last: int, root: np.ndarray,

@@ -35,9 +35,9 @@ from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
 from skills.contacts import runs
-from skills.grounding import soles_by_site
 from skills.kinematics import qpos_trajectory
 from skills.motion import Motion, MotionError
+from skills.retarget import soles_by_site
 from skills.robots.base import Robot
 from skills.robots.scene import FLOOR_GEOM, add_pd_servos, build_scene_spec
 

@@ -428,10 +428,18 @@ def _frame_rotation(y_axis: np.ndarray, up: np.ndarray) -> np.ndarray | None:
     return np.stack([x, y, z], axis=1)
 
 
+def soles_by_site(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
+    """Per foot site, the collision geoms of the body that carries it."""
+    out = {}
+    for s in robot.foot_sites:
+        body = int(model.site_bodyid[model.site(s).id])
+        out[s] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
+                  and model.geom_contype[g] | model.geom_conaffinity[g]]
+    return out
+
+
 def _foot_geoms(model: mujoco.MjModel, robot: Robot) -> list[int]:
-    bodies = {int(model.site_bodyid[model.site(s).id]) for s in robot.foot_sites}
-    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
-            and model.geom_contype[g] | model.geom_conaffinity[g]]
+    return [g for geoms in soles_by_site(model, robot).values() for g in geoms]
 
 
 def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int]) -> float:
@@ -808,9 +816,9 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     swing_tasks: dict[int, SeparationTask] = {}
     if contact_mask is not None and cfg.floor_limit and cfg.swing_clearance_m > 0:
         floor_id = model.geom(FLOOR_GEOM).id
+        soles = soles_by_site(model, robot)
         for i, site in enumerate(robot.foot_sites[:len(HAND_SIDES)]):
-            body = model.site_bodyid[model.site(site).id]
-            sole = [g for g in foot_geoms if model.geom_bodyid[g] == body]
+            sole = soles[site]
             if sole:
                 swing_limits[i] = mink.CollisionAvoidanceLimit(
                     model, geom_pairs=[(sole, [FLOOR_GEOM])],
@@ -843,8 +851,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     no_ball = [lim for lim in fallback if lim is not ball_limit]
     # contact lock: a robot sole that touched the floor on the previous frame stays where it
     # was while the human's ankle moves slowly (the foot is planted, not sliding)
-    sole_geoms = {s_: [g for g in foot_geoms if model.geom_bodyid[g] ==
-                       model.site_bodyid[model.site(s_).id]] for s_ in robot.foot_sites}
+    sole_geoms = soles_by_site(model, robot)
     lock_tasks = {s_: mink.FrameTask(s_, "site", position_cost=cfg.foot_lock_cost,
                                      orientation_cost=0.0) for s_ in robot.foot_sites}
     ankle_speed = {}
@@ -1043,8 +1050,7 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     low = np.zeros(T)
     foot_xy = np.zeros((T, len(robot.foot_sites), 2))
     foot_low = np.zeros((T, len(robot.foot_sites)))
-    sole_geoms = {s: [g for g in foot_geoms if model.geom_bodyid[g] ==
-                      model.site_bodyid[model.site(s).id]] for s in robot.foot_sites}
+    sole_geoms = soles_by_site(model, robot)
     pairs = self_collision_pairs(model, robot)
     self_min = 0.05
     for t in range(T):
