@@ -1,12 +1,13 @@
 """Learning benchmark on the CPU: how far PPO gets within a wall-clock budget.
 
 Tasks (the bundled examples): ``forehand`` = fixed-root racket strike (target: SR >= 0.8 and
-mean target error < 5 cm within 15 min on 2 cores); ``kick`` = floating-base kick (target: the
-robot survives on average >= 80 % of its motion within 60 min); ball skills with the ball
-simulated: ``pickup`` (the bundled pickup), ``ballplay-pickup`` and ``ballplay-layup`` (the
-shared BallPlay-M clips imported onto the humanoid; target: the pickup rule's success rate
->= 0.5 within 60 min), in the HOI reward mode by default. Training runs until the budget
-is spent; the final policy is then evaluated deterministically (skills.evaluate) on targets
+mean target error < 5 cm within 15 min on 2 cores), ``backhand`` its mirror, ``strokes`` one
+policy for both (the library ``bench_throws.py`` throws balls at); ``kick`` = floating-base kick
+(target: the robot survives on average >= 80 % of its motion within 60 min); ball skills with
+the ball simulated: ``pickup`` (the bundled pickup), ``ballplay-pickup`` and ``ballplay-layup``
+(the shared BallPlay-M clips imported onto the humanoid; target: the pickup rule's success rate
+>= 0.5 within 60 min), in the HOI reward mode by default. Training runs until the budget is
+spent; the final policy is then evaluated deterministically (skills.evaluate) on targets
 from the goal region. Writes metrics JSON and a PNG of the curves to --out.
 
     python benchmarks/bench_learning.py --task forehand --minutes 15 --out benchmarks/out
@@ -41,6 +42,9 @@ sys.path.insert(0, str(ROOT))
 
 TASKS = {
     "forehand": {"example": "example-forehand", "root": "fixed"},
+    "backhand": {"example": "example-backhand", "root": "fixed"},
+    # a library: one policy for both strokes (the throws benchmark's selection matters)
+    "strokes": {"examples": ["example-forehand", "example-backhand"], "root": "fixed"},
     "kick": {"example": "example-kick", "root": "floating"},
     # ball skills (target: the pickup rule's success rate >= 0.5 within 60 min on 2 cores);
     # floating: a root that follows the reference exactly lifts the ball faster than the
@@ -435,16 +439,19 @@ def main(argv: list[str] | None = None) -> int:
     elif "g1_csv" in task:
         robot, skill, motion = g1_throw_skill(task["g1_csv"])
     else:
-        ex = get_example(task["example"])
-        motion = ex.motion()
-        skill = ex.skill(motion)
-        robot = get_robot(ex.robot)
-    if args.reward_window is not None:
-        skill.interaction = InteractionWindow(skill.interaction.link,
-                                              skill.interaction.contact_frame,
-                                              reward_window(skill, motion, args.reward_window))
-    if args.target_shift is not None:
-        shift_goal(skill, args.target_shift)
+        exs = [get_example(name) for name in task.get("examples", [task.get("example")])]
+        motions = [ex.motion() for ex in exs]
+        skills = [ex.skill(m) for ex, m in zip(exs, motions, strict=True)]
+        robot = get_robot(exs[0].robot)
+        skill, motion = skills[0], motions[0]
+    if "examples" not in task:
+        skills, motions = [skill], [motion]
+    for sk, mo in zip(skills, motions, strict=True):
+        if args.reward_window is not None:
+            sk.interaction = InteractionWindow(sk.interaction.link, sk.interaction.contact_frame,
+                                               reward_window(sk, mo, args.reward_window))
+        if args.target_shift is not None:
+            shift_goal(sk, args.target_shift)
     cfg = EnvConfig(num_envs=args.num_envs, root=args.root or task["root"],
                     action_mode=args.action_mode, seed=args.seed, compile=args.compile)
     if skill.object.kind != "none":
@@ -467,13 +474,13 @@ def main(argv: list[str] | None = None) -> int:
         ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(robot, [skill], [motion], cfg, ppo)
+    trainer = Trainer(robot, skills, motions, cfg, ppo)
     history: list[dict] = []
     t0 = time.perf_counter()
     minutes = args.minutes
     budget = float("inf") if minutes is None else minutes * 60.0
     max_iterations = args.iterations if args.iterations is not None else float("inf")
-    probe = (Probe(robot, [skill], [motion], cfg, args.probe_episodes)
+    probe = (Probe(robot, skills, motions, cfg, args.probe_episodes)
              if args.probe_every > 0 else None)
     while time.perf_counter() - t0 < budget and trainer.iteration < max_iterations:
         m = trainer.iterate()
@@ -499,8 +506,8 @@ def main(argv: list[str] | None = None) -> int:
     env_cfg.randomization.disable()
     from skills.env.task import TaskEnv
 
-    env = TaskEnv(robot, [skill], [motion], env_cfg)
-    report = evaluate(env, policy, [skill], EvalConfig(episodes=args.eval_episodes,
+    env = TaskEnv(robot, skills, motions, env_cfg)
+    report = evaluate(env, policy, skills, EvalConfig(episodes=args.eval_episodes,
                                                        num_envs=32, seed=123))
     surv = survival(env, policy, 64)
     env.close()
@@ -522,6 +529,9 @@ def main(argv: list[str] | None = None) -> int:
                              "weight": cfg.rewards[k].weight, **cfg.rewards[k].params}
                          for k in ("target_pos", "target_pos_fine") if k in cfg.rewards},
         "eval_fall_rate": report["fall_rate"], "survival_fraction": surv,
+        **({"eval_skills": [{k: r.get(k) for k in ("name", "sr", "gsr", "target_error_mean_m",
+                                                    "target_error_p90_m", "fall_rate")}
+                            for r in report["skills"]]} if len(skills) > 1 else {}),
         **to_success(history, args.num_envs * args.steps_per_env),
         "lr_at_floor_share": lr_at_floor_share(history),
         "eval_object_success_rate": report.get("object_success_rate"),

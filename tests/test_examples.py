@@ -89,13 +89,41 @@ def test_example_motion_is_valid_and_planted(built, name: str) -> None:
         assert np.all(np.abs(rel[:, 1]) < half[1]), rel[:, 1]
 
 
-def test_forehand_and_kick_nominal_interactions(built) -> None:
+@pytest.mark.parametrize("name", [ex.name for ex in EXAMPLES])
+def test_example_limbs_do_not_pass_through_the_body(built, name: str) -> None:
+    """MuJoCo's own contacts between the robot's geoms on every frame (the racket crossing
+    the body in the backhand's backswing included): none deeper than 5 mm."""
+    ex = get_example(name)
+    motion, _ = built[name]
+    robot = get_robot(ex.robot)
+    model = robot_model(robot)
+    data = mujoco.MjData(model)
+    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                           motion.joint_pos.astype(float))
+    deepest = 0.0
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        for c in data.contact[:data.ncon]:  # the robot alone: no floor in this model
+            deepest = min(deepest, float(c.dist))
+    assert deepest > -0.005, f"{name}: two parts of the robot overlap by {-deepest * 1000:.1f} mm"
+
+
+def test_strokes_and_kick_nominal_interactions(built) -> None:
     _, forehand = built["example-forehand"]
     nom = forehand.nominal
     assert forehand.robot == "humanoid_racket" and forehand.interaction.link == "racket_sweet_spot"
     assert 0.8 < nom.position[2] < 1.4, "contact at waist-to-chest height"
     assert nom.position[0] > 0.5 and nom.position[1] < 0, "in front, on the racket side"
     assert nom.direction[0] > 0.5 and nom.speed > 5.0, "swinging forwards, fast"
+    _, backhand = built["example-backhand"]
+    back = backhand.nominal
+    assert backhand.robot == "humanoid_racket"
+    assert 0.8 < back.position[2] < 1.4 and back.position[0] > 0.5
+    assert back.position[1] > 0.3, "the backhand meets the ball on the other side of the body"
+    assert np.linalg.norm(back.position - nom.position) > 1.0, "far apart: selection matters"
+    assert back.direction[0] > 0.5 and back.direction[1] < 0 and back.speed > 5.0, \
+        "swinging forwards and out to the right, fast"
     _, kick = built["example-kick"]
     nom = kick.nominal
     assert kick.robot == "humanoid" and kick.interaction.link == "right_foot"

@@ -107,6 +107,48 @@ def test_throws_at_the_racket_are_hit(setup) -> None:
     assert any(f["locked"] for f in replay["frames"]) and not replay["frames"][0]["locked"]
 
 
+@pytest.fixture(scope="module")
+def strokes():
+    """Forehand and backhand in one env, each skill's goal region where the reference
+    tracker's racket really is at its nominal contact (as ``setup``)."""
+    exs = [get_example("example-forehand"), get_example("example-backhand")]
+    motions = [ex.motion() for ex in exs]
+    skills = [ex.skill(m) for ex, m in zip(exs, motions, strict=True)]
+    cfg = EnvConfig(num_envs=4, action_mode="residual", nthread=1, scene_object=dict(BALL),
+                    link_contacts=True)
+    cfg.randomization.disable()
+    env = TaskEnv(get_robot("humanoid_racket"), skills, motions, cfg)
+
+    def policy(obs):
+        return torch.zeros(env.num_envs, env.num_actions)
+
+    for k, skill in enumerate(skills):
+        skill.id = 7 + k
+        r = rollout(env, policy, k, skill, None, lead_s=LEAD)
+        frame = min(r["frames"], key=lambda f: abs(f["t"] - r["contact_time_s"]))
+        skill.goal = GoalRegion(offset_mean=np.array(frame["link_pos"]) - skill.nominal.position,
+                                offset_std=[0.02, 0.02, 0.02], cone_deg=0, time_jitter_s=0)
+    yield env, policy, skills
+    env.close()
+
+
+def test_a_library_answers_each_throw_with_the_stroke_it_was_aimed_at(strokes) -> None:
+    """Throws aimed at the forehand's or the backhand's region (over a metre apart): the
+    planner picks the stroke whose region the ball flies through, and it hits."""
+    env, policy, skills = strokes
+    cfg = ThrowConfig(throws=8, num_envs=4, speed=(4.0, 5.0), lead_s=LEAD)
+    launches = draw_launches(cfg, skills, calibrated(cfg.ball, env.cfg.sim_dt),
+                             np.random.default_rng(3))
+    assert {la.aimed_skill for la in launches} == {0, 1}
+    out = run_throws(env, policy, skills, cfg, launches)
+    rep = summarize(out, skills)
+    assert rep["chose_aimed"] == 1.0, [(o["aimed_skill"], o["skill"]) for o in out]
+    for name in ("example-forehand", "example-backhand"):
+        assert rep["chosen"][name] >= 1 and rep["by_aimed_skill"][name]["throws"] >= 1
+    assert rep["hit_rate"] >= 0.6, [o["miss_reason"] for o in out]
+    assert sum(r["throws"] for r in rep["by_aimed_skill"].values()) == 8
+
+
 def test_misses_say_why(setup) -> None:
     env, policy, skill, actual = setup
     cfg = ThrowConfig(throws=2, num_envs=4, lead_s=LEAD)

@@ -1,5 +1,5 @@
-"""The bundled example library: a forehand racket strike, a kick, a ball pickup and a ball
-bounce-and-catch, keyframed by this project.
+"""The bundled example library: forehand and backhand racket strikes, a kick, a ball pickup
+and a ball bounce-and-catch, keyframed by this project.
 
 So that a new user can train and replay without uploading anything. All are authored as
 joint-angle keys for the studio humanoid (x forward, y left, z up; hip/knee/ankle pitch positive
@@ -71,6 +71,32 @@ STRIKE_KEYS = [
               "right_shoulder_pitch": -1.5, "right_shoulder_roll": -0.5,
               "right_shoulder_yaw": -0.4, "right_elbow": 1.3, "right_wrist_pitch": 0.3,
               "left_shoulder_pitch": -0.2, "left_shoulder_roll": 0.3, "left_elbow": 1.2}),
+    Key(2.1),
+    Key(2.4),
+]
+
+# --- backhand strike (humanoid_racket, racket_sweet_spot) -------------------------------------
+
+# one-handed: the torso turns left and the racket is taken back across the body, the left hand
+# at its throat; it swings out and up to meet the ball in front of the left hip, the mirror of
+# the forehand's contact, and finishes high on the right
+BACKHAND_CONTACT_S = 1.22
+BACKHAND_KEYS = [
+    Key(0.0),
+    Key(0.4),
+    Key(0.9, {"waist_yaw": 0.9, "waist_pitch": 0.1,
+              "right_shoulder_pitch": -0.5, "right_shoulder_roll": 0.7,
+              "right_shoulder_yaw": 0.5, "right_elbow": 0.9, "right_wrist_pitch": 0.0,
+              "left_shoulder_pitch": -0.6, "left_shoulder_roll": 0.1, "left_elbow": 1.2}),
+    Key(1.2, {"waist_yaw": 0.4, "waist_pitch": 0.1,
+              "right_shoulder_pitch": -1.1, "right_shoulder_roll": 0.3,
+              "right_shoulder_yaw": 0.2, "right_elbow": 0.2, "right_wrist_pitch": 0.0,
+              "left_shoulder_pitch": -0.2, "left_shoulder_roll": 0.6, "left_elbow": 0.6}),
+    # follow-through high on the right, the left arm opening behind
+    Key(1.5, {"waist_yaw": -0.2, "waist_pitch": 0.05,
+              "right_shoulder_pitch": -1.7, "right_shoulder_roll": -0.7,
+              "right_shoulder_yaw": 0.0, "right_elbow": 0.3, "right_wrist_pitch": -0.2,
+              "left_shoulder_pitch": 0.2, "left_shoulder_roll": 0.9, "left_elbow": 0.4}),
     Key(2.1),
     Key(2.4),
 ]
@@ -287,6 +313,13 @@ EXAMPLES: list[Example] = [
         obj={**BALL, "success": "none"}, ball=bounce_catch_clip,
         description="keyframed two-hand bounce and catch: drop the ball from the chest, "
                     "catch it at the top of its bounce, back to the chest",
+    ),
+    Example(
+        name="example-backhand", robot="humanoid_racket", link="racket_sweet_spot",
+        base=STRIKE_BASE, keys=BACKHAND_KEYS, contact_s=BACKHAND_CONTACT_S, half_window=2,
+        goal={"offset_std": [0.08, 0.08, 0.06], "cone_deg": 10.0, "time_jitter_s": 0.04},
+        description="keyframed one-handed backhand: turn, racket back across the body, "
+                    "contact in front of the left hip, follow-through high",
     ),
 ]
 

@@ -21,6 +21,7 @@ class Launch:
     pos: np.ndarray
     vel: np.ndarray
     aim: np.ndarray | None = None  # the point it was aimed at
+    aimed_skill: int | None = None  # the skill whose goal region holds ``aim``
 
 
 def aim_direct(p0: np.ndarray, target: np.ndarray, speed: float, g: float,
@@ -110,16 +111,18 @@ def draw_launches(cfg: ThrowConfig, skills: list[Skill], model: BallModel,
             to = np.array([-math.cos(az), math.sin(az)]) * math.cos(el)
             out.append(Launch(pos=p0, vel=speed * np.array([to[0], to[1], math.sin(el)])))
             continue
-        skill = skills[int(rng.integers(len(skills)))]
+        k = int(rng.integers(len(skills)))
+        skill = skills[k]
         target = skill.sample_goals(1, rng).position[0]
         if cfg.bounce:
             launch = aim_bounce(p0, target, rng.uniform(*cfg.bounce_at), speed, model)
             if launch is None or abs(np.linalg.norm(launch.vel) - speed) > 0.25 * speed:
                 continue
+            launch.aimed_skill = k
             out.append(launch)
             continue
         v = aim_direct(p0, target, speed, model.gravity, min_flight_s.get(skill.name, 0.0))
         if v is None:
             continue
-        out.append(Launch(pos=p0, vel=v, aim=target.copy()))
+        out.append(Launch(pos=p0, vel=v, aim=target.copy(), aimed_skill=k))
     return out

@@ -36,10 +36,27 @@ def summarize(outcomes: list[dict[str, Any]], skills: list[Skill]) -> dict[str, 
                      "p90_m": float(np.percentile(sel, 90)) if sel else None})
     locked = [o for o in outcomes if o["skill"] is not None]
     return {"throws": len(outcomes), "hit_rate": len(hits) / n,
+            **aimed_summary(outcomes, skills),
             "sr": float(np.mean([o["target_met"] for o in locked])) if locked else 0.0,
             "fall_rate": float(np.mean([o["fallen"] for o in outcomes])) if outcomes else 0.0,
             "contact_error_mean_m": float(np.mean(errs)) if errs else None,
             "chosen": chosen, "misses": misses, "prediction_error_by_ttc": bins}
+
+
+def aimed_summary(outcomes: list[dict[str, Any]], skills: list[Skill]) -> dict[str, Any]:
+    """Where a library's selection matters: per skill aimed at, how many throws and the hit
+    rate, and the share of the locked throws whose chosen skill is the one aimed at (None when
+    no throw was aimed at a skill: the launcher drew them by direction)."""
+    aimed = [o for o in outcomes if o.get("aimed_skill") is not None]
+    by_skill = {}
+    for s in skills:
+        mine = [o for o in aimed if o["aimed_skill"] == s.name]
+        rate = float(np.mean([o["hit"] for o in mine])) if mine else None
+        by_skill[s.name] = {"throws": len(mine), "hit_rate": rate}
+    locked = [o for o in aimed if o["skill"] is not None]
+    return {"by_aimed_skill": by_skill,
+            "chose_aimed": float(np.mean([o["skill"] == o["aimed_skill"] for o in locked]))
+            if locked else None}
 
 
 def predicted_path(fixes: list[tuple[float, list[float] | None]], ball: dict[str, Any],

@@ -325,6 +325,8 @@ def _outcome(th: _Throw, skills: list[Skill], cfg: ThrowConfig, record: bool
         "launch_pos": th.launch.pos.tolist(), "launch_vel": th.launch.vel.tolist(),
         "speed": float(np.linalg.norm(th.launch.vel)),
         "aim": None if th.launch.aim is None else th.launch.aim.tolist(),
+        "aimed_skill": None if th.launch.aimed_skill is None
+        else skills[th.launch.aimed_skill].name,
         "skill": None if th.skill is None else skills[th.skill].name,
         "skill_index": th.skill, "hit": hit, "miss_reason": reason,
         "lock_t": th.lock_t, "contact_t": th.contact_t,
