@@ -18,6 +18,7 @@ from skills.evaluate import rollout
 from skills.examples import get_example
 from skills.goals import GoalRegion
 from skills.planner.ballistics import calibrated, predict
+from skills.planner.select import lead_time
 from skills.robots import get_robot
 from skills.robots.scene import build_object_scene
 from skills.throws import (
@@ -35,6 +36,7 @@ from skills.throws import (
     run_throws,
     summarize,
 )
+from skills.throws.config import SETTLE_S
 
 LEAD = 0.5
 
@@ -189,6 +191,21 @@ def test_an_aimed_throw_passes_its_target() -> None:
             mujoco.mj_step(scene, d)
             best = min(best, float(np.linalg.norm(d.qpos[:3] - target)))
         assert best < 0.04
+
+
+def test_bounced_throws_leave_the_skill_its_lead_time(setup) -> None:
+    """Fast bounced throws from close by are drawn, as direct ones are, to reach their aim no
+    sooner than the skill's lead time plus the tracker's settling time (else every one would
+    be a "too late" miss that says nothing about the library)."""
+    env, _, skill, _ = setup
+    cfg = ThrowConfig(throws=12, num_envs=4, speed=(6.0, 9.0), bounce=True, lead_s=LEAD)
+    model = calibrated(cfg.ball, env.cfg.sim_dt)
+    need = lead_time(skill, LEAD) + SETTLE_S
+    for la in draw_launches(cfg, [skill], model, np.random.default_rng(1)):
+        flight = predict(la.pos, la.vel, 0.0, model, 3.0)
+        t, _, d = flight.closest(la.aim, 0.0, 3.0)
+        assert flight.bounces and flight.bounces[0][0] < t and d < 0.02
+        assert t >= need - 1e-6, (t, need)
 
 
 @pytest.mark.parametrize("bad, field", [

@@ -47,10 +47,10 @@ def aim_direct(p0: np.ndarray, target: np.ndarray, speed: float, g: float,
 
 
 def aim_bounce(start: np.ndarray, target: np.ndarray, frac: float, speed: float,
-               model: BallModel) -> Launch | None:
+               model: BallModel, min_flight_s: float = 0.0) -> Launch | None:
     """A throw from ``start``'s height that bounces at ``frac`` of the horizontal way to
     ``target`` and then passes it, leaving at ``speed`` (searched over the time from the bounce
-    to the target)."""
+    to the target) and reaching the target no sooner than ``min_flight_s``."""
     g, rest = model.gravity, model.rest_z
     b = start + frac * (target - start)
     b[2] = rest
@@ -73,7 +73,7 @@ def aim_bounce(start: np.ndarray, target: np.ndarray, frac: float, speed: float,
         if disc < 0:
             return None
         tau = (-vm[2] - math.sqrt(disc)) / g
-        if tau <= 0:
+        if tau <= 0 or tau + t2 < min_flight_s:
             return None
         pos = b - vm * tau
         pos[2] = start[2]
@@ -115,7 +115,8 @@ def draw_launches(cfg: ThrowConfig, skills: list[Skill], model: BallModel,
         skill = skills[k]
         target = skill.sample_goals(1, rng).position[0]
         if cfg.bounce:
-            launch = aim_bounce(p0, target, rng.uniform(*cfg.bounce_at), speed, model)
+            launch = aim_bounce(p0, target, rng.uniform(*cfg.bounce_at), speed, model,
+                                min_flight_s.get(skill.name, 0.0))
             if launch is None or abs(np.linalg.norm(launch.vel) - speed) > 0.25 * speed:
                 continue
             launch.aimed_skill = k
