@@ -33,6 +33,15 @@ def built() -> dict[str, tuple[Motion, object]]:
     return out
 
 
+def _posed(name: str, motion: Motion):
+    """The example's robot, its MuJoCo model and data, and the motion's qpos per frame."""
+    robot = get_robot(get_example(name).robot)
+    model = robot_model(robot)
+    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                           motion.joint_pos.astype(float))
+    return robot, model, mujoco.MjData(model), qpos
+
+
 def _frames(robot, motion):
     """Per frame: lowest corner z of each foot box, centre of mass, left foot box centre."""
     model = robot_model(robot)
@@ -93,13 +102,8 @@ def test_example_motion_is_valid_and_planted(built, name: str) -> None:
 def test_example_limbs_do_not_pass_through_the_body(built, name: str) -> None:
     """MuJoCo's own contacts between the robot's geoms on every frame (the racket crossing
     the body in the backhand's backswing included): none deeper than 5 mm."""
-    ex = get_example(name)
     motion, _ = built[name]
-    robot = get_robot(ex.robot)
-    model = robot_model(robot)
-    data = mujoco.MjData(model)
-    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
-                           motion.joint_pos.astype(float))
+    _, model, data, qpos = _posed(name, motion)
     deepest = 0.0
     for q in qpos:
         data.qpos[:] = q
@@ -368,13 +372,8 @@ def test_released_ball_flies_as_mujoco_simulates_it(built) -> None:
 
 @pytest.mark.parametrize("name", BALL_EXAMPLES)
 def test_ball_clip_feet_stay_planted(built, name: str) -> None:
-    ex = get_example(name)
     motion, _ = built[name]
-    robot = get_robot(ex.robot)
-    model = robot_model(robot)
-    data = mujoco.MjData(model)
-    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
-                           motion.joint_pos.astype(float))
+    robot, model, data, qpos = _posed(name, motion)
     signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
     feet, lowest = [], []
     for q in qpos:
