@@ -152,6 +152,26 @@ def ballplay_skill(clip: str, success: str):
     return robot, skill, motion
 
 
+def task_library(task: dict[str, Any]):
+    """(robot, skills, motions) of a ``TASKS`` entry: one skill, or several bundled examples
+    trained as one policy (``examples``)."""
+    from skills.examples.library import get_example
+    from skills.robots import get_robot
+
+    if "clip" in task:
+        robot, skill, motion = ballplay_skill(task["clip"], task["success"])
+    elif "video" in task:
+        robot, skill, motion = video_skill(task["video"])
+    elif "g1_csv" in task:
+        robot, skill, motion = g1_throw_skill(task["g1_csv"])
+    else:
+        exs = [get_example(name) for name in task.get("examples", [task.get("example")])]
+        motions = [ex.motion() for ex in exs]
+        skills = [ex.skill(m) for ex, m in zip(exs, motions, strict=True)]
+        return get_robot(exs[0].robot), skills, motions
+    return robot, [skill], [motion]
+
+
 def survival(env, policy, episodes: int) -> float:
     """Mean fraction of the motion survived from frame 0 with the deterministic policy."""
     import torch
@@ -423,29 +443,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from skills.env.config import EnvConfig, apply_reward_overrides, with_object
     from skills.evaluate import EvalConfig, evaluate
-    from skills.examples.library import get_example
     from skills.goals import InteractionWindow
-    from skills.robots import get_robot
     from skills.train.checkpoint import load_policy
     from skills.train.config import PPOConfig
     from skills.train.probe import Probe
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
-    if "clip" in task:
-        robot, skill, motion = ballplay_skill(task["clip"], task["success"])
-    elif "video" in task:
-        robot, skill, motion = video_skill(task["video"])
-    elif "g1_csv" in task:
-        robot, skill, motion = g1_throw_skill(task["g1_csv"])
-    else:
-        exs = [get_example(name) for name in task.get("examples", [task.get("example")])]
-        motions = [ex.motion() for ex in exs]
-        skills = [ex.skill(m) for ex, m in zip(exs, motions, strict=True)]
-        robot = get_robot(exs[0].robot)
-        skill, motion = skills[0], motions[0]
-    if "examples" not in task:
-        skills, motions = [skill], [motion]
+    robot, skills, motions = task_library(task)
+    skill = skills[0]  # the first skill: the object, the plot's title
     for sk, mo in zip(skills, motions, strict=True):
         if args.reward_window is not None:
             sk.interaction = InteractionWindow(sk.interaction.link, sk.interaction.contact_frame,

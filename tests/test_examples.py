@@ -42,12 +42,9 @@ def _posed(name: str, motion: Motion):
     return robot, model, mujoco.MjData(model), qpos
 
 
-def _frames(robot, motion):
+def _frames(name: str, motion: Motion):
     """Per frame: lowest corner z of each foot box, centre of mass, left foot box centre."""
-    model = robot_model(robot)
-    data = mujoco.MjData(model)
-    qpos = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
-                           motion.joint_pos.astype(float))
+    robot, model, data, qpos = _posed(name, motion)
     signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
     lowest, com, left = [], [], []
     for q in qpos:
@@ -82,7 +79,7 @@ def test_example_motion_is_valid_and_planted(built, name: str) -> None:
     assert np.all(motion.joint_pos <= rng[:, 1] + 1e-5)
     # starts and ends at rest
     assert np.abs(motion.joint_vel[0]).max() < 0.05 and np.abs(motion.joint_vel[-1]).max() < 0.05
-    lowest, com, left = _frames(robot, motion)
+    lowest, com, left = _frames(name, motion)
     assert lowest.min() > -0.002, "a foot goes through the floor"
     assert lowest[0].max() < 0.002, "the feet start on the floor"
     assert lowest[-1].max() < 0.002, "the feet end on the floor"
