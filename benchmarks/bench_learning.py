@@ -206,6 +206,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "compile": ("c", False), "solver": ("s", None), "eval_episodes": ("ev", 128),
     "reward_mode": ("", "hoi"), "root": ("", None), "reward_window": ("w", None),
     "target_reward": ("", "closest"), "target_shift": ("sh", None),
+    "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
@@ -355,6 +356,20 @@ def shift_goal(skill: Any, cm: float) -> None:
     skill.goal.offset_mean = skill.goal.offset_mean + 0.01 * cm * shift_direction(skill)
 
 
+def set_goal(skill: Any, std: list[float] | None, jitter: float | None) -> None:
+    """The skill's goal region with another spread (m per axis) and contact-time jitter (s),
+    validated as a coach's goal is (in place): training and evaluation draw from it."""
+    from skills.goals import GoalRegion
+
+    goal = skill.goal.to_dict()
+    if std is not None:
+        goal["offset_std"] = list(std)
+        goal.pop("covariance", None)
+    if jitter is not None:
+        goal["time_jitter_s"] = jitter
+    skill.goal = GoalRegion.from_dict(goal)
+
+
 def per_frame_rewards(rewards: dict[str, Any]) -> None:
     """Replace the closest-approach target terms by the per-frame kernel (in place)."""
     from skills.env import rewards as terms
@@ -407,6 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-shift", type=float, default=None, metavar="CM",
                    help="shift the goal region's mean CM cm from the nominal contact along "
                         "the link's horizontal direction of travel (shift_direction)")
+    p.add_argument("--goal-std", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="the goal region's spread in m per axis (default: the skill's own)")
+    p.add_argument("--time-jitter", type=float, default=None, metavar="S",
+                   help="the goal region's contact-time jitter in s (default: the skill's)")
     p.add_argument("--tag", default="", help="an extra suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     return p
@@ -458,6 +477,8 @@ def main(argv: list[str] | None = None) -> int:
                                                reward_window(sk, mo, args.reward_window))
         if args.target_shift is not None:
             shift_goal(sk, args.target_shift)
+        if args.goal_std is not None or args.time_jitter is not None:
+            set_goal(sk, args.goal_std, args.time_jitter)
     cfg = EnvConfig(num_envs=args.num_envs, root=args.root or task["root"],
                     action_mode=args.action_mode, seed=args.seed, compile=args.compile)
     if skill.object.kind != "none":
