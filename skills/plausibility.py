@@ -252,8 +252,9 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
                   ) -> tuple[np.ndarray, np.ndarray, float]:
     """Track ``motion`` with the PD servos and the root spring; per frame the spring's mean
     force over the frame / the body weight, and its torque / (weight x COM height). Returns
-    those and the robot's mass. The servos' targets are the reference plus a slow, capped
-    integral of the joint error (``integral_s``): the correction a tracking policy learns.
+    those and the robot's mass. The servos' targets are the reference, led by kd / kp times
+    its velocity as in training, plus a slow, capped integral of the joint error
+    (``integral_s``): the corrections a tracking policy learns.
 
     The spring is a force on the root body (``xfrc_applied``): full body weight at
     ``spring_support_m`` from the reference, critically damped for the whole robot's mass;
@@ -292,14 +293,19 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
     bias = np.zeros(len(jq))
     gain = cfg.sim_dt / cfg.integral_s if cfg.integral_s > 0 else 0.0
     cap = np.asarray(robot.effort_limit, float) / np.asarray(robot.kp, float)
+    # the training env's velocity lead (EnvConfig.velocity_feedforward): a PD on the
+    # reference's velocity too, not damping toward rest
+    lead = np.asarray(robot.kd, float) / np.asarray(robot.kp, float)
+    qd_ref = motion.joint_vel.astype(float)
     for t in range(T):
         nxt = q_ref[min(t + 1, T - 1)]
         f_sum, tau_sum = 0.0, 0.0
         for k in range(sub):
             a = k / sub
             target = (1 - a) * q_ref[t, jq] + a * nxt[jq]
+            qd = (1 - a) * qd_ref[t] + a * qd_ref[min(t + 1, T - 1)]
             bias = np.clip(bias + gain * (target - data.qpos[jq]), -cap, cap)
-            data.ctrl[:] = target + bias
+            data.ctrl[:] = target + bias + lead * qd
             p_ref = (1 - a) * q_ref[t, :3] + a * nxt[:3]
             f = kp * (p_ref - data.qpos[:3]) + kd * (lin_ref[t] - data.qvel[:3])
             mujoco.mju_subQuat(err, q_ref[t, 3:7], data.qpos[3:7])  # in the root's frame

@@ -63,8 +63,8 @@ def setting_env(setting: str, compile: bool = False) -> Any:
         motion = ex.motion()
         robot, skill = get_robot(ex.robot), ex.skill(motion)
     extra: dict[str, Any] = {}
-    if root == "fixed":
-        extra = dict(action_mode="residual")
+    if root == "fixed":  # residual targets as 12d59ce made them: the pose, no velocity lead
+        extra = dict(action_mode="residual", velocity_feedforward=False)
     else:  # frequent pushes, so that resets and falls are exercised
         extra = dict(randomization=RandomizationConfig(push_interval_s=(0.2, 0.6)))
     cfg = EnvConfig(num_envs=NUM_ENVS, seed=3, nthread=1, root=root, compile=compile, **extra)

@@ -6,6 +6,8 @@ Real MuJoCo on the bundled example skills (humanoid kick, humanoid_racket foreha
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,9 @@ from skills.env.math import mat_angle, quat_to_mat, relative_yaw, yaw_mat, yaw_q
 from skills.env.task import TaskEnv
 from skills.examples.library import get_example
 from skills.robots import get_robot
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_tracking import servo_tracking  # noqa: E402
 
 NO_RANDOM = RandomizationConfig(push_vel=0.0, com_offset=0.0, encoder_bias=0.0,
                                 foot_friction=(1.0, 1.0))
@@ -507,3 +512,22 @@ def test_solver_caps_reach_the_physics_model(forehand):
         assert env.backend.model.opt.iterations == 100  # MuJoCo's default
     finally:
         env.close()
+
+
+def test_the_velocity_lead_makes_the_servos_follow_a_moving_reference(forehand):
+    """Residual mode with zero actions is where a policy starts. On the pose alone the PD
+    servos damp every joint toward rest: the forehand's racket is 22 cm from its contact
+    point at the demonstrated time, and the pickup's squat (knee kd / kp 0.21 s) sinks and
+    the robot falls. Led by kd / kp times the reference's velocity, the racket is on time and
+    the squat holds."""
+    robot, skill, motion = forehand
+    late = servo_tracking(robot, skill, motion, "fixed", feedforward=False)
+    led = servo_tracking(robot, skill, motion, "fixed", feedforward=True)
+    assert late["contact_error_m"] > 0.15 and led["contact_error_m"] < 0.09, (late, led)
+    ex = get_example("example-ball-pickup")
+    m = ex.motion()
+    sk = ex.skill(m)
+    sinks = servo_tracking(get_robot(ex.robot), sk, m, "floating", feedforward=False)
+    holds = servo_tracking(get_robot(ex.robot), sk, m, "floating", feedforward=True)
+    assert sinks["fallen_from_start"] and not holds["fallen_from_start"], (sinks, holds)
+    assert holds["closest_m"] < 0.07

@@ -166,6 +166,15 @@ def test_declarations_round_trip_through_a_checkpoint_and_refuse_unmarked_functi
         resolve("no_colon")
 
 
+def test_the_velocity_lead_is_on_for_new_configs_and_off_for_earlier_checkpoints():
+    """A checkpoint trained before the lead existed replays the servos it was trained with."""
+    assert EnvConfig().velocity_feedforward is True
+    d = json.loads(json.dumps(EnvConfig(velocity_feedforward=True).to_dict()))
+    assert EnvConfig.from_dict(d).velocity_feedforward is True
+    del d["velocity_feedforward"]
+    assert EnvConfig.from_dict(d).velocity_feedforward is False
+
+
 def test_the_flat_reward_config_of_earlier_checkpoints_lands_in_the_terms():
     old = EnvConfig().to_dict()
     old["rewards"] = {"target_pos_weight": 40.0, "body_pos_std": 0.25,

@@ -78,6 +78,7 @@ def test_metadata_describes_the_deployment(run) -> None:
     assert np.allclose(_floats(meta["joint_damping"]), robot.kd)
     assert np.allclose(_floats(meta["action_scale"]), trainer.env.action_scale.numpy())
     assert meta["action_mode"] == "default" and "default_joint_pos" in meta["action_formula"]
+    assert meta["velocity_feedforward"] == "false"  # a lead only in residual mode
     assert float(meta["control_rate_hz"]) == pytest.approx(1.0 / cfg.step_dt)
     assert float(meta["step_dt"]) == pytest.approx(cfg.step_dt)
     layout = trainer.env.observation_layout()["actor"]
@@ -235,3 +236,20 @@ def test_replay_panel_offers_the_onnx_file(run, tmp_path, monkeypatch) -> None: 
             tab.close()
     finally:
         gen.close()
+
+
+def test_a_residual_policy_s_metadata_says_its_targets_lead_the_reference(run) -> None:
+    """A robot running a residual policy must add the reference's velocity lead, or its
+    servos lag the motion the policy was trained on."""
+    from skills.train.export import policy_metadata
+
+    _, path, _ = run
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt["env_config"]["action_mode"] = "residual"
+    ckpt["deployment"] = {**ckpt["deployment"], "action_mode": "residual",
+                          "velocity_feedforward": True}
+    meta = policy_metadata(ckpt)
+    assert meta["velocity_feedforward"] == "true"
+    assert "(kd / kp) * the reference's joint velocity" in meta["action_formula"]
+    ckpt["deployment"]["velocity_feedforward"] = False
+    assert "kd / kp" not in policy_metadata(ckpt)["action_formula"]

@@ -107,6 +107,9 @@ class Config(BaseModel):
     action_scale: float = Field(1.0, gt=0.0, le=10.0, **_num)
     residual_action_scale: float = Field(0.1, gt=0.0, le=2.0, description="rad per unit "
                                          "action on every joint in residual mode", **_num)
+    velocity_feedforward: bool = Field(True, description="residual mode: the PD target leads "
+                                       "the reference pose by kd / kp times its joint "
+                                       "velocity, so the servos follow a moving reference")
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)

@@ -225,6 +225,12 @@ class EnvConfig:
     # residual mode: one scale (rad per unit action) for every joint. The profile's
     # 0.25 * effort / kp gives ~0.02 rad on stiff arm joints, too little to reshape a swing.
     residual_action_scale: float = 0.1
+    # residual mode: the PD target leads the reference pose by kd / kp times its joint
+    # velocity, so the servo pulls with kp (q_ref - q) + kd (qd_ref - qd) and follows a moving
+    # reference instead of damping it toward rest (a humanoid knee's kd / kp is 0.21 s: a
+    # 2 rad/s squat lags 0.4 rad with the reference pose alone). Configs of earlier code lack
+    # the field and load without it (``from_dict``).
+    velocity_feedforward: bool = True
     nthread: int = 0  # physics threads; 0 = one per CPU core
     # physics: C MuJoCo ("mujoco", skills.env.backend) or MuJoCo Warp ("mjwarp",
     # skills.env.warp_backend: all envs in one batched model, on warp's device ``warp_device``,
@@ -265,6 +271,7 @@ class EnvConfig:
         (flat ``<term>_weight`` / ``<term>_std`` rewards, termination thresholds and
         ``commands.success_tol``: their values land in the default terms)."""
         d = dict(d)
+        d.setdefault("velocity_feedforward", False)  # what the code before the field did
         rewards = d.pop("rewards", None)
         observations = d.pop("observations", None)
         outcomes = d.pop("outcomes", None)

@@ -297,6 +297,10 @@ class TaskEnv(VecEnv):
         if cfg.action_mode == "residual":
             self.action_scale = torch.full_like(self.action_scale,
                                                 cfg.action_scale * cfg.residual_action_scale)
+        ff = np.asarray(robot.kd, np.float64) / np.asarray(robot.kp, np.float64)
+        if cfg.action_mode != "residual" or not cfg.velocity_feedforward:
+            ff = np.zeros_like(ff)
+        self.ff_gain = torch.as_tensor(ff, dtype=torch.float32, device=dev)  # s, per joint
         joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
         self.joint_mid = joint_range.mean(-1)  # the middle and half width of each range
         self.joint_half = 0.5 * (joint_range[:, 1] - joint_range[:, 0])
@@ -508,7 +512,8 @@ class TaskEnv(VecEnv):
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
             "skill_site": self.skill_site, "link_is_object": self.link_is_object,
             "onehot": self._skill_onehot,
-            "default_joint_pos": self.default_joint_pos, "reward_scale": self.reward_scale,
+            "default_joint_pos": self.default_joint_pos, "ff_gain": self.ff_gain,
+            "reward_scale": self.reward_scale,
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,
             "reward_weights": self.reward_weights, "ee_body": self._ee_body,

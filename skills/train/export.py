@@ -47,6 +47,8 @@ def deployment_data(robot: Any, env_cfg: Any, action_scale: Any) -> dict[str, An
         "kd": [float(x) for x in np.asarray(robot.kd)],
         "action_scale": [float(x) for x in np.asarray(action_scale, dtype=np.float64)],
         "action_mode": env_cfg.action_mode,
+        "velocity_feedforward": bool(env_cfg.action_mode == "residual"
+                                     and env_cfg.velocity_feedforward),
         "action_clip": ACTION_CLIP,
     }
 
@@ -95,6 +97,8 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         goal["skill_onehot"]["order"] = [s.get("id") for s in skills]
     base = "default_joint_pos" if dep["action_mode"] == "default" else \
         "the reference motion's joint pose at this step"
+    if dep.get("velocity_feedforward"):
+        base += " + (kd / kp) * the reference's joint velocity at this step"
     meta: dict[str, Any] = {
         "format": FORMAT,
         "robot": ckpt["robot"],
@@ -106,6 +110,7 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         "action_scale": dep["action_scale"],
         "action_mode": dep["action_mode"],
         "action_clip": dep.get("action_clip", ACTION_CLIP),
+        "velocity_feedforward": str(bool(dep.get("velocity_feedforward", False))).lower(),
         "action_formula": f"pd_target = {base} + action_scale * clip(actions, -action_clip, "
                           "action_clip); torque = kp * (pd_target - q) - kd * qdot",
         "observation_names": [n for n, _ in layout],
