@@ -5,8 +5,11 @@ A residual policy learns only what the servos cannot do by themselves, so what t
 zero actions is where learning starts. Per task and setting: the interaction link's closest
 approach to the nominal target inside the window and its distance at the demonstrated contact
 time (episodes starting ``--lead`` s before the window, as evaluation starts them), whether
-the robot fell, and the share of the motion survived from frame 0. Deterministic (no
-randomisation), one env, a few seconds a task.
+the robot fell and whether it falls from frame 0. Deterministic (no randomisation), one env,
+a few seconds a task. And the residual the reference needs: the PD-target offset that makes
+the servos give the reference's own joint torques (MuJoCo's inverse dynamics, the root moving
+as recorded and carried, no contacts: exact with a fixed root, the swing leg's and arms' share
+with a floating one), in rad and in units of ``--residual-scale``.
 
     python benchmarks/bench_tracking.py --tasks forehand kick pickup g1-throw
 """
@@ -64,11 +67,47 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
             "motion_s": motion.num_frames / float(motion.fps)}
 
 
+def needed_residual(robot: Any, motion: Any, feedforward: bool) -> dict[str, float]:
+    """The offset from the reference pose (rad) at which the PD servos give the reference's
+    inverse-dynamics torque while on the reference: tau / kp with the velocity lead (the
+    servo then adds kd (qd_ref - qd) = 0), (tau + kd qd_ref) / kp without it. Its 95th
+    percentile and maximum over frames and joints."""
+    import mujoco
+    import numpy as np
+
+    from skills.kinematics import qpos_trajectory
+    from skills.plausibility import PlausibilityConfig, finite_qvel_qacc, sim_model
+
+    model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    qvel, qacc = finite_qvel_qacc(model, q, float(motion.fps))
+    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    data = mujoco.MjData(model)
+    tau = np.zeros((len(q), len(dof)))
+    flags = model.opt.disableflags
+    model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    try:
+        for t in range(len(q)):
+            data.qpos[:q.shape[1]], data.qvel[:], data.qacc[:] = q[t], qvel[t], qacc[t]
+            mujoco.mj_inverse(model, data)
+            tau[t] = data.qfrc_inverse[dof]
+    finally:
+        model.opt.disableflags = flags
+    kp, kd = np.asarray(robot.kp, float), np.asarray(robot.kd, float)
+    lead = 0.0 if feedforward else kd * qvel[:, dof]
+    offset = np.abs((tau + lead) / kp)
+    return {"needed_residual_p95_rad": float(np.percentile(offset, 95)),
+            "needed_residual_max_rad": float(offset.max())}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), choices=sorted(TASKS))
     p.add_argument("--lead", type=float, default=1.0,
                    help="s before the window the aimed episode starts (evaluation's lead_s)")
+    p.add_argument("--residual-scale", type=float, default=0.2,
+                   help="rad per unit action, to express the needed residual in units")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     args = p.parse_args(argv)
     import torch
@@ -82,18 +121,23 @@ def main(argv: list[str] | None = None) -> int:
         for ff in (False, True):
             t0 = time.perf_counter()
             r = servo_tracking(robot, skills[0], motions[0], task["root"], ff, args.lead)
+            r.update(needed_residual(robot, motions[0], ff))
             rows.append({"task": name, "robot": robot.name, "root": task["root"],
                          "velocity_feedforward": ff, **r,
                          "seconds": time.perf_counter() - t0})
             cm = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
             print(f"{name:18s} ff={'on ' if ff else 'off'} closest {cm(r['closest_m']):>5} cm  "
                   f"at contact {cm(r['contact_error_m']):>5} cm  fell {r['fallen']!s:5}  "
-                  f"fell from frame 0 {r['fallen_from_start']}", flush=True)
+                  f"fell from frame 0 {r['fallen_from_start']!s:5}  needed residual p95 "
+                  f"{r['needed_residual_p95_rad']:.3f} rad "
+                  f"({r['needed_residual_p95_rad'] / args.residual_scale:.2f} units)",
+                  flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"tracking-{commit}{'-dirty' if dirty else ''}.json"
     path.write_text(json.dumps({"commit": commit, "dirty": dirty, "lead_s": args.lead,
-                                "rows": rows}, indent=1))
+                                "residual_scale": args.residual_scale, "rows": rows},
+                               indent=1))
     print(f"result: {path}")
     return 0
 

@@ -165,7 +165,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     return {"down": down, "slip": speed, "com_out": com_out}
 
 
-def _finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
+def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
                       ) -> tuple[np.ndarray, np.ndarray]:
     """[T, nv] velocities and accelerations of a qpos trajectory by central differences
     (``mj_differentiatePos``: the free joint's rotation on the manifold)."""
@@ -191,7 +191,7 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     T, nq = q.shape
-    qvel, qacc = _finite_qvel_qacc(model, q, float(motion.fps))
+    qvel, qacc = finite_qvel_qacc(model, q, float(motion.fps))
     data = mujoco.MjData(model)
     root = model.body(robot.root_body).id
     weight = float(model.body_subtreemass[root]) * GRAVITY
