@@ -531,3 +531,10 @@ def test_the_velocity_lead_makes_the_servos_follow_a_moving_reference(forehand):
     holds = servo_tracking(get_robot(ex.robot), sk, m, "floating", feedforward=True)
     assert sinks["fallen_from_start"] and not holds["fallen_from_start"], (sinks, holds)
     assert holds["closest_m"] < 0.07
+
+
+def test_a_train_config_turns_the_velocity_lead_off():
+    from skills.train.job import env_config
+
+    assert env_config({"action_mode": "residual"}).velocity_feedforward is True
+    assert env_config({"velocity_feedforward": False}).velocity_feedforward is False

@@ -157,6 +157,7 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
         for bad in (_config(num_envs=0), _config(iterations=float("inf")),
                     _config(rewards={"no_such_term": 1.0}), _config(root="pinned"),
                     _config(unknown=1), _config(robot="humanoid"),
+                    _config(velocity_feedforward="sometimes"),
                     _config(ppo={**SMALL_PPO, "learning_rate": -1})):
             r = c.post("jobs", content=__import__("json").dumps(
                 {"kind": "train", "skill_ids": [forehand_skill], "config": bad},
