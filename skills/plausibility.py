@@ -166,7 +166,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
 
 
 def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """[T, nv] velocities and accelerations of a qpos trajectory by central differences
     (``mj_differentiatePos``: the free joint's rotation on the manifold)."""
     T, dt = len(q), 1.0 / fps
