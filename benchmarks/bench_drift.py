@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     a, lk = r["anchor"][at], r["link"][at, :, :2]
     ok = np.isfinite(a).all(1) & np.isfinite(lk).all(1)
     norm = np.sqrt(np.sum(a[ok] ** 2) * np.sum(lk[ok] ** 2))
-    corr = float(np.sum(a[ok] * lk[ok]) / norm) if norm > 1e-9 else None  # no drift: none
+    drifts = np.nanmean(dist[at]) > 1e-3  # a pinned root has none to line up with
+    corr = float(np.sum(a[ok] * lk[ok]) / norm) if drifts and norm > 0 else None
     summary = {"task": args.task, "checkpoint": args.checkpoint, "episodes": args.episodes,
                "closest_mean_m": float(np.nanmean(closest)), "fall_rate": float(r["fallen"].mean()),
                "drift_at_contact_m": float(np.nanmean(dist[at])),
