@@ -52,7 +52,9 @@ PRESET_LIST: tuple[Preset, ...] = (
             "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
                     "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
            "About 15 min on 2 CPU cores; upper body only (the pelvis is pinned). Measured on "
-           "the forehand (3 seeds): evaluation SR 0.93-0.97, target error 3.5-4.5 cm."),
+           "the forehand (3 seeds, 8d5fd78): evaluation SR 0.93-0.97, target error 3.5-4.5 "
+           "cm. Residual targets now lead the reference (velocity_feedforward): on a day at "
+           "half speed (588 iterations) SR 0.75, 6.7 cm, as without the lead at 500."),
     # the settings of the floating-base kick benchmark (benchmarks/RESULTS-train.md, "The
     # kick's accuracy"): balance is learned, aiming at the target is not yet
     Preset("CPU 60 min, whole body (floating base)",
@@ -62,10 +64,11 @@ PRESET_LIST: tuple[Preset, ...] = (
             "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
                     "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
            "60 min on 2 CPU cores (the time budget; about 5600 iterations), whole body on a "
-           "floating base. Measured on the kick (1 seed): the robot keeps its balance (100 % "
-           "of the motion survived, 3 % falls from 1 s before the window), but it aims poorly: "
-           "SR 0.39, target error 11.5 cm (the body drifts ~10 cm from the reference before "
-           "the window)."),
+           "floating base. Measured on the kick (1 seed, 5a55259): the robot keeps its "
+           "balance (100 % of the motion survived, 3 % falls from 1 s before the window), but "
+           "it aims poorly: SR 0.39, target error 11.5 cm (the body drifts ~10 cm from the "
+           "reference before the window). With the velocity lead, on a day at half speed "
+           "(2854 iterations): SR 0.31, 58 % falls from 1 s before the window."),
     Preset("full",
            {"iterations": 3000, "num_envs": 64, "action_mode": "default",
             "checkpoint_interval": 100},
