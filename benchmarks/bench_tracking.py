@@ -76,26 +76,24 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool) -> dict[str, flo
     import numpy as np
 
     from skills.kinematics import qpos_trajectory
-    from skills.plausibility import PlausibilityConfig, finite_qvel_qacc, sim_model
+    from skills.plausibility import (
+        PlausibilityConfig,
+        finite_qvel_qacc,
+        inverse_frames,
+        sim_model,
+    )
 
     model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
-    qvel, qacc = finite_qvel_qacc(model, q, float(motion.fps))
     dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
     data = mujoco.MjData(model)
     tau = np.zeros((len(q), len(dof)))
-    flags = model.opt.disableflags
-    model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
-    try:
-        for t in range(len(q)):
-            data.qpos[:q.shape[1]], data.qvel[:], data.qacc[:] = q[t], qvel[t], qacc[t]
-            mujoco.mj_inverse(model, data)
-            tau[t] = data.qfrc_inverse[dof]
-    finally:
-        model.opt.disableflags = flags
+    for t in inverse_frames(model, data, q, float(motion.fps)):
+        tau[t] = data.qfrc_inverse[dof]
+    qd = finite_qvel_qacc(model, q, float(motion.fps))[0][:, dof]
     kp, kd = np.asarray(robot.kp, float), np.asarray(robot.kd, float)
-    lead = 0.0 if feedforward else kd * qvel[:, dof]
+    lead = 0.0 if feedforward else kd * qd
     offset = np.abs((tau + lead) / kp)
     return {"needed_residual_p95_rad": float(np.percentile(offset, 95)),
             "needed_residual_max_rad": float(offset.max())}

@@ -26,6 +26,7 @@ The verdict is "yes", "doubtful" or "no" with sentences saying which frames fail
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -183,6 +184,22 @@ def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
     return qvel, qacc
 
 
+def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fps: float
+                   ) -> Iterator[int]:
+    """MuJoCo's inverse dynamics of a qpos trajectory, one frame at a time, contacts off:
+    yields each frame index with ``data`` holding that frame's state and ``qfrc_inverse``."""
+    qvel, qacc = finite_qvel_qacc(model, q, fps)
+    flags = model.opt.disableflags
+    model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    try:
+        for t in range(len(q)):
+            data.qpos[:q.shape[1]], data.qvel[:], data.qacc[:] = q[t], qvel[t], qacc[t]
+            mujoco.mj_inverse(model, data)
+            yield t
+    finally:
+        model.opt.disableflags = flags
+
+
 def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
                    cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``
@@ -191,7 +208,6 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     T, nq = q.shape
-    qvel, qacc = finite_qvel_qacc(model, q, float(motion.fps))
     data = mujoco.MjData(model)
     root = model.body(robot.root_body).id
     weight = float(model.body_subtreemass[root]) * GRAVITY
@@ -203,29 +219,22 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     edges = np.array([[mu * np.cos(a), mu * np.sin(a), 1.0] for a in np.arange(4) * np.pi / 2])
     edges /= np.linalg.norm(edges, axis=1, keepdims=True)
     force, torque = np.zeros(T), np.zeros(T)
-    flags = model.opt.disableflags
-    model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
-    try:
-        for t in range(T):
-            data.qpos[:nq], data.qvel[:], data.qacc[:] = q[t], qvel[t], qacc[t]
-            mujoco.mj_inverse(model, data)
-            p = data.xpos[root]
-            R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
-            wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
-            corners = [_footprint(data, model, robot, s, cfg.foot_half_width_m)
-                       for i, s in enumerate(robot.foot_sites) if down[t, i]]
-            if corners:  # one column per (sole corner, pyramid edge): force, torque about p
-                c = np.concatenate(corners)
-                arm = np.column_stack([c, np.zeros(len(c))]) - p
-                torques = np.cross(arm[:, None, :], edges[None, :, :]).reshape(-1, 3)
-                forces = np.broadcast_to(edges, (len(c), 4, 3)).reshape(-1, 3)
-                A = np.concatenate([forces, torques], axis=1).T
-                x, _ = nnls(A, wrench)
-                wrench = wrench - A @ x
-            force[t] = float(np.linalg.norm(wrench[:3])) / weight
-            torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
-    finally:
-        model.opt.disableflags = flags
+    for t in inverse_frames(model, data, q, float(motion.fps)):
+        p = data.xpos[root]
+        R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
+        wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
+        corners = [_footprint(data, model, robot, s, cfg.foot_half_width_m)
+                   for i, s in enumerate(robot.foot_sites) if down[t, i]]
+        if corners:  # one column per (sole corner, pyramid edge): force, torque about p
+            c = np.concatenate(corners)
+            arm = np.column_stack([c, np.zeros(len(c))]) - p
+            torques = np.cross(arm[:, None, :], edges[None, :, :]).reshape(-1, 3)
+            forces = np.broadcast_to(edges, (len(c), 4, 3)).reshape(-1, 3)
+            A = np.concatenate([forces, torques], axis=1).T
+            x, _ = nnls(A, wrench)
+            wrench = wrench - A @ x
+        force[t] = float(np.linalg.norm(wrench[:3])) / weight
+        torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
     return force, torque
 
 
