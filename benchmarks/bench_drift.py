@@ -28,45 +28,28 @@ from bench_learning import TASKS, task_library  # noqa: E402
 
 def drift_episodes(env: Any, policy: Any, k: int, targets: Any, lead_s: float
                    ) -> dict[str, Any]:
-    """Run one batch of episodes (``len(targets) <= env.num_envs``) of skill ``k``; per step
-    the anchor's horizontal offset from the aligned reference anchor and the link's offset
-    from the target, until the episodes end."""
+    """Evaluation's episodes of skill ``k`` (``len(targets) <= env.num_envs``); per step the
+    anchor's horizontal offset from the aligned reference anchor and the link's offset from
+    the target (NaN once an episode has ended)."""
     import numpy as np
     import torch
 
-    from skills.evaluate import _start_step, actor_obs
+    from skills.evaluate import run_targets
 
     m = len(targets)
-    start = _start_step(env, k, lead_s)
-    ids = torch.arange(m)
-    env.set_goals(ids, k, torch.as_tensor(targets.position), torch.as_tensor(targets.direction),
-                  time_offset=torch.as_tensor(targets.time_offset),
-                  target_axis=torch.as_tensor(targets.axis), start_step=start)
-    env.pop_completed()
-    obs = env._observations()
-    anchor, link, steps, done = [], [], [], np.zeros(m, bool)
-    fallen = np.zeros(m, bool)
     target = torch.as_tensor(targets.position, dtype=torch.float32)
-    for _ in range(int(env.ref.length[k]) - start + 5):
-        with torch.inference_mode():
-            obs, _, _, _ = env.step(policy(actor_obs(obs)))
-        step = env.step_idx[:m].clone()
+    anchor, link, steps = [], [], []
+
+    def measure(env: Any, done: torch.Tensor) -> None:
         ref = env._ref_world(env._ref_rows())["body_pos"][:m, env.anchor]
-        a = (env.body_pos[:m, env.anchor] - ref)[:, :2]
-        pos, _, _ = env.link_state()
-        anchor.append(np.where(done[:, None], np.nan, a.numpy()))
-        link.append(np.where(done[:, None], np.nan, (pos[:m] - target).numpy()))
-        steps.append(step.numpy())
-        comp = env.pop_completed()
-        if comp is not None:
-            for j, e in enumerate(comp["env"].tolist()):
-                if e < m and not done[e]:
-                    done[e] = True
-                    fallen[e] = bool(comp["fallen"][j])
-        if done.all():
-            break
+        gone = done.numpy()[:, None]
+        anchor.append(np.where(gone, np.nan, (env.body_pos[:m, env.anchor] - ref)[:, :2]))
+        link.append(np.where(gone, np.nan, (env.link_state()[0][:m] - target).numpy()))
+        steps.append(env.step_idx[:m].numpy().copy())
+
+    outcomes = run_targets(env, policy, k, targets, lead_s, on_step=measure)
     return {"anchor": np.stack(anchor), "link": np.stack(link), "step": np.stack(steps),
-            "fallen": fallen}
+            "fallen": np.array([o["fallen"] for o in outcomes])}
 
 
 def main(argv: list[str] | None = None) -> int:

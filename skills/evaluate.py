@@ -106,10 +106,14 @@ def _start_step(env: Any, k: int, lead_s: float) -> int:
 
 def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: float,
                 cancelled: Callable[[], bool] | None = None,
-                record: bool = False) -> list[dict[str, Any]]:
+                record: bool = False,
+                on_step: Callable[[Any, torch.Tensor], None] | None = None
+                ) -> list[dict[str, Any]]:
     """One episode per target of skill index ``k``; returns each episode's outcome.
 
     With ``record`` the first env's frames (root pose, joints, link) are kept for replay.
+    ``on_step(env, done)`` sees the env after every step (``done``: the batch's episodes that
+    had ended before it), for measures of the whole episode.
     """
     n_envs = env.num_envs
     out: list[dict[str, Any]] = []
@@ -146,6 +150,8 @@ def run_targets(env: Any, policy: Policy, k: int, targets: GoalTargets, lead_s: 
                 imit_n += (~done).float()
             if record:
                 frames.append(_frame(env))
+            if on_step is not None:
+                on_step(env, done)
             comp = env.pop_completed()
             if comp is not None:
                 for j in range(len(comp["env"])):
