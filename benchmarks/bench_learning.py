@@ -208,6 +208,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "target_reward": ("", "closest"), "target_shift": ("sh", None),
     "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
+    "torque_feedforward": ("tff", False),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -426,6 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the goal region's spread in m per axis (default: the skill's own)")
     p.add_argument("--time-jitter", type=float, default=None, metavar="S",
                    help="the goal region's contact-time jitter in s (default: the skill's)")
+    p.add_argument("--torque-feedforward", action="store_true",
+                   help="fixed root: the PD targets carry the reference's inverse-dynamics "
+                        "torque / kp (EnvConfig.torque_feedforward)")
     p.add_argument("--tag", default="", help="an extra suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     return p
@@ -492,6 +496,7 @@ def main(argv: list[str] | None = None) -> int:
         apply_reward_overrides(cfg.rewards, reward_settings(args.reward))
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
+    cfg.torque_feedforward = args.torque_feedforward
     if args.solver is not None:
         cfg.solver_iterations, cfg.solver_ls_iterations = args.solver
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)

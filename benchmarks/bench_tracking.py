@@ -1,5 +1,7 @@
 """How well the PD servos alone follow each benchmark skill's reference: residual mode with
-zero actions, with and without the velocity lead (``EnvConfig.velocity_feedforward``).
+zero actions, with and without the velocity lead (``EnvConfig.velocity_feedforward``), and
+on a fixed root with the lead and the torque the reference needs
+(``EnvConfig.torque_feedforward``).
 
 A residual policy learns only what the servos cannot do by themselves, so what they do with
 zero actions is where learning starts. Per task and setting: the interaction link's closest
@@ -33,7 +35,7 @@ DEFAULT_TASKS = ("forehand", "backhand", "kick", "pickup", "g1-throw", "g1-throw
 
 
 def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: bool,
-                   lead_s: float = 1.0) -> dict[str, Any]:
+                   lead_s: float = 1.0, torque: bool = False) -> dict[str, Any]:
     """Zero-action residual rollouts of ``skill``: aimed at its nominal target from ``lead_s``
     before the window, and from frame 0 for survival."""
     import numpy as np
@@ -45,7 +47,7 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
     from skills.goals import GoalTargets
 
     cfg = EnvConfig(num_envs=1, root=root, action_mode="residual", nthread=1,
-                    velocity_feedforward=feedforward)
+                    velocity_feedforward=feedforward, torque_feedforward=torque)
     cfg.randomization.disable()
     if skill.object.kind != "none":
         with_object(cfg, "hoi")
@@ -67,30 +69,31 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
             "motion_s": motion.num_frames / float(motion.fps)}
 
 
-def needed_residual(robot: Any, motion: Any, feedforward: bool) -> dict[str, float]:
+def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = False
+                    ) -> dict[str, float]:
     """The offset from the reference pose (rad) at which the PD servos give the reference's
     inverse-dynamics torque while on the reference: tau / kp with the velocity lead (the
-    servo then adds kd (qd_ref - qd) = 0), (tau + kd qd_ref) / kp without it. Its 95th
-    percentile and maximum over frames and joints."""
-    import mujoco
+    servo then adds kd (qd_ref - qd) = 0), (tau + kd qd_ref) / kp without it, and with the
+    torque lead only what the effort limit cut off it. Its 95th percentile and maximum over
+    frames and joints."""
     import numpy as np
 
     from skills.kinematics import qpos_trajectory
     from skills.plausibility import (
         PlausibilityConfig,
         finite_qvel_qacc,
-        inverse_frames,
+        reference_torques,
         sim_model,
     )
 
+    tau = reference_torques(robot, motion, 1.0 / float(motion.fps))
+    if torque:
+        effort = np.asarray(robot.effort_limit, float)
+        tau = tau - np.clip(tau, -effort, effort)
     model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
-    data = mujoco.MjData(model)
-    tau = np.zeros((len(q), len(dof)))
-    for t in inverse_frames(model, data, q, float(motion.fps)):
-        tau[t] = data.qfrc_inverse[dof]
     qd = finite_qvel_qacc(model, q, float(motion.fps))[0][:, dof]
     kp, kd = np.asarray(robot.kp, float), np.asarray(robot.kd, float)
     lead = 0.0 if feedforward else kd * qd
@@ -116,15 +119,20 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.tasks:
         task = TASKS[name]
         robot, skills, motions = task_library(task)
-        for ff in (False, True):
+        settings = [(False, False), (True, False)]
+        if task["root"] == "fixed":
+            settings.append((True, True))
+        for ff, torque in settings:
             t0 = time.perf_counter()
-            r = servo_tracking(robot, skills[0], motions[0], task["root"], ff, args.lead)
-            r.update(needed_residual(robot, motions[0], ff))
+            r = servo_tracking(robot, skills[0], motions[0], task["root"], ff, args.lead,
+                               torque)
+            r.update(needed_residual(robot, motions[0], ff, torque))
             rows.append({"task": name, "robot": robot.name, "root": task["root"],
-                         "velocity_feedforward": ff, **r,
+                         "velocity_feedforward": ff, "torque_feedforward": torque, **r,
                          "seconds": time.perf_counter() - t0})
             cm = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
-            print(f"{name:18s} ff={'on ' if ff else 'off'} closest {cm(r['closest_m']):>5} cm  "
+            lead = "lead+torque" if torque else ("lead" if ff else "none")
+            print(f"{name:18s} {lead:11s} closest {cm(r['closest_m']):>5} cm  "
                   f"at contact {cm(r['contact_error_m']):>5} cm  fell {r['fallen']!s:5}  "
                   f"fell from frame 0 {r['fallen_from_start']!s:5}  needed residual p95 "
                   f"{r['needed_residual_p95_rad']:.3f} rad "

@@ -200,6 +200,21 @@ def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fp
         model.opt.disableflags = flags
 
 
+def reference_torques(robot: Robot, motion: Motion, sim_dt: float) -> np.ndarray:
+    """[T, J] the joint torques that move the robot as ``motion`` does (Nm): MuJoCo's inverse
+    dynamics on the training scene's model, contacts off, the root following the reference.
+    Exact with a fixed root; with a floating one the stance legs' loads are missing."""
+    model = sim_model(robot, PlausibilityConfig(sim_dt=sim_dt))
+    data = mujoco.MjData(model)
+    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    tau = np.zeros((len(q), len(dof)))
+    for t in inverse_frames(model, data, q, float(motion.fps)):
+        tau[t] = data.qfrc_inverse[dof]
+    return tau
+
+
 def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
                    cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``

@@ -538,3 +538,32 @@ def test_a_train_config_turns_the_velocity_lead_off():
 
     assert env_config({"action_mode": "residual"}).velocity_feedforward is True
     assert env_config({"velocity_feedforward": False}).velocity_feedforward is False
+    assert env_config({"action_mode": "residual"}).torque_feedforward is False
+    assert env_config({"torque_feedforward": True}).torque_feedforward is True
+
+
+def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
+    """With the reference's inverse-dynamics torque in the PD targets too, zero actions
+    follow the forehand so closely that its racket passes within a centimetre of the contact
+    point (3.5 cm on the velocity lead alone); the targets then carry a per-row offset of
+    tau / kp. A floating root is refused: the floor's forces are not in that torque."""
+    robot, skill, motion = forehand
+    led = servo_tracking(robot, skill, motion, "fixed", feedforward=True)
+    both = servo_tracking(robot, skill, motion, "fixed", feedforward=True, torque=True)
+    assert both["closest_m"] < 0.01 < led["closest_m"], (led, both)
+    assert not both["fallen"]
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="fixed", nthread=1,
+                                                      action_mode="residual",
+                                                      torque_feedforward=True))
+    try:
+        lead = env.ref_lead.double().numpy()
+        vel_only = env.ref.joint_vel.double().numpy() * (robot.kd / robot.kp)
+        gravity_part = np.abs(lead - vel_only).max(axis=0)
+        assert lead.shape == vel_only.shape and gravity_part.max() > 1e-3
+        assert np.all(np.abs(lead - vel_only) <= robot.effort_limit / robot.kp + 1e-6)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="torque_feedforward needs"):
+        TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="floating", nthread=1,
+                                                    action_mode="residual",
+                                                    torque_feedforward=True))

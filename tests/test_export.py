@@ -253,3 +253,22 @@ def test_a_residual_policy_s_metadata_says_its_targets_lead_the_reference(run) -
     assert "(kd / kp) * the reference's joint velocity" in meta["action_formula"]
     ckpt["deployment"]["velocity_feedforward"] = False
     assert "kd / kp" not in policy_metadata(ckpt)["action_formula"]
+    assert policy_metadata(ckpt)["torque_feedforward"] == "false"
+
+
+def test_a_torque_led_policy_s_metadata_names_the_torque(run) -> None:
+    """A policy trained with the reference's inverse-dynamics torque in its targets needs the
+    same torque / kp added on the robot: the metadata says so and names how it is computed."""
+    from skills.env.config import EnvConfig
+    from skills.robots import get_robot
+    from skills.train.export import deployment_data, policy_metadata
+
+    _, path, _ = run
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    robot = get_robot(ckpt["robot"])
+    cfg = EnvConfig(action_mode="residual", root="fixed", torque_feedforward=True)
+    ckpt["env_config"] = cfg.to_dict()
+    ckpt["deployment"] = deployment_data(robot, cfg, [0.2] * robot.num_joints)
+    meta = policy_metadata(ckpt)
+    assert meta["torque_feedforward"] == "true" and meta["velocity_feedforward"] == "true"
+    assert "mj_inverse" in meta["action_formula"] and "/ kp" in meta["action_formula"]

@@ -158,6 +158,8 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                     _config(rewards={"no_such_term": 1.0}), _config(root="pinned"),
                     _config(unknown=1), _config(robot="humanoid"),
                     _config(velocity_feedforward="sometimes"),
+                    _config(torque_feedforward=True, root="floating"),
+                    _config(torque_feedforward=True, action_mode="default"),
                     _config(ppo={**SMALL_PPO, "learning_rate": -1})):
             r = c.post("jobs", content=__import__("json").dumps(
                 {"kind": "train", "skill_ids": [forehand_skill], "config": bad},
@@ -168,6 +170,10 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                                             "config": _config(rewards={"no_such_term": 1.0})}),
                        422)
         assert "no_such_term" in str(body) and "target_pos_fine_std" in str(body)
+        body = problem(c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
+                                            "config": _config(torque_feedforward=True,
+                                                              root="floating")}), 422)
+        assert "torque_feedforward needs root 'fixed'" in str(body)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [],
                                      "config": _config()}), 422)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [987654],

@@ -110,6 +110,10 @@ class Config(BaseModel):
     velocity_feedforward: bool = Field(True, description="residual mode: the PD target leads "
                                        "the reference pose by kd / kp times its joint "
                                        "velocity, so the servos follow a moving reference")
+    torque_feedforward: bool = Field(False, description="residual mode, root 'fixed': the PD "
+                                     "target also carries the reference's inverse-dynamics "
+                                     "torque / kp, so soft servos (the G1's arms) follow a "
+                                     "fast reference")
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)
@@ -158,6 +162,14 @@ class Config(BaseModel):
         if self.backend == "mjwarp" and self.device != "cuda":
             raise ValueError("backend 'mjwarp' needs device 'cuda' (warp's CPU device is for "
                              "correctness tests only)")
+        return self
+
+    @model_validator(mode="after")
+    def _torque_feedforward(self) -> Config:
+        if self.torque_feedforward and (self.root != "fixed" or self.action_mode != "residual"):
+            raise ValueError("torque_feedforward needs root 'fixed' and action_mode 'residual' "
+                             "(without the floor's forces the legs' loads are not in the "
+                             "inverse dynamics)")
         return self
 
     @field_validator("gpus")

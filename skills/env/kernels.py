@@ -282,15 +282,15 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
              c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
     """What the next physics step needs besides the action, computed at the end of a step
     (so that ``TaskEnv.step`` turns the policy's action into PD targets with one op): the
-    target base (the next reference frame in residual mode, led by ``ff_gain`` = kd / kp
-    times its velocity, else the default pose, less the encoder bias), the pinned root's
+    target base (the next reference frame in residual mode plus its lead, ``ref_lead``:
+    kd / kp times its velocity, and the inverse-dynamics torque / kp with
+    ``torque_feedforward``; else the default pose; less the encoder bias), the pinned root's
     substep poses (fixed root) and the pushes that are due (their velocity change; the timers
     restart)."""
     step_idx, skill = st["step_idx"], st["skill"]
     nxt = ref_rows(step_idx + 1, skill, tab["ref_offset"], tab["ref_length"])
-    if c.residual:  # EnvConfig.velocity_feedforward: ff_gain is zero without it
-        ref = tab["ref_joint"][nxt]
-        base = ref[:, :c.num_joints] + tab["ff_gain"] * ref[:, c.num_joints:]
+    if c.residual:  # ref_lead: zero without EnvConfig's velocity / torque feedforward
+        base = tab["ref_joint"][nxt][:, :c.num_joints] + tab["ref_lead"][nxt]
     else:
         base = tab["default_joint_pos"]
     out = {"base": base - st["encoder_bias"]}

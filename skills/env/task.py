@@ -194,6 +194,24 @@ def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
                      body_rot=quat_to_mat(arrays["body_quat"]), **arrays)
 
 
+def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: float
+                   ) -> np.ndarray:
+    """[rows, J] per reference row (``resample_reference``'s rows): the torque each joint
+    needs to move as the reference does (``skills.plausibility.reference_torques``, capped at
+    the servo's effort limit) over its servo's stiffness (rad)."""
+    from skills.plausibility import reference_torques
+
+    kp = np.asarray(robot.kp, np.float64)
+    effort = np.asarray(robot.effort_limit, np.float64)
+    rows = []
+    for motion in motions:
+        tau = np.clip(reference_torques(robot, motion, sim_dt), -effort, effort)
+        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
+        f = np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
+        rows.append(_interp(tau / kp, f))
+    return np.concatenate(rows)
+
+
 class TaskEnv(VecEnv):
     """The vectorised TaskNPoint environment (one robot, a library of skills)."""
 
@@ -300,7 +318,19 @@ class TaskEnv(VecEnv):
         ff = np.asarray(robot.kd, np.float64) / np.asarray(robot.kp, np.float64)
         if cfg.action_mode != "residual" or not cfg.velocity_feedforward:
             ff = np.zeros_like(ff)
-        self.ff_gain = torch.as_tensor(ff, dtype=torch.float32, device=dev)  # s, per joint
+        # what residual targets add to the reference pose per reference row: the velocity
+        # lead (ff: s, per joint), and with ``torque_feedforward`` the reference's
+        # inverse-dynamics torque / kp
+        self.ref_lead = self.ref.joint_vel * torch.as_tensor(ff, dtype=torch.float32,
+                                                             device=dev)
+        if cfg.torque_feedforward:
+            if cfg.action_mode != "residual" or not self.fixed:
+                raise ValueError("torque_feedforward needs action_mode 'residual' and root "
+                                 "'fixed' (without the floor's forces the legs' loads are "
+                                 "not in the inverse dynamics)")
+            self.ref_lead = self.ref_lead + torch.as_tensor(
+                torque_offsets(robot, motions, self.step_dt, cfg.sim_dt), dtype=torch.float32,
+                device=dev)
         joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
         self.joint_mid = joint_range.mean(-1)  # the middle and half width of each range
         self.joint_half = 0.5 * (joint_range[:, 1] - joint_range[:, 0])
@@ -512,7 +542,7 @@ class TaskEnv(VecEnv):
             "t_contact0": self.t_contact0, "win_lo0": self.win_lo0, "win_hi0": self.win_hi0,
             "skill_site": self.skill_site, "link_is_object": self.link_is_object,
             "onehot": self._skill_onehot,
-            "default_joint_pos": self.default_joint_pos, "ff_gain": self.ff_gain,
+            "default_joint_pos": self.default_joint_pos, "ref_lead": self.ref_lead,
             "reward_scale": self.reward_scale,
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,

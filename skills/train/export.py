@@ -49,6 +49,8 @@ def deployment_data(robot: Any, env_cfg: Any, action_scale: Any) -> dict[str, An
         "action_mode": env_cfg.action_mode,
         "velocity_feedforward": bool(env_cfg.action_mode == "residual"
                                      and env_cfg.velocity_feedforward),
+        "torque_feedforward": bool(env_cfg.action_mode == "residual"
+                                   and getattr(env_cfg, "torque_feedforward", False)),
         "action_clip": ACTION_CLIP,
     }
 
@@ -99,6 +101,9 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         "the reference motion's joint pose at this step"
     if dep.get("velocity_feedforward"):
         base += " + (kd / kp) * the reference's joint velocity at this step"
+    if dep.get("torque_feedforward"):
+        base += (" + the torque the reference needs at this step (MuJoCo's mj_inverse of the "
+                 "robot model, contacts off, capped at the effort limit) / kp")
     meta: dict[str, Any] = {
         "format": FORMAT,
         "robot": ckpt["robot"],
@@ -111,6 +116,7 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         "action_mode": dep["action_mode"],
         "action_clip": dep.get("action_clip", ACTION_CLIP),
         "velocity_feedforward": str(bool(dep.get("velocity_feedforward", False))).lower(),
+        "torque_feedforward": str(bool(dep.get("torque_feedforward", False))).lower(),
         "action_formula": f"pd_target = {base} + action_scale * clip(actions, -action_clip, "
                           "action_clip); torque = kp * (pd_target - q) - kd * qdot",
         "observation_names": [n for n, _ in layout],

@@ -44,6 +44,7 @@ def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> Env
                     action_scale=float(config.get("action_scale", 1.0)),
                     residual_action_scale=float(config.get("residual_action_scale", 0.1)),
                     velocity_feedforward=bool(config.get("velocity_feedforward", True)),
+                    torque_feedforward=bool(config.get("torque_feedforward", False)),
                     nthread=int(config.get("nthread", 0)),
                     compile=bool(config.get("compile", False)),
                     solver_iterations=int(config.get("solver_iterations", 0)),
