@@ -69,13 +69,14 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
             "motion_s": motion.num_frames / float(motion.fps)}
 
 
-def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = False
-                    ) -> dict[str, float]:
+def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = False,
+                    root: str = "floating") -> dict[str, float]:
     """The offset from the reference pose (rad) at which the PD servos give the reference's
     inverse-dynamics torque while on the reference: tau / kp with the velocity lead (the
     servo then adds kd (qd_ref - qd) = 0), (tau + kd qd_ref) / kp without it, and with the
-    torque lead only what the effort limit cut off it. Its 95th percentile and maximum over
-    frames and joints."""
+    torque lead only what the effort limit cut off it (a fixed root is placed, as the
+    training env's mocap root is: its motion exerts no inertial force). Its 95th percentile
+    and maximum over frames and joints."""
     import numpy as np
 
     from skills.kinematics import qpos_trajectory
@@ -86,7 +87,7 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
         sim_model,
     )
 
-    tau = reference_torques(robot, motion, 1.0 / float(motion.fps))
+    tau = reference_torques(robot, motion, 1.0 / float(motion.fps), root_still=root == "fixed")
     if torque:
         effort = np.asarray(robot.effort_limit, float)
         tau = tau - np.clip(tau, -effort, effort)
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             r = servo_tracking(robot, skills[0], motions[0], task["root"], ff, args.lead,
                                torque)
-            r.update(needed_residual(robot, motions[0], ff, torque))
+            r.update(needed_residual(robot, motions[0], ff, torque, task["root"]))
             rows.append({"task": name, "robot": robot.name, "root": task["root"],
                          "velocity_feedforward": ff, "torque_feedforward": torque, **r,
                          "seconds": time.perf_counter() - t0})

@@ -184,11 +184,16 @@ def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
     return qvel, qacc
 
 
-def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fps: float
-                   ) -> Iterator[int]:
+def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fps: float,
+                   root_still: bool = False) -> Iterator[int]:
     """MuJoCo's inverse dynamics of a qpos trajectory, one frame at a time, contacts off:
-    yields each frame index with ``data`` holding that frame's state and ``qfrc_inverse``."""
+    yields each frame index with ``data`` holding that frame's state and ``qfrc_inverse``.
+    ``root_still``: the free joint's velocity and acceleration read as zero, as a mocap root
+    moves (the training env's fixed root is placed, not driven: it carries no inertia)."""
     qvel, qacc = finite_qvel_qacc(model, q, fps)
+    if root_still:
+        qvel[:, :6] = 0.0
+        qacc[:, :6] = 0.0
     flags = model.opt.disableflags
     model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
     try:
@@ -200,17 +205,20 @@ def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fp
         model.opt.disableflags = flags
 
 
-def reference_torques(robot: Robot, motion: Motion, sim_dt: float) -> np.ndarray:
+def reference_torques(robot: Robot, motion: Motion, sim_dt: float, root_still: bool = False
+                      ) -> np.ndarray:
     """[T, J] the joint torques that move the robot as ``motion`` does (Nm): MuJoCo's inverse
-    dynamics on the training scene's model, contacts off, the root following the reference.
-    Exact with a fixed root; with a floating one the stance legs' loads are missing."""
+    dynamics on the training scene's model, contacts off, the root following the reference
+    (``root_still``: placed frame by frame, as the training env's fixed root is, so its
+    motion exerts no inertial forces on the limbs). With a floating root the stance legs'
+    loads are missing."""
     model = sim_model(robot, PlausibilityConfig(sim_dt=sim_dt))
     data = mujoco.MjData(model)
     dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     tau = np.zeros((len(q), len(dof)))
-    for t in inverse_frames(model, data, q, float(motion.fps)):
+    for t in inverse_frames(model, data, q, float(motion.fps), root_still):
         tau[t] = data.qfrc_inverse[dof]
     return tau
 

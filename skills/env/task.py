@@ -205,7 +205,9 @@ def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: 
     effort = np.asarray(robot.effort_limit, np.float64)
     rows = []
     for motion in motions:
-        tau = np.clip(reference_torques(robot, motion, sim_dt), -effort, effort)
+        # the fixed root is a mocap body: placed each substep, it exerts no inertial force
+        tau = np.clip(reference_torques(robot, motion, sim_dt, root_still=True), -effort,
+                      effort)
         n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
         f = np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
         rows.append(_interp(tau / kp, f))
