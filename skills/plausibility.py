@@ -33,7 +33,6 @@ from typing import Any
 import mujoco
 import numpy as np
 from scipy.optimize import nnls
-from scipy.spatial import ConvexHull, QhullError
 
 from skills.contacts import runs
 from skills.kinematics import qpos_trajectory
@@ -41,6 +40,7 @@ from skills.motion import Motion, MotionError
 from skills.retarget import soles_by_site
 from skills.robots.base import Robot
 from skills.robots.scene import FLOOR_GEOM, add_pd_servos, build_scene_spec
+from skills.support import FOOT_HALF_WIDTH_M, footprint, outside
 
 GRAVITY = 9.81
 
@@ -67,7 +67,7 @@ class PlausibilityConfig:
     slip_no_mps: float = 0.25
     com_margin_m: float = 0.02  # outside the support polygon by more than this
     com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
-    foot_half_width_m: float = 0.035  # the support polygon: heel-to-toe, this wide either side
+    foot_half_width_m: float = FOOT_HALF_WIDTH_M  # the support polygon: soles this wide
     friction: float = 0.8  # the feet's friction pyramid for the external-force figure
 
 
@@ -91,35 +91,6 @@ def _mask(rs: list[tuple[int, int]], n: int) -> np.ndarray:
 def ranges_text(rs: list[tuple[int, int]]) -> str:
     """Frame ranges as a coach reads them: ``3-68, 71``."""
     return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in rs)
-
-
-def _footprint(data: mujoco.MjData, model: mujoco.MjModel, robot: Robot, site: str,
-               half_width: float) -> np.ndarray:
-    """[4, 2] corners of one foot's sole on the floor: heel and toe sites, widened sideways."""
-    side = "left" if site.startswith("left") else "right"
-    heel, toe = f"{side}_heel", f"{side}_toe"
-    sid = model.site(site).id
-    if (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, heel) < 0
-            or mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, toe) < 0):
-        c = data.site_xpos[sid][:2]
-        R = data.site_xmat[sid].reshape(3, 3)
-        fwd, lat = R[:2, 0] * 0.08, R[:2, 1] * half_width
-        return np.array([c + fwd + lat, c + fwd - lat, c - fwd + lat, c - fwd - lat])
-    h = data.site_xpos[model.site(heel).id][:2]
-    t = data.site_xpos[model.site(toe).id][:2]
-    d = t - h
-    n = np.array([-d[1], d[0]]) / (np.linalg.norm(d) + 1e-9) * half_width
-    return np.array([h + n, h - n, t + n, t - n])
-
-
-def _outside(point: np.ndarray, corners: np.ndarray) -> float:
-    """How far ``point`` [2] lies outside the convex hull of ``corners`` [N, 2] (0 inside)."""
-    try:
-        hull = ConvexHull(corners)
-    except QhullError:  # degenerate soles (heel over toe): the distance to the nearest corner
-        return float(np.min(np.linalg.norm(corners - point, axis=1)))
-    eq = hull.equations  # a x + b y + c <= 0 inside, (a, b) unit
-    return float(max(0.0, np.max(eq[:, :2] @ point + eq[:, 2])))
 
 
 def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
@@ -148,9 +119,9 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
             down[t, i] = low < cfg.contact_height_m
             xy[t, i] = data.site_xpos[model.site(s).id][:2]
             if down[t, i]:
-                corners.append(_footprint(data, model, robot, s, cfg.foot_half_width_m))
+                corners.append(footprint(data, model, s, cfg.foot_half_width_m))
         if corners:
-            com_out[t] = _outside(data.subtree_com[root][:2], np.concatenate(corners))
+            com_out[t] = outside(data.subtree_com[root][:2], np.concatenate(corners))
     speed = np.zeros((T, F))
     if T > 1:
         speed[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=-1) * motion.fps
@@ -223,7 +194,7 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
         p = data.xpos[root]
         R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
         wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
-        corners = [_footprint(data, model, robot, s, cfg.foot_half_width_m)
+        corners = [footprint(data, model, s, cfg.foot_half_width_m)
                    for i, s in enumerate(robot.foot_sites) if down[t, i]]
         if corners:  # one column per (sole corner, pyramid edge): force, torque about p
             c = np.concatenate(corners)

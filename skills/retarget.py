@@ -38,6 +38,7 @@ import mink
 import mujoco
 import numpy as np
 
+from skills.balance import zmp, zmp_path
 from skills.contacts import (
     ContactConfig,
     FootContacts,
@@ -51,6 +52,7 @@ from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
 from skills.robots.scene import FLOOR_GEOM
+from skills.support import footprint, outside
 
 # keypoint -> task cost (position). Keypoints the robot does not map are ignored.
 DEFAULT_COSTS = {
@@ -118,6 +120,21 @@ class RetargetConfig:
     # unplanted, it would slide (and a policy tracking it slip)
     swing_clearance_m: float = 0.015
     swing_lift_cost: float = 30.0  # ... lifting it there when its contact ends
+    # balance: on a frame with a foot planted, a centre of mass outside the planted soles'
+    # polygon is pulled back inside it (a CoM task on x and y, the stance feet held). A person
+    # filmed by one camera leans where depth is wrong, and a robot scaled from them has other
+    # proportions: the dancer's reference had its CoM 35 cm beside the standing foot, a pose
+    # no floating base holds. The keypoints give way where balance needs it.
+    balance: bool = True
+    balance_cost: float = 100.0
+    balance_margin_m: float = 0.02  # aimed this far inside the polygon
+    # the correction is smoothed over time (a person shifts their weight before lifting a
+    # foot; a CoM that jumps between frames asks the servos for forces no robot has) and the
+    # solve repeated with the CoM task aimed at it, until the CoM stays within the tolerance
+    balance_smooth_s: float = 0.1
+    balance_passes: int = 1
+    balance_max_shift_m: float = 0.1  # the CoM moves at most this far on x and on y
+    balance_tolerance_m: float = 0.01
     min_keypoint_fraction: float = 0.5  # a frame with fewer trusted keypoints is held
     self_push_iterations: int = 4  # extra steps on a frame that ends with a limb in the body
     self_tolerance_m: float = 0.001  # self-penetration that needs no extra step
@@ -137,6 +154,7 @@ class Solved:
     scale: float
     origin: np.ndarray  # [3] the point the human was scaled about (on the floor)
     report: dict[str, Any]
+    contact: np.ndarray | None = None  # [T, 2] the planted feet the solve held
 
     def transform(self, points: np.ndarray) -> np.ndarray:
         """Apply the human -> robot scaling to other world points (e.g. a ball track)."""
@@ -628,19 +646,90 @@ def trusted_frames(conf: dict[str, np.ndarray], used: list[str], good: np.ndarra
     return good & hips & ((c >= min_conf).mean(axis=1) >= min_fraction)
 
 
+# the balance figures of the quality report, kept from the first pass as ``<name>_unbalanced``
+BALANCE_FIGURES = ("com_outside_planted_max_mm", "zmp_outside_planted_max_mm")
+
+
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
           progress: Callable[[float], None] | None = None,
           overrides: dict[str, np.ndarray] | None = None,
           ball: BallContact | None = None,
           contact_overrides: np.ndarray | None = None) -> Solved:
-    """IK over the whole track; returns the qpos trajectory and the quality report.
+    """IK over the whole track (``solve_pass``), then, with ``RetargetConfig.balance``, the
+    balance passes: the centre of mass measured against the planted soles' polygon, the
+    correction that puts it inside smoothed over time, and the track solved again with the
+    CoM task aimed at it (the correction adds up over the passes) until the CoM stays within
+    the tolerance. The report keeps the first pass's figure (``com_outside_planted_max_mm``
+    before balance) and the number of passes."""
+    cfg = config or RetargetConfig()
+    passes = 1 + (cfg.balance_passes if cfg.balance else 0)
+
+    def part(i: int) -> Callable[[float], None] | None:
+        return None if progress is None else (lambda f: progress((i + f) / passes))
+
+    solved = solve_pass(track, robot, cfg, part(0), overrides, ball, contact_overrides)
+    first_figures = {k: solved.report.get(k) for k in BALANCE_FIGURES}
+    done = 0
+    while (cfg.balance and cfg.contact_constraints and solved.contact is not None
+           and done < cfg.balance_passes):
+        com, polygons = planted_support(robot, solved.qpos, solved.contact)
+        if zmp_outside(com, polygons, track.fps).max() <= cfg.balance_tolerance_m:
+            break
+        path = zmp_path(com, polygons, track.fps, cfg.balance_margin_m, cfg.balance_smooth_s,
+                        cfg.balance_max_shift_m)
+        targets = np.concatenate([path, com[:, 2:]], axis=1)
+        done += 1
+        solved = solve_pass(track, robot, cfg, part(done), overrides, ball, contact_overrides,
+                            com_targets=targets)
+    solved.report.update(balance_passes=done,
+                         **{f"{k}_unbalanced": v for k, v in first_figures.items()})
+    if progress is not None:
+        progress(1.0)
+    return solved
+
+
+def planted_support(robot: Robot, qpos: np.ndarray, contact: np.ndarray
+                    ) -> tuple[np.ndarray, list[np.ndarray | None]]:
+    """Per frame of a solved motion: the centre of mass [T, 3] and the corners [N, 2] of the
+    soles planted on that frame (None with no foot planted)."""
+    model = floor_model(robot)
+    data = mujoco.MjData(model)
+    sides = robot.foot_sites[:len(HAND_SIDES)]
+    com = np.zeros((len(qpos), 3))
+    polygons: list[np.ndarray | None] = []
+    for t, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        com[t] = data.subtree_com[1]
+        down = [s_ for i, s_ in enumerate(sides) if contact[t, i]]
+        polygons.append(np.concatenate([footprint(data, model, s_) for s_ in down])
+                        if down else None)
+    return com, polygons
+
+
+def zmp_outside(com: np.ndarray, polygons: list[np.ndarray | None], fps: float) -> np.ndarray:
+    """[T] how far the ZMP lies outside the planted soles' polygon (m; 0 with none planted)."""
+    z = zmp(com, fps)
+    return np.array([0.0 if c is None else outside(z[t], c) for t, c in enumerate(polygons)]
+                    + [0.0])[:len(com)]
+
+
+def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
+               progress: Callable[[float], None] | None = None,
+               overrides: dict[str, np.ndarray] | None = None,
+               ball: BallContact | None = None,
+               contact_overrides: np.ndarray | None = None,
+               com_targets: np.ndarray | None = None) -> Solved:
+    """One IK pass over the whole track; returns the qpos trajectory and the quality report.
 
     ``overrides`` replaces (virtual) keypoint positions [T,3] on the frames where they are
     finite, in the track's coordinates: e.g. hands placed on a ball's surface during contact.
     ``ball`` adds the ball to the IK (scaled with the human): no hand enters it, and the
     touching hands' surfaces are pulled onto its surface. ``contact_overrides`` [T, 2]
     (``skills.contacts.apply_overrides``) replaces the detected foot contacts where a coach
-    marked a foot planted or airborne by hand.
+    marked a foot planted or airborne by hand. ``com_targets`` [T, 3] pulls the centre of mass
+    (x, y) to each finite row (``balanced_solve`` aims it over the planted feet).
     """
     cfg = config or RetargetConfig()
     track.validate()
@@ -942,6 +1031,8 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         config_ik.update(q_up)
         return True
 
+    com_task = mink.ComTask(cost=[cfg.balance_cost, cfg.balance_cost, 0.0])
+
     new_first = cfg.contact_constraints  # the solve starts at the first trusted frame
     for t in range(T):
         if new_first and t < first:
@@ -984,6 +1075,9 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
                   else [*conf_limit_list, *swing, vel_limit])
         step = dt if t == first else dt / n_iter
         is_first = t == first
+        if com_targets is not None and np.all(np.isfinite(com_targets[t])):
+            com_task.set_target(com_targets[t])
+            active.append(com_task)
         for _ in range(n_iter):
             ik_step(active, step, limits, is_first)
         # the ball is moved, not driven: one it carried into a hand, or lifting the whole
@@ -1021,7 +1115,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         except KeypointError:
             contact_mask = None
     report = quality_report(robot, qpos, spos, conf, used, kmap, cfg.min_confidence,
-                            foot_geoms, usable, contacts=contact_mask)
+                            foot_geoms, usable, contacts=contact_mask, fps=track.fps)
     if ball is not None:
         report.update(ball_contact_hand_frames=ball_task_frames,
                       ball_limit_relaxed_steps=ball_relaxed, ball_push_out_steps=pushed,
@@ -1032,17 +1126,19 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
                   self_push_out_steps=self_pushed, frames_held=int((good & ~usable).sum()),
                   contact_constraints=bool(contacts is not None),
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
-    return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report)
+    return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report,
+                  contact=contact_mask)
 
 
 def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
                    conf: dict[str, np.ndarray], used: list[str], kmap: dict[str, str],
                    min_conf: float, foot_geoms: list[int], good: np.ndarray,
-                   contacts: np.ndarray | None = None) -> dict[str, Any]:
+                   contacts: np.ndarray | None = None, fps: float = 30.0) -> dict[str, Any]:
     """Keypoint error after scaling, joint-limit violations, foot penetration and skating,
     frames with both soles off the floor; with the detected ``contacts`` [T, 2] also how
-    often the robot's soles are on the floor exactly when the person's feet are planted, and
-    the skating of the feet while planted."""
+    often the robot's soles are on the floor exactly when the person's feet are planted, the
+    skating of the feet while planted, and how far the centre of mass and the ZMP (at
+    ``fps``) leave the planted soles."""
     model = floor_model(robot)  # geom ids of ``foot_geoms`` refer to this model
     data = mujoco.MjData(model)
     T = qpos.shape[0]
@@ -1083,6 +1179,10 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     if contacts is not None and len(robot.foot_sites) == 2:
         planted = np.asarray(contacts, bool)
         held = planted[1:] & planted[:-1]
+        com, polygons = planted_support(robot, qpos, planted)
+        com_out = np.array([0.0 if c is None else outside(com[t, :2], c)
+                            for t, c in enumerate(polygons)])
+        zmp_out = zmp_outside(com, polygons, fps)
         extra.update(
             both_feet_off_frames_while_planted=int((off & planted.any(axis=1)).sum()),
             human_airborne_frames=int((~planted.any(axis=1)).sum()),
@@ -1090,6 +1190,11 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
             contact_frames=[int(n) for n in planted.sum(axis=0)],
             foot_skating_planted_mm_per_frame=float(slide[held].mean() * 1000)
             if held.any() else 0.0,
+            # balance: how far the centre of mass leaves the planted soles' polygon
+            com_outside_planted_max_mm=float(com_out.max() * 1000),
+            com_outside_planted_frames=int((com_out > 0.02).sum()),
+            zmp_outside_planted_max_mm=float(zmp_out.max() * 1000),
+            zmp_outside_planted_frames=int((zmp_out > 0.02).sum()),
         )
     return {**extra,
         "mean_keypoint_error_m": float(errs_a.mean()),
@@ -1149,7 +1254,7 @@ def trajectory_report(robot: Robot, qpos: np.ndarray, track: KeypointTrack | Non
         contact = None
     rep = quality_report(robot, qpos, spos, {k: v[sl] for k, v in conf.items()}, used, kmap,
                          cfg.min_confidence, foot_geoms, usable[sl],
-                         contacts=None if contact is None else contact[sl])
+                         contacts=None if contact is None else contact[sl], fps=track.fps)
     return {**rep, "scale": float(scale)}
 
 
