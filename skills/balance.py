@@ -22,7 +22,7 @@ import qpsolvers
 from scipy.spatial import ConvexHull, QhullError
 
 GRAVITY = 9.81
-WINDOW = 240  # frames per programme; windows overlap by ``OVERLAP`` and are blended
+WINDOW = 240  # frames per programme; windows overlap by ``OVERLAP``
 OVERLAP = 40
 SLACK_WEIGHT = 1e4  # per m^2 a ZMP lies outside its polygon
 
@@ -74,13 +74,14 @@ def _second_difference(n: int) -> np.ndarray:
 
 
 def _window(com: np.ndarray, hulls: list[np.ndarray | None], fps: float,
-            smooth_s: float, max_shift: float) -> np.ndarray:
+            smooth_s: float, max_shift: float, fixed: np.ndarray | None = None) -> np.ndarray:
     """The programme on one window: the CoM's xy [n, 2]. Its variable is the shift ``d``
     from the motion's own CoM, kept small and smooth (``|d|^2 + smooth_s^4 |d''|^2``): where
     the motion balances already it is left as it is. Each frame's ZMP may leave the polygon
     only by a slack that costs ``SLACK_WEIGHT`` per square metre, so a frame no path can
     balance (a stance that starts with the body far off it) is balanced as far as it can be
-    rather than leaving the whole window unsolved."""
+    rather than leaving the whole window unsolved. ``fixed`` [m, 2]: the shifts of the first
+    ``m`` frames, as the window before solved them."""
     n = len(com)
     D = _second_difference(n) * fps * fps  # acceleration, m/s^2
     eye = np.eye(n)
@@ -108,6 +109,10 @@ def _window(com: np.ndarray, hulls: list[np.ndarray | None], fps: float,
     lb = np.full(2 * n + k, -max_shift)
     ub = np.full(2 * n + k, max_shift)
     lb[2 * n:], ub[2 * n:] = 0.0, np.inf
+    if fixed is not None:
+        m = len(fixed)
+        lb[:m] = ub[:m] = fixed[:, 0]
+        lb[n:n + m] = ub[n:n + m] = fixed[:, 1]
     x = qpsolvers.solve_qp(P, np.zeros(2 * n + k), G, np.array(rhs), lb=lb, ub=ub,
                            solver="daqp")
     if x is None:  # the solver gave up: the motion as it was
@@ -130,21 +135,16 @@ def zmp_path(com: np.ndarray, polygons: list[np.ndarray | None], fps: float,
     78 cm where this stays at 42)."""
     T = len(com)
     hulls = [None if c is None else shrunk_hull(c, margin) for c in polygons]
-    out = np.zeros((T, 2))
-    weight = np.zeros(T)
-    start = 0
+    out = com[:, :2].copy()
+    start, fixed = 0, None
     while True:
         end = min(T, start + WINDOW)
-        part = _window(com[start:end], hulls[start:end], fps, smooth_s, max_shift)
-        w = np.ones(end - start)  # windows cross-fade over their overlap
-        k = min(OVERLAP, end - start)
-        ramp = np.linspace(0.0, 1.0, k + 2)[1:-1]
-        if start > 0:
-            w[:k] = np.minimum(w[:k], ramp)
-        if end < T:
-            w[-k:] = np.minimum(w[-k:], ramp[::-1])
-        out[start:end] += w[:, None] * part
-        weight[start:end] += w
+        out[start:end] = _window(com[start:end], hulls[start:end], fps, smooth_s, max_shift,
+                                 fixed)
         if end == T:
-            return out / weight[:, None]
+            return out
+        # the next window starts inside this one and keeps its first two frames as solved
+        # (position and velocity carry over, so the ZMP has no seam); the rest of the overlap,
+        # solved here without the frames after it, is solved again there
         start = end - OVERLAP
+        fixed = out[start:start + 2] - com[start:start + 2, :2]
