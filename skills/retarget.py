@@ -120,20 +120,20 @@ class RetargetConfig:
     # unplanted, it would slide (and a policy tracking it slip)
     swing_clearance_m: float = 0.015
     swing_lift_cost: float = 30.0  # ... lifting it there when its contact ends
-    # balance: on a frame with a foot planted, a centre of mass outside the planted soles'
-    # polygon is pulled back inside it (a CoM task on x and y, the stance feet held). A person
-    # filmed by one camera leans where depth is wrong, and a robot scaled from them has other
-    # proportions: the dancer's reference had its CoM 35 cm beside the standing foot, a pose
-    # no floating base holds. The keypoints give way where balance needs it.
-    balance: bool = True
+    # balance (``skills.balance``): the CoM moved, at most ``balance_max_shift_m`` on x and
+    # y, so that its zero-moment point stays over the planted soles (``balance_margin_m``
+    # inside), its shift smooth over ``balance_smooth_s``; the track is then solved again
+    # with a CoM task (``balance_cost``, x and y) aimed at that path, ``balance_passes``
+    # times at most, until the ZMP is within ``balance_tolerance_m``. The keypoints give way
+    # where balance needs it. Off by default (one more IK pass; measured in
+    # benchmarks/RESULTS-train.md, "Balance": it halves the dancer's external force but has
+    # not been shown to make it trainable).
+    balance: bool = False
     balance_cost: float = 100.0
-    balance_margin_m: float = 0.02  # aimed this far inside the polygon
-    # the correction is smoothed over time (a person shifts their weight before lifting a
-    # foot; a CoM that jumps between frames asks the servos for forces no robot has) and the
-    # solve repeated with the CoM task aimed at it, until the CoM stays within the tolerance
+    balance_margin_m: float = 0.02
     balance_smooth_s: float = 0.1
     balance_passes: int = 1
-    balance_max_shift_m: float = 0.1  # the CoM moves at most this far on x and on y
+    balance_max_shift_m: float = 0.1
     balance_tolerance_m: float = 0.01
     min_keypoint_fraction: float = 0.5  # a frame with fewer trusted keypoints is held
     self_push_iterations: int = 4  # extra steps on a frame that ends with a limb in the body
@@ -647,7 +647,8 @@ def trusted_frames(conf: dict[str, np.ndarray], used: list[str], good: np.ndarra
 
 
 # the balance figures of the quality report, kept from the first pass as ``<name>_unbalanced``
-BALANCE_FIGURES = ("com_outside_planted_max_mm", "zmp_outside_planted_max_mm")
+BALANCE_FIGURES = ("com_outside_planted_max_mm", "zmp_outside_planted_max_mm",
+                   "zmp_outside_planted_frames")
 
 
 def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
@@ -656,11 +657,10 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
           ball: BallContact | None = None,
           contact_overrides: np.ndarray | None = None) -> Solved:
     """IK over the whole track (``solve_pass``), then, with ``RetargetConfig.balance``, the
-    balance passes: the centre of mass measured against the planted soles' polygon, the
-    correction that puts it inside smoothed over time, and the track solved again with the
-    CoM task aimed at it (the correction adds up over the passes) until the CoM stays within
-    the tolerance. The report keeps the first pass's figure (``com_outside_planted_max_mm``
-    before balance) and the number of passes."""
+    balance passes: the centre of mass and the planted soles of the solved motion, the CoM
+    path nearest it whose ZMP stays over them (``skills.balance.zmp_path``), and the track
+    solved again with the CoM task aimed at that path. The report keeps the first pass's
+    balance figures (``<figure>_unbalanced``) and the number of passes."""
     cfg = config or RetargetConfig()
     passes = 1 + (cfg.balance_passes if cfg.balance else 0)
 

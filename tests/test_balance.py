@@ -87,7 +87,7 @@ def test_retargeting_stands_a_leaning_stance_over_its_foot(robot_name):
     pelvis = np.c_[np.zeros_like(t), HALF_WIDTH - 0.05 - lean, np.full_like(t, 0.92)]
     track = _track(_body(feet, pelvis), FPS)
     off = retarget(track, robot, RetargetConfig(balance=False)).report
-    on = retarget(track, robot).report
+    on = retarget(track, robot, RetargetConfig(balance=True)).report
     assert off["zmp_outside_planted_max_mm"] > 30
     assert on["balance_passes"] == 1
     assert on["zmp_outside_planted_max_mm_unbalanced"] == pytest.approx(

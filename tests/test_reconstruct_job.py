@@ -238,6 +238,26 @@ def test_cancel_stops_the_pose_stage(sqlite_server, start_worker, dancer_demo):
         assert "to be cancelled" not in names
 
 
+def test_a_balanced_reconstruction_keeps_its_zmp_over_the_feet(sqlite_server, start_worker,
+                                                                dancer_demo):
+    """``balance``: the job retargets with the balance pass, and its report says what it did:
+    the dancer's ZMP left the planted soles by metres on 96 of 102 frames (frame-to-frame
+    jitter is acceleration); after the pass on 40, by less than a sixth as much at worst."""
+    start_worker(sqlite_server, kinds=["reconstruct"], name="rec-balance")
+    with sqlite_server.client("coach") as c:
+        r = c.post(f"demos/{dancer_demo['id']}/reconstruct",
+                   json={"robot": "humanoid", "balance": True})
+        assert r.status_code == 202, r.text
+        job = sqlite_server.wait_job(r.json()["id"], timeout=240)
+    assert job["status"] == "succeeded", job
+    rep = job["result"]["retarget"]
+    assert rep["balance_passes"] == 1
+    assert rep["zmp_outside_planted_max_mm_unbalanced"] > 1000
+    assert rep["zmp_outside_planted_frames"] <= 0.5 * rep["zmp_outside_planted_frames_unbalanced"]
+    assert rep["zmp_outside_planted_max_mm"] < 0.2 * rep["zmp_outside_planted_max_mm_unbalanced"]
+    assert rep["foot_skating_planted_mm_per_frame"] <= 2.0
+
+
 def test_config_is_checked_before_queueing(sqlite_server, dancer_demo, tmp_path):
     with sqlite_server.client("coach") as c:
         body = problem(c.post(f"demos/{dancer_demo['id']}/reconstruct",
@@ -246,6 +266,9 @@ def test_config_is_checked_before_queueing(sqlite_server, dancer_demo, tmp_path)
         body = problem(c.post(f"demos/{dancer_demo['id']}/reconstruct",
                               json={"robot": "humanoid", "cutoff_hz": -1}), 422)
         assert "cutoff_hz" in body["detail"]
+        body = problem(c.post(f"demos/{dancer_demo['id']}/reconstruct",
+                              json={"robot": "humanoid", "balance": "sometimes"}), 422)
+        assert "balance" in body["detail"]
         body = problem(c.post("jobs", json={"kind": "reconstruct", "skill_ids": [],
                                             "config": {"demo_id": 999999,
                                                        "robot": "humanoid"}}), 422)

@@ -87,7 +87,7 @@ def run(ctx) -> dict:
         ctx.upload_artifact(track_path, "keypoints", track_path.name,
                             meta={"demo_id": demo_id, "quality": _jsonable(quality)})
 
-        from skills.retarget import retarget
+        from skills.retarget import RetargetConfig, retarget
 
         ctx.progress(POSE_SHARE, f"retargeting onto {robot.name}")
 
@@ -97,7 +97,8 @@ def run(ctx) -> dict:
             ctx.progress(POSE_SHARE + RETARGET_SHARE * float(fraction),
                          f"retargeting onto {robot.name}")
 
-        rt = retarget(track, robot, progress=retarget_progress)
+        rt = retarget(track, robot, RetargetConfig(balance=bool(cfg.get("balance", False))),
+                      progress=retarget_progress)
         ctx.progress(POSE_SHARE + RETARGET_SHARE, "checking physical plausibility")
         plausibility = _plausibility(robot, rt.motion)
     except _Stopped:
