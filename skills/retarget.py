@@ -126,8 +126,8 @@ class RetargetConfig:
     # with a CoM task (``balance_cost``, x and y) aimed at that path, ``balance_passes``
     # times at most, until the ZMP is within ``balance_tolerance_m``. The keypoints give way
     # where balance needs it. Off by default (one more IK pass; measured in
-    # benchmarks/RESULTS-train.md, "Balance": it halves the dancer's external force but has
-    # not been shown to make it trainable).
+    # benchmarks/RESULTS-train.md, "Balance": trained on, the dancer survives 35 % of its
+    # motion instead of 17 %).
     balance: bool = False
     balance_cost: float = 100.0
     balance_margin_m: float = 0.02
