@@ -688,31 +688,36 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
     return solved
 
 
+def support_at(model: mujoco.MjModel, data: mujoco.MjData, robot: Robot,
+               planted: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """On ``data`` after ``mj_kinematics``: the centre of mass [3] and the corners [N, 2] of
+    the soles ``planted`` [2] (None with no foot planted)."""
+    mujoco.mj_comPos(model, data)
+    down = [s_ for i, s_ in enumerate(robot.foot_sites[:len(HAND_SIDES)]) if planted[i]]
+    corners = np.concatenate([footprint(data, model, s_) for s_ in down]) if down else None
+    return data.subtree_com[1].copy(), corners
+
+
 def planted_support(robot: Robot, qpos: np.ndarray, contact: np.ndarray
                     ) -> tuple[np.ndarray, list[np.ndarray | None]]:
     """Per frame of a solved motion: the centre of mass [T, 3] and the corners [N, 2] of the
     soles planted on that frame (None with no foot planted)."""
     model = floor_model(robot)
     data = mujoco.MjData(model)
-    sides = robot.foot_sites[:len(HAND_SIDES)]
     com = np.zeros((len(qpos), 3))
     polygons: list[np.ndarray | None] = []
     for t, q in enumerate(qpos):
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        com[t] = data.subtree_com[1]
-        down = [s_ for i, s_ in enumerate(sides) if contact[t, i]]
-        polygons.append(np.concatenate([footprint(data, model, s_) for s_ in down])
-                        if down else None)
+        com[t], corners = support_at(model, data, robot, contact[t])
+        polygons.append(corners)
     return com, polygons
 
 
 def zmp_outside(com: np.ndarray, polygons: list[np.ndarray | None], fps: float) -> np.ndarray:
     """[T] how far the ZMP lies outside the planted soles' polygon (m; 0 with none planted)."""
     z = zmp(com, fps)
-    return np.array([0.0 if c is None else outside(z[t], c) for t, c in enumerate(polygons)]
-                    + [0.0])[:len(com)]
+    return np.array([0.0 if c is None else outside(z[t], c) for t, c in enumerate(polygons)])
 
 
 def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = None,
@@ -729,7 +734,7 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
     touching hands' surfaces are pulled onto its surface. ``contact_overrides`` [T, 2]
     (``skills.contacts.apply_overrides``) replaces the detected foot contacts where a coach
     marked a foot planted or airborne by hand. ``com_targets`` [T, 3] pulls the centre of mass
-    (x, y) to each finite row (``balanced_solve`` aims it over the planted feet).
+    (x, y) to each finite row (``solve`` aims it over the planted feet).
     """
     cfg = config or RetargetConfig()
     track.validate()
@@ -1149,9 +1154,15 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     sole_geoms = soles_by_site(model, robot)
     pairs = self_collision_pairs(model, robot)
     self_min = 0.05
+    two = contacts is not None and len(robot.foot_sites) == 2
+    com = np.zeros((T, 3))
+    polygons: list[np.ndarray | None] = []
     for t in range(T):
         data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, data)
+        if two:  # the balance figures, from this same kinematics
+            com[t], corners = support_at(model, data, robot, contacts[t])
+            polygons.append(corners)
         if good[t]:
             for k in used:
                 if conf[k][t] >= min_conf and np.all(np.isfinite(spos[k][t])):
@@ -1176,10 +1187,9 @@ def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],
     errs_a = np.array(errs) if errs else np.zeros(1)
     off = ~stance.any(axis=1)
     extra: dict[str, Any] = {"both_feet_off_frames": int(off.sum())}
-    if contacts is not None and len(robot.foot_sites) == 2:
+    if two:
         planted = np.asarray(contacts, bool)
         held = planted[1:] & planted[:-1]
-        com, polygons = planted_support(robot, qpos, planted)
         com_out = np.array([0.0 if c is None else outside(com[t, :2], c)
                             for t, c in enumerate(polygons)])
         zmp_out = zmp_outside(com, polygons, fps)

@@ -78,6 +78,12 @@ class Reference:
     body_ang_vel: torch.Tensor
 
 
+def row_frames(motion: Motion, step_dt: float) -> np.ndarray:
+    """The motion's (fractional) frame at each policy step of its reference rows."""
+    n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
+    return np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
+
+
 def _interp(arr: np.ndarray, f: np.ndarray) -> np.ndarray:
     i0 = np.floor(f).astype(int)
     i1 = np.minimum(i0 + 1, arr.shape[0] - 1)
@@ -135,8 +141,8 @@ def resample_object(skills: list[Skill], motions: list[Motion], step_dt: float,
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("pos", "quat", "lin_vel", "ang_vel",
                                                           "contact")}
     for skill, motion in zip(skills, motions, strict=True):
-        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
-        f = np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
+        f = row_frames(motion, step_dt)
+        n = len(f)
         zero = np.zeros((n, 3))
         quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         obj = skill.object
@@ -168,9 +174,8 @@ def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
     offsets, lengths, start = [], [], 0
     for motion in motions:
         idx = [motion.body_index(b) for b in bodies]
-        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
-        f = np.arange(n) * step_dt * motion.fps
-        f = np.minimum(f, motion.num_frames - 1)
+        f = row_frames(motion, step_dt)
+        n = len(f)
         parts["joint_pos"].append(_interp(motion.joint_pos, f))
         parts["joint_vel"].append(_interp(motion.joint_vel, f))
         parts["root_pos"].append(_interp(motion.root_pos, f))
@@ -208,9 +213,7 @@ def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: 
         # the fixed root is a mocap body: placed each substep, it exerts no inertial force
         tau = np.clip(reference_torques(robot, motion, sim_dt, root_still=True), -effort,
                       effort)
-        n = int(np.floor(motion.duration_s / step_dt + 1e-9)) + 1
-        f = np.minimum(np.arange(n) * step_dt * motion.fps, motion.num_frames - 1)
-        rows.append(_interp(tau / kp, f))
+        rows.append(_interp(tau / kp, row_frames(motion, step_dt)))
     return np.concatenate(rows)
 
 
@@ -225,6 +228,10 @@ class TaskEnv(VecEnv):
             raise ValueError("a training environment needs at least one skill")
         if len(skills) != len(motions):
             raise ValueError("one motion per skill is required")
+        if cfg.torque_feedforward and (cfg.action_mode != "residual" or cfg.root != "fixed"):
+            raise ValueError("torque_feedforward needs action_mode 'residual' and root 'fixed' "
+                             "(without the floor's forces the legs' loads are not in the "
+                             "inverse dynamics)")
         for skill, motion in zip(skills, motions, strict=True):
             if skill.robot != robot.name or motion.robot != robot.name:
                 raise RobotError(f"skill {skill.name!r} is for robot {skill.robot!r} "
@@ -326,10 +333,6 @@ class TaskEnv(VecEnv):
         self.ref_lead = self.ref.joint_vel * torch.as_tensor(ff, dtype=torch.float32,
                                                              device=dev)
         if cfg.torque_feedforward:
-            if cfg.action_mode != "residual" or not self.fixed:
-                raise ValueError("torque_feedforward needs action_mode 'residual' and root "
-                                 "'fixed' (without the floor's forces the legs' loads are "
-                                 "not in the inverse dynamics)")
             self.ref_lead = self.ref_lead + torch.as_tensor(
                 torque_offsets(robot, motions, self.step_dt, cfg.sim_dt), dtype=torch.float32,
                 device=dev)
