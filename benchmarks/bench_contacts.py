@@ -12,8 +12,11 @@ Speed: on the dancer video, MediaPipe alone (``detect_landmarks``) and the whole
 (landmarks, cleaning, retargeting, plausibility check) each timed ``--repeat`` times, best
 taken, in the same run; the ratio of their frame rates is the figure (target >= 0.7).
 
+``--balance``: "after" and the timed reconstruction with the balance pass
+(``RetargetConfig(balance=True)``, the reconstruct job's ``"balance": true``).
+
 Run: .venv/bin/python benchmarks/bench_contacts.py [--data ../shared/data] [--repeat 2]
-Writes benchmarks/results/bench_contacts-<commit>.json.
+[--balance]. Writes benchmarks/results/bench_contacts-<commit>[-balance].json.
 """
 
 from __future__ import annotations
@@ -90,11 +93,14 @@ def main() -> None:
                              str(Path(__file__).resolve().parents[2] / "shared" / "data"))
     ap.add_argument("--data", default=default)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--balance", action="store_true",
+                    help="retarget 'after' (and the timed reconstruction) with the balance pass")
     args = ap.parse_args()
     data = Path(args.data)
     robots = [get_robot(r["name"]) for r in list_robots()
               if r["available"] and r["name"] in ("humanoid", "g1")]
     before_cfg = RetargetConfig(contact_constraints=False)
+    after_cfg = RetargetConfig(balance=args.balance)
     rows, speed = [], []
     video = data / "video" / "dancer_600x600_20fps.mp4"
     pose_cfg = PoseConfig()
@@ -102,7 +108,7 @@ def main() -> None:
     track = clean_track(lm, pose_cfg).track
     for robot in robots:
         before = solve(track, robot, before_cfg)
-        after = solve(track, robot)
+        after = solve(track, robot, after_cfg)
         rows.append(_row("dancer video", robot, before, after, track.fps))
         _print(rows[-1])
         mp, full = float("inf"), float("inf")
@@ -113,7 +119,7 @@ def main() -> None:
             t0 = time.perf_counter()
             lm = detect_landmarks(video, pose_cfg)
             tr = clean_track(lm, pose_cfg).track
-            rt = retarget(tr, robot)
+            rt = retarget(tr, robot, after_cfg)
             check_motion(robot, rt.motion)
             full = min(full, time.perf_counter() - t0)
         n = lm.num_frames
@@ -135,13 +141,16 @@ def main() -> None:
         contact = BallContact(centre=ball, radius=BALL_RADIUS, touching=touching)
         for robot in robots:
             kw = {"track": tr, "robot": robot, "overrides": ov, "ball": contact}
-            rows.append(_row(clip[:28], robot, solve(config=before_cfg, **kw), solve(**kw), fps))
+            rows.append(_row(clip[:28], robot, solve(config=before_cfg, **kw),
+                             solve(config=after_cfg, **kw), fps))
             _print(rows[-1])
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True, cwd=Path(__file__).resolve().parents[1]).stdout.strip()
-    out = Path(__file__).resolve().parent / "results" / f"bench_contacts-{commit}.json"
+    tag = "-balance" if args.balance else ""
+    out = Path(__file__).resolve().parent / "results" / f"bench_contacts-{commit}{tag}.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"commit": commit, "quality": rows, "speed": speed,
+    out.write_text(json.dumps({"commit": commit, "balance": args.balance, "quality": rows,
+                               "speed": speed,
                                "cpus": os.cpu_count()}, indent=1))
     print(f"wrote {out}")
 

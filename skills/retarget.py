@@ -29,7 +29,6 @@ surface, and a frame that still ends with one inside gets a few extra IK steps.
 
 from __future__ import annotations
 
-import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -46,6 +45,14 @@ from skills.contacts import (
     apply_overrides,
     detect_contacts,
     runs,
+)
+from skills.ik_tasks import (
+    BallSurfaceTask,
+    PointsTask,
+    SeparationTask,
+    hand_ball_distance,
+    min_pair_distance,
+    pair_list,
 )
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
@@ -135,6 +142,9 @@ class RetargetConfig:
     balance_passes: int = 1
     balance_max_shift_m: float = 0.1
     balance_tolerance_m: float = 0.01
+    # a balance pass starts its first frame from the previous pass's pose, not the default
+    # one: this many full steps instead of ``first_frame_iterations``
+    balance_first_iterations: int = 15
     min_keypoint_fraction: float = 0.5  # a frame with fewer trusted keypoints is held
     self_push_iterations: int = 4  # extra steps on a frame that ends with a limb in the body
     self_tolerance_m: float = 0.001  # self-penetration that needs no extra step
@@ -155,6 +165,7 @@ class Solved:
     origin: np.ndarray  # [3] the point the human was scaled about (on the floor)
     report: dict[str, Any]
     contact: np.ndarray | None = None  # [T, 2] the planted feet the solve held
+    first: int = 0  # the first frame solved (those before it copy it)
 
     def transform(self, points: np.ndarray) -> np.ndarray:
         """Apply the human -> robot scaling to other world points (e.g. a ball track)."""
@@ -233,123 +244,6 @@ def hand_geoms(model: mujoco.MjModel, robot: Robot) -> dict[str, list[int]]:
         out[side] = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) == body
                      and (model.geom_contype[g] or model.geom_conaffinity[g])]
     return out
-
-
-def hand_ball_distance(model: mujoco.MjModel, data: mujoco.MjData, geoms: list[int],
-                       ball_geom: int, distmax: float = 1.0) -> tuple[float, int, np.ndarray]:
-    """Signed distance (MuJoCo, negative = inside) from the nearest of ``geoms`` to the ball,
-    that geom (-1 if none within ``distmax``) and its point nearest to the ball's centre."""
-    best, best_g, point, buf = distmax, -1, np.zeros(3), np.zeros(6)
-    for g in geoms:
-        d = mujoco.mj_geomDistance(model, data, g, ball_geom, distmax, buf)
-        if d < best:
-            best, best_g, point = d, g, buf[:3].copy()
-    return float(best), best_g, point
-
-
-class DistanceTask(mink.Task):
-    """A mink task whose error and Jacobian come from one geometric query (``_linearise``):
-    the solver's fused residual path calls it once per iteration, not twice."""
-
-    @abc.abstractmethod
-    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
-        """(error [k], Jacobian [k, nv]) from one query of the current configuration."""
-
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[0]
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._linearise(configuration)[1]
-
-    def compute_qp_residual(self, configuration: mink.Configuration
-                            ) -> tuple[np.ndarray, np.ndarray, float]:
-        return self._weighted_residual(*self._linearise(configuration))
-
-
-class BallSurfaceTask(DistanceTask):
-    """Drives the signed distance between one hand's geoms and the ball sphere to ``gap``.
-
-    A position task on the hand centre cannot know how thick the hand is or how it is turned;
-    the distance itself can: for a sphere of centre c and radius R it is |p - c| - R with p the
-    hand point nearest to c (MuJoCo's fromto, inside the ball or not), so its Jacobian is
-    u^T J_p with u = (p - c) / |p - c|. The ball is a mocap body: it does not move with q.
-    """
-
-    def __init__(self, geoms: list[int], ball_geom: int, cost: float, gap: float = 0.0):
-        super().__init__(cost=np.array([float(cost)]), gain=1.0)
-        self.geoms = list(geoms)
-        self.ball_geom = ball_geom
-        self.gap = float(gap)
-
-    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
-        """Error [1] and Jacobian [1, nv] from one distance query."""
-        model, data = configuration.model, configuration.data
-        d, g, p = hand_ball_distance(model, data, self.geoms, self.ball_geom)
-        u = p - data.geom_xpos[self.ball_geom]
-        n = float(np.linalg.norm(u))
-        row = np.zeros((1, model.nv))
-        if g >= 0 and n >= 1e-9:  # else out of range, or the ball's centre inside the hand
-            jac = np.zeros((3, model.nv))
-            mujoco.mj_jac(model, data, jac, None, p, int(model.geom_bodyid[g]))
-            row[0] = (u / n) @ jac
-        return np.array([d - self.gap]), row
-
-
-
-class SeparationTask(DistanceTask):
-    """Drives the signed distance of each given geom pair up to ``margin``: pushes a limb that
-    ended a frame inside the trunk (or the other leg) back out. A collision-avoidance limit
-    only forbids approaching; it cannot undo a penetration that a large step let through.
-
-    d(distance)/dq = n^T (J_2 - J_1) at the two witness points, n the separating direction.
-    """
-
-    def __init__(self, pairs: list[tuple[int, int]], cost: float, margin: float):
-        super().__init__(cost=np.full(len(pairs), float(cost)), gain=1.0)
-        self.pairs = list(pairs)
-        self.margin = float(margin)
-
-    def _linearise(self, configuration: mink.Configuration) -> tuple[np.ndarray, np.ndarray]:
-        model, data = configuration.model, configuration.data
-        err = np.zeros(len(self.pairs))
-        jac = np.zeros((len(self.pairs), model.nv))
-        fromto = np.zeros(6)
-        j1, j2 = np.zeros((3, model.nv)), np.zeros((3, model.nv))
-        for i, (g1, g2) in enumerate(self.pairs):
-            d = mujoco.mj_geomDistance(model, data, g1, g2, self.margin + 0.05, fromto)
-            if d >= self.margin:
-                continue
-            n = fromto[3:] - fromto[:3]
-            norm = float(np.linalg.norm(n))
-            if norm < 1e-9:
-                continue
-            n = np.sign(d if d != 0 else 1.0) * n / norm
-            mujoco.mj_jac(model, data, j2, None, fromto[3:], int(model.geom_bodyid[g2]))
-            mujoco.mj_jac(model, data, j1, None, fromto[:3], int(model.geom_bodyid[g1]))
-            err[i] = d - self.margin
-            jac[i] = n @ (j2 - j1)
-        return err, jac
-
-
-
-def pair_list(model: mujoco.MjModel, groups: list) -> list[tuple[int, int]]:
-    """Geom id pairs of ``(geoms_a, geoms_b)`` groups (e.g. ``self_collision_pairs``)."""
-    return sorted({(min(a, b), max(a, b)) for ga, gb in groups for a in ga for b in gb
-                   if model.geom_bodyid[a] != model.geom_bodyid[b]})
-
-
-def min_pair_distance(model: mujoco.MjModel, data: mujoco.MjData,
-                      pairs: list[tuple[int, int]], distmax: float = 0.05
-                      ) -> tuple[float, list[tuple[int, int]]]:
-    """The smallest signed distance among ``pairs`` (capped at ``distmax``) and the pairs
-    closer than 0."""
-    best, inside = distmax, []
-    for a, b in pairs:
-        d = mujoco.mj_geomDistance(model, data, a, b, distmax, None)
-        best = min(best, d)
-        if d < 0:
-            inside.append((a, b))
-    return float(best), inside
 
 
 def _virtual_keypoints(track: KeypointTrack) -> tuple[dict[str, np.ndarray],
@@ -680,7 +574,7 @@ def solve(track: KeypointTrack, robot: Robot, config: RetargetConfig | None = No
         targets = np.concatenate([path, com[:, 2:]], axis=1)
         done += 1
         solved = solve_pass(track, robot, cfg, part(done), overrides, ball, contact_overrides,
-                            com_targets=targets)
+                            com_targets=targets, start=solved.qpos[solved.first])
     solved.report.update(balance_passes=done,
                          **{f"{k}_unbalanced": v for k, v in first_figures.items()})
     if progress is not None:
@@ -725,7 +619,8 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
                overrides: dict[str, np.ndarray] | None = None,
                ball: BallContact | None = None,
                contact_overrides: np.ndarray | None = None,
-               com_targets: np.ndarray | None = None) -> Solved:
+               com_targets: np.ndarray | None = None,
+               start: np.ndarray | None = None) -> Solved:
     """One IK pass over the whole track; returns the qpos trajectory and the quality report.
 
     ``overrides`` replaces (virtual) keypoint positions [T,3] on the frames where they are
@@ -734,7 +629,8 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
     touching hands' surfaces are pulled onto its surface. ``contact_overrides`` [T, 2]
     (``skills.contacts.apply_overrides``) replaces the detected foot contacts where a coach
     marked a foot planted or airborne by hand. ``com_targets`` [T, 3] pulls the centre of mass
-    (x, y) to each finite row (``solve`` aims it over the planted feet).
+    (x, y) to each finite row (``solve`` aims it over the planted feet); ``start`` [nq] is the
+    first solved frame's initial pose (a balance pass starts from the previous pass's).
     """
     cfg = config or RetargetConfig()
     track.validate()
@@ -842,20 +738,30 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
     # aims each at the link's current rotation, so the error is the position error alone.
     point_targets: dict[mink.FrameTask, np.ndarray] = {}
 
+    # with planted feet, the keypoints are one PointsTask (the same objective, a fraction of
+    # the cost per IK step); the solver before them keeps its FrameTasks
+    points = (PointsTask(model, [(kmap[k], _frame_kind(model, kmap[k])) for k in used],
+                         [cfg.costs[k] for k in used]) if cfg.contact_constraints else None)
+    # every frame's keypoint targets at once: [T, K, 3] and which are trusted [T, K]; heel and
+    # toe targets kept above the floor by the sole's clearance (plus the swing lift)
+    goal = np.stack([spos[k] for k in used], axis=1)
+    goal_on = np.stack([conf[k] >= cfg.min_confidence if k in conf else np.ones(T, bool)
+                        for k in used], axis=1) & np.all(np.isfinite(goal), axis=2)
+    for i, k in enumerate(used):
+        if k in floor_min:
+            lift = swing_lift[k] if k in swing_lift else 0.0
+            goal[:, i, 2] = np.maximum(goal[:, i, 2], floor_min[k] + lift)
+
     def frame_targets(t: int) -> list:
         point_targets.clear()
-        active = []
-        for k, task in tasks.items():
-            c = conf[k][t] if k in conf else 1.0
-            p = spos[k][t]
-            if c < cfg.min_confidence or not np.all(np.isfinite(p)):
-                continue  # untrusted keypoint: no task this frame
-            if k in floor_min:
-                lift = swing_lift[k][t] if k in swing_lift else 0.0
-                p = np.array([p[0], p[1], max(p[2], floor_min[k] + lift)])
-            task.set_target(mink.SE3.from_translation(p))
-            point_targets[task] = p
-            active.append(task)
+        active: list = []
+        if points is not None:
+            points.set_targets(np.where(goal_on[t, :, None], goal[t], 0.0), goal_on[t])
+            active.append(points)
+        else:
+            for i in np.flatnonzero(goal_on[t]):  # an untrusted keypoint: no task this frame
+                tasks[used[i]].set_target(mink.SE3.from_translation(goal[t, i]))
+                active.append(tasks[used[i]])
         up = np.array([0, 0, 1.0])
         for body, task, a, b, up_vec in (
                 (robot.root_body, pelvis_task, "left_hip", "right_hip", up),
@@ -885,7 +791,7 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, (R0 @ rest[robot.root_body]).reshape(-1))
         q[3:7] = quat
-    config_ik.update(q)
+    config_ik.update(q if start is None else start)
     dt = 1.0 / track.fps
     qpos = np.zeros((T, model.nq))
     foot_geoms = _foot_geoms(model, robot)
@@ -1073,7 +979,9 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
         # the first frame: many full steps from the default pose without the velocity limit
         # (small steps under every limit end in other local minima: an arm the trunk's
         # limit keeps on the wrong side); what that leaves inside the body is pushed out below
-        n_iter = cfg.first_frame_iterations if t == first else cfg.iterations
+        n_iter = cfg.iterations
+        if t == first:
+            n_iter = cfg.first_frame_iterations if start is None else cfg.balance_first_iterations
         swing = [lim for i, lim in swing_limits.items() if not contact_mask[t, i]]
         active += [task for i, task in swing_tasks.items() if not contact_mask[t, i]]
         limits = ([*conf_limit_list, *swing] if t == first
@@ -1132,7 +1040,7 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
                   contact_constraints=bool(contacts is not None),
                   frames_without_person=int((~good).sum()), fps=float(track.fps))
     return Solved(qpos=qpos, scale=float(scale), origin=origin, report=report,
-                  contact=contact_mask)
+                  contact=contact_mask, first=first)
 
 
 def quality_report(robot: Robot, qpos: np.ndarray, spos: dict[str, np.ndarray],

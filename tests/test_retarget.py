@@ -10,19 +10,19 @@ import mujoco
 import numpy as np
 import pytest
 
+from skills.ik_tasks import BallSurfaceTask, PointsTask, hand_ball_distance
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import qpos_trajectory, robot_model, site_positions
 from skills.retarget import (
     BALL_GEOM,
     HAND_SIDES,
     BallContact,
-    BallSurfaceTask,
     RetargetConfig,
     ball_model,
     floor_model,
-    hand_ball_distance,
     hand_geoms,
     retarget,
+    robot_keypoint_map,
     solve,
 )
 from skills.robots import get_robot
@@ -213,6 +213,51 @@ def test_ball_surface_task_jacobian_is_the_distance_derivative():
                 fd = (task.compute_error(conf)[0] - e0) / eps
                 conf.update(q)
                 assert fd == pytest.approx(float(J[0] @ v), rel=1e-3, abs=1e-5), name
+
+
+def test_points_task_is_the_keypoint_objective():
+    """One ``PointsTask`` for every keypoint: its Jacobian matches finite differences of the
+    points (sites and body origins), a point without a target weighs nothing, and a Gauss-Newton
+    step from it moves the points to their targets as the per-keypoint frame tasks did."""
+    robot = get_robot("humanoid")
+    model = floor_model(robot)
+    kmap = robot_keypoint_map(robot)
+    names = [kmap[k] for k in ("left_hip", "right_knee", "left_ankle", "right_wrist", "nose")
+             if k in kmap]
+    frames = [(n, "site" if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) >= 0
+               else "body") for n in names]
+    assert {kind for _, kind in frames} == {"site", "body"}
+    task = PointsTask(model, frames, [1.0, 2.0, 3.0, 4.0, 5.0][:len(frames)])
+    conf = mink.Configuration(model)
+    q = model.qpos0.copy()
+    q[2] = robot.default_root_height
+    conf.update(q)
+    p0 = task.positions(conf.data)
+    on = np.ones(len(frames), bool)
+    on[1] = False
+    targets = p0 + np.array([0.02, -0.01, 0.03])
+    task.set_targets(targets, on)
+    np.testing.assert_allclose(task.compute_error(conf).reshape(-1, 3), p0 - targets)
+    J = task.compute_jacobian(conf)
+    assert not J[3:6].any()  # no target: no rows
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        v = rng.normal(size=model.nv)
+        q2 = q.copy()
+        mujoco.mj_integratePos(model, q2, v, 1e-6)
+        conf.update(q2)
+        fd = (task.positions(conf.data) - p0).reshape(-1) / 1e-6
+        conf.update(q)
+        rows = np.repeat(on, 3)
+        np.testing.assert_allclose(fd[rows], (J @ v)[rows], rtol=1e-3, atol=1e-5)
+    wj, we, mu = task.compute_qp_residual(conf)
+    assert mu == 0.0 and not we[3:6].any() and not wj[3:6].any()
+    # IK with the task alone reaches the reachable targets
+    for _ in range(20):
+        vel = mink.solve_ik(conf, [task], 0.05, "daqp", damping=1e-6)
+        conf.integrate_inplace(vel, 0.05)
+    reached = np.linalg.norm(task.positions(conf.data) - targets, axis=1)
+    assert reached[on].max() < 2e-3, reached
 
 
 def test_ball_contact_keeps_hand_out_of_and_on_the_ball():

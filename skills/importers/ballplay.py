@@ -16,11 +16,12 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from skills.ik_tasks import hand_ball_distance
 from skills.importers import MIN_FRAMES, ImportResult
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import motion_from_qpos, robot_model
 from skills.motion import MotionError
-from skills.retarget import HAND_SIDES, BallContact, hand_ball_distance, hand_geoms, solve
+from skills.retarget import HAND_SIDES, BallContact, hand_geoms, solve
 from skills.robots.base import Robot
 
 COLUMNS = 337
