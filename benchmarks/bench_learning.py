@@ -64,9 +64,11 @@ TASKS = {
 }
 
 
-def g1_throw_skill(csv: str):
+def g1_throw_skill(csv: str, retime: list[float] | None = None):
     """The shared G1 recording of a throw, imported as a coach imports it (``g1_csv``), the
-    right hand marked at the release (its fastest frame), a window of 0.1 s either side."""
+    right hand marked at the release (its fastest frame), a window of 0.1 s either side.
+    ``retime`` (first, last, factor): those frames played ``factor`` times as slowly first,
+    as a coach does with *Retime range* (``skills.mend.retime``)."""
     import numpy as np
 
     from skills.importers import import_motion_file
@@ -76,6 +78,10 @@ def g1_throw_skill(csv: str):
 
     robot = get_robot("g1")
     motion = import_motion_file(shared_data() / "g1" / csv, "g1_csv", "g1").motion
+    if retime:
+        from skills.mend import retime as retime_range
+
+        motion = retime_range(motion, robot, int(retime[0]), int(retime[1]), float(retime[2]))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     hand = site_positions(robot, q, [robot.interaction_links["right_hand"]])[:, 0]
@@ -152,9 +158,9 @@ def ballplay_skill(clip: str, success: str):
     return robot, skill, motion
 
 
-def task_library(task: dict[str, Any]):
+def task_library(task: dict[str, Any], retime: list[float] | None = None):
     """(robot, skills, motions) of a ``TASKS`` entry: one skill, or several bundled examples
-    trained as one policy (``examples``)."""
+    trained as one policy (``examples``); ``retime`` for the G1 throw (``g1_throw_skill``)."""
     from skills.examples.library import get_example
     from skills.robots import get_robot
 
@@ -163,7 +169,7 @@ def task_library(task: dict[str, Any]):
     elif "video" in task:
         robot, skill, motion = video_skill(task["video"])
     elif "g1_csv" in task:
-        robot, skill, motion = g1_throw_skill(task["g1_csv"])
+        robot, skill, motion = g1_throw_skill(task["g1_csv"], retime)
     else:
         exs = [get_example(name) for name in task.get("examples", [task.get("example")])]
         motions = [ex.motion() for ex in exs]
@@ -208,7 +214,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "target_reward": ("", "closest"), "target_shift": ("sh", None),
     "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
-    "torque_feedforward": ("tff", False),
+    "torque_feedforward": ("tff", False), "retime": ("rt", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -430,6 +436,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--torque-feedforward", action="store_true",
                    help="fixed root: the PD targets carry the reference's inverse-dynamics "
                         "torque / kp (EnvConfig.torque_feedforward)")
+    p.add_argument("--retime", type=float, nargs=3, default=None,
+                   metavar=("FIRST", "LAST", "FACTOR"),
+                   help="G1 throw: play frames FIRST..LAST FACTOR times as slowly before "
+                        "marking the release (skills.mend.retime; e.g. 108 122 2.5)")
     p.add_argument("--tag", default="", help="an extra suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     return p
@@ -473,7 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
-    robot, skills, motions = task_library(task)
+    if args.retime is not None and "g1_csv" not in task:
+        raise SystemExit("--retime applies to the G1 throw tasks only")
+    robot, skills, motions = task_library(task, args.retime)
     skill = skills[0]  # the first skill: the object, the plot's title
     for sk, mo in zip(skills, motions, strict=True):
         if args.reward_window is not None:

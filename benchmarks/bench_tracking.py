@@ -110,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="s before the window the aimed episode starts (evaluation's lead_s)")
     p.add_argument("--residual-scale", type=float, default=0.2,
                    help="rad per unit action, to express the needed residual in units")
+    p.add_argument("--retime", type=float, nargs=3, default=None,
+                   metavar=("FIRST", "LAST", "FACTOR"),
+                   help="the G1 throw with frames FIRST..LAST played FACTOR times as slowly")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     args = p.parse_args(argv)
     import torch
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in args.tasks:
         task = TASKS[name]
-        robot, skills, motions = task_library(task)
+        robot, skills, motions = task_library(task, args.retime if "g1_csv" in task else None)
         settings = [(False, False), (True, False)]
         if task["root"] == "fixed":
             settings.append((True, True))
@@ -141,8 +144,10 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"tracking-{commit}{'-dirty' if dirty else ''}.json"
+    rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""
+    path = out / f"tracking-{commit}{'-dirty' if dirty else ''}{rt}.json"
     path.write_text(json.dumps({"commit": commit, "dirty": dirty, "lead_s": args.lead,
+                                "retime": args.retime,
                                 "residual_scale": args.residual_scale, "rows": rows},
                                indent=1))
     print(f"result: {path}")

@@ -1,5 +1,6 @@
 """Mending a motion by hand: trim, smooth a frame range, re-solve a range with foot contacts
-marked by the coach, and the report recomputed after each edit.
+marked by the coach, retime a range (slow it down or speed it up), and the report recomputed
+after each edit.
 
 A retargeted motion is rarely perfect: the clip starts with the person walking into view, a
 few frames jitter, or the contact detector missed a planted foot so the robot's foot skates.
@@ -19,8 +20,9 @@ from typing import Any
 import mink
 import mujoco
 import numpy as np
+from scipy.interpolate import CubicSpline
 from scipy.signal import savgol_coeffs, savgol_filter
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, RotationSpline
 
 from skills.contacts import AIRBORNE, AUTO, PLANTED, runs
 from skills.grounding import sole_heights
@@ -40,6 +42,7 @@ STATES = {"planted": PLANTED, "airborne": AIRBORNE, "auto": AUTO}
 VELOCITIES = ("joint_vel", "root_lin_vel", "root_ang_vel", "body_lin_vel_w", "body_ang_vel_w")
 BLEND_S = 0.1  # a re-solved range fades in and out over this long at its inner edges
 MAX_WINDOW_S = 2.0
+MIN_RETIME, MAX_RETIME = 0.25, 4.0  # a range may last a quarter to four times as long
 
 
 class MendError(ValueError):
@@ -65,6 +68,15 @@ def track_first_frame(motion: Motion) -> int:
     return int(motion.meta.get("track_first_frame", 0))
 
 
+def track_frames(motion: Motion) -> np.ndarray:
+    """[T] the (fractional) keypoint-track frame each motion frame shows: after a retime it is
+    no longer the first plus the frame number (``meta["track_frames"]``)."""
+    frames = motion.meta.get("track_frames")
+    if frames is not None and len(frames) == motion.num_frames:
+        return np.asarray(frames, dtype=np.float64)
+    return track_first_frame(motion) + np.arange(motion.num_frames, dtype=np.float64)
+
+
 def check_range(motion: Motion, first: int, last: int, prefix: str = "") -> None:
     """MendError naming ``first``/``last`` unless 0 <= first <= last < frames."""
     T = motion.num_frames
@@ -88,6 +100,8 @@ def trim(motion: Motion, first: int, last: int) -> Motion:
     fields = {n: None if a is None else np.array(a[first:last + 1])
               for n, a in _arrays(motion).items()}
     meta = {**motion.meta, "track_first_frame": track_first_frame(motion) + first}
+    if "track_frames" in meta:
+        meta["track_frames"] = [float(f) for f in track_frames(motion)[first:last + 1]]
     return Motion(fps=motion.fps, robot=motion.robot, joint_names=list(motion.joint_names),
                   body_names=list(motion.body_names), meta=meta, **fields)
 
@@ -279,6 +293,9 @@ def override_mask(num_frames: int, marks: list[dict[str, Any]]) -> np.ndarray:
 
 
 def _check_track(motion: Motion, track: KeypointTrack) -> None:
+    if motion.meta.get("retimed"):
+        raise MendError("op", "the motion was retimed: its frames no longer match the keypoint "
+                              "track's, so it cannot be re-solved (re-solve before retiming)")
     if abs(float(track.fps) - float(motion.fps)) > 1e-6:
         raise MendError("op", f"the keypoint track runs at {track.fps:g} fps and the motion at "
                               f"{motion.fps:g} fps: the motion was resampled and cannot be "
@@ -330,6 +347,100 @@ def resolve(motion: Motion, robot: Robot, track: KeypointTrack, first: int, last
     quat[sl] = _wxyz(_slerp_to(_rot(quat[sl]), _rot(q[sl, 3:7]), w))
     meta = {**motion.meta, "contact_overrides": marks}
     return _splice(motion, robot, first, last, root, quat, joints, meta)
+
+
+def time_warp(num_frames: int, fps: float, first: int, last: int, factor: float
+              ) -> np.ndarray:
+    """[T'] the source time (in frames, fractional) of each frame of the motion whose frames
+    ``first..last`` last ``factor`` times as long. The rate changes smoothly: a raised cosine
+    over ``BLEND_S`` at each inner edge of the range, so that no velocity jumps where it
+    starts or ends. The time added is rounded to whole frames, so the frames after the range
+    fall on source frames (and are copied unchanged)."""
+    T = num_frames
+    n = max(1, int(round(BLEND_S * fps)))
+    w = _ramp(T - 1, first, last - 1, n)  # per source interval first..last-1
+    extra = int(round((factor - 1.0) * float(w.sum())))
+    stretch = np.ones(T - 1)
+    if w.sum() > 0:
+        stretch[first:last] += extra * w / w.sum()
+    if stretch.min() <= 0.05:
+        raise MendError("factor", f"speeding frames {first}-{last} up by {1 / factor:.2g}x "
+                                  "leaves no time for them: choose a longer range or a "
+                                  "factor closer to 1")
+    tau = np.concatenate([[0.0], np.cumsum(stretch)])  # the new time of each source frame
+    src = np.interp(np.arange(int(round(tau[-1])) + 1), tau, np.arange(T, dtype=np.float64))
+    return np.minimum(src, T - 1)
+
+
+def retime(motion: Motion, robot: Robot, first: int, last: int, factor: float) -> Motion:
+    """Frames ``first..last`` played ``factor`` times as slowly (``factor`` < 1: faster), e.g.
+    a throw whose release needs more torque than the robot's motors have. The new frames are
+    sampled from cubic splines of the root position and joint angles and a rotation spline
+    of the root orientation (scipy), the object's track likewise, its velocities scaled by
+    the new rate; the robot's velocities and body quantities come from MuJoCo's kinematics
+    as for any motion. Frames before and after the range keep every value bit for bit, except
+    the velocities of their two neighbours of the range. The keypoint track no longer matches
+    the frames, so a retimed motion cannot be re-solved (``meta["retimed"]``)."""
+    check_range(motion, first, last)
+    if not np.isfinite(factor) or not MIN_RETIME <= factor <= MAX_RETIME:
+        raise MendError("factor", f"factor must be from {MIN_RETIME} to {MAX_RETIME} (the "
+                                  f"range lasts that many times as long), got {factor}")
+    if last - first < 2:
+        raise MendError("last", "a retimed range needs at least 3 frames")
+    T = motion.num_frames
+    s = time_warp(T, motion.fps, first, last, factor)
+    on_source = np.abs(s - np.round(s)) < 1e-9
+    kept = on_source & ((s < first) | (s > last))  # copied frames
+    src = np.round(s).astype(int)
+    times = np.arange(T, dtype=np.float64)
+    rate = np.gradient(s)  # source frames per new frame
+    root = CubicSpline(times, np.asarray(motion.root_pos, np.float64))(s)
+    lo, hi = _joint_limits(robot)
+    joints = np.clip(CubicSpline(times, np.asarray(motion.joint_pos, np.float64))(s), lo, hi)
+    quat = _wxyz(RotationSpline(times, _rot(motion.root_quat))(s))
+    obj: dict[str, np.ndarray | None] = {n: None for n in OPTIONAL_ARRAYS}
+    if motion.object_pos is not None:
+        obj["object_pos"] = CubicSpline(times, np.asarray(motion.object_pos, np.float64))(s)
+    if motion.object_quat is not None:
+        obj["object_quat"] = _wxyz(RotationSpline(times, _rot(motion.object_quat))(s))
+    for name in ("object_lin_vel", "object_ang_vel"):
+        arr = getattr(motion, name)
+        if arr is not None:  # v(s(t)) ds/dt: the same path at the new pace
+            a = np.asarray(arr, np.float64)
+            obj[name] = np.stack([np.interp(s, times, a[:, k]) for k in range(a.shape[1])],
+                                 axis=1) * rate[:, None]
+    if motion.contact is not None:
+        obj["contact"] = np.asarray(motion.contact)[src]
+    root[kept] = np.asarray(motion.root_pos, np.float64)[src[kept]]
+    joints[kept] = np.asarray(motion.joint_pos, np.float64)[src[kept]]
+    quat[kept] = np.asarray(motion.root_quat, np.float64)[src[kept]]
+    meta = {**motion.meta, "retimed": True,  # the video still plays along (the viewer)
+            "track_frames": [round(float(f), 3) for f in np.interp(s, times, track_frames(motion))]}
+    rebuilt = motion_from_qpos(robot, motion.fps, root, quat, joints, meta=meta, **obj)
+    old = _arrays(motion)
+    near = np.zeros(len(s), dtype=bool)  # kept frames next to a retimed one
+    near[1:] |= kept[1:] & ~kept[:-1]
+    near[:-1] |= kept[:-1] & ~kept[1:]
+    fields: dict[str, np.ndarray | None] = {}
+    for name, arr in old.items():
+        if arr is None:
+            fields[name] = None
+            continue
+        new = np.array(getattr(rebuilt, name))
+        copy = kept & ~near if name in VELOCITIES else kept
+        new[copy] = np.asarray(arr)[src[copy]]
+        fields[name] = new.astype(np.asarray(arr).dtype)
+    out = Motion(fps=motion.fps, robot=motion.robot, joint_names=list(motion.joint_names),
+                 body_names=list(motion.body_names), meta=meta, **fields)
+    out.validate()
+    return out
+
+
+def retimed_frame(motion: Motion, first: int, last: int, factor: float, frame: int) -> int:
+    """The frame of the retimed motion that shows source ``frame`` (the nearest one): where
+    a skill's interaction frame or window lands after ``retime``."""
+    s = time_warp(motion.num_frames, motion.fps, first, last, factor)
+    return int(np.argmin(np.abs(s - frame)))
 
 
 def plausibility_summary(robot: Robot, motion: Motion) -> dict[str, Any]:
@@ -392,7 +503,7 @@ def usable_track(motion: Motion, track: KeypointTrack | None) -> KeypointTrack |
 
 def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
           track: KeypointTrack | None = None, before: dict[str, Any] | None = None) -> Mended:
-    """One edit ({op: trim|smooth|resolve, first, last, ...}) and the reports around it.
+    """One edit ({op: trim|smooth|resolve|retime, first, last, ...}) and the reports around it.
     The new motion's meta keeps the old one's and appends the edit to ``edits``. ``before``:
     the source's report if already known (``report_before``: a motion never changes)."""
     if motion.robot != robot.name:
@@ -411,8 +522,13 @@ def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
             raise MendError("op", "the motion has no keypoint track (it was not reconstructed "
                                   "from a video): it cannot be re-solved")
         new = resolve(motion, robot, track, first, last, edit.get("contacts") or [])
+    elif op == "retime":
+        if edit.get("factor") is None:
+            raise MendError("factor", "retime needs a factor (how many times as long the "
+                                      "range lasts)")
+        new = retime(motion, robot, first, last, float(edit["factor"]))
     else:
-        raise MendError("op", f"op must be trim, smooth or resolve, got {op!r}")
+        raise MendError("op", f"op must be trim, smooth, resolve or retime, got {op!r}")
     if before is None:
         before = report_before(motion, robot, track)
     after = plain(report(robot, new, usable_track(new, track)))

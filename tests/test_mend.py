@@ -251,3 +251,87 @@ def test_resolve_refusals(robot, walked):
         mend.apply(motion, robot, {"op": "stretch", "first": 0, "last": 10})
     with pytest.raises(mend.MendError, match="window_s must be"):
         mend.apply(motion, robot, {"op": "smooth", "first": 0, "last": 10, "window_s": 5.0})
+
+
+def test_retime_slows_the_range_smoothly(robot, walked):
+    """Frames 30..60 played twice as slowly: the middle of the range moves at half the speed
+    and a quarter of the acceleration, no velocity jumps at its edges, the frames before and
+    after it are the source's own, and a source frame maps to the new frame showing it."""
+    track, _, jittery = walked
+    fps = jittery.fps  # smoothed first: a spline through jitter overshoots it, as it should
+    motion = mend.smooth(jittery, robot, 0, jittery.num_frames - 1, mend.window_frames(fps, 0.3))
+    slow = mend.retime(motion, robot, 30, 60, 2.0)
+    extra = slow.num_frames - motion.num_frames
+    assert 20 <= extra <= 30  # the two blends add less than the full 30 frames
+    for name in ARRAYS:
+        a = getattr(motion, name)
+        if a is None:
+            continue
+        b = getattr(slow, name)
+        head = slice(0, 29) if name in VELOCITIES else slice(0, 30)
+        assert np.array_equal(b[head], a[head]), name
+        tail_new = slice(62 + extra, None) if name in VELOCITIES else slice(61 + extra, None)
+        tail_old = slice(62, None) if name in VELOCITIES else slice(61, None)
+        assert np.array_equal(b[tail_new], a[tail_old]), name
+    mid = mend.retimed_frame(motion, 30, 60, 2.0, 45)
+    assert abs(mid - (45 + extra // 2)) <= 2
+    s = mend.time_warp(motion.num_frames, fps, 30, 60, 2.0)
+    assert len(s) == slow.num_frames and abs(s[mid] - 45) <= 0.3
+    near = motion.joint_pos[int(np.floor(s[mid])) - 1:int(np.ceil(s[mid])) + 2]
+    assert np.all(slow.joint_pos[mid] >= near.min(axis=0) - 0.01)  # the source's own
+    assert np.all(slow.joint_pos[mid] <= near.max(axis=0) + 0.01)  # neighbourhood
+    speed = np.abs(np.diff(motion.joint_pos, axis=0))[42:48].mean()
+    speed_slow = np.abs(np.diff(slow.joint_pos, axis=0))[mid - 3:mid + 3].mean()
+    assert speed_slow == pytest.approx(speed / 2, rel=0.15)
+    acc = np.abs(np.diff(motion.joint_pos, 2, axis=0))[40:50].max(axis=0)
+    acc_slow = np.abs(np.diff(slow.joint_pos, 2, axis=0))[mid - 10:mid + 10].max(axis=0)
+    moving = acc > 1e-3
+    assert np.median(acc_slow[moving] / acc[moving]) < 0.4
+    # nowhere faster than the source: the rate changes smoothly at the edges
+    vel = np.abs(np.diff(motion.joint_pos, axis=0)).max()
+    assert np.abs(np.diff(slow.joint_pos, axis=0)).max() <= 1.05 * vel
+    assert slow.meta["retimed"] is True and slow.fps == fps
+    # the video and the track still play along: each frame names the track frame it shows
+    np.testing.assert_allclose(mend.track_frames(slow), s, atol=1e-3)
+    np.testing.assert_allclose(mend.track_frames(mend.trim(slow, 50, 80)), s[50:81], atol=1e-3)
+    Motion.from_arrays(slow.to_arrays())
+    with pytest.raises(mend.MendError, match="retimed") as err:
+        mend.resolve(slow, robot, track, 0, 10)
+    assert err.value.field == "op"
+    out = mend.apply(motion, robot, {"op": "retime", "first": 30, "last": 60, "factor": 2.0},
+                     track)
+    assert out.after["plausibility"]["frames"] == slow.num_frames
+    assert "mean_keypoint_error_m" not in out.after  # no longer measured against the track
+    assert out.motion.meta["edits"][-1]["factor"] == 2.0
+
+
+def test_retime_speeds_up_and_carries_the_object(robot, walked):
+    """A range played faster (factor 0.5) is shorter; an object's track keeps its path and its
+    velocity follows the new pace."""
+    _, _, motion = walked
+    T = motion.num_frames
+    t = np.arange(T) / motion.fps
+    obj = np.stack([0.5 + 0.8 * t, np.zeros(T), 0.3 + 0.1 * np.sin(t)], axis=1)
+    vel = np.gradient(obj, axis=0) * motion.fps
+    with_ball = motion_from_qpos(robot, motion.fps, motion.root_pos, motion.root_quat,
+                                 motion.joint_pos, object_pos=obj,
+                                 object_quat=np.tile([1.0, 0, 0, 0], (T, 1)),
+                                 object_lin_vel=vel, object_ang_vel=np.zeros((T, 3)),
+                                 contact=(np.arange(T) > 40).astype(np.float32)[:, None])
+    fast = mend.retime(with_ball, robot, 20, 70, 0.5)
+    assert fast.num_frames < T - 15
+    mid = mend.retimed_frame(with_ball, 20, 70, 0.5, 45)
+    np.testing.assert_allclose(fast.object_pos[mid], obj[45], atol=0.02)
+    assert fast.object_lin_vel[mid, 0] == pytest.approx(2 * vel[45, 0], rel=0.1)
+    assert fast.contact[mid - 3, 0] == 0 and fast.contact[mid + 3, 0] == 1
+
+
+def test_retime_refusals(robot, walked):
+    _, _, motion = walked
+    for edit, field in (({"factor": 0.0}, "factor"), ({"factor": 5.0}, "factor"),
+                        ({"factor": float("nan")}, "factor"), ({}, "factor"),
+                        ({"factor": 2.0, "last": 31}, "last"),
+                        ({"factor": 2.0, "first": 95, "last": 96}, "first")):
+        with pytest.raises(mend.MendError) as err:
+            mend.apply(motion, robot, {"op": "retime", "first": 30, "last": 60, **edit})
+        assert err.value.field == field, edit

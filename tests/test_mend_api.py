@@ -100,6 +100,19 @@ def test_mend_chain_over_rest(server: StudioServer, clip: dict) -> None:
         assert r.json()["report"] != fixed["report"]
         assert c.get(f"motions/{src['id']}/file").content == file_before  # the old one kept
 
+        # a range played 1.5 times as slowly: longer, and no longer re-solvable
+        r = c.post(f"motions/{fixed['id']}/mend",
+                   json={"op": "retime", "first": 20, "last": 50, "factor": 1.5})
+        assert r.status_code == 201, r.text
+        slow = r.json()
+        assert slow["name"] == f"{fixed['name']} (retimed 20-50)"
+        assert fixed["frame_count"] + 8 <= slow["frame_count"] <= fixed["frame_count"] + 15
+        assert slow["meta"]["retimed"] is True
+        assert len(slow["meta"]["track_frames"]) == slow["frame_count"]
+        p = problem(c.post(f"motions/{slow['id']}/mend",
+                           json={"op": "resolve", "first": 0, "last": 10}), 422)
+        assert "retimed" in p["detail"]
+
         # an imported motion has no keypoint track: no re-solve, but trim and smooth
         imported = c.post("demos", data={"format": "npz", "robot": "humanoid"},
                           files={"file": ("m.npz", clip["motion"])}).json()["motion_id"]
@@ -118,6 +131,10 @@ def test_mend_chain_over_rest(server: StudioServer, clip: dict) -> None:
                 ({"op": "trim", "first": "0", "last": 10}, "first"),
                 ({"op": "trim", "first": 0, "last": 10, "bogus": 1}, "bogus"),
                 ({"op": "smooth", "first": 0, "last": 10, "window_s": 0}, "window_s"),
+                ({"op": "retime", "first": 0, "last": 10}, "factor"),
+                ({"op": "retime", "first": 0, "last": 10, "factor": 8}, "factor"),
+                ({"op": "retime", "first": 0, "last": 10, "factor": "slow"}, "factor"),
+                ({"op": "trim", "first": 0, "last": 10, "factor": 2}, "factor"),
                 ({"op": "trim", "first": 0, "last": 10, "window_s": 0.2}, "window_s"),
                 ({"op": "trim", "first": 0, "last": 10, "contacts": [
                     {"first": 0, "last": 5, "foot": "left", "state": "planted"}]}, "contacts"),

@@ -90,6 +90,20 @@ def test_trim_through_the_mend_folder(env):  # noqa: F811
         tab.click("Re-solve range")
         note = tab.wait_notification("no keypoint track", 30, after=seen)
         assert len(_motions(env)) == 2, note
+
+        # the range played twice as slowly: a longer motion, opened
+        tab.set_value("Mend first frame", 2)
+        tab.set_value("Mend last frame", 8)
+        tab.set_value("Retime factor", 2.0)
+        time.sleep(0.3)
+        seen = len(tab.notifications())
+        tab.click("Retime range")
+        tab.wait_notification("Motion mended", 60, after=seen)
+        tab.wait_markdown(r"\(retimed 2-8\)\*\* \(from #2\)", 30)
+        rows = _motions(env)
+        assert rows[-1][1] == "swing (trimmed 10-20) (retimed 2-8)" and rows[-1][2] > 11, rows
+        assert json.loads(rows[-1][3])["edits"][-1] == {"op": "retime", "first": 2, "last": 8,
+                                                        "factor": 2.0}
     finally:
         tab.close()
 
@@ -113,3 +127,14 @@ def test_a_trimmed_motion_scrubs_the_track_frames_it_was_cut_from():
     assert [view.track_frame(t) for t in (0, 5, 59)] == [0, 5, 59]
     view.motion = trim(source, 10, 20)
     assert [view.track_frame(t) for t in (0, 5, 10)] == [10, 15, 20]
+    # retimed: frames 20..40 last twice as long, and the video and the track slow with them
+    from skills.mend import retime
+    from skills.robots import get_robot
+
+    view.motion = retime(source, get_robot("humanoid"), 20, 40, 2.0)
+    extra = view.motion.num_frames - source.num_frames
+    assert extra > 10
+    assert [view.track_frame(t) for t in (0, 19)] == [0, 19]
+    assert view.track_frame(view.motion.num_frames - 1) == 59
+    inside = [view.track_frame(t) for t in range(28, 34)]
+    assert len(set(inside)) < len(inside)  # two motion frames per track frame in the middle

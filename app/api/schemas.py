@@ -462,14 +462,17 @@ class MendIn(Strict):
 
     ``trim`` keeps those frames; ``smooth`` smooths joints and root there over ``window_s``
     (default 0.2 s); ``resolve`` solves them again from the keypoint track, with ``contacts``
-    marked by hand replacing the foot-contact detector."""
+    marked by hand replacing the foot-contact detector; ``retime`` plays them ``factor`` times
+    as slowly (below 1: faster), e.g. a release that needs more torque than the robot has."""
 
-    op: Literal["trim", "smooth", "resolve"]
+    op: Literal["trim", "smooth", "resolve", "retime"]
     first: FrameIndex
     last: FrameIndex
     window_s: FiniteFloat | None = Field(None, gt=0, le=2.0, description="smooth only (s)")
     contacts: list[ContactMark] | None = Field(None, max_length=100,
                                                description="resolve only")
+    factor: FiniteFloat | None = Field(None, ge=0.25, le=4.0,
+                                       description="retime only: how many times as long")
 
 
 class MendOut(MotionOut):

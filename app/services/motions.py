@@ -74,7 +74,8 @@ def motion_to_dict(row: Motion) -> dict[str, Any]:
     return MotionOut.model_validate(row).model_dump()
 
 
-MEND_LABELS = {"trim": "trimmed", "smooth": "smoothed", "resolve": "re-solved"}
+MEND_LABELS = {"trim": "trimmed", "smooth": "smoothed", "resolve": "re-solved",
+               "retime": "retimed"}
 
 
 def motion_track(session: Session, blobs: BlobStore, row: Motion) -> KeypointTrack | None:
@@ -119,6 +120,8 @@ def mend_source(session: Session, blobs: BlobStore, motion_id: int, edit: dict[s
     if edit.get("contacts") and op != "resolve":
         raise Unprocessable(f"contacts: only the resolve op takes feet marked by hand "
                             f"(op is {op!r})")
+    if edit.get("factor") is not None and op != "retime":
+        raise Unprocessable(f"factor: only the retime op takes a factor (op is {op!r})")
     try:
         motion = MotionData.load(blobs.path(row.blob_sha))
         robot = get_robot(row.robot)

@@ -39,7 +39,7 @@ WRITE_CONTROLS = (
     ("train", "launch"), ("train", "cancel"),
     ("replay", "run"), ("replay", "evaluate"),
     ("scrub", "mend.trim"), ("scrub", "mend.smooth"), ("scrub", "mend.planted"),
-    ("scrub", "mend.airborne"), ("scrub", "mend.resolve"),
+    ("scrub", "mend.airborne"), ("scrub", "mend.resolve"), ("scrub", "mend.retime"),
 )
 
 
@@ -258,7 +258,7 @@ class ClientView:
         import cv2
 
         vfps = float(self.demo.get("fps") or self.motion.fps)
-        idx = int(round((t / self.motion.fps + self._trimmed_s()) * vfps))
+        idx = int(round(self._source_s(t) * vfps))
         idx = int(np.clip(idx, 0, self.frames.frame_count - 1))
         jpeg = self.frames.jpeg(idx, width=VIDEO_WIDTH)
         bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -267,17 +267,21 @@ class ClientView:
     def track_frame(self, t: int) -> int | None:
         if self.track is None or self.motion is None:
             return None
-        idx = int(round((t / self.motion.fps + self._trimmed_s()) * self.track.fps))
+        idx = int(round(self._source_s(t) * self.track.fps))
         return int(np.clip(idx, 0, self.track.num_frames - 1))
 
-    def _trimmed_s(self) -> float:
-        """Seconds trimmed off the front of the reconstruction (a mended motion's meta names
-        the keypoint-track frame it starts at): the video and the track start earlier."""
+    def _source_s(self, t: int) -> float:
+        """The time in the reconstruction (its video and keypoint track) that motion frame t
+        shows: a mended motion's meta names the track frame it starts at after trims, and a
+        retimed one the track frame of every frame."""
         from skills.mend import track_first_frame
 
-        first = track_first_frame(self.motion)
         fps = float(self.track.fps) if self.track is not None else float(self.motion.fps)
-        return first / fps if first else 0.0
+        frames = self.motion.meta.get("track_frames")
+        if frames is not None and len(frames) == self.motion.num_frames:
+            return float(frames[t]) / fps
+        first = track_first_frame(self.motion)
+        return t / self.motion.fps + (first / fps if first else 0.0)
 
     # --- playback ----------------------------------------------------------------------------
 

@@ -92,6 +92,13 @@ class MendSection:
             self.airborne.on_click(g(lambda _e: self._start_marked("airborne")))
             self.resolve = gui.add_button("Re-solve range")
             self.resolve.on_click(g(lambda _e: self._start({"op": "resolve"})))
+            self.factor = gui.add_number(
+                "Retime factor", initial_value=1.5, min=0.25, max=4.0, step=0.05,
+                hint="how many times as long the range lasts (below 1: faster); slow a "
+                     "release the robot's motors cannot follow")
+            self.retime = gui.add_button("Retime range")
+            self.retime.on_click(g(lambda _e: self._start(
+                {"op": "retime", "factor": float(self.factor.value)})))
             self.result = gui.add_markdown("")
         self.last_result: dict[str, Any] | None = None
 
