@@ -109,13 +109,13 @@ def video_skill(video: str):
 
     from skills.kinematics import qpos_trajectory, robot_model
     from skills.pose import reconstruct_track
-    from skills.retarget import retarget
+    from skills.retarget import RetargetConfig, retarget
     from skills.robots import get_robot
     from skills.skill import build_skill
 
     robot = get_robot("humanoid")
     track, _ = reconstruct_track(shared_data() / "video" / video)
-    motion = retarget(track, robot).motion
+    motion = retarget(track, robot, RetargetConfig(balance=True)).motion  # the job's default
     model = robot_model(robot)
     data = mujoco.MjData(model)
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),

@@ -11,9 +11,13 @@ the robot fell and whether it falls from frame 0. Deterministic (no randomisatio
 a few seconds a task. And the residual the reference needs: the PD-target offset that makes
 the servos give the reference's own joint torques (MuJoCo's inverse dynamics, the root moving
 as recorded and carried, no contacts: exact with a fixed root, the swing leg's and arms' share
-with a floating one), in rad and in units of ``--residual-scale``.
+with a floating one), in rad and in units of ``--residual-scale``; and how far that torque
+asks past the motors' effort limits (its peak ratio, the frames over). ``--retime FIRST LAST
+FACTOR`` plays the G1 throw's frames FIRST..LAST FACTOR times as slowly first
+(``skills.mend.retime``).
 
     python benchmarks/bench_tracking.py --tasks forehand kick pickup g1-throw
+    python benchmarks/bench_tracking.py --tasks g1-throw --retime 108 122 2.5
 """
 
 from __future__ import annotations
@@ -88,8 +92,9 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     )
 
     tau = reference_torques(robot, motion, 1.0 / float(motion.fps), root_still=root == "fixed")
+    effort = np.asarray(robot.effort_limit, float)
+    over = np.abs(tau) / effort  # how far the reference asks past the motors' limits
     if torque:
-        effort = np.asarray(robot.effort_limit, float)
         tau = tau - np.clip(tau, -effort, effort)
     model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
@@ -100,7 +105,9 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     lead = 0.0 if feedforward else kd * qd
     offset = np.abs((tau + lead) / kp)
     return {"needed_residual_p95_rad": float(np.percentile(offset, 95)),
-            "needed_residual_max_rad": float(offset.max())}
+            "needed_residual_max_rad": float(offset.max()),
+            "torque_over_effort_max": float(over.max()),
+            "frames_over_effort": int((over > 1.0).any(axis=1).sum())}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,8 +147,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"at contact {cm(r['contact_error_m']):>5} cm  fell {r['fallen']!s:5}  "
                   f"fell from frame 0 {r['fallen_from_start']!s:5}  needed residual p95 "
                   f"{r['needed_residual_p95_rad']:.3f} rad "
-                  f"({r['needed_residual_p95_rad'] / args.residual_scale:.2f} units)",
-                  flush=True)
+                  f"({r['needed_residual_p95_rad'] / args.residual_scale:.2f} units)  torque "
+                  f"up to {r['torque_over_effort_max']:.2f}x the effort limit "
+                  f"({r['frames_over_effort']} frames over)", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""

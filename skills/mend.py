@@ -312,9 +312,12 @@ def resolve(motion: Motion, robot: Robot, track: KeypointTrack, first: int, last
     """Frames ``first..last`` solved again from the keypoint track, with the feet marked by
     hand (``contacts``: {first, last, foot: left|right|both, state: planted|airborne|auto} in
     motion frames, inside the range) replacing the detector there, on top of the marks of
-    earlier edits. The range fades in and out over ``BLEND_S`` at inner edges."""
+    earlier edits. The range fades in and out over ``BLEND_S`` at inner edges. Without a
+    ``config``, the track is solved as it was (``meta["balance"]``: with the balance pass)."""
     check_range(motion, first, last)
     _check_track(motion, track)
+    if config is None:
+        config = RetargetConfig(balance=bool(motion.meta.get("balance", False)))
     marks = list(motion.meta.get("contact_overrides") or [])
     off = track_first_frame(motion)
     for i, c in enumerate(contacts or []):

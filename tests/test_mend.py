@@ -234,6 +234,23 @@ def test_resolve_with_a_foot_marked_planted_holds_it_still(robot, walked):
     assert [e["op"] for e in again.motion.meta["edits"]] == ["trim", "resolve"]
 
 
+def test_resolve_solves_a_balanced_motion_as_it_was_made(robot, walked):
+    """A motion the reconstruct job balanced (``meta["balance"]``) is re-solved with the
+    balance pass: re-solving all of it gives it back; the same track without the pass differs."""
+    from skills.retarget import RetargetConfig
+
+    track, _, plain = walked
+    balanced = retarget(track, robot, RetargetConfig(balance=True))
+    assert balanced.report["balance_passes"] == 1
+    motion = balanced.motion
+    motion.meta = {**motion.meta, "balance": True}
+    T = motion.num_frames
+    again = mend.resolve(motion, robot, track, 0, T - 1)
+    np.testing.assert_allclose(again.root_pos, motion.root_pos, atol=1e-5)
+    np.testing.assert_allclose(again.joint_pos, motion.joint_pos, atol=1e-4)
+    assert np.abs(plain.root_pos - motion.root_pos).max() > 0.005  # the pass moved it
+
+
 def test_resolve_refusals(robot, walked):
     track, _, motion = walked
     with pytest.raises(mend.MendError, match="no keypoint track") as err:

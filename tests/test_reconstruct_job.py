@@ -240,16 +240,24 @@ def test_cancel_stops_the_pose_stage(sqlite_server, start_worker, dancer_demo):
 
 def test_a_balanced_reconstruction_keeps_its_zmp_over_the_feet(sqlite_server, start_worker,
                                                                 dancer_demo):
-    """``balance``: the job retargets with the balance pass, and its report says what it did:
-    the dancer's ZMP left the planted soles by metres on 96 of 102 frames (frame-to-frame
-    jitter is acceleration); after the pass on 40, by less than a sixth as much at worst."""
+    """``balance`` (on unless the coach turns it off): the job retargets with the balance
+    pass, and its report says what it did: the dancer's ZMP left the planted soles by metres
+    on 96 of 102 frames (frame-to-frame jitter is acceleration); after the pass on about 40,
+    by less than a fifth as much at worst. With ``"balance": false`` the keypoints alone."""
     start_worker(sqlite_server, kinds=["reconstruct"], name="rec-balance")
     with sqlite_server.client("coach") as c:
-        r = c.post(f"demos/{dancer_demo['id']}/reconstruct",
-                   json={"robot": "humanoid", "balance": True})
+        r = c.post(f"demos/{dancer_demo['id']}/reconstruct", json={"robot": "humanoid"})
         assert r.status_code == 202, r.text
         job = sqlite_server.wait_job(r.json()["id"], timeout=240)
-    assert job["status"] == "succeeded", job
+        plain = c.post(f"demos/{dancer_demo['id']}/reconstruct",
+                       json={"robot": "humanoid", "balance": False})
+        assert plain.status_code == 202, plain.text
+        plain = sqlite_server.wait_job(plain.json()["id"], timeout=240)
+        assert job["status"] == "succeeded", job
+        motion = c.get(f"motions/{job['result']['motion_id']}").json()
+        assert motion["meta"]["balance"] is True
+    assert plain["status"] == "succeeded", plain
+    assert plain["result"]["retarget"]["balance_passes"] == 0
     rep = job["result"]["retarget"]
     assert rep["balance_passes"] == 1
     assert rep["zmp_outside_planted_max_mm_unbalanced"] > 1000

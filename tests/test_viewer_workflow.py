@@ -68,6 +68,7 @@ def test_workflow_end_to_end(served, browser, shots):  # noqa: F811
     jobs = rest(served, "jobs")["items"]
     rec = next(j for j in jobs if j["kind"] == "reconstruct")
     assert rec["config"]["demo_id"] == demo["id"] and rec["config"]["robot"] == "humanoid"
+    assert rec["config"]["balance"] is True  # "Balance over the feet", on by default
     page.wait_text(rf"Reconstruction job #{rec['id']}: (queued|running|succeeded)", 10)
     deadline = time.monotonic() + 240
     while True:

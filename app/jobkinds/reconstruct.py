@@ -53,10 +53,10 @@ class Config(BaseModel):
     camera_follows: bool = Field(False, description="the camera tracked the person: keep "
                                  "the root in place instead of estimating its travel")
     cutoff_hz: float = Field(6.0, ge=0.5, le=60.0, description="low-pass cut-off", **_num)
-    balance: bool = Field(False, description="retargeting moves the centre of mass so that "
+    balance: bool = Field(True, description="retargeting moves the centre of mass so that "
                           "its zero-moment point stays over the planted feet (a second IK "
-                          "pass: about half the retargeting speed, a few cm more keypoint "
-                          "error)")
+                          "pass: a few cm more keypoint error, a motion a floating base "
+                          "tracks better); false: the keypoints alone")
     fov_deg: float = Field(60.0, ge=20.0, le=150.0,
                            description="camera field of view across the longer side", **_num)
     min_detected_fraction: float = Field(0.5, ge=0.05, le=1.0, **_num)

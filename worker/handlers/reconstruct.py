@@ -97,8 +97,8 @@ def run(ctx) -> dict:
             ctx.progress(POSE_SHARE + RETARGET_SHARE * float(fraction),
                          f"retargeting onto {robot.name}")
 
-        rt = retarget(track, robot, RetargetConfig(balance=bool(cfg.get("balance", False))),
-                      progress=retarget_progress)
+        balance = bool(cfg.get("balance", True))
+        rt = retarget(track, robot, RetargetConfig(balance=balance), progress=retarget_progress)
         ctx.progress(POSE_SHARE + RETARGET_SHARE, "checking physical plausibility")
         plausibility = _plausibility(robot, rt.motion)
     except _Stopped:
@@ -110,7 +110,7 @@ def run(ctx) -> dict:
     motion = rt.motion
     motion.meta = {**(motion.meta or {}), "source": "video", "demo_id": demo_id,
                    "demo_name": demo.get("name"), "pose_quality": _jsonable(quality),
-                   "views": [v["demo_id"] for v in views] or [demo_id],
+                   "views": [v["demo_id"] for v in views] or [demo_id], "balance": balance,
                    "plausibility": plausibility}
     name = cfg.get("name") or f"{demo.get('name') or f'demo {demo_id}'} ({robot.name})"
     motion_path = ctx.workdir / f"demo_{demo_id}_{robot.name}.npz"

@@ -41,6 +41,10 @@ class DemosPanel:
         self.select = gui.add_dropdown("Demo", options=(NONE,))
         self.open = gui.add_button("Open demo")
         self.open.on_click(g(self._open))
+        self.balance = gui.add_checkbox(
+            "Balance over the feet", initial_value=True,
+            hint="retargeting keeps the centre of mass's zero-moment point over the planted "
+                 "feet (a motion a floating base can track); off: the keypoints alone")
         self.reconstruct = gui.add_button("Reconstruct")
         self.reconstruct.on_click(g(self._reconstruct))
         self.motion = gui.add_dropdown("Motion", options=(NONE,))
@@ -102,7 +106,8 @@ class DemosPanel:
         d = self.selected()
         if d is None:
             raise ValueError("choose a demo first")
-        config = {"demo_id": d["id"], "robot": self.robot.value}
+        config = {"demo_id": d["id"], "robot": self.robot.value,
+                  "balance": bool(self.balance.value)}
         with v.studio.session() as s:
             job = jobs_service.create_job(s, v.studio.kinds(), "reconstruct", [], config,
                                           v.studio.max_attempts, created_by=who)
