@@ -18,7 +18,11 @@ frame:
   takes; the part of it that the feet on the floor cannot push (forces inside a friction
   pyramid at the corners of their soles, by non-negative least squares) is help no controller
   can supply. The PD tracking's help also counts servos that cannot follow (a fast or deep
-  move at the robot's gains); this one is the motion's physics alone.
+  move at the robot's gains); this one is the motion's physics alone;
+* from the same inverse dynamics, the joint torques the motion needs against the motors'
+  effort limits: a release faster than the robot's waist and shoulder can move is a frame no
+  policy follows, whatever its base; the sentence names the joints and suggests slowing
+  those frames down (Mend: *Retime range*).
 
 The verdict is "yes", "doubtful" or "no" with sentences saying which frames fail and why.
 """
@@ -195,10 +199,12 @@ def reference_torques(robot: Robot, motion: Motion, sim_dt: float, root_still: b
 
 
 def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
-                   cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray]:
+                   cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``
     [T, F] cannot supply: its force / the body weight and its torque / (weight x COM height)
-    (see the module doc). The soles push at their corners on the floor (z = 0)."""
+    (see the module doc). The soles push at their corners on the floor (z = 0). Third, from
+    the same inverse dynamics, the joint torques [T, J] (contacts off: the stance legs' share
+    of the weight is the root's)."""
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     T, nq = q.shape
@@ -213,7 +219,10 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     edges = np.array([[mu * np.cos(a), mu * np.sin(a), 1.0] for a in np.arange(4) * np.pi / 2])
     edges /= np.linalg.norm(edges, axis=1, keepdims=True)
     force, torque = np.zeros(T), np.zeros(T)
+    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    joint_tau = np.zeros((T, len(dof)))
     for t in inverse_frames(model, data, q, float(motion.fps)):
+        joint_tau[t] = data.qfrc_inverse[dof]
         p = data.xpos[root]
         R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
         wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
@@ -229,7 +238,7 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
             wrench = wrench - A @ x
         force[t] = float(np.linalg.norm(wrench[:3])) / weight
         torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
-    return force, torque
+    return force, torque, joint_tau
 
 
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
@@ -337,7 +346,8 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     model = sim_model(robot, cfg)
     ref = reference_figures(robot, motion, model, cfg)
     force, torque, mass = simulate_help(robot, motion, cfg)
-    ext_f, ext_t = external_force(robot, motion, model, ref["down"], cfg)
+    ext_f, ext_t, joint_tau = external_force(robot, motion, model, ref["down"], cfg)
+    effort = np.abs(joint_tau) / np.maximum(np.asarray(robot.effort_limit, float), 1e-9)
     fps = float(motion.fps)
     n_smooth = max(1, int(round(cfg.smooth_s * fps)))
     external = np.maximum(_smooth(ext_f, n_smooth), _smooth(ext_t, n_smooth))
@@ -387,6 +397,13 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     out = _long_runs(com_out > cfg.com_margin_m, max(1, int(round(cfg.com_min_s * fps))))
     flag("doubtful", out, f"the centre of mass is up to {100 * com_out.max():.0f} cm outside "
                           "the feet on the floor on frames {frames}")
+    strained = runs(effort.max(axis=1) > 1.0)  # even one frame: a motor cannot give it
+    if strained:
+        worst = effort.max(axis=0)
+        names = [robot.joint_names[j] for j in np.argsort(-worst)[:3] if worst[j] > 1.0]
+        flag("doubtful", strained, f"the joints need up to {float(effort.max()):.1f}x their "
+                                   f"effort limits ({', '.join(names)}) on frames {{frames}}: "
+                                   "slow these frames down (Mend: Retime range)")
     air = _long_runs(no_foot, max(1, int(round(0.5 * fps))))
     if air and hard:
         reasons.append(f"no foot touches the floor on frames {ranges_text(air)}")
@@ -408,6 +425,8 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
         "external_force_max": float(external.max()),
         "external_force_mean": float(external.mean()),
         "external_force_p95": float(np.percentile(external, 95)),
+        "torque_over_effort_max": float(effort.max()),
+        "frames_over_effort": int((effort.max(axis=1) > 1.0).sum()),
         "foot_slip_max_mps": float(slip.max()),
         "com_outside_max_m": float(com_out.max()),
         "com_outside_frames": int((com_out > cfg.com_margin_m).sum()),

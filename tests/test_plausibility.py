@@ -62,6 +62,24 @@ def test_sliding_feet_are_not(forehand):
     assert any("slides" in s and "stance foot must hold" in s for s in r["reasons"])
 
 
+def test_a_swing_faster_than_the_motors_is_named(forehand):
+    """The forehand swung twice as fast needs more torque than the waist and wrist have: the
+    check names the joints and the frames and suggests slowing them down; the swing as made
+    stays well inside the limits."""
+    from skills import mend
+
+    robot, motion = forehand
+    plain = check_motion(robot, motion)
+    assert plain["torque_over_effort_max"] < 0.7 and plain["frames_over_effort"] == 0
+    fast = mend.retime(motion, robot, 43, 73, 0.5)
+    r = check_motion(robot, fast)
+    assert r["verdict"] in ("doubtful", "no")
+    assert r["torque_over_effort_max"] > 1.2 and r["frames_over_effort"] >= 3
+    said = [s for s in r["reasons"] if "effort limits" in s]
+    assert len(said) == 1 and "waist_yaw" in said[0] and "Retime range" in said[0], r["reasons"]
+    assert any(a <= 46 <= b for a, b in r["frames_failing"])
+
+
 def test_refusals(forehand):
     robot, motion = forehand
     with pytest.raises(MotionError, match="is for robot"):
