@@ -694,10 +694,14 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
                                     cfg.stance_speed_mps)
 
     config_ik = mink.Configuration(model)
-    tasks: dict[str, mink.FrameTask] = {}
-    for k in used:
-        tasks[k] = mink.FrameTask(kmap[k], _frame_kind(model, kmap[k]),
-                                  position_cost=cfg.costs[k], orientation_cost=0.0)
+    # with planted feet, the keypoints are one PointsTask (the same objective, a fraction of
+    # the cost per IK step); the solver before them keeps a FrameTask per keypoint
+    frames = [(kmap[k], _frame_kind(model, kmap[k])) for k in used]
+    points = (PointsTask(model, frames, [cfg.costs[k] for k in used])
+              if cfg.contact_constraints else None)
+    tasks = {} if points is not None else {
+        k: mink.FrameTask(name, kind, position_cost=cfg.costs[k], orientation_cost=0.0)
+        for k, (name, kind) in zip(used, frames, strict=True)}
     lm = cfg.orientation_lm_damping
     if lm is None:
         lm = 1.0 if ball is not None else 0.0
@@ -735,13 +739,11 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
     # translation part is turned by the rotation error; against an identity target rotation a
     # link yawed by ~2.5 rad gets its position error turned by ~1 rad and Gauss-Newton crawls
     # (the feet hovered 2 cm above their targets after 60 first-frame steps). The new solver
-    # aims each at the link's current rotation, so the error is the position error alone.
+    # aims each point target of a frame task (a planted foot's) at the link's current
+    # rotation, so the error is the position error alone; the keypoints are world-frame
+    # points (PointsTask).
     point_targets: dict[mink.FrameTask, np.ndarray] = {}
 
-    # with planted feet, the keypoints are one PointsTask (the same objective, a fraction of
-    # the cost per IK step); the solver before them keeps its FrameTasks
-    points = (PointsTask(model, [(kmap[k], _frame_kind(model, kmap[k])) for k in used],
-                         [cfg.costs[k] for k in used]) if cfg.contact_constraints else None)
     # every frame's keypoint targets at once: [T, K, 3] and which are trusted [T, K]; heel and
     # toe targets kept above the floor by the sole's clearance (plus the swing lift)
     goal = np.stack([spos[k] for k in used], axis=1)

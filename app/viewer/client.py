@@ -274,12 +274,11 @@ class ClientView:
         """The time in the reconstruction (its video and keypoint track) that motion frame t
         shows: a mended motion's meta names the track frame it starts at after trims, and a
         retimed one the track frame of every frame."""
-        from skills.mend import track_first_frame
+        from skills.mend import track_first_frame, track_frames
 
         fps = float(self.track.fps) if self.track is not None else float(self.motion.fps)
-        frames = self.motion.meta.get("track_frames")
-        if frames is not None and len(frames) == self.motion.num_frames:
-            return float(frames[t]) / fps
+        if "track_frames" in self.motion.meta:  # retimed
+            return float(track_frames(self.motion)[t]) / fps
         first = track_first_frame(self.motion)
         return t / self.motion.fps + (first / fps if first else 0.0)
 
