@@ -215,6 +215,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
     "torque_feedforward": ("tff", False), "retime": ("rt", None),
+    "target_feedforward": ("tgt", False),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -436,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--torque-feedforward", action="store_true",
                    help="fixed root: the PD targets carry the reference's inverse-dynamics "
                         "torque / kp (EnvConfig.torque_feedforward)")
+    p.add_argument("--target-feedforward", action="store_true",
+                   help="the PD targets carry the joint offset of the target's offset, faded "
+                        "in before the target time (EnvConfig.target_feedforward)")
     p.add_argument("--retime", type=float, nargs=3, default=None,
                    metavar=("FIRST", "LAST", "FACTOR"),
                    help="G1 throw: play frames FIRST..LAST FACTOR times as slowly before "
@@ -509,6 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
     cfg.torque_feedforward = args.torque_feedforward
+    cfg.target_feedforward = args.target_feedforward
     if args.solver is not None:
         cfg.solver_iterations, cfg.solver_ls_iterations = args.solver
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
@@ -587,6 +592,8 @@ def main(argv: list[str] | None = None) -> int:
         "hidden": ppo.actor_hidden_dims, "init_std": args.init_std,
         "desired_kl": ppo.desired_kl,
         "solver": [cfg.solver_iterations, cfg.solver_ls_iterations],
+        "torque_feedforward": cfg.torque_feedforward,
+        "target_feedforward": cfg.target_feedforward,
     }
     result = out / f"{stem}.json"
     result.write_text(json.dumps({"summary": summary, "history": thin_history(history),

@@ -238,6 +238,17 @@ class EnvConfig:
     # follow its recorded throw, a correction the policy would first have to learn for every
     # frame. Fixed root only: without the floor's forces the legs' loads are not in tau.
     torque_feedforward: bool = False
+    # residual mode: the PD target also carries the joint offset that moves the interaction
+    # link from its nominal contact point onto the target (damped least squares on the link's
+    # position Jacobian at the nominal contact frame, the pelvis held: ``task.target_gains``),
+    # faded in over ``target_feedforward_ramp_s`` before the target time, held through the
+    # window and faded out after it. The G1's soft arm servos need up to 3 units of residual
+    # for its goal region's targets (0.65 rad), a target-dependent correction that 1400 PPO
+    # iterations did not find (SR 0.48, 10.9 cm; 0.25 with zero actions); this lead alone hits
+    # 98 % of them (``benchmarks/bench_reach.py``). The policy still sees its target, earns the
+    # target rewards and corrects what the linear map misses.
+    target_feedforward: bool = False
+    target_feedforward_ramp_s: float = 0.6
     nthread: int = 0  # physics threads; 0 = one per CPU core
     # physics: C MuJoCo ("mujoco", skills.env.backend) or MuJoCo Warp ("mjwarp",
     # skills.env.warp_backend: all envs in one batched model, on warp's device ``warp_device``,

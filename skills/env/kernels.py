@@ -102,6 +102,8 @@ class StepConsts(NamedTuple):
     chain: bool
     step_dt: float
     decimation: int
+    target_lead: bool  # residual targets carry the target offset's joint offset
+    target_lead_ramp: float  # s: its fade in before the target time and out after the window
     max_episode_length: int
     ttc_clip: float
     chain_pause: int
@@ -278,13 +280,26 @@ def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: t
     return torch.cat((pos, quat), dim=-1)
 
 
+def target_lead(st: dict[str, torch.Tensor], t: torch.Tensor, gain: torch.Tensor,
+                ramp: float) -> torch.Tensor:
+    """[N, J] the joint offset that moves each env's link onto its target (the skill's gain
+    times the target offset), weighted 0 -> 1 over a raised cosine in the ``ramp`` s before
+    the target time, 1 until the window closes, back to 0 over ``ramp`` s after it."""
+    r = max(float(ramp), 1e-6)
+    up = ((t - st["t_contact"]) / r + 1.0).clamp(0.0, 1.0)
+    down = (1.0 - (t - st["win_hi"]) / r).clamp(0.0, 1.0)
+    w = 0.5 - 0.5 * torch.cos(torch.pi * torch.minimum(up, down))
+    return w[:, None] * torch.einsum("njk,nk->nj", gain[st["skill"]], st["target_offset"])
+
+
 def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
              c: StepConsts, e: EventConsts) -> dict[str, torch.Tensor]:
     """What the next physics step needs besides the action, computed at the end of a step
     (so that ``TaskEnv.step`` turns the policy's action into PD targets with one op): the
     target base (the next reference frame in residual mode plus its lead, ``ref_lead``:
     kd / kp times its velocity, and the inverse-dynamics torque / kp with
-    ``torque_feedforward``; else the default pose; less the encoder bias), the pinned root's
+    ``torque_feedforward``, and the target's joint offset with ``target_feedforward``; else
+    the default pose; less the encoder bias), the pinned root's
     substep poses (fixed root) and the pushes that are due (their velocity change; the timers
     restart)."""
     step_idx, skill = st["step_idx"], st["skill"]
@@ -293,6 +308,9 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
         base = tab["ref_joint"][nxt][:, :c.num_joints] + tab["ref_lead"][nxt]
     else:
         base = tab["default_joint_pos"]
+    if c.target_lead:
+        base = base + target_lead(st, (step_idx + 1).to(torch.float32) * c.step_dt,
+                                  tab["target_gain"], c.target_lead_ramp)
     out = {"base": base - st["encoder_bias"]}
     if c.fixed:
         r0 = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
