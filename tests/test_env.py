@@ -567,3 +567,90 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
         TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="floating", nthread=1,
                                                     action_mode="residual",
                                                     torque_feedforward=True))
+
+
+def test_the_target_lead_fades_in_before_the_target_and_out_after_the_window():
+    """Zero far from the interaction, a smooth rise to the full offset at the target time, the
+    full offset through the window, and a fall after it: the lead only moves the swing that
+    aims."""
+    from skills.env.kernels import target_lead
+
+    t = torch.linspace(0.0, 3.0, 301)
+    n = len(t)
+    gain = torch.zeros(1, 2, 3)
+    gain[0, 0, 0], gain[0, 1, 2] = 2.0, -1.0
+    st = {"t_contact": torch.full((n,), 1.5), "win_hi": torch.full((n,), 1.7),
+          "skill": torch.zeros(n, dtype=torch.long),
+          "target_offset": torch.tensor([[0.1, 0.0, 0.05]]).expand(n, 3)}
+    lead = target_lead(st, t, gain, 0.5)
+    full = torch.tensor([0.2, -0.05])
+    assert torch.allclose(lead[t <= 0.99], torch.zeros(2), atol=1e-6)
+    assert torch.allclose(lead[(t >= 1.5) & (t <= 1.7)], full, atol=1e-6)
+    assert torch.allclose(lead[t >= 2.21], torch.zeros(2), atol=1e-6)
+    rising = lead[(t > 1.0) & (t < 1.5), 0]
+    assert torch.all(torch.diff(rising) > 0) and 0.0 < rising[0] < rising[-1] < 0.2
+    assert abs(float(target_lead(st, torch.full((n,), 1.25), gain, 0.5)[0, 0]) - 0.1) < 1e-6
+
+
+def test_the_target_lead_aims_zero_actions_at_goal_region_targets(forehand):
+    """With zero actions the forehand's racket passes where the reference passes, so targets
+    away from the nominal point are missed (7 cm on average here); with the target's joint
+    offset in the PD targets (``target_feedforward``) the servos alone pass within a few
+    centimetres of each one. The gain is the link Jacobian's damped inverse: an offset along it
+    moves the racket by about that much."""
+    from skills.evaluate import run_targets
+    from skills.kinematics import (
+        joint_qpos_indices,
+        qpos_trajectory,
+        robot_model,
+        site_positions,
+    )
+
+    robot, skill, motion = forehand
+    targets = skill.sample_goals(12, np.random.default_rng(3))
+    far = np.linalg.norm(targets.position - skill.nominal.position, axis=1)
+    assert far.mean() > 0.06
+    zero = lambda obs: torch.zeros(12, robot.num_joints)  # noqa: E731
+    errors = {}
+    for lead in (False, True):
+        env = TaskEnv(robot, [skill], [motion], EnvConfig(
+            num_envs=12, root="fixed", nthread=1, action_mode="residual",
+            torque_feedforward=True, target_feedforward=lead, randomization=NO_RANDOM))
+        try:
+            out = run_targets(env, zero, 0, targets, 1.0)
+            errors[lead] = np.array([o["min_dist_m"] for o in out])
+            gain = env.target_gain[0].double().numpy()
+        finally:
+            env.close()
+    assert errors[True].mean() < 0.03 < errors[False].mean(), errors
+    assert errors[False].mean() > 3 * errors[True].mean(), errors
+    # the gain: a small offset along it moves the link by that offset (to first order)
+    model = robot_model(robot)
+    f = skill.nominal.frame
+    q = qpos_trajectory(robot, motion.root_pos[f:f + 1].astype(float),
+                        motion.root_quat[f:f + 1].astype(float),
+                        motion.joint_pos[f:f + 1].astype(float))
+    d = np.array([0.01, -0.005, 0.004])
+    q2 = q.copy()
+    q2[0, joint_qpos_indices(model, robot.joint_names)] += gain @ d
+    site = robot.interaction_links[skill.interaction.link]
+    moved = site_positions(robot, q2, [site])[0, 0] - site_positions(robot, q, [site])[0, 0]
+    assert np.linalg.norm(moved - d) < 0.1 * np.linalg.norm(d), (moved, d)
+
+
+def test_the_target_lead_needs_residual_targets(forehand):
+    robot, skill, motion = forehand
+    with pytest.raises(ValueError, match="target_feedforward needs action_mode 'residual'"):
+        TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, nthread=1,
+                                                    target_feedforward=True))
+    with pytest.raises(ValueError, match="target_feedforward_ramp_s"):
+        TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, nthread=1,
+                                                    action_mode="residual",
+                                                    target_feedforward=True,
+                                                    target_feedforward_ramp_s=0.0))
+    from skills.train.job import env_config
+
+    assert env_config({"action_mode": "residual"}).target_feedforward is False
+    cfg = env_config({"action_mode": "residual", "target_feedforward": True,
+                      "target_feedforward_ramp_s": 0.4})
+    assert cfg.target_feedforward is True and cfg.target_feedforward_ramp_s == 0.4

@@ -272,3 +272,38 @@ def test_a_torque_led_policy_s_metadata_names_the_torque(run) -> None:
     meta = policy_metadata(ckpt)
     assert meta["torque_feedforward"] == "true" and meta["velocity_feedforward"] == "true"
     assert "mj_inverse" in meta["action_formula"] and "/ kp" in meta["action_formula"]
+
+
+def test_a_target_led_policy_carries_its_gains_to_the_robot(tmp_path) -> None:
+    """A policy trained with the target's joint offset in its targets aims only when the robot
+    adds the same offset: the checkpoint stores the per-skill gains the env used, and the
+    exported metadata gives them with the formula and the fade."""
+    import json
+
+    from skills.train.export import policy_metadata
+
+    ex = get_example("example-forehand")
+    motion = ex.motion()
+    skill = ex.skill(motion)
+    skill.id = 42
+    cfg = EnvConfig(num_envs=4, root="fixed", action_mode="residual", seed=3, nthread=1,
+                    target_feedforward=True, target_feedforward_ramp_s=0.4)
+    trainer = Trainer(get_robot(ex.robot), [skill], [motion], cfg, TINY)
+    try:
+        trainer.train(1)
+        path = trainer.save(tmp_path / "policy.pt")
+        gain = trainer.env.target_gain.double().numpy()
+    finally:
+        trainer.close()
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    meta = policy_metadata(ckpt)
+    assert meta["target_feedforward"] == "true"
+    stored = np.array(json.loads(meta["target_gain"]))
+    assert stored.shape == (1, get_robot(ex.robot).num_joints, 3)
+    assert np.abs(gain).max() > 0.1 and np.allclose(stored, gain, atol=1e-6)
+    assert float(meta["target_feedforward_ramp_s"]) == 0.4
+    assert "target_gain[skill] @ (target - nominal contact)" in meta["action_formula"]
+    plain = torch.load(tmp_path / "policy.pt", map_location="cpu", weights_only=True)
+    plain["deployment"]["target_feedforward"] = False
+    assert policy_metadata(plain)["target_feedforward"] == "false"
+    assert "target_gain" not in policy_metadata(plain)

@@ -160,6 +160,8 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                     _config(velocity_feedforward="sometimes"),
                     _config(torque_feedforward=True, root="floating"),
                     _config(torque_feedforward=True, action_mode="default"),
+                    _config(target_feedforward=True, action_mode="default"),
+                    _config(target_feedforward=True, target_feedforward_ramp_s=0.0),
                     _config(ppo={**SMALL_PPO, "learning_rate": -1})):
             r = c.post("jobs", content=__import__("json").dumps(
                 {"kind": "train", "skill_ids": [forehand_skill], "config": bad},
@@ -174,6 +176,10 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                                             "config": _config(torque_feedforward=True,
                                                               root="floating")}), 422)
         assert "torque_feedforward needs root 'fixed'" in str(body)
+        body = problem(c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
+                                            "config": _config(target_feedforward=True,
+                                                              action_mode="default")}), 422)
+        assert "target_feedforward needs action_mode 'residual'" in str(body)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [],
                                      "config": _config()}), 422)
         problem(c.post("jobs", json={"kind": "train", "skill_ids": [987654],

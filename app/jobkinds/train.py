@@ -114,6 +114,14 @@ class Config(BaseModel):
                                      "target also carries the reference's inverse-dynamics "
                                      "torque / kp, so soft servos (the G1's arms) follow a "
                                      "fast reference")
+    target_feedforward: bool = Field(False, description="residual mode: the PD target also "
+                                     "carries the joint offset that moves the interaction link "
+                                     "onto its target (a linear map of the target's offset at "
+                                     "the nominal contact), faded in before the target time, so "
+                                     "soft servos aim from the first iteration")
+    target_feedforward_ramp_s: float = Field(0.6, gt=0.0, le=5.0, description="s over which "
+                                             "that offset fades in before the target time and "
+                                             "out after the window", **_num)
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)
@@ -170,6 +178,13 @@ class Config(BaseModel):
             raise ValueError("torque_feedforward needs root 'fixed' and action_mode 'residual' "
                              "(without the floor's forces the legs' loads are not in the "
                              "inverse dynamics)")
+        return self
+
+    @model_validator(mode="after")
+    def _target_feedforward(self) -> Config:
+        if self.target_feedforward and self.action_mode != "residual":
+            raise ValueError("target_feedforward needs action_mode 'residual' (the offset is "
+                             "added to the reference pose's targets)")
         return self
 
     @field_validator("gpus")

@@ -264,6 +264,12 @@ class TaskEnv(VecEnv):
             raise ValueError("torque_feedforward needs action_mode 'residual' and root 'fixed' "
                              "(without the floor's forces the legs' loads are not in the "
                              "inverse dynamics)")
+        if cfg.target_feedforward and cfg.action_mode != "residual":
+            raise ValueError("target_feedforward needs action_mode 'residual' (the offset is "
+                             "added to the reference pose's targets)")
+        if not (0.0 < cfg.target_feedforward_ramp_s <= 5.0):
+            raise ValueError(f"target_feedforward_ramp_s must be in (0, 5] s, got "
+                             f"{cfg.target_feedforward_ramp_s!r}")
         for skill, motion in zip(skills, motions, strict=True):
             if skill.robot != robot.name or motion.robot != robot.name:
                 raise RobotError(f"skill {skill.name!r} is for robot {skill.robot!r} "

@@ -37,9 +37,17 @@ NOTE_OLD = ("this checkpoint predates stored deployment data: joint names, defau
             "gains and action scale were read from the robot profile {robot!r} at export time")
 
 
-def deployment_data(robot: Any, env_cfg: Any, action_scale: Any) -> dict[str, Any]:
+def deployment_data(robot: Any, env_cfg: Any, action_scale: Any,
+                    target_gain: Any = None) -> dict[str, Any]:
     """What a checkpoint stores at save time for export: the robot profile as trained (a
-    later change to the profile must not change an exported policy's metadata)."""
+    later change to the profile must not change an exported policy's metadata), and with
+    ``target_feedforward`` the per-skill map from target offset to joint offset
+    (``target_gain``, [skills, joints, 3]) a deployment adds to the targets."""
+    lead = bool(env_cfg.action_mode == "residual"
+                and getattr(env_cfg, "target_feedforward", False) and target_gain is not None)
+    extra = {"target_gain": np.asarray(target_gain, np.float64).round(9).tolist(),
+             "target_feedforward_ramp_s": float(env_cfg.target_feedforward_ramp_s)
+             } if lead else {}
     return {
         "joint_names": list(robot.joint_names),
         "default_joint_pos": [float(x) for x in np.asarray(robot.default_joint_pos)],
@@ -51,7 +59,9 @@ def deployment_data(robot: Any, env_cfg: Any, action_scale: Any) -> dict[str, An
                                      and env_cfg.velocity_feedforward),
         "torque_feedforward": bool(env_cfg.action_mode == "residual"
                                    and getattr(env_cfg, "torque_feedforward", False)),
+        "target_feedforward": lead,
         "action_clip": ACTION_CLIP,
+        **extra,
     }
 
 
@@ -104,6 +114,10 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
     if dep.get("torque_feedforward"):
         base += (" + the torque the reference needs at this step (MuJoCo's mj_inverse of the "
                  "robot model, contacts off, capped at the effort limit) / kp")
+    if dep.get("target_feedforward"):
+        base += (" + w(t) * target_gain[skill] @ (target - nominal contact), w rising over a "
+                 "raised cosine from 0 at target_feedforward_ramp_s before the target time to "
+                 "1 at it, 1 until the window closes, falling to 0 over the same time after it")
     meta: dict[str, Any] = {
         "format": FORMAT,
         "robot": ckpt["robot"],
@@ -117,6 +131,7 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         "action_clip": dep.get("action_clip", ACTION_CLIP),
         "velocity_feedforward": str(bool(dep.get("velocity_feedforward", False))).lower(),
         "torque_feedforward": str(bool(dep.get("torque_feedforward", False))).lower(),
+        "target_feedforward": str(bool(dep.get("target_feedforward", False))).lower(),
         "action_formula": f"pd_target = {base} + action_scale * clip(actions, -action_clip, "
                           "action_clip); torque = kp * (pd_target - q) - kd * qdot",
         "observation_names": [n for n, _ in layout],
@@ -139,6 +154,9 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         meta["obs_normalization"] = ("empirical, inside the graph: feed raw observations; "
                                      "normalised = (obs - obs_mean) / (obs_std + obs_eps)")
         meta.update(obs_mean=mean, obs_std=std, obs_eps=eps)
+    if dep.get("target_feedforward"):
+        meta["target_gain"] = json.dumps(dep["target_gain"])
+        meta["target_feedforward_ramp_s"] = dep["target_feedforward_ramp_s"]
     if dep.get("note"):
         meta["metadata_note"] = dep["note"]
     return {k: _csv(v) if isinstance(v, list) else str(v) for k, v in meta.items()}

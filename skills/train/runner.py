@@ -217,7 +217,8 @@ class Trainer:
             robot=self.robot.name, skills=[s.to_dict() for s in self.skills],
             obs_layout=self.env.observation_layout(), num_actions=self.env.num_actions,
             obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()},
-            deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu()),
+            deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu(),
+                                       self.env.target_gain.cpu()),
             init=self.init_info)
 
     def save(self, path: str | Path) -> Path:
