@@ -125,10 +125,16 @@ def summarise(outcomes: list[dict[str, Any]], offsets_m: Any, tol: float) -> dic
     fell = np.array([bool(o["fallen"]) for o in outcomes])
     hit = (err < tol) & ~fell
     near = offsets_m <= np.median(offsets_m)
-    return {"sr": float(hit.mean()), "error_mean_m": float(np.nanmean(err)),
-            "error_p90_m": float(np.nanpercentile(err, 90)), "fall_rate": float(fell.mean()),
-            "near_error_m": float(np.nanmean(err[near])),
-            "far_error_m": float(np.nanmean(err[~near])),
+
+    def mean(x: Any) -> float:  # NaN where every episode fell before its window
+        x = x[np.isfinite(x)]
+        return float(x.mean()) if x.size else float("nan")
+
+    fin = err[np.isfinite(err)]
+    return {"sr": float(hit.mean()), "error_mean_m": mean(err),
+            "error_p90_m": float(np.percentile(fin, 90)) if fin.size else float("nan"),
+            "fall_rate": float(fell.mean()), "near_error_m": mean(err[near]),
+            "far_error_m": mean(err[~near]),
             "near_sr": float(hit[near].mean()), "far_sr": float(hit[~near].mean())}
 
 
@@ -145,8 +151,7 @@ def reach(task_name: str, args: argparse.Namespace) -> list[dict[str, Any]]:
     rng = np.random.default_rng(ev.seed)
     rows = []
     cfg = EnvConfig(num_envs=args.episodes, root=task["root"], action_mode="residual",
-                    nthread=1, torque_feedforward=args.torque_feedforward and
-                    task["root"] == "fixed")
+                    nthread=1, torque_feedforward=args.torque_feedforward)
     if args.residual_scale is not None:
         cfg.residual_action_scale = args.residual_scale
     cfg.randomization.disable()

@@ -546,7 +546,9 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
     """With the reference's inverse-dynamics torque in the PD targets too, zero actions
     follow the forehand so closely that its racket passes within a centimetre of the contact
     point (3.5 cm on the velocity lead alone); the targets then carry a per-row offset of
-    tau / kp. A floating root is refused: the floor's forces are not in that torque."""
+    tau / kp. On a floating base the legs, which the floor's forces load, get none; the arms
+    and the waist, loaded by their own subtree alone, get theirs. Default-pose actions are
+    refused."""
     robot, skill, motion = forehand
     led = servo_tracking(robot, skill, motion, "fixed", feedforward=True)
     both = servo_tracking(robot, skill, motion, "fixed", feedforward=True, torque=True)
@@ -563,10 +565,23 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
         assert np.all(np.abs(lead - vel_only) <= robot.effort_limit / robot.kp + 1e-6)
     finally:
         env.close()
-    with pytest.raises(ValueError, match="torque_feedforward needs"):
-        TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="floating", nthread=1,
-                                                    action_mode="residual",
+    with pytest.raises(ValueError, match="torque_feedforward needs action_mode 'residual'"):
+        TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="fixed", nthread=1,
                                                     torque_feedforward=True))
+    from skills.env.task import leg_joints
+
+    legs = leg_joints(robot)
+    names = np.array(robot.joint_names)
+    assert any("knee" in n for n in names[legs]) and any("ankle" in n for n in names[legs])
+    assert not any("shoulder" in n or "elbow" in n for n in names[legs])
+    env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="floating", nthread=1,
+                                                      action_mode="residual",
+                                                      torque_feedforward=True))
+    try:
+        extra = np.abs(env.ref_lead.double().numpy() - vel_only)
+    finally:
+        env.close()
+    assert extra[:, legs].max() < 1e-6 and extra[:, ~legs].max() > 1e-3
 
 
 def test_the_target_lead_fades_in_before_the_target_and_out_after_the_window():

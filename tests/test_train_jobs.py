@@ -158,7 +158,6 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
                     _config(rewards={"no_such_term": 1.0}), _config(root="pinned"),
                     _config(unknown=1), _config(robot="humanoid"),
                     _config(velocity_feedforward="sometimes"),
-                    _config(torque_feedforward=True, root="floating"),
                     _config(torque_feedforward=True, action_mode="default"),
                     _config(target_feedforward=True, action_mode="default"),
                     _config(target_feedforward=True, target_feedforward_ramp_s=0.0),
@@ -174,8 +173,8 @@ def test_train_config_is_validated(sqlite_server, forehand_skill):
         assert "no_such_term" in str(body) and "target_pos_fine_std" in str(body)
         body = problem(c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
                                             "config": _config(torque_feedforward=True,
-                                                              root="floating")}), 422)
-        assert "torque_feedforward needs root 'fixed'" in str(body)
+                                                              action_mode="default")}), 422)
+        assert "torque_feedforward needs action_mode 'residual'" in str(body)
         body = problem(c.post("jobs", json={"kind": "train", "skill_ids": [forehand_skill],
                                             "config": _config(target_feedforward=True,
                                                               action_mode="default")}), 422)

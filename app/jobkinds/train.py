@@ -110,10 +110,11 @@ class Config(BaseModel):
     velocity_feedforward: bool = Field(True, description="residual mode: the PD target leads "
                                        "the reference pose by kd / kp times its joint "
                                        "velocity, so the servos follow a moving reference")
-    torque_feedforward: bool = Field(False, description="residual mode, root 'fixed': the PD "
-                                     "target also carries the reference's inverse-dynamics "
-                                     "torque / kp, so soft servos (the G1's arms) follow a "
-                                     "fast reference")
+    torque_feedforward: bool = Field(False, description="residual mode: the PD target also "
+                                     "carries the reference's inverse-dynamics torque / kp, so "
+                                     "soft servos (the G1's arms) follow a fast reference; on "
+                                     "a floating base the legs get none (the floor's forces "
+                                     "are not in it)")
     target_feedforward: bool = Field(False, description="residual mode: the PD target also "
                                      "carries the joint offset that moves the interaction link "
                                      "onto its target (a linear map of the target's offset at "
@@ -174,10 +175,9 @@ class Config(BaseModel):
 
     @model_validator(mode="after")
     def _torque_feedforward(self) -> Config:
-        if self.torque_feedforward and (self.root != "fixed" or self.action_mode != "residual"):
-            raise ValueError("torque_feedforward needs root 'fixed' and action_mode 'residual' "
-                             "(without the floor's forces the legs' loads are not in the "
-                             "inverse dynamics)")
+        if self.torque_feedforward and self.action_mode != "residual":
+            raise ValueError("torque_feedforward needs action_mode 'residual' (the torque is "
+                             "added to the reference pose's targets)")
         return self
 
     @model_validator(mode="after")

@@ -231,12 +231,13 @@ class EnvConfig:
     # 2 rad/s squat lags 0.4 rad with the reference pose alone). Configs of earlier code lack
     # the field and load without it (``from_dict``).
     velocity_feedforward: bool = True
-    # residual mode, fixed root: the PD target also carries the torque the reference needs,
+    # residual mode: the PD target also carries the torque the reference needs,
     # tau / kp, tau the reference's inverse dynamics (MuJoCo's mj_inverse on the training
     # model, capped at the effort limit). Soft servos cannot follow a fast motion on a lead
     # alone: the G1's 14 Nm/rad arm servos need 0.28 rad of residual at the 95th percentile to
     # follow its recorded throw, a correction the policy would first have to learn for every
-    # frame. Fixed root only: without the floor's forces the legs' loads are not in tau.
+    # frame. On a floating base the legs get none (the floor's forces are not in tau; the
+    # joints above them carry only their own subtree, whose tau is exact: ``leg_joints``).
     torque_feedforward: bool = False
     # residual mode: the PD target also carries the joint offset that moves the interaction
     # link from its nominal contact point onto the target (damped least squares on the link's

@@ -199,20 +199,40 @@ def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
                      body_rot=quat_to_mat(arrays["body_quat"]), **arrays)
 
 
-def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: float
-                   ) -> np.ndarray:
+def leg_joints(robot: Robot) -> np.ndarray:
+    """[J] bool: the joints between the root and a foot (their body is a foot site's body or
+    one of its ancestors). On a floating base the floor pushes on those; the rest carry only
+    their own subtree, which no contact touches."""
+    from skills.kinematics import robot_model
+
+    model = robot_model(robot)
+    chain: set[int] = set()
+    for site in robot.foot_sites:
+        b = int(model.site_bodyid[model.site(site).id])
+        while b > 0:
+            chain.add(b)
+            b = int(model.body_parentid[b])
+    return np.array([int(model.jnt_bodyid[model.joint(n).id]) in chain
+                     for n in robot.joint_names])
+
+
+def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: float,
+                   fixed: bool = True) -> np.ndarray:
     """[rows, J] per reference row (``resample_reference``'s rows): the torque each joint
     needs to move as the reference does (``skills.plausibility.reference_torques``, capped at
-    the servo's effort limit) over its servo's stiffness (rad)."""
+    the servo's effort limit) over its servo's stiffness (rad). The fixed root is a mocap body:
+    placed each substep, it exerts no inertial force. On a floating base the root moves as
+    recorded, and a joint's torque is exact where nothing but its own subtree's motion loads
+    it: the legs (``leg_joints``), which carry the floor's forces, get none."""
     from skills.plausibility import reference_torques
 
     kp = np.asarray(robot.kp, np.float64)
     effort = np.asarray(robot.effort_limit, np.float64)
+    keep = np.ones(robot.num_joints) if fixed else (~leg_joints(robot)).astype(np.float64)
     rows = []
     for motion in motions:
-        # the fixed root is a mocap body: placed each substep, it exerts no inertial force
-        tau = np.clip(reference_torques(robot, motion, sim_dt, root_still=True), -effort,
-                      effort)
+        tau = np.clip(reference_torques(robot, motion, sim_dt, root_still=fixed), -effort,
+                      effort) * keep
         rows.append(_interp(tau / kp, row_frames(motion, step_dt)))
     return np.concatenate(rows)
 
@@ -260,10 +280,9 @@ class TaskEnv(VecEnv):
             raise ValueError("a training environment needs at least one skill")
         if len(skills) != len(motions):
             raise ValueError("one motion per skill is required")
-        if cfg.torque_feedforward and (cfg.action_mode != "residual" or cfg.root != "fixed"):
-            raise ValueError("torque_feedforward needs action_mode 'residual' and root 'fixed' "
-                             "(without the floor's forces the legs' loads are not in the "
-                             "inverse dynamics)")
+        if cfg.torque_feedforward and cfg.action_mode != "residual":
+            raise ValueError("torque_feedforward needs action_mode 'residual' (the torque is "
+                             "added to the reference pose's targets)")
         if cfg.target_feedforward and cfg.action_mode != "residual":
             raise ValueError("target_feedforward needs action_mode 'residual' (the offset is "
                              "added to the reference pose's targets)")
@@ -372,8 +391,8 @@ class TaskEnv(VecEnv):
                                                              device=dev)
         if cfg.torque_feedforward:
             self.ref_lead = self.ref_lead + torch.as_tensor(
-                torque_offsets(robot, motions, self.step_dt, cfg.sim_dt), dtype=torch.float32,
-                device=dev)
+                torque_offsets(robot, motions, self.step_dt, cfg.sim_dt, self.fixed),
+                dtype=torch.float32, device=dev)
         # with ``target_feedforward``: the joint offset per metre of target offset, per skill
         gains = (target_gains(robot, skills, motions) if cfg.target_feedforward
                  else np.zeros((len(skills), J, 3)))

@@ -113,7 +113,9 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
         base += " + (kd / kp) * the reference's joint velocity at this step"
     if dep.get("torque_feedforward"):
         base += (" + the torque the reference needs at this step (MuJoCo's mj_inverse of the "
-                 "robot model, contacts off, capped at the effort limit) / kp")
+                 "robot model, contacts off, capped at the effort limit) / kp"
+                 + ("" if env_cfg.root == "fixed" else ", zero on the joints between the "
+                    "root and a foot"))
     if dep.get("target_feedforward"):
         base += (" + w(t) * target_gain[skill] @ (target - nominal contact), w rising over a "
                  "raised cosine from 0 at target_feedforward_ramp_s before the target time to "
