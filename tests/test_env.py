@@ -597,14 +597,15 @@ def test_the_target_lead_fades_in_before_the_target_and_out_after_the_window():
     st = {"t_contact": torch.full((n,), 1.5), "win_hi": torch.full((n,), 1.7),
           "skill": torch.zeros(n, dtype=torch.long),
           "target_offset": torch.tensor([[0.1, 0.0, 0.05]]).expand(n, 3)}
-    lead = target_lead(st, t, gain, 0.5)
+    lead = target_lead(st, t, gain, 0.5, st["target_offset"])
     full = torch.tensor([0.2, -0.05])
     assert torch.allclose(lead[t <= 0.99], torch.zeros(2), atol=1e-6)
     assert torch.allclose(lead[(t >= 1.5) & (t <= 1.7)], full, atol=1e-6)
     assert torch.allclose(lead[t >= 2.21], torch.zeros(2), atol=1e-6)
     rising = lead[(t > 1.0) & (t < 1.5), 0]
     assert torch.all(torch.diff(rising) > 0) and 0.0 < rising[0] < rising[-1] < 0.2
-    assert abs(float(target_lead(st, torch.full((n,), 1.25), gain, 0.5)[0, 0]) - 0.1) < 1e-6
+    half = target_lead(st, torch.full((n,), 1.25), gain, 0.5, st["target_offset"])
+    assert abs(float(half[0, 0]) - 0.1) < 1e-6
 
 
 def test_the_target_lead_aims_zero_actions_at_goal_region_targets(forehand):
@@ -669,3 +670,41 @@ def test_the_target_lead_needs_residual_targets(forehand):
     cfg = env_config({"action_mode": "residual", "target_feedforward": True,
                       "target_feedforward_ramp_s": 0.4})
     assert cfg.target_feedforward is True and cfg.target_feedforward_ramp_s == 0.4
+
+
+def test_the_target_lead_aims_from_where_a_floating_root_drifted(kick):
+    """On a floating base the gain moves the foot relative to the pelvis: a pelvis that has
+    drifted from the reference moves the foot's aim by as much, so the lead takes the drift
+    off the target's offset (``target_feedforward_drift``). The drift read in the env is the
+    pelvis's offset from the aligned reference, in motion coordinates."""
+    from skills.env.kernels import ref_rows, root_drift
+
+    robot, skill, motion = kick
+    cfgs = {d: EnvConfig(num_envs=2, nthread=1, action_mode="residual", seed=0,
+                         target_feedforward=True, target_feedforward_drift=d,
+                         randomization=NO_RANDOM) for d in (False, True)}
+    pos = torch.as_tensor(skill.nominal.position, dtype=torch.float32).expand(2, 3)
+    d = torch.as_tensor(skill.nominal.direction, dtype=torch.float32).expand(2, 3)
+    bases = {}
+    for drift, cfg in cfgs.items():
+        env = TaskEnv(robot, [skill], [motion], cfg)
+        try:
+            start = int(float(env.t_contact0[0]) / env.step_dt) - 12
+            env.set_goals(torch.arange(2), 0, pos, d, start_step=start)
+            for _ in range(12):  # to the contact time, the pelvis off the reference by now
+                env.step(torch.zeros(2, robot.num_joints))
+            st, tab = env._st, env._tables.views
+            now = ref_rows(st["step_idx"], st["skill"], tab["ref_offset"], tab["ref_length"])
+            drifted = root_drift(st, now, tab, env._consts.lead_body)
+            bases[drift] = (env._ctl["base"].clone(), drifted,
+                            env.target_gain[0].clone())
+        finally:
+            env.close()
+    base_plain, _, gain = bases[False]
+    base_led, moved, _ = bases[True]
+    assert float(moved.norm(dim=-1).min()) > 0.002  # zero actions: the pelvis has moved
+    # the nominal target at its full weight: no offset without the drift term, the gain
+    # times minus the drift with it (the reference rows are the same step's)
+    expect = -torch.einsum("jk,nk->nj", gain, moved)
+    assert torch.allclose(base_led - base_plain, expect, atol=1e-4), (base_led - base_plain,
+                                                                       expect)

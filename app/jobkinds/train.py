@@ -123,6 +123,9 @@ class Config(BaseModel):
     target_feedforward_ramp_s: float = Field(0.6, gt=0.0, le=5.0, description="s over which "
                                              "that offset fades in before the target time and "
                                              "out after the window", **_num)
+    target_feedforward_drift: bool = Field(True, description="that offset less the root's "
+                                           "drift from the reference, so a floating base that "
+                                           "wandered aims from where it is")
     episode_s: float = Field(10.0, ge=0.5, le=120.0, **_num)
     chain: bool = True
     checkpoint_interval: int = Field(50, ge=1, le=100_000)

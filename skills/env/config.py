@@ -250,6 +250,11 @@ class EnvConfig:
     # target rewards and corrects what the linear map misses.
     target_feedforward: bool = False
     target_feedforward_ramp_s: float = 0.6
+    # ... less the root's drift from the aligned reference (motion coordinates): the gain moves
+    # the link relative to the root, so a floating base that wandered 10 cm before the window
+    # (the kick's pelvis, ``benchmarks/bench_drift.py``) aims from where it is. A fixed root
+    # does not drift.
+    target_feedforward_drift: bool = True
     nthread: int = 0  # physics threads; 0 = one per CPU core
     # physics: C MuJoCo ("mujoco", skills.env.backend) or MuJoCo Warp ("mjwarp",
     # skills.env.warp_backend: all envs in one batched model, on warp's device ``warp_device``,

@@ -104,6 +104,8 @@ class StepConsts(NamedTuple):
     decimation: int
     target_lead: bool  # residual targets carry the target offset's joint offset
     target_lead_ramp: float  # s: its fade in before the target time and out after the window
+    target_lead_drift: bool  # less the root's drift from the reference
+    lead_body: int  # the root body's index (the anchor where the root is not sensed)
     max_episode_length: int
     ttc_clip: float
     chain_pause: int
@@ -280,16 +282,25 @@ def root_substeps(ref_root_pos: torch.Tensor, ref_root_quat: torch.Tensor, r0: t
     return torch.cat((pos, quat), dim=-1)
 
 
+def root_drift(st: dict[str, torch.Tensor], rows: torch.Tensor, tab: dict[str, torch.Tensor],
+               body: int) -> torch.Tensor:
+    """[N, 3] how far the robot's ``body`` (its root) is from the aligned reference's, in
+    motion coordinates (the alignment undone: R^T (p - t) - p_ref)."""
+    here = torch.einsum("nji,nj->ni", st["align_rot"], st["body_pos"][:, body] - st["align_pos"])
+    return here - tab["ref_body_pos"][rows, body]
+
+
 def target_lead(st: dict[str, torch.Tensor], t: torch.Tensor, gain: torch.Tensor,
-                ramp: float) -> torch.Tensor:
-    """[N, J] the joint offset that moves each env's link onto its target (the skill's gain
-    times the target offset), weighted 0 -> 1 over a raised cosine in the ``ramp`` s before
-    the target time, 1 until the window closes, back to 0 over ``ramp`` s after it."""
+                ramp: float, offset: torch.Tensor) -> torch.Tensor:
+    """[N, J] the joint offset that moves each env's link by ``offset`` [N, 3] (the target's
+    offset from the nominal contact, less the root's drift): the skill's gain times it,
+    weighted 0 -> 1 over a raised cosine in the ``ramp`` s before the target time, 1 until
+    the window closes, back to 0 over ``ramp`` s after it."""
     r = max(float(ramp), 1e-6)
     up = ((t - st["t_contact"]) / r + 1.0).clamp(0.0, 1.0)
     down = (1.0 - (t - st["win_hi"]) / r).clamp(0.0, 1.0)
     w = 0.5 - 0.5 * torch.cos(torch.pi * torch.minimum(up, down))
-    return w[:, None] * torch.einsum("njk,nk->nj", gain[st["skill"]], st["target_offset"])
+    return w[:, None] * torch.einsum("njk,nk->nj", gain[st["skill"]], offset)
 
 
 def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
@@ -309,8 +320,12 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
     else:
         base = tab["default_joint_pos"]
     if c.target_lead:
+        offset = st["target_offset"]
+        if c.target_lead_drift:  # the link rides on the root: aim from where the root is
+            now = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
+            offset = offset - root_drift(st, now, tab, c.lead_body)
         base = base + target_lead(st, (step_idx + 1).to(torch.float32) * c.step_dt,
-                                  tab["target_gain"], c.target_lead_ramp)
+                                  tab["target_gain"], c.target_lead_ramp, offset)
     out = {"base": base - st["encoder_bias"]}
     if c.fixed:
         r0 = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])

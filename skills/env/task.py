@@ -449,6 +449,9 @@ class TaskEnv(VecEnv):
             chain=cfg.commands.chain, step_dt=self.step_dt, decimation=cfg.decimation,
             target_lead=cfg.action_mode == "residual" and cfg.target_feedforward,
             target_lead_ramp=float(cfg.target_feedforward_ramp_s),
+            target_lead_drift=bool(cfg.target_feedforward_drift),
+            lead_body=bodies.index(robot.root_body) if robot.root_body in bodies
+            else self.anchor,
             max_episode_length=self.max_episode_length,
             ttc_clip=cfg.commands.time_to_contact_clip,
             chain_pause=int(round(cfg.commands.chain_pause_s / self.step_dt)),

@@ -48,6 +48,8 @@ def env_config(config: dict[str, Any], skills: list[Skill] | None = None) -> Env
                     target_feedforward=bool(config.get("target_feedforward", False)),
                     target_feedforward_ramp_s=float(config.get("target_feedforward_ramp_s",
                                                                0.6)),
+                    target_feedforward_drift=bool(config.get("target_feedforward_drift",
+                                                             True)),
                     nthread=int(config.get("nthread", 0)),
                     compile=bool(config.get("compile", False)),
                     solver_iterations=int(config.get("solver_iterations", 0)),
