@@ -1,14 +1,15 @@
 """Can the servos carry the interaction link to a skill's goal-region targets at all?
 
 A residual policy aims by offsetting the PD targets from the reference. Before asking why a
-policy does not learn to aim, this measures what two scripted policies reach on the targets
+policy does not learn to aim, this measures what three scripted policies reach on the targets
 evaluation draws (same seed, same episodes, same tolerance, episodes starting ``--lead`` s
 before the window):
 
 - **zero**: no residual (the reference and its leads alone): the SR a policy that ignores its
   target gets, the floor a learned policy must beat;
 - **zero, target lead**: no residual, the environment's ``target_feedforward`` on (the
-  joint offset of a linear map of the target offset, ``skills.env.task.target_gains``);
+  joint offsets of IK solutions on a lattice over the GSR region, interpolated:
+  ``skills.env.target_lead``; e443b02-d1c88bd: one linear map of the target offset);
 - **ik**: per target, the joint offset that puts the link on the target in the reference's
   pose at the target time (mink: the link's position task, a posture task toward the
   reference, the pelvis held), faded in over ``--ramp`` s (raised cosine) ending ``--early`` s

@@ -592,19 +592,23 @@ def test_the_target_lead_fades_in_before_the_target_and_out_after_the_window():
 
     t = torch.linspace(0.0, 3.0, 301)
     n = len(t)
-    gain = torch.zeros(1, 2, 3)
-    gain[0, 0, 0], gain[0, 1, 2] = 2.0, -1.0
+    gain = torch.zeros(2, 3)
+    gain[0, 0], gain[1, 2] = 2.0, -1.0
+    corners = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)],
+                           dtype=torch.float32)
+    tab = {"lead_grid": (corners @ gain.T).reshape(1, 2, 2, 2, 2),  # a linear map's lattice
+           "lead_lo": torch.zeros(1, 3), "lead_step": torch.ones(1, 3)}
     st = {"t_contact": torch.full((n,), 1.5), "win_hi": torch.full((n,), 1.7),
           "skill": torch.zeros(n, dtype=torch.long),
           "target_offset": torch.tensor([[0.1, 0.0, 0.05]]).expand(n, 3)}
-    lead = target_lead(st, t, gain, 0.5, st["target_offset"])
+    lead = target_lead(st, t, tab, 0.5, st["target_offset"])
     full = torch.tensor([0.2, -0.05])
     assert torch.allclose(lead[t <= 0.99], torch.zeros(2), atol=1e-6)
     assert torch.allclose(lead[(t >= 1.5) & (t <= 1.7)], full, atol=1e-6)
     assert torch.allclose(lead[t >= 2.21], torch.zeros(2), atol=1e-6)
     rising = lead[(t > 1.0) & (t < 1.5), 0]
     assert torch.all(torch.diff(rising) > 0) and 0.0 < rising[0] < rising[-1] < 0.2
-    half = target_lead(st, torch.full((n,), 1.25), gain, 0.5, st["target_offset"])
+    half = target_lead(st, torch.full((n,), 1.25), tab, 0.5, st["target_offset"])
     assert abs(float(half[0, 0]) - 0.1) < 1e-6
 
 
@@ -612,8 +616,8 @@ def test_the_target_lead_aims_zero_actions_at_goal_region_targets(forehand):
     """With zero actions the forehand's racket passes where the reference passes, so targets
     away from the nominal point are missed (7 cm on average here); with the target's joint
     offset in the PD targets (``target_feedforward``) the servos alone pass within a few
-    centimetres of each one. The gain is the link Jacobian's damped inverse: an offset along it
-    moves the racket by about that much."""
+    centimetres of each one. The lead's lattice holds IK solutions: a lattice point's joint
+    offset puts the racket on that point, and between points the offsets are interpolated."""
     from skills.evaluate import run_targets
     from skills.kinematics import (
         joint_qpos_indices,
@@ -635,23 +639,36 @@ def test_the_target_lead_aims_zero_actions_at_goal_region_targets(forehand):
         try:
             out = run_targets(env, zero, 0, targets, 1.0)
             errors[lead] = np.array([o["min_dist_m"] for o in out])
-            gain = env.target_gain[0].double().numpy()
+            grid, lo, step = env.lead_grid, env.lead_lo, env.lead_step
         finally:
             env.close()
     assert errors[True].mean() < 0.03 < errors[False].mean(), errors
     assert errors[False].mean() > 3 * errors[True].mean(), errors
-    # the gain: a small offset along it moves the link by that offset (to first order)
+    # a lattice point's offset puts the racket on it (near the nominal point: reachable)
+    from skills.env.kernels import lattice_offsets
+
     model = robot_model(robot)
     f = skill.nominal.frame
     q = qpos_trajectory(robot, motion.root_pos[f:f + 1].astype(float),
                         motion.root_quat[f:f + 1].astype(float),
                         motion.joint_pos[f:f + 1].astype(float))
-    d = np.array([0.01, -0.005, 0.004])
-    q2 = q.copy()
-    q2[0, joint_qpos_indices(model, robot.joint_names)] += gain @ d
+    g = grid.shape[1]
     site = robot.interaction_links[skill.interaction.link]
-    moved = site_positions(robot, q2, [site])[0, 0] - site_positions(robot, q, [site])[0, 0]
-    assert np.linalg.norm(moved - d) < 0.1 * np.linalg.norm(d), (moved, d)
+    for idx in ((g // 2, g // 2, g // 2 + 1), (g // 2 - 1, g // 2, g // 2)):
+        point = (lo[0] + step[0] * torch.tensor(idx)).double().numpy()
+        q2 = q.copy()
+        q2[0, joint_qpos_indices(model, robot.joint_names)] += grid[(0, *idx)].double().numpy()
+        reached = site_positions(robot, q2, [site])[0, 0] - skill.nominal.position
+        assert np.linalg.norm(reached - point) < 0.005, (reached, point)
+    # trilinear between lattice points, the lattice's face outside it
+    i = (g // 2, g // 2, g // 2)
+    at = lo[0] + step[0] * torch.tensor(i, dtype=torch.float32)
+    mid = at + 0.5 * step[0] * torch.tensor([1.0, 0.0, 0.0])
+    sk = torch.zeros(3, dtype=torch.long)
+    out = lattice_offsets(grid, lo, step, sk, torch.stack((at, mid, lo[0] - 1.0)))
+    assert torch.allclose(out[0], grid[(0, *i)], atol=1e-5)
+    assert torch.allclose(out[1], 0.5 * (grid[(0, *i)] + grid[0, i[0] + 1, i[1], i[2]]), atol=1e-5)
+    assert torch.allclose(out[2], grid[0, 0, 0, 0], atol=1e-5)
 
 
 def test_the_target_lead_needs_residual_targets(forehand):
@@ -697,14 +714,18 @@ def test_the_target_lead_aims_from_where_a_floating_root_drifted(kick):
             now = ref_rows(st["step_idx"], st["skill"], tab["ref_offset"], tab["ref_length"])
             drifted = root_drift(st, now, tab, env._consts.lead_body)
             bases[drift] = (env._ctl["base"].clone(), drifted,
-                            env.target_gain[0].clone())
+                            (env.lead_grid, env.lead_lo, env.lead_step))
         finally:
             env.close()
-    base_plain, _, gain = bases[False]
+    base_plain, _, lattice = bases[False]
     base_led, moved, _ = bases[True]
     assert float(moved.norm(dim=-1).min()) > 0.002  # zero actions: the pelvis has moved
     # the nominal target at its full weight: no offset without the drift term, the gain
     # times minus the drift with it (the reference rows are the same step's)
-    expect = -torch.einsum("jk,nk->nj", gain, moved)
+    from skills.env.kernels import lattice_offsets
+
+    sk = torch.zeros(2, dtype=torch.long)
+    expect = (lattice_offsets(*lattice, sk, -moved)
+              - lattice_offsets(*lattice, sk, torch.zeros_like(moved)))
     assert torch.allclose(base_led - base_plain, expect, atol=1e-4), (base_led - base_plain,
                                                                        expect)

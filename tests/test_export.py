@@ -292,18 +292,21 @@ def test_a_target_led_policy_carries_its_gains_to_the_robot(tmp_path) -> None:
     try:
         trainer.train(1)
         path = trainer.save(tmp_path / "policy.pt")
-        gain = trainer.env.target_gain.double().numpy()
+        grid = trainer.env.lead_grid.double().numpy()
+        lo = trainer.env.lead_lo.double().numpy()
     finally:
         trainer.close()
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     meta = policy_metadata(ckpt)
     assert meta["target_feedforward"] == "true"
-    stored = np.array(json.loads(meta["target_gain"]))
-    assert stored.shape == (1, get_robot(ex.robot).num_joints, 3)
-    assert np.abs(gain).max() > 0.1 and np.allclose(stored, gain, atol=1e-6)
+    stored = np.array(json.loads(meta["target_lead_offsets"]))
+    assert stored.shape == grid.shape and stored.shape[-1] == get_robot(ex.robot).num_joints
+    assert np.abs(grid).max() > 0.1 and np.allclose(stored, grid, atol=1e-5)
+    assert np.allclose(json.loads(meta["target_lead_lo"]), lo)
     assert float(meta["target_feedforward_ramp_s"]) == 0.4
-    assert "target_gain[skill] @ (target - nominal contact)" in meta["action_formula"]
+    assert "trilinear interpolation of target_lead_offsets[skill]" in meta["action_formula"]
+    assert "the root's drift" in meta["action_formula"]
     plain = torch.load(tmp_path / "policy.pt", map_location="cpu", weights_only=True)
     plain["deployment"]["target_feedforward"] = False
     assert policy_metadata(plain)["target_feedforward"] == "false"
-    assert "target_gain" not in policy_metadata(plain)
+    assert "target_lead_offsets" not in policy_metadata(plain)

@@ -240,14 +240,15 @@ class EnvConfig:
     # joints above them carry only their own subtree, whose tau is exact: ``leg_joints``).
     torque_feedforward: bool = False
     # residual mode: the PD target also carries the joint offset that moves the interaction
-    # link from its nominal contact point onto the target (damped least squares on the link's
-    # position Jacobian at the nominal contact frame, the pelvis held: ``task.target_gains``),
-    # faded in over ``target_feedforward_ramp_s`` before the target time, held through the
-    # window and faded out after it. The G1's soft arm servos need up to 3 units of residual
-    # for its goal region's targets (0.65 rad), a target-dependent correction that 1400 PPO
-    # iterations did not find (SR 0.48, 10.9 cm; 0.25 with zero actions); this lead alone hits
-    # 98 % of them (``benchmarks/bench_reach.py``). The policy still sees its target, earns the
-    # target rewards and corrects what the linear map misses.
+    # link from its nominal contact point onto the target (IK solutions on a lattice over the
+    # GSR region at the nominal contact frame, the root held, interpolated:
+    # ``skills.env.target_lead``), faded in over ``target_feedforward_ramp_s`` before the
+    # target time, held through the window and faded out after it. The G1's soft arm servos
+    # need up to 3 units of residual for its goal region's targets (0.65 rad), a
+    # target-dependent correction that 1400 PPO iterations did not find (SR 0.48, 10.9 cm;
+    # 0.25 with zero actions); this lead alone hits all of them (1.7 cm,
+    # ``benchmarks/bench_reach.py``). The policy still sees its target, earns the target
+    # rewards and corrects what the lead misses.
     target_feedforward: bool = False
     target_feedforward_ramp_s: float = 0.6
     # ... less the root's drift from the aligned reference (motion coordinates): the gain moves

@@ -290,17 +290,38 @@ def root_drift(st: dict[str, torch.Tensor], rows: torch.Tensor, tab: dict[str, t
     return here - tab["ref_body_pos"][rows, body]
 
 
-def target_lead(st: dict[str, torch.Tensor], t: torch.Tensor, gain: torch.Tensor,
+def lattice_offsets(grid: torch.Tensor, lo: torch.Tensor, step: torch.Tensor,
+                    skill: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """[N, J] the joint offsets of ``skills.env.target_lead``'s lattice [K, G, G, G, J] at
+    each env's target offset [N, 3], trilinear between the 8 lattice points around it
+    (outside the lattice: its nearest face)."""
+    g = grid.shape[1]
+    x = ((offset - lo[skill]) / step[skill].clamp(min=1e-9)).clamp(0.0, g - 1.0)
+    i0 = x.floor().clamp(max=g - 2.0)
+    f = x - i0
+    i0 = i0.to(torch.long)
+    out = torch.zeros(offset.shape[0], grid.shape[-1], dtype=grid.dtype, device=grid.device)
+    for corner in range(8):
+        d = [(corner >> a) & 1 for a in range(3)]
+        w = torch.ones_like(f[:, 0])
+        for a in range(3):
+            w = w * (f[:, a] if d[a] else 1.0 - f[:, a])
+        out = out + w[:, None] * grid[skill, i0[:, 0] + d[0], i0[:, 1] + d[1], i0[:, 2] + d[2]]
+    return out
+
+
+def target_lead(st: dict[str, torch.Tensor], t: torch.Tensor, tab: dict[str, torch.Tensor],
                 ramp: float, offset: torch.Tensor) -> torch.Tensor:
     """[N, J] the joint offset that moves each env's link by ``offset`` [N, 3] (the target's
-    offset from the nominal contact, less the root's drift): the skill's gain times it,
+    offset from the nominal contact, less the root's drift): the skill's lattice at it,
     weighted 0 -> 1 over a raised cosine in the ``ramp`` s before the target time, 1 until
     the window closes, back to 0 over ``ramp`` s after it."""
     r = max(float(ramp), 1e-6)
     up = ((t - st["t_contact"]) / r + 1.0).clamp(0.0, 1.0)
     down = (1.0 - (t - st["win_hi"]) / r).clamp(0.0, 1.0)
     w = 0.5 - 0.5 * torch.cos(torch.pi * torch.minimum(up, down))
-    return w[:, None] * torch.einsum("njk,nk->nj", gain[st["skill"]], offset)
+    return w[:, None] * lattice_offsets(tab["lead_grid"], tab["lead_lo"], tab["lead_step"],
+                                        st["skill"], offset)
 
 
 def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.Tensor],
@@ -324,8 +345,8 @@ def controls(st: dict[str, torch.Tensor], u: torch.Tensor, tab: dict[str, torch.
         if c.target_lead_drift:  # the link rides on the root: aim from where the root is
             now = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])
             offset = offset - root_drift(st, now, tab, c.lead_body)
-        base = base + target_lead(st, (step_idx + 1).to(torch.float32) * c.step_dt,
-                                  tab["target_gain"], c.target_lead_ramp, offset)
+        base = base + target_lead(st, (step_idx + 1).to(torch.float32) * c.step_dt, tab,
+                                  c.target_lead_ramp, offset)
     out = {"base": base - st["encoder_bias"]}
     if c.fixed:
         r0 = ref_rows(step_idx, skill, tab["ref_offset"], tab["ref_length"])

@@ -34,6 +34,7 @@ from skills.env.math import (
     quat_to_mat,
 )
 from skills.env.schema import SensorLayout, block_spec
+from skills.env.target_lead import lead_table
 from skills.env.terms import bind
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot, RobotError
@@ -237,38 +238,6 @@ def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: 
     return np.concatenate(rows)
 
 
-TARGET_LEAD_DAMPING = 1e-2  # m per rad: how much joint motion a metre of reach may cost
-
-
-def target_gains(robot: Robot, skills: list[Skill], motions: list[Motion],
-                 damping: float = TARGET_LEAD_DAMPING) -> np.ndarray:
-    """[K, J, 3] per skill the joint offset per metre of target offset (motion coordinates)
-    that moves its interaction link there at the nominal contact frame: (Jl^T Jl + d^2 I)^-1
-    Jl^T, Jl the link site's position Jacobian over the joints with the root held (MuJoCo's
-    mj_jacSite). Zero for a skill whose link is the object (the ball is not a joint chain)."""
-    from skills.kinematics import joint_dof_indices, qpos_trajectory, robot_model
-
-    model = robot_model(robot)
-    data = mujoco.MjData(model)
-    dofs = joint_dof_indices(model, robot.joint_names)
-    out = np.zeros((len(skills), robot.num_joints, 3))
-    jac = np.zeros((3, model.nv))
-    for k, (skill, motion) in enumerate(zip(skills, motions, strict=True)):
-        if skill.interaction.link == OBJECT_LINK:
-            continue
-        f = int(np.clip(skill.nominal.frame, 0, motion.num_frames - 1))
-        data.qpos[:] = qpos_trajectory(robot, motion.root_pos[f:f + 1].astype(float),
-                                       motion.root_quat[f:f + 1].astype(float),
-                                       motion.joint_pos[f:f + 1].astype(float))[0]
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        site = model.site(robot.interaction_links[skill.interaction.link]).id
-        mujoco.mj_jacSite(model, data, jac, None, site)
-        jl = jac[:, dofs]
-        out[k] = np.linalg.solve(jl.T @ jl + damping ** 2 * np.eye(len(dofs)), jl.T)
-    return out
-
-
 class TaskEnv(VecEnv):
     """The vectorised TaskNPoint environment (one robot, a library of skills)."""
 
@@ -393,10 +362,17 @@ class TaskEnv(VecEnv):
             self.ref_lead = self.ref_lead + torch.as_tensor(
                 torque_offsets(robot, motions, self.step_dt, cfg.sim_dt, self.fixed),
                 dtype=torch.float32, device=dev)
-        # with ``target_feedforward``: the joint offset per metre of target offset, per skill
-        gains = (target_gains(robot, skills, motions) if cfg.target_feedforward
-                 else np.zeros((len(skills), J, 3)))
-        self.target_gain = torch.as_tensor(gains, dtype=torch.float32, device=dev)
+        # with ``target_feedforward``: per skill, the joint offsets of a lattice of target
+        # offsets (skills.env.target_lead); a one-point placeholder without it
+        if cfg.target_feedforward:
+            lead = lead_table(robot, skills, motions)
+            grid, lo, lstep = lead.offsets, lead.lo, lead.step
+        else:
+            grid = np.zeros((len(skills), 2, 2, 2, J))
+            lo, lstep = np.zeros((len(skills), 3)), np.ones((len(skills), 3))
+        f32 = {"dtype": torch.float32, "device": dev}
+        self.lead_grid = torch.as_tensor(grid, **f32)
+        self.lead_lo, self.lead_step = torch.as_tensor(lo, **f32), torch.as_tensor(lstep, **f32)
         joint_range = torch.as_tensor(b.joint_range, dtype=torch.float32, device=dev)
         self.joint_mid = joint_range.mean(-1)  # the middle and half width of each range
         self.joint_half = 0.5 * (joint_range[:, 1] - joint_range[:, 0])
@@ -614,7 +590,7 @@ class TaskEnv(VecEnv):
             "skill_site": self.skill_site, "link_is_object": self.link_is_object,
             "onehot": self._skill_onehot,
             "default_joint_pos": self.default_joint_pos, "ref_lead": self.ref_lead,
-            "target_gain": self.target_gain,
+            "lead_grid": self.lead_grid, "lead_lo": self.lead_lo, "lead_step": self.lead_step,
             "reward_scale": self.reward_scale,
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,

@@ -38,16 +38,20 @@ NOTE_OLD = ("this checkpoint predates stored deployment data: joint names, defau
 
 
 def deployment_data(robot: Any, env_cfg: Any, action_scale: Any,
-                    target_gain: Any = None) -> dict[str, Any]:
+                    lead: Any = None) -> dict[str, Any]:
     """What a checkpoint stores at save time for export: the robot profile as trained (a
     later change to the profile must not change an exported policy's metadata), and with
-    ``target_feedforward`` the per-skill map from target offset to joint offset
-    (``target_gain``, [skills, joints, 3]) a deployment adds to the targets."""
-    lead = bool(env_cfg.action_mode == "residual"
-                and getattr(env_cfg, "target_feedforward", False) and target_gain is not None)
-    extra = {"target_gain": np.asarray(target_gain, np.float64).round(9).tolist(),
-             "target_feedforward_ramp_s": float(env_cfg.target_feedforward_ramp_s)
-             } if lead else {}
+    ``target_feedforward`` the target lead's lattice a deployment adds to the targets
+    (``lead``: (offsets [skills, G, G, G, joints], low corners [skills, 3], steps [skills,
+    3]), ``skills.env.target_lead``)."""
+    led = bool(env_cfg.action_mode == "residual"
+               and getattr(env_cfg, "target_feedforward", False) and lead is not None)
+    extra = {"target_lead_offsets": np.asarray(lead[0], np.float64).round(7).tolist(),
+             "target_lead_lo": np.asarray(lead[1], np.float64).tolist(),
+             "target_lead_step": np.asarray(lead[2], np.float64).tolist(),
+             "target_feedforward_ramp_s": float(env_cfg.target_feedforward_ramp_s),
+             "target_feedforward_drift": bool(env_cfg.target_feedforward_drift),
+             } if led else {}
     return {
         "joint_names": list(robot.joint_names),
         "default_joint_pos": [float(x) for x in np.asarray(robot.default_joint_pos)],
@@ -59,7 +63,7 @@ def deployment_data(robot: Any, env_cfg: Any, action_scale: Any,
                                      and env_cfg.velocity_feedforward),
         "torque_feedforward": bool(env_cfg.action_mode == "residual"
                                    and getattr(env_cfg, "torque_feedforward", False)),
-        "target_feedforward": lead,
+        "target_feedforward": led,
         "action_clip": ACTION_CLIP,
         **extra,
     }
@@ -117,9 +121,15 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
                  + ("" if env_cfg.root == "fixed" else ", zero on the joints between the "
                     "root and a foot"))
     if dep.get("target_feedforward"):
-        base += (" + w(t) * target_gain[skill] @ (target - nominal contact), w rising over a "
-                 "raised cosine from 0 at target_feedforward_ramp_s before the target time to "
-                 "1 at it, 1 until the window closes, falling to 0 over the same time after it")
+        base += (" + w(t) * L[skill](x), L the trilinear interpolation of "
+                 "target_lead_offsets[skill] (a G x G x G lattice of joint offsets at target "
+                 "offsets target_lead_lo[skill] + target_lead_step[skill] * (i, j, k), clamped "
+                 "to the lattice) at x = target - nominal contact"
+                 + (" - the root's drift from the reference (both in the motion's coordinates)"
+                    if dep.get("target_feedforward_drift") else "")
+                 + ", w rising over a raised cosine from 0 at target_feedforward_ramp_s before "
+                 "the target time to 1 at it, 1 until the window closes, falling to 0 over the "
+                 "same time after it")
     meta: dict[str, Any] = {
         "format": FORMAT,
         "robot": ckpt["robot"],
@@ -157,7 +167,8 @@ def policy_metadata(ckpt: dict, actor: torch.nn.Module | None = None) -> dict[st
                                      "normalised = (obs - obs_mean) / (obs_std + obs_eps)")
         meta.update(obs_mean=mean, obs_std=std, obs_eps=eps)
     if dep.get("target_feedforward"):
-        meta["target_gain"] = json.dumps(dep["target_gain"])
+        for key in ("target_lead_offsets", "target_lead_lo", "target_lead_step"):
+            meta[key] = json.dumps(dep[key])
         meta["target_feedforward_ramp_s"] = dep["target_feedforward_ramp_s"]
     if dep.get("note"):
         meta["metadata_note"] = dep["note"]

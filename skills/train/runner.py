@@ -218,7 +218,8 @@ class Trainer:
             obs_layout=self.env.observation_layout(), num_actions=self.env.num_actions,
             obs_dims={k: int(v.shape[-1]) for k, v in self._obs.items()},
             deployment=deployment_data(self.robot, self.env_cfg, self.env.action_scale.cpu(),
-                                       self.env.target_gain.cpu()),
+                                       (self.env.lead_grid.cpu(), self.env.lead_lo.cpu(),
+                                        self.env.lead_step.cpu())),
             init=self.init_info)
 
     def save(self, path: str | Path) -> Path:
