@@ -68,6 +68,8 @@ def setting_env(setting: str, compile: bool = False) -> Any:
     else:  # frequent pushes, so that resets and falls are exercised
         extra = dict(randomization=RandomizationConfig(push_interval_s=(0.2, 0.6)))
     cfg = EnvConfig(num_envs=NUM_ENVS, seed=3, nthread=1, root=root, compile=compile, **extra)
+    # 12d59ce's termination measured the link against its reference height alone
+    cfg.terminations.terms["end_effector_height"].params["follow_target"] = False
     return TaskEnv(robot, [skill], [motion], cfg)
 
 

@@ -729,3 +729,27 @@ def test_the_target_lead_aims_from_where_a_floating_root_drifted(kick):
               - lattice_offsets(*lattice, sk, torch.zeros_like(moved)))
     assert torch.allclose(base_led - base_plain, expect, atol=1e-4), (base_led - base_plain,
                                                                        expect)
+
+
+def test_the_link_s_termination_height_follows_its_target():
+    """A hand sent to a target 0.4 m above the demonstrated contact is aiming: with
+    ``follow_target`` (the default) its height is measured against the reference's plus the
+    target's offset (weighted as the lead), so the episode goes on; the other end effectors,
+    and the link far from its window, keep the plain rule."""
+    from skills.env.terminations import end_effector_height
+
+    n = 3
+    ref = torch.zeros(n, 2, 3)
+    body = torch.zeros(n, 2, 3)
+    body[:, 1, 2] = 0.4  # the link body (end effector 1) 0.4 m above its reference
+    ctx = {"ee_body": torch.tensor([0, 1]), "link_ee": torch.tensor([[0.0, 1.0]]),
+           "skill": torch.zeros(n, dtype=torch.long), "body_pos": body, "rel_ref_body_pos": ref,
+           "target_offset": torch.tensor([[0.0, 0.0, 0.4]]).expand(n, 3),
+           "t": torch.tensor([1.5, 0.2, 1.5]), "t_contact": torch.full((n,), 1.5),
+           "win_hi": torch.full((n,), 1.6), "in_window": torch.zeros(n, dtype=torch.bool)}
+    assert end_effector_height(ctx, 0.25).tolist() == [True, True, True]
+    follow = end_effector_height(ctx, 0.25, follow_target=True, ramp_s=0.6)
+    assert follow.tolist() == [False, True, False]  # at the target time; 1.3 s early: plain
+    ctx["body_pos"] = body.clone()
+    ctx["body_pos"][2, 0, 2] = -0.3  # another end effector (a foot) off: still a fall
+    assert end_effector_height(ctx, 0.25, follow_target=True).tolist() == [False, True, True]

@@ -56,7 +56,9 @@ def default_terminations() -> dict[str, TerminationTermCfg]:
     T = TerminationTermCfg
     floating = ("floating",)
     return {
-        "end_effector_height": T(terminations.end_effector_height, {"threshold": 0.25}),
+        # the link's height follows its target while it aims (GSR targets reach 0.5 m off)
+        "end_effector_height": T(terminations.end_effector_height,
+                                 {"threshold": 0.25, "follow_target": True}),
         "anchor_height": T(terminations.anchor_height, {"threshold": 0.25}, roots=floating),
         "anchor_ori": T(terminations.anchor_ori, {"threshold": 0.8}, roots=floating),
     }

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import torch
 
 from skills.env import objects
-from skills.env.math import mm, quat_mul, relative_yaw, yaw_mat
+from skills.env.math import aim_weight, mm, quat_mul, relative_yaw, yaw_mat
 from skills.env.rewards import closest_approach, segment_distance
 from skills.env.schema import BlockSpec, SensorLayout, read_blocks
 from skills.env.schema import state_fields as sensor_fields
@@ -208,7 +208,8 @@ def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
         link_pos=link_pos, link_vel=link_vel, link_axis=link_axis, step_dist=step_dist,
         best=closest_approach(st["min_dist"], step_dist, win),
         reward_scale=tab["reward_scale"][skill], joint_mid=tab["joint_mid"],
-        joint_half=tab["joint_half"], joint_limited=tab["joint_limited"], ee_body=tab["ee_body"])
+        joint_half=tab["joint_half"], joint_limited=tab["joint_limited"], ee_body=tab["ee_body"],
+        link_ee=tab["link_ee"])
     return ctx
 
 
@@ -316,10 +317,7 @@ def target_lead(st: dict[str, torch.Tensor], t: torch.Tensor, tab: dict[str, tor
     offset from the nominal contact, less the root's drift): the skill's lattice at it,
     weighted 0 -> 1 over a raised cosine in the ``ramp`` s before the target time, 1 until
     the window closes, back to 0 over ``ramp`` s after it."""
-    r = max(float(ramp), 1e-6)
-    up = ((t - st["t_contact"]) / r + 1.0).clamp(0.0, 1.0)
-    down = (1.0 - (t - st["win_hi"]) / r).clamp(0.0, 1.0)
-    w = 0.5 - 0.5 * torch.cos(torch.pi * torch.minimum(up, down))
+    w = aim_weight(t, st["t_contact"], st["win_hi"], ramp)
     return w[:, None] * lattice_offsets(tab["lead_grid"], tab["lead_lo"], tab["lead_step"],
                                         st["skill"], offset)
 

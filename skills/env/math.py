@@ -7,6 +7,8 @@ overhead-bound) torch kernels per step low. Quaternions are converted with one b
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 # R(q)[i, j] = sum_ab q_a q_b C[a*4+b, i*3+j]  (the quadratic form of a unit quaternion)
@@ -127,3 +129,15 @@ def angle_between(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-8) -> torch.
     nn = torch.sum(a * a, dim=-1) * torch.sum(b * b, dim=-1)
     cos = torch.sum(a * b, dim=-1) / torch.sqrt(nn.clamp(min=eps * eps))
     return torch.acos(cos.clamp(-1.0, 1.0))
+
+
+def aim_weight(t: torch.Tensor, t_contact: torch.Tensor, win_hi: torch.Tensor,
+               ramp: float) -> torch.Tensor:
+    """[N] how far into its aim an env is: 0 -> 1 over a raised cosine in the ``ramp`` s
+    before the target time, 1 until the window closes, back to 0 over ``ramp`` s after it
+    (the target lead's weight, and how far the link's termination height follows the
+    target)."""
+    r = max(float(ramp), 1e-6)
+    up = ((t - t_contact) / r + 1.0).clamp(0.0, 1.0)
+    down = (1.0 - (t - win_hi) / r).clamp(0.0, 1.0)
+    return 0.5 - 0.5 * torch.cos(math.pi * torch.minimum(up, down))

@@ -341,6 +341,7 @@ class TaskEnv(VecEnv):
         self.backend = self._make_backend(models, variant, layout)
         b = self.backend
         self._ee_body = self._end_effector_bodies(base_model)
+        self._link_ee = self._link_end_effectors(base_model, skills)
 
         J = robot.num_joints
         self.default_joint_pos = torch.as_tensor(robot.default_joint_pos, dtype=torch.float32,
@@ -595,6 +596,7 @@ class TaskEnv(VecEnv):
             "joint_mid": self.joint_mid, "joint_half": self.joint_half,
             "joint_limited": self.joint_limited,
             "reward_weights": self.reward_weights, "ee_body": self._ee_body,
+            "link_ee": self._link_ee,
             "no_force": self._no_force, **self._object_tables()}
 
     def _object_tables(self) -> dict[str, torch.Tensor]:
@@ -623,6 +625,22 @@ class TaskEnv(VecEnv):
             if body in self.bodies:
                 idx.add(self.bodies.index(body))
         return torch.tensor(sorted(idx), dtype=torch.long, device=self.device)
+
+    def _link_end_effectors(self, model: mujoco.MjModel, skills: list[Skill]) -> torch.Tensor:
+        """[K, E] 1 where end-effector body e carries skill k's interaction link (none for an
+        object link): the termination's height follows that one to the target. (Its chain
+        too, the hand holding the racket, was tried: the hand does not rise as the racket
+        does, and more GSR episodes ended.)"""
+        out = torch.zeros(len(skills), len(self._ee_body), dtype=torch.float32,
+                          device=self.device)
+        ee_ids = [model.body(self.bodies[e]).id for e in self._ee_body.tolist()]
+        for k, skill in enumerate(skills):
+            site = self.robot.interaction_links.get(skill.interaction.link)
+            sid = -1 if site is None else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE,
+                                                             site)
+            if sid >= 0 and int(model.site_bodyid[sid]) in ee_ids:
+                out[k, ee_ids.index(int(model.site_bodyid[sid]))] = 1.0
+        return out
 
     # --- state -------------------------------------------------------------------------------
 

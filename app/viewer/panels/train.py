@@ -91,7 +91,8 @@ FALLS_WARN = 0.3  # a training fall rate this high gets the termination that end
 # what each declared termination (skills.env.config.default_terminations) means to a coach
 TERMINATION_TEXT = {
     "end_effector_height": "a foot or the interaction link strays too far above or below "
-                           "its reference height",
+                           "its reference height (the link's follows its target's height "
+                           "while it aims)",
     "anchor_height": "the torso's height leaves the reference's (the robot sinks or falls)",
     "anchor_ori": "the torso tilts away from the reference's tilt (the robot topples)",
 }
