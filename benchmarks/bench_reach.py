@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_learning import TASKS, git_commit, task_library  # noqa: E402
+from bench_tracking import add_retime_and_out  # noqa: E402
 
 IK_STEPS = 40
 POSTURE_COST = 1e-2
@@ -218,12 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lead-ramp", type=float, default=0.6,
                    help="EnvConfig.target_feedforward_ramp_s of the target-lead policy")
     p.add_argument("--torque-feedforward", action="store_true",
-                   help="EnvConfig.torque_feedforward (fixed roots)")
+                   help="EnvConfig.torque_feedforward (not on a floating base's legs)")
     p.add_argument("--residual-scale", type=float, default=None)
-    p.add_argument("--retime", type=float, nargs=3, default=None,
-                   metavar=("FIRST", "LAST", "FACTOR"),
-                   help="the G1 throw with frames FIRST..LAST played FACTOR times as slowly")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+    add_retime_and_out(p)
     args = p.parse_args(argv)
     import torch
 

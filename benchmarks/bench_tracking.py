@@ -38,6 +38,15 @@ from bench_learning import TASKS, git_commit, task_library  # noqa: E402
 DEFAULT_TASKS = ("forehand", "backhand", "kick", "pickup", "g1-throw", "g1-throw-floating")
 
 
+def add_retime_and_out(p: argparse.ArgumentParser) -> None:
+    """The G1 throw's ``--retime`` and the ``--out`` folder, as the servo benchmarks take
+    them."""
+    p.add_argument("--retime", type=float, nargs=3, default=None,
+                   metavar=("FIRST", "LAST", "FACTOR"),
+                   help="the G1 throw with frames FIRST..LAST played FACTOR times as slowly")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+
+
 def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: bool,
                    lead_s: float = 1.0, torque: bool = False) -> dict[str, Any]:
     """Zero-action residual rollouts of ``skill``: aimed at its nominal target from ``lead_s``
@@ -117,10 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="s before the window the aimed episode starts (evaluation's lead_s)")
     p.add_argument("--residual-scale", type=float, default=0.2,
                    help="rad per unit action, to express the needed residual in units")
-    p.add_argument("--retime", type=float, nargs=3, default=None,
-                   metavar=("FIRST", "LAST", "FACTOR"),
-                   help="the G1 throw with frames FIRST..LAST played FACTOR times as slowly")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+    add_retime_and_out(p)
     args = p.parse_args(argv)
     import torch
 
