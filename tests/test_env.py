@@ -753,3 +753,17 @@ def test_the_link_s_termination_height_follows_its_target():
     ctx["body_pos"] = body.clone()
     ctx["body_pos"][2, 0, 2] = -0.3  # another end effector (a foot) off: still a fall
     assert end_effector_height(ctx, 0.25, follow_target=True).tolist() == [False, True, True]
+
+
+def test_configs_of_earlier_code_keep_the_plain_termination_height():
+    """A checkpoint's config of the code before ``follow_target`` replays as it trained."""
+    cfg = EnvConfig()
+    assert cfg.terminations.terms["end_effector_height"].params["follow_target"] is True
+    d = cfg.to_dict()
+    d["terminations"]["terms"]["end_effector_height"]["params"] = {"threshold": 0.25}
+    old = EnvConfig.from_dict(d).terminations.terms["end_effector_height"]
+    assert old.params.get("follow_target", False) is False
+    flat = {k: v for k, v in cfg.to_dict().items() if k != "terminations"}
+    flat["terminations"] = {"end_effector_height": 0.3, "episode_s": 8.0}
+    old = EnvConfig.from_dict(flat).terminations.terms["end_effector_height"]
+    assert old.params == {"threshold": 0.3, "follow_target": False}

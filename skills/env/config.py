@@ -325,11 +325,14 @@ class EnvConfig:
         if "terms" in terms:
             cfg.terminations.terms = {k: term_from_dict(TerminationTermCfg, v)
                                       for k, v in terms.pop("terms").items()}
-        # the earlier form: each default termination's threshold under the term's name
+        # the earlier form: each default termination's threshold under the term's name (that
+        # code measured every end effector against its reference height alone)
         for key, value in terms.items():
             if key not in cfg.terminations.terms:
                 raise ValueError(f"unknown TerminationConfig keys: [{key!r}]")
             cfg.terminations.terms[key].params["threshold"] = float(value)
+            if key == "end_effector_height":
+                cfg.terminations.terms[key].params["follow_target"] = False
         return cfg
 
 
