@@ -55,6 +55,20 @@ PRESET_LIST: tuple[Preset, ...] = (
            "the forehand (3 seeds, 8d5fd78): evaluation SR 0.93-0.97, target error 3.5-4.5 "
            "cm. Residual targets now lead the reference (velocity_feedforward): on a day at "
            "half speed (588 iterations) SR 0.75, 6.7 cm, as without the lead at 500."),
+    # the G1 throw's benchmark settings (benchmarks/RESULTS-train.md, "What the servos can
+    # reach, and the target lead")
+    Preset("CPU 20 min, upper body, soft servos (G1)",
+           {"iterations": 100_000, "max_minutes": 20.0, "num_envs": 128, "root": "fixed",
+            "action_mode": "residual", "residual_action_scale": 0.2, "compile": True,
+            "torque_feedforward": True, "target_feedforward": True,
+            "solver_iterations": 10, "solver_ls_iterations": 20, "checkpoint_interval": 100,
+            "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
+                    "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
+           "20 min on 2 CPU cores; upper body (the pelvis is pinned), for soft servos such as "
+           "the G1's arms: the PD targets also carry the torque the reference needs and the "
+           "joint offset that puts the link on its target (torque and target leads). Measured "
+           "on the shared G1 throw, its release retimed 2.5x slower (1 seed, e443b02): "
+           "evaluation SR 1.00, target error 2.7 cm, GSR 0.48; SR 0.8 after 2 minutes."),
     # the settings of the floating-base kick benchmark (benchmarks/RESULTS-train.md, "The
     # kick's accuracy"): balance is learned, aiming at the target is not yet
     Preset("CPU 60 min, whole body (floating base)",
