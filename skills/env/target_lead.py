@@ -13,6 +13,8 @@ outside the box take the nearest face's value. A link that is the object gets no
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 
 import mink
@@ -123,9 +125,34 @@ def skill_table(robot: Robot, skill: Skill, motion: Motion, grid: int = GRID
     return out, lo, step
 
 
+def _key(robot: Robot, skill: Skill, motion: Motion, grid: int) -> str:
+    """What a lattice depends on: the robot, the skill (its nominal contact and goal region)
+    and the motion's frames."""
+    h = hashlib.sha1(f"{robot.name}/{grid}/".encode())
+    h.update(json.dumps(skill.to_dict(), sort_keys=True, default=str).encode())
+    for a in (motion.root_pos, motion.root_quat, motion.joint_pos):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    return h.hexdigest()
+
+
+_CACHE: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+CACHE_SIZE = 32  # lattices kept per process: an evaluation or replay after training is instant
+
+
+def cached_table(robot: Robot, skill: Skill, motion: Motion, grid: int = GRID
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``skill_table``, solved once per process for the same robot, skill and motion."""
+    key = _key(robot, skill, motion, grid)
+    if key not in _CACHE:
+        if len(_CACHE) >= CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = skill_table(robot, skill, motion, grid)
+    return _CACHE[key]
+
+
 def lead_table(robot: Robot, skills: list[Skill], motions: list[Motion], grid: int = GRID
                ) -> LeadTable:
-    """Every skill's lattice (``skill_table``), stacked in the library's order."""
-    parts = [skill_table(robot, s, m, grid) for s, m in zip(skills, motions, strict=True)]
+    """Every skill's lattice (``cached_table``), stacked in the library's order."""
+    parts = [cached_table(robot, s, m, grid) for s, m in zip(skills, motions, strict=True)]
     return LeadTable(offsets=np.stack([p[0] for p in parts]),
                      lo=np.stack([p[1] for p in parts]), step=np.stack([p[2] for p in parts]))
