@@ -237,6 +237,9 @@ def test_every_preset_says_what_to_expect():
     g1 = preset_text("CPU 20 min, upper body, soft servos (G1)")
     assert "torque and target leads" in g1 and "SR 1.00" in g1 and "2.7 cm" in g1
     assert PRESETS["CPU 20 min, upper body, soft servos (G1)"]["target_feedforward"] is True
+    whole = preset_text("CPU 60 min, whole body (floating base)")
+    assert "SR 0.78" in whole and "6.5 cm" in whole and "9 % falls" in whole
+    assert PRESETS["CPU 60 min, whole body (floating base)"]["target_feedforward"] is True
     assert "minute" in preset_text("quick CPU preview")
     assert "learns nothing useful" in preset_text("quick CPU preview").lower()
     assert "GPU" in preset_text("full")

@@ -70,19 +70,19 @@ PRESET_LIST: tuple[Preset, ...] = (
            "on the shared G1 throw, its release retimed 2.5x slower (1 seed, e443b02): "
            "evaluation SR 1.00, target error 2.7 cm, GSR 0.48; SR 0.8 after 2 minutes."),
     # the settings of the floating-base kick benchmark (benchmarks/RESULTS-train.md, "The
-    # kick's accuracy"): balance is learned, aiming at the target is not yet
+    # kick with the target lead")
     Preset("CPU 60 min, whole body (floating base)",
            {"iterations": 100_000, "max_minutes": 60.0, "num_envs": 128, "root": "floating",
             "action_mode": "residual", "residual_action_scale": 0.2, "compile": True,
+            "target_feedforward": True,
             "solver_iterations": 10, "solver_ls_iterations": 20, "checkpoint_interval": 250,
             "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05,
                     "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
-           "60 min on 2 CPU cores (the time budget; about 5600 iterations), whole body on a "
-           "floating base. Measured on the kick (1 seed, 5a55259): the robot keeps its "
-           "balance (100 % of the motion survived, 3 % falls from 1 s before the window), but "
-           "it aims poorly: SR 0.39, target error 11.5 cm (the body drifts ~10 cm from the "
-           "reference before the window). With the velocity lead, on a day at half speed "
-           "(2854 iterations): SR 0.31, 58 % falls from 1 s before the window."),
+           "60 min on 2 CPU cores (the time budget; 4000-5600 iterations), whole body on a "
+           "floating base, the PD targets led to the target (target lead). Measured on the "
+           "kick (1 seed, bab7282, 4336 iterations): 100 % of the motion survived, from 1 s "
+           "before the window SR 0.78, target error 6.5 cm, 9 % falls (without the target "
+           "lead: SR 0.39, 11.5 cm)."),
     Preset("full",
            {"iterations": 3000, "num_envs": 64, "action_mode": "default",
             "checkpoint_interval": 100},
