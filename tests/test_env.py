@@ -748,7 +748,10 @@ def test_the_link_s_termination_height_follows_its_target():
            "t": torch.tensor([1.5, 0.2, 1.5]), "t_contact": torch.full((n,), 1.5),
            "win_hi": torch.full((n,), 1.6), "in_window": torch.zeros(n, dtype=torch.bool)}
     assert end_effector_height(ctx, 0.25).tolist() == [True, True, True]
-    follow = end_effector_height(ctx, 0.25, follow_target=True, ramp_s=0.6)
+    from skills.env.math import aim_weight
+
+    ctx["aim_weight"] = aim_weight(ctx["t"], ctx["t_contact"], ctx["win_hi"], 0.6)
+    follow = end_effector_height(ctx, 0.25, follow_target=True)
     assert follow.tolist() == [False, True, False]  # at the target time; 1.3 s early: plain
     ctx["body_pos"] = body.clone()
     ctx["body_pos"][2, 0, 2] = -0.3  # another end effector (a foot) off: still a fall

@@ -117,9 +117,9 @@ class Config(BaseModel):
                                      "are not in it)")
     target_feedforward: bool = Field(False, description="residual mode: the PD target also "
                                      "carries the joint offset that moves the interaction link "
-                                     "onto its target (a linear map of the target's offset at "
-                                     "the nominal contact), faded in before the target time, so "
-                                     "soft servos aim from the first iteration")
+                                     "onto its target (IK solutions on a lattice over the goal "
+                                     "region twice as wide, interpolated), faded in before the "
+                                     "target time, so soft servos aim from the first iteration")
     target_feedforward_ramp_s: float = Field(0.6, gt=0.0, le=5.0, description="s over which "
                                              "that offset fades in before the target time and "
                                              "out after the window", **_num)

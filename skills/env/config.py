@@ -256,7 +256,7 @@ class EnvConfig:
     # ... less the root's drift from the aligned reference (motion coordinates): the gain moves
     # the link relative to the root, so a floating base that wandered 10 cm before the window
     # (the kick's pelvis, ``benchmarks/bench_drift.py``) aims from where it is. A fixed root
-    # does not drift.
+    # does not drift (the term is skipped there).
     target_feedforward_drift: bool = True
     nthread: int = 0  # physics threads; 0 = one per CPU core
     # physics: C MuJoCo ("mujoco", skills.env.backend) or MuJoCo Warp ("mjwarp",

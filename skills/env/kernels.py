@@ -103,7 +103,9 @@ class StepConsts(NamedTuple):
     step_dt: float
     decimation: int
     target_lead: bool  # residual targets carry the target offset's joint offset
-    target_lead_ramp: float  # s: its fade in before the target time and out after the window
+    # s: its fade in before the target time and out after the window (also the context's
+    # ``aim_weight``, how far the link's termination height follows the target)
+    target_lead_ramp: float
     target_lead_drift: bool  # less the root's drift from the reference
     lead_body: int  # the root body's index (the anchor where the root is not sensed)
     max_episode_length: int
@@ -201,6 +203,7 @@ def step_context(st: dict[str, torch.Tensor], robot: dict[str, torch.Tensor],
     ctx.update(
         ref_joint_pos=ref_joint[:, :c.num_joints], ref_joint_vel=ref_joint[:, c.num_joints:],
         step_idx=step_idx, pause=pause, t=t, in_window=win, action=action,
+        aim_weight=aim_weight(t, st["t_contact"], st["win_hi"], c.target_lead_ramp),
         prev_action=st["action"], anchor_pos=robot["body_pos"][:, a],
         anchor_rot=robot["body_rot"][:, a], ref_body_pos=r_pos, ref_body_rot=r_rot,
         ref_body_lin_vel=r_lin, ref_body_ang_vel=r_ang, ref_anchor_pos=r_pos[:, a],

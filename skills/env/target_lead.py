@@ -111,11 +111,12 @@ def skill_table(robot: Robot, skill: Skill, motion: Motion, grid: int = GRID
     limits = [mink.ConfigurationLimit(model)]
     dt = 1.0 / float(motion.fps)
     nominal = np.asarray(skill.nominal.position, np.float64)
+    q_lo, q_hi = limit_range(model)
     for i, j, k in np.ndindex(grid, grid, grid):
         offset = lo + step * np.array([i, j, k])
         q0 = q_ref.copy()
         q0[jq] += gain @ offset
-        config.update(np.clip(q0, *limit_range(model)))
+        config.update(np.clip(q0, q_lo, q_hi))
         link.set_target(mink.SE3.from_rotation_and_translation(rot, nominal + offset))
         for _ in range(IK_STEPS):
             vel = mink.solve_ik(config, [link, pelvis, posture], dt, "daqp", damping=1e-3,

@@ -426,7 +426,7 @@ class TaskEnv(VecEnv):
             chain=cfg.commands.chain, step_dt=self.step_dt, decimation=cfg.decimation,
             target_lead=cfg.action_mode == "residual" and cfg.target_feedforward,
             target_lead_ramp=float(cfg.target_feedforward_ramp_s),
-            target_lead_drift=bool(cfg.target_feedforward_drift),
+            target_lead_drift=bool(cfg.target_feedforward_drift) and not self.fixed,
             lead_body=bodies.index(robot.root_body) if robot.root_body in bodies
             else self.anchor,
             max_episode_length=self.max_episode_length,

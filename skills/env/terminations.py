@@ -6,17 +6,17 @@ from __future__ import annotations
 
 import torch
 
-from skills.env.math import aim_weight
 from skills.env.terms import Context, term
 
 
 @term
-def end_effector_height(ctx: Context, threshold: float, follow_target: bool = False,
-                        ramp_s: float = 0.6) -> torch.Tensor:
+def end_effector_height(ctx: Context, threshold: float, follow_target: bool = False
+                        ) -> torch.Tensor:
     """A foot or interaction-link body more than ``threshold`` m off the reference height.
 
     With ``follow_target`` the skill's own link is measured against the reference height
-    plus the target's height offset, weighted as the target lead is (``aim_weight``): a hand
+    plus the target's height offset, weighted as the target lead is (the context's
+    ``aim_weight``, over ``EnvConfig.target_feedforward_ramp_s``): a hand
     sent to a target 0.3 m above the demonstrated contact is aiming, not falling. Configs of
     code before the parameter load without it."""
     ee = ctx["ee_body"]
@@ -24,8 +24,7 @@ def end_effector_height(ctx: Context, threshold: float, follow_target: bool = Fa
         return torch.zeros_like(ctx["in_window"])
     ref_z = ctx["rel_ref_body_pos"][:, ee, 2]
     if follow_target:
-        w = aim_weight(ctx["t"], ctx["t_contact"], ctx["win_hi"], ramp_s)
-        lift = (w * ctx["target_offset"][:, 2])[:, None]
+        lift = (ctx["aim_weight"] * ctx["target_offset"][:, 2])[:, None]
         ref_z = ref_z + lift * ctx["link_ee"][ctx["skill"]]
     dz = torch.abs(ctx["body_pos"][:, ee, 2] - ref_z)
     return torch.any(dz > threshold, dim=-1)
