@@ -8,7 +8,10 @@ lists them) and renders three markdown tables:
 - ``window-ablation``: the runs with ``--reward-window`` (the width, the error at the contact
   time and the SR there);
 - ``offset-ablation``: the runs with ``--target-shift`` (the offset, the same contact figures
-  and the iterations to converge, ``iterations_to_converge``).
+  and the iterations to converge, ``iterations_to_converge``);
+- ``sample-efficiency``: per task, the learning runs with evaluation probes, how many reached
+  SR 0.8 and the env-steps and minutes it took, next to DeepMimic's published ~60 M samples
+  per skill; the same as a figure, ``results/sample-efficiency.png`` (``--figure``).
 
 Each table replaces what stands between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``
 in README.md; a table without its markers is not written. ``--print`` prints the tables,
@@ -35,7 +38,8 @@ sys.path.insert(0, str(HERE))
 
 import bench_learning  # noqa: E402 - the settings' defaults name the non-default ones
 
-TABLES = ("learning", "window-ablation", "offset-ablation")
+TABLES = ("learning", "window-ablation", "offset-ablation", "sample-efficiency")
+DEEPMIMIC_SAMPLES = 60e6  # DeepMimic's published samples per skill (Peng et al. 2018)
 CONVERGED_TOL_M = 0.1  # a training target error above this at the end: never converged
 
 
@@ -215,12 +219,103 @@ def _order(name: str, r: dict[str, Any]) -> tuple:
 
 def render(name: str, rows: list[dict[str, Any]]) -> str:
     """The markdown table ``name`` of the results that belong to it."""
+    if name == "sample-efficiency":
+        return render_sample_efficiency(rows)
     cols = columns(name)
     mine = sorted((r for r in rows if belongs(name, r)), key=lambda r: _order(name, r))
     lines = ["| " + " | ".join(h for h, _ in cols) + " |",
              "|" + "|".join("---" for _ in cols) + "|"]
     lines += ["| " + " | ".join(cell(r) for _, cell in cols) + " |" for r in mine]
     return "\n".join(lines)
+
+
+def probed_runs(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Per task, the learning runs that probed SR during training (those that carry
+    ``to_sr08_env_steps``, reached or not), in the learning table's order."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for r in sorted((r for r in rows if belongs("learning", r)),
+                    key=lambda r: _order("learning", r)):
+        if "to_sr08_env_steps" in r["summary"]:
+            out.setdefault(r["summary"]["task"], []).append(r)
+    return out
+
+
+def total_env_steps(s: dict[str, Any]) -> float | None:
+    """The env-steps a run took in all (its mean rate over its training time)."""
+    rate, minutes = s.get("mean_env_steps_per_s"), s.get("train_minutes")
+    if rate is None or minutes is None:
+        return None
+    return float(rate) * float(minutes) * 60.0
+
+
+def _median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    n = len(xs)
+    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+
+def render_sample_efficiency(rows: list[dict[str, Any]]) -> str:
+    """One row per task: runs with probes, runs that reached SR 0.8, the median and fastest
+    env-steps and the median minutes to it, and the median's share of DeepMimic's 60 M."""
+    lines = ["| task | runs with probes | reached SR 0.8 | env-steps to SR 0.8, median "
+             "(fastest) | wall-clock, median | share of DeepMimic's 60 M |",
+             "|---|---|---|---|---|---|"]
+    for task, runs in probed_runs(rows).items():
+        hit = [r["summary"] for r in runs if r["summary"]["to_sr08_env_steps"] is not None]
+        if hit:
+            steps = [float(s["to_sr08_env_steps"]) for s in hit]
+            med = _median(steps)
+            cells = [f"{med / 1e6:.1f} M ({min(steps) / 1e6:.1f} M)",
+                     f"{_median([float(s['to_sr08_minutes']) for s in hit]):.1f} min",
+                     f"{med / DEEPMIMIC_SAMPLES:.1%}"]
+        else:
+            cells = ["not reached", "-", "-"]
+        lines.append(f"| {task} | {len(runs)} | {len(hit)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_figure(rows: list[dict[str, Any]], path: Path) -> Path:
+    """The sample-efficiency figure: per task, each probed run's env-steps (left) and minutes
+    (right) to SR 0.8, filled where reached, a hollow marker at the run's whole budget where
+    not (a lower bound), with DeepMimic's 60 M samples drawn across the left panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = probed_runs(rows)
+    tasks = list(runs)
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(10, 4))
+    for i, task in enumerate(tasks):
+        for j, r in enumerate(runs[task]):
+            s = r["summary"]
+            x = i + 0.08 * (j - (len(runs[task]) - 1) / 2)
+            if s["to_sr08_env_steps"] is not None:
+                ax_s.plot(x, float(s["to_sr08_env_steps"]), "o", color="C0")
+                ax_t.plot(x, float(s["to_sr08_minutes"]), "o", color="C0")
+            else:
+                steps = total_env_steps(s)
+                if steps is not None:
+                    ax_s.plot(x, steps, "o", mfc="none", color="C3")
+                ax_t.plot(x, float(s.get("train_minutes") or 0), "o", mfc="none", color="C3")
+    ax_s.axhline(DEEPMIMIC_SAMPLES, color="k", ls="--", lw=1)
+    ax_s.text(-0.4, DEEPMIMIC_SAMPLES * 1.15, "DeepMimic, ~60 M samples a skill", fontsize=8)
+    ax_s.set_yscale("log")
+    ax_s.set_ylabel("env-steps to SR 0.8")
+    ax_t.set_ylabel("minutes to SR 0.8 (2 cores)")
+    for ax in (ax_s, ax_t):
+        ax.set_xticks(range(len(tasks)), tasks)
+        ax.set_xlim(-0.6, max(len(tasks), 1) - 0.4)
+        ax.grid(alpha=0.3)
+    ax_t.plot([], [], "o", color="C0", label="reached (first probe at SR >= 0.8)")
+    ax_t.plot([], [], "o", mfc="none", color="C3", label="not reached: the whole run")
+    fig.legend(*ax_t.get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8)
+    fig.suptitle("Sample efficiency: the learning runs with evaluation probes")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90, metadata={"Software": None})
+    plt.close(fig)
+    return path
 
 
 def _markers(name: str) -> re.Pattern[str]:
@@ -248,6 +343,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true",
                    help="exit 1 if the README's marked tables are stale")
     p.add_argument("--verbose", action="store_true", help="list the skipped result files")
+    p.add_argument("--figure", default=None,
+                   help="where the sample-efficiency figure goes when the README is written "
+                        "(default: RESULTS/sample-efficiency.png)")
     args = p.parse_args(argv)
     rows, skipped = load_results(Path(args.results))
     if args.verbose:
@@ -279,8 +377,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if new != text:
         readme.write_text(new)
+    figure = write_figure(rows, Path(args.figure) if args.figure
+                          else Path(args.results) / "sample-efficiency.png")
     print(f"{readme.name}: wrote {', '.join(found) or 'no tables (no markers)'} from "
-          f"{len(rows)} result files ({len(skipped)} skipped)")
+          f"{len(rows)} result files ({len(skipped)} skipped); figure {figure}")
     return 0
 
 

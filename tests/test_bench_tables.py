@@ -192,3 +192,28 @@ def test_the_readme_tables_match_the_committed_result_files():
     """README.md's marked tables are what benchmarks/tables.py makes of benchmarks/results:
     a result added without regenerating them (or a table edited by hand) fails here."""
     assert tables.main(["--check"]) == 0
+
+
+def _probed(task: str, seed: int, steps: int | None, minutes: float | None) -> dict:
+    return {"summary": {"task": task, "commit": "abc1234", "seed": seed, "settings": {},
+                        "to_sr08_env_steps": steps, "to_sr08_minutes": minutes,
+                        "mean_env_steps_per_s": 10_000.0, "train_minutes": 20.0},
+            "history": []}
+
+
+def test_the_sample_efficiency_table_and_figure_count_only_probed_runs(tmp_path: Path):
+    """Per task: the runs that probed, how many reached SR 0.8, the median env-steps to it
+    (against DeepMimic's 60 M); a run without probes is not counted, one that never reached
+    it is a run with probes that did not."""
+    rows = [_probed("kick", 0, 6_000_000, 30.0), _probed("kick", 1, 12_000_000, 50.0),
+            _probed("kick", 2, None, None), _probed("g1-throw", 0, None, None),
+            {"summary": {"task": "forehand", "commit": "abc1234", "seed": 0, "settings": {}},
+             "history": []}]
+    table = tables.render("sample-efficiency", rows).splitlines()
+    cells = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")]
+             for r in table[2:]}
+    assert set(cells) == {"kick", "g1-throw"}  # the forehand run had no probes
+    assert cells["kick"][1:] == ["3", "2", "9.0 M (6.0 M)", "40.0 min", "15.0%"]
+    assert cells["g1-throw"][1:] == ["1", "0", "not reached", "-", "-"]
+    png = tables.write_figure(rows, tmp_path / "fig" / "sample-efficiency.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
