@@ -436,7 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the goal region's contact-time jitter in s (default: the skill's)")
     p.add_argument("--torque-feedforward", action="store_true",
                    help="the PD targets carry the reference's inverse-dynamics torque / kp "
-                        "(EnvConfig.torque_feedforward; not on the legs of a floating base)")
+                        "(EnvConfig.torque_feedforward; on a floating base the planted legs carry "
+                        "the body)")
     p.add_argument("--target-feedforward", action="store_true",
                    help="the PD targets carry the joint offset of the target's offset, faded "
                         "in before the target time (EnvConfig.target_feedforward)")

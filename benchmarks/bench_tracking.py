@@ -1,7 +1,7 @@
 """How well the PD servos alone follow each benchmark skill's reference: residual mode with
 zero actions, with and without the velocity lead (``EnvConfig.velocity_feedforward``), and
-on a fixed root with the lead and the torque the reference needs
-(``EnvConfig.torque_feedforward``).
+with the lead and the torque the reference needs (``EnvConfig.torque_feedforward``; on a
+floating base every joint above the legs).
 
 A residual policy learns only what the servos cannot do by themselves, so what they do with
 zero actions is where learning starts. Per task and setting: the interaction link's closest
@@ -136,9 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.tasks:
         task = TASKS[name]
         robot, skills, motions = task_library(task, args.retime if "g1_csv" in task else None)
-        settings = [(False, False), (True, False)]
-        if task["root"] == "fixed":
-            settings.append((True, True))
+        # the torque lead on a floating base covers every joint above the legs
+        settings = [(False, False), (True, False), (True, True)]
         for ff, torque in settings:
             t0 = time.perf_counter()
             r = servo_tracking(robot, skills[0], motions[0], task["root"], ff, args.lead,

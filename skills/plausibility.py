@@ -198,6 +198,42 @@ def reference_torques(robot: Robot, motion: Motion, sim_dt: float, root_still: b
     return tau
 
 
+def friction_edges(mu: float) -> np.ndarray:
+    """[4, 3] unit edges of the floor's friction pyramid (a sole corner pushes along a
+    non-negative mix of them)."""
+    edges = np.array([[mu * np.cos(a), mu * np.sin(a), 1.0] for a in np.arange(4) * np.pi / 2])
+    return edges / np.linalg.norm(edges, axis=1, keepdims=True)
+
+
+def floor_push_basis(data: mujoco.MjData, model: mujoco.MjModel, robot: Robot,
+                     down_t: np.ndarray, edges: np.ndarray, half_width: float, root: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The floor's pushes available in one frame: [6, 4C] the root wrench (force, torque
+    about the root) of a unit push along each friction edge at each of the C corners of the
+    soles that are down, the corners [C, 3] (on the floor, z = 0) and each corner's foot body
+    [C]. Empty when no foot is down."""
+    corners, bodies = [], []
+    for i, s in enumerate(robot.foot_sites):
+        if down_t[i]:
+            c = footprint(data, model, s, half_width)
+            corners.append(np.column_stack([c, np.zeros(len(c))]))
+            bodies += [int(model.site_bodyid[model.site(s).id])] * len(c)
+    if not corners:
+        return np.zeros((6, 0)), np.zeros((0, 3)), np.zeros(0, int)
+    pts = np.concatenate(corners)
+    arm = pts - data.xpos[root]
+    torques = np.cross(arm[:, None, :], edges[None, :, :]).reshape(-1, 3)
+    forces = np.broadcast_to(edges, (len(pts), len(edges), 3)).reshape(-1, 3)
+    return np.concatenate([forces, torques], axis=1).T, pts, np.asarray(bodies)
+
+
+def _root_wrench(data: mujoco.MjData, root: int) -> np.ndarray:
+    """The free joint's share of the inverse dynamics as a world wrench about the root (its
+    rotational coordinates are in the root's frame)."""
+    R = data.xmat[root].reshape(3, 3)
+    return np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
+
+
 def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
                    cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``
@@ -215,30 +251,64 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     mujoco.mj_kinematics(model, data)
     mujoco.mj_comPos(model, data)
     height = max(0.3, float(data.subtree_com[root][2]))
-    mu = cfg.friction
-    edges = np.array([[mu * np.cos(a), mu * np.sin(a), 1.0] for a in np.arange(4) * np.pi / 2])
-    edges /= np.linalg.norm(edges, axis=1, keepdims=True)
+    edges = friction_edges(cfg.friction)
     force, torque = np.zeros(T), np.zeros(T)
     dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
     joint_tau = np.zeros((T, len(dof)))
     for t in inverse_frames(model, data, q, float(motion.fps)):
         joint_tau[t] = data.qfrc_inverse[dof]
-        p = data.xpos[root]
-        R = data.xmat[root].reshape(3, 3)  # the free joint's torque is in the root frame
-        wrench = np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
-        corners = [footprint(data, model, s, cfg.foot_half_width_m)
-                   for i, s in enumerate(robot.foot_sites) if down[t, i]]
-        if corners:  # one column per (sole corner, pyramid edge): force, torque about p
-            c = np.concatenate(corners)
-            arm = np.column_stack([c, np.zeros(len(c))]) - p
-            torques = np.cross(arm[:, None, :], edges[None, :, :]).reshape(-1, 3)
-            forces = np.broadcast_to(edges, (len(c), 4, 3)).reshape(-1, 3)
-            A = np.concatenate([forces, torques], axis=1).T
+        wrench = _root_wrench(data, root)
+        A, _, _ = floor_push_basis(data, model, robot, down[t], edges, cfg.foot_half_width_m,
+                                   root)
+        if A.shape[1]:
             x, _ = nnls(A, wrench)
             wrench = wrench - A @ x
         force[t] = float(np.linalg.norm(wrench[:3])) / weight
         torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
     return force, torque, joint_tau
+
+
+def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 0.05
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """[T, J] the joint torques that move a floating-base robot as ``motion`` does, the
+    stance legs' load included (Nm): per frame the floor pushes at the corners of the soles
+    the reference has on it (the friction pyramid's edges, non-negative), the pushes that
+    best supply the root wrench the inverse dynamics asks for, spread as evenly as they can
+    be (``spread``: a small ridge on their size, so two planted feet share the weight rather
+    than one corner taking it), and those forces come off every joint through the corners'
+    Jacobians. A foot in the air carries only its own limb; what the floor cannot supply
+    (a jump, a lean past the soles) stays on the root, the policy's to handle: second, that
+    unsupported force per frame [T] over the body weight."""
+    cfg = PlausibilityConfig(sim_dt=sim_dt)
+    model = sim_model(robot, cfg)
+    down = reference_figures(robot, motion, model, cfg)["down"]
+    data = mujoco.MjData(model)
+    root = model.body(robot.root_body).id
+    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
+                        motion.joint_pos.astype(float))
+    edges = friction_edges(cfg.friction)
+    weight = float(model.body_subtreemass[root]) * GRAVITY
+    jacp = np.zeros((3, model.nv))
+    tau = np.zeros((len(q), len(dof)))
+    unsupported = np.zeros(len(q))
+    for t in inverse_frames(model, data, q, float(motion.fps)):
+        qfrc = data.qfrc_inverse.copy()
+        wrench = _root_wrench(data, root)
+        A, pts, bodies = floor_push_basis(data, model, robot, down[t], edges,
+                                          cfg.foot_half_width_m, root)
+        if A.shape[1]:
+            m = A.shape[1]
+            x, _ = nnls(np.vstack([A, spread * np.eye(m)]),
+                        np.concatenate([wrench, np.zeros(m)]))
+            wrench = wrench - A @ x
+            push = (x.reshape(len(pts), len(edges))[:, :, None] * edges[None]).sum(axis=1)
+            for p, b, f in zip(pts, bodies, push, strict=True):
+                mujoco.mj_jac(model, data, jacp, None, p, int(b))
+                qfrc -= jacp.T @ f
+        tau[t] = qfrc[dof]
+        unsupported[t] = float(np.linalg.norm(wrench[:3])) / weight
+    return tau, unsupported
 
 
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:

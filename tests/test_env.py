@@ -546,9 +546,8 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
     """With the reference's inverse-dynamics torque in the PD targets too, zero actions
     follow the forehand so closely that its racket passes within a centimetre of the contact
     point (3.5 cm on the velocity lead alone); the targets then carry a per-row offset of
-    tau / kp. On a floating base the legs, which the floor's forces load, get none; the arms
-    and the waist, loaded by their own subtree alone, get theirs. Default-pose actions are
-    refused."""
+    tau / kp. On a floating base every joint gets its share, the planted legs the body's
+    weight too. Default-pose actions are refused."""
     robot, skill, motion = forehand
     led = servo_tracking(robot, skill, motion, "fixed", feedforward=True)
     both = servo_tracking(robot, skill, motion, "fixed", feedforward=True, torque=True)
@@ -568,12 +567,6 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
     with pytest.raises(ValueError, match="torque_feedforward needs action_mode 'residual'"):
         TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="fixed", nthread=1,
                                                     torque_feedforward=True))
-    from skills.env.task import leg_joints
-
-    legs = leg_joints(robot)
-    names = np.array(robot.joint_names)
-    assert any("knee" in n for n in names[legs]) and any("ankle" in n for n in names[legs])
-    assert not any("shoulder" in n or "elbow" in n for n in names[legs])
     env = TaskEnv(robot, [skill], [motion], EnvConfig(num_envs=1, root="floating", nthread=1,
                                                       action_mode="residual",
                                                       torque_feedforward=True))
@@ -581,7 +574,50 @@ def test_the_torque_lead_puts_the_racket_on_its_point(forehand):
         extra = np.abs(env.ref_lead.double().numpy() - vel_only)
     finally:
         env.close()
-    assert extra[:, legs].max() < 1e-6 and extra[:, ~legs].max() > 1e-3
+    legs = np.array(["hip" in n or "knee" in n or "ankle" in n for n in robot.joint_names])
+    # on a floating base the planted legs carry the body (the floor's push in their torque)
+    assert extra[:, legs].max() > 1e-2 and extra[:, ~legs].max() > 1e-3
+
+
+def test_the_stance_torque_lead_carries_the_weight_on_the_planted_feet():
+    """On a floating base the torque lead's legs carry the body the soles on the floor hold
+    up: the pickup's squat is held by its two feet (the floor supplies the root's wrench to
+    a few per cent of the weight), a kicking leg in the air has only its own limb's torque
+    (the inverse dynamics without contacts), and with the lead the kick's foot passes within
+    3 cm of its contact point with zero actions (6 cm on the velocity lead alone)."""
+    from skills.plausibility import (
+        PlausibilityConfig,
+        reference_figures,
+        reference_torques,
+        sim_model,
+        stance_torques,
+    )
+
+    ex = get_example("example-ball-pickup")
+    m = ex.motion()
+    robot = get_robot(ex.robot)
+    tau, unsupported = stance_torques(robot, m, 0.005)
+    assert tau.shape == (m.num_frames, robot.num_joints) and unsupported.max() < 0.06
+    free = reference_torques(robot, m, 0.005)
+    knees = [i for i, n in enumerate(robot.joint_names) if "knee" in n]
+    assert np.abs(tau[:, knees] - free[:, knees]).max() > 20.0  # Nm: the body's weight
+    ex = get_example("example-kick")
+    m = ex.motion()
+    tau, unsupported = stance_torques(robot, m, 0.005)
+    free = reference_torques(robot, m, 0.005)
+    cfg = PlausibilityConfig(sim_dt=0.005)
+    down = reference_figures(robot, m, sim_model(robot, cfg), cfg)["down"]
+    one_up = np.flatnonzero(down.sum(axis=1) == 1)
+    assert len(one_up) > 5
+    for t in one_up[::5]:
+        up = robot.foot_sites[int(np.flatnonzero(~down[t])[0])].split("_")[0]
+        leg = [i for i, n in enumerate(robot.joint_names)
+               if n.startswith(up) and ("hip" in n or "knee" in n or "ankle" in n)]
+        assert leg and np.allclose(tau[t, leg], free[t, leg], atol=1e-6), t
+    sk = ex.skill(m)
+    velocity = servo_tracking(robot, sk, m, "floating", feedforward=True)
+    both = servo_tracking(robot, sk, m, "floating", feedforward=True, torque=True)
+    assert both["closest_m"] < 0.03 < velocity["closest_m"], (velocity, both)
 
 
 def test_the_target_lead_fades_in_before_the_target_and_out_after_the_window():

@@ -113,8 +113,8 @@ class Config(BaseModel):
     torque_feedforward: bool = Field(False, description="residual mode: the PD target also "
                                      "carries the reference's inverse-dynamics torque / kp, so "
                                      "soft servos (the G1's arms) follow a fast reference; on "
-                                     "a floating base the legs get none (the floor's forces "
-                                     "are not in it)")
+                                     "a floating base the planted legs' torque includes the "
+                                     "floor's push that holds the body up")
     target_feedforward: bool = Field(False, description="residual mode: the PD target also "
                                      "carries the joint offset that moves the interaction link "
                                      "onto its target (IK solutions on a lattice over the goal "

@@ -238,8 +238,8 @@ class EnvConfig:
     # model, capped at the effort limit). Soft servos cannot follow a fast motion on a lead
     # alone: the G1's 14 Nm/rad arm servos need 0.28 rad of residual at the 95th percentile to
     # follow its recorded throw, a correction the policy would first have to learn for every
-    # frame. On a floating base the legs get none (the floor's forces are not in tau; the
-    # joints above them carry only their own subtree, whose tau is exact: ``leg_joints``).
+    # frame. On a floating base the soles the reference has on the floor push back, and the
+    # stance legs' tau carries that load (``skills.plausibility.stance_torques``).
     torque_feedforward: bool = False
     # residual mode: the PD target also carries the joint offset that moves the interaction
     # link from its nominal contact point onto the target (IK solutions on a lattice over the

@@ -200,41 +200,24 @@ def resample_reference(motions: list[Motion], bodies: list[str], step_dt: float,
                      body_rot=quat_to_mat(arrays["body_quat"]), **arrays)
 
 
-def leg_joints(robot: Robot) -> np.ndarray:
-    """[J] bool: the joints between the root and a foot (their body is a foot site's body or
-    one of its ancestors). On a floating base the floor pushes on those; the rest carry only
-    their own subtree, which no contact touches."""
-    from skills.kinematics import robot_model
-
-    model = robot_model(robot)
-    chain: set[int] = set()
-    for site in robot.foot_sites:
-        b = int(model.site_bodyid[model.site(site).id])
-        while b > 0:
-            chain.add(b)
-            b = int(model.body_parentid[b])
-    return np.array([int(model.jnt_bodyid[model.joint(n).id]) in chain
-                     for n in robot.joint_names])
-
-
 def torque_offsets(robot: Robot, motions: list[Motion], step_dt: float, sim_dt: float,
                    fixed: bool = True) -> np.ndarray:
     """[rows, J] per reference row (``resample_reference``'s rows): the torque each joint
-    needs to move as the reference does (``skills.plausibility.reference_torques``, capped at
-    the servo's effort limit) over its servo's stiffness (rad). The fixed root is a mocap body:
-    placed each substep, it exerts no inertial force. On a floating base the root moves as
-    recorded, and a joint's torque is exact where nothing but its own subtree's motion loads
-    it: the legs (``leg_joints``), which carry the floor's forces, get none."""
-    from skills.plausibility import reference_torques
+    needs to move as the reference does, capped at the servo's effort limit, over its servo's
+    stiffness (rad). The fixed root is a mocap body: placed each substep, it exerts no inertial
+    force (``skills.plausibility.reference_torques``). On a floating base the root moves as
+    recorded and the soles the reference has on the floor carry it
+    (``skills.plausibility.stance_torques``): the stance legs' share of the weight is in their
+    offsets, which soft servos (the G1's) need to hold the body up at all."""
+    from skills.plausibility import reference_torques, stance_torques
 
     kp = np.asarray(robot.kp, np.float64)
     effort = np.asarray(robot.effort_limit, np.float64)
-    keep = np.ones(robot.num_joints) if fixed else (~leg_joints(robot)).astype(np.float64)
     rows = []
     for motion in motions:
-        tau = np.clip(reference_torques(robot, motion, sim_dt, root_still=fixed), -effort,
-                      effort) * keep
-        rows.append(_interp(tau / kp, row_frames(motion, step_dt)))
+        tau = (reference_torques(robot, motion, sim_dt, root_still=True) if fixed
+               else stance_torques(robot, motion, sim_dt)[0])
+        rows.append(_interp(np.clip(tau, -effort, effort) / kp, row_frames(motion, step_dt)))
     return np.concatenate(rows)
 
 
