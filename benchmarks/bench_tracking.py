@@ -9,12 +9,12 @@ approach to the nominal target inside the window and its distance at the demonst
 time (episodes starting ``--lead`` s before the window, as evaluation starts them), whether
 the robot fell and whether it falls from frame 0. Deterministic (no randomisation), one env,
 a few seconds a task. And the residual the reference needs: the PD-target offset that makes
-the servos give the reference's own joint torques (MuJoCo's inverse dynamics, the root moving
-as recorded and carried, no contacts: exact with a fixed root, the swing leg's and arms' share
-with a floating one), in rad and in units of ``--residual-scale``; and how far that torque
-asks past the motors' effort limits (its peak ratio, the frames over). ``--retime FIRST LAST
-FACTOR`` plays the G1 throw's frames FIRST..LAST FACTOR times as slowly first
-(``skills.mend.retime``).
+the servos give the reference's own joint torques (MuJoCo's inverse dynamics: with a fixed
+root placed, with a floating one moving as recorded and carried by the planted soles,
+``skills.plausibility.stance_torques``), in rad and in units of ``--residual-scale``; and how
+far that torque asks past the motors' effort limits (its peak ratio, the frames over).
+``--retime FIRST LAST FACTOR`` plays the G1 throw's frames FIRST..LAST FACTOR times as slowly
+first (``skills.mend.retime``).
 
     python benchmarks/bench_tracking.py --tasks forehand kick pickup g1-throw
     python benchmarks/bench_tracking.py --tasks g1-throw --retime 108 122 2.5
@@ -98,9 +98,12 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
         finite_qvel_qacc,
         reference_torques,
         sim_model,
+        stance_torques,
     )
 
-    tau = reference_torques(robot, motion, 1.0 / float(motion.fps), root_still=root == "fixed")
+    dt = 1.0 / float(motion.fps)
+    tau = (reference_torques(robot, motion, dt, root_still=True) if root == "fixed"
+           else stance_torques(robot, motion, dt)[0])
     effort = np.asarray(robot.effort_limit, float)
     over = np.abs(tau) / effort  # how far the reference asks past the motors' limits
     if torque:
