@@ -229,14 +229,14 @@ def render(name: str, rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def probed_runs(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """Per task, the learning runs that probed SR during training (those that carry
-    ``to_sr08_env_steps``, reached or not), in the learning table's order."""
-    out: dict[str, list[dict[str, Any]]] = {}
+def probed_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Per task and settings, the learning runs that probed SR during training (those that
+    carry ``to_sr08_env_steps``, reached or not), in the learning table's order."""
+    out: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in sorted((r for r in rows if belongs("learning", r)),
                     key=lambda r: _order("learning", r)):
         if "to_sr08_env_steps" in r["summary"]:
-            out.setdefault(r["summary"]["task"], []).append(r)
+            out.setdefault((r["summary"]["task"], _slug(r["summary"])), []).append(r)
     return out
 
 
@@ -255,12 +255,13 @@ def _median(xs: list[float]) -> float:
 
 
 def render_sample_efficiency(rows: list[dict[str, Any]]) -> str:
-    """One row per task: runs with probes, runs that reached SR 0.8, the median and fastest
-    env-steps and the median minutes to it, and the median's share of DeepMimic's 60 M."""
-    lines = ["| task | runs with probes | reached SR 0.8 | env-steps to SR 0.8, median "
+    """One row per task and settings: runs with probes (their seeds and commits), runs that
+    reached SR 0.8, the median and fastest env-steps and the median minutes to it, and the
+    median's share of DeepMimic's 60 M."""
+    lines = ["| task | settings | runs with probes | reached SR 0.8 | env-steps to SR 0.8, median "
              "(fastest) | wall-clock, median | share of DeepMimic's 60 M |",
-             "|---|---|---|---|---|---|"]
-    for task, runs in probed_runs(rows).items():
+             "|---|---|---|---|---|---|---|"]
+    for (task, slug), runs in probed_runs(rows).items():
         hit = [r["summary"] for r in runs if r["summary"]["to_sr08_env_steps"] is not None]
         if hit:
             steps = [float(s["to_sr08_env_steps"]) for s in hit]
@@ -270,7 +271,8 @@ def render_sample_efficiency(rows: list[dict[str, Any]]) -> str:
                      f"{med / DEEPMIMIC_SAMPLES:.1%}"]
         else:
             cells = ["not reached", "-", "-"]
-        lines.append(f"| {task} | {len(runs)} | {len(hit)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {task} | {slug} | {len(runs)} | {len(hit)} | " + " | ".join(cells)
+                     + " |")
     return "\n".join(lines)
 
 
@@ -283,7 +285,9 @@ def write_figure(rows: list[dict[str, Any]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = probed_runs(rows)
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for (task, _), rs in probed_runs(rows).items():
+        runs.setdefault(task, []).extend(rs)
     tasks = list(runs)
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(10, 4))
     for i, task in enumerate(tasks):

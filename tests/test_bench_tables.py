@@ -213,7 +213,9 @@ def test_the_sample_efficiency_table_and_figure_count_only_probed_runs(tmp_path:
     cells = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")]
              for r in table[2:]}
     assert set(cells) == {"kick", "g1-throw"}  # the forehand run had no probes
-    assert cells["kick"][1:] == ["3", "2", "9.0 M (6.0 M)", "40.0 min", "15.0%"]
-    assert cells["g1-throw"][1:] == ["1", "0", "not reached", "-", "-"]
+    assert cells["kick"][1:] == ["defaults", "3", "2", "9.0 M (6.0 M)", "40.0 min", "15.0%"]
+    assert cells["g1-throw"][2:] == ["1", "0", "not reached", "-", "-"]
+    rows[1]["summary"]["settings"] = {"num_envs": 32}  # other settings: a row of their own
+    assert len(tables.render("sample-efficiency", rows).splitlines()) == 2 + 3
     png = tables.write_figure(rows, tmp_path / "fig" / "sample-efficiency.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000

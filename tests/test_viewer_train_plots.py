@@ -235,7 +235,8 @@ def test_every_preset_says_what_to_expect():
     cpu = preset_text("CPU 15 min, upper body (pinned pelvis)")
     assert "15 min" in cpu and "0.93-0.97" in cpu and "3.5-4.5 cm" in cpu and "3 seeds" in cpu
     g1 = preset_text("CPU 20 min, upper body, soft servos (G1)")
-    assert "torque and target leads" in g1 and "SR 1.00" in g1 and "1.9 cm" in g1
+    assert "torque and target leads" in g1 and "SR 1.00" in g1 and "1.5-2.3 cm" in g1
+    assert "3 seeds" in g1
     assert PRESETS["CPU 20 min, upper body, soft servos (G1)"]["target_feedforward"] is True
     whole = preset_text("CPU 60 min, whole body (floating base)")
     assert "SR 0.78" in whole and "6.5 cm" in whole and "9 % falls" in whole

@@ -67,8 +67,9 @@ PRESET_LIST: tuple[Preset, ...] = (
            "20 min on 2 CPU cores; upper body (the pelvis is pinned), for soft servos such as "
            "the G1's arms: the PD targets also carry the torque the reference needs and the "
            "joint offset that puts the link on its target (torque and target leads). Measured "
-           "on the shared G1 throw, its release retimed 2.5x slower (1 seed, e1f8153): "
-           "evaluation SR 1.00, target error 1.9 cm, GSR 0.77; SR 0.8 after 2 minutes."),
+           "on the shared G1 throw, its release retimed 2.5x slower (3 seeds, e1f8153 and "
+           "b5afe97): evaluation SR 1.00, target error 1.5-2.3 cm, GSR 0.72-0.77; SR 0.8 "
+           "after 2 minutes."),
     # the settings of the floating-base kick benchmark (benchmarks/RESULTS-train.md, "The
     # kick with the target lead")
     Preset("CPU 60 min, whole body (floating base)",
