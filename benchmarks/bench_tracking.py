@@ -1,7 +1,7 @@
 """How well the PD servos alone follow each benchmark skill's reference: residual mode with
 zero actions, with and without the velocity lead (``EnvConfig.velocity_feedforward``), and
 with the lead and the torque the reference needs (``EnvConfig.torque_feedforward``; on a
-floating base every joint above the legs).
+floating base the planted legs carry the body).
 
 A residual policy learns only what the servos cannot do by themselves, so what they do with
 zero actions is where learning starts. Per task and setting: the interaction link's closest
@@ -96,6 +96,7 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     from skills.plausibility import (
         PlausibilityConfig,
         finite_qvel_qacc,
+        joint_dofs,
         reference_torques,
         sim_model,
         stance_torques,
@@ -111,7 +112,7 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
-    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    dof = joint_dofs(model, robot)
     qd = finite_qvel_qacc(model, q, float(motion.fps))[0][:, dof]
     kp, kd = np.asarray(robot.kp, float), np.asarray(robot.kd, float)
     lead = 0.0 if feedforward else kd * qd
@@ -139,7 +140,6 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.tasks:
         task = TASKS[name]
         robot, skills, motions = task_library(task, args.retime if "g1_csv" in task else None)
-        # the torque lead on a floating base covers every joint above the legs
         settings = [(False, False), (True, False), (True, True)]
         for ff, torque in settings:
             t0 = time.perf_counter()

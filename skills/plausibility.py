@@ -159,6 +159,11 @@ def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
     return qvel, qacc
 
 
+def joint_dofs(model: mujoco.MjModel, robot: Robot) -> np.ndarray:
+    """[J] each of the robot's joints' dof index in ``model`` (qvel, qfrc)."""
+    return np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+
+
 def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fps: float,
                    root_still: bool = False) -> Iterator[int]:
     """MuJoCo's inverse dynamics of a qpos trajectory, one frame at a time, contacts off:
@@ -189,7 +194,7 @@ def reference_torques(robot: Robot, motion: Motion, sim_dt: float, root_still: b
     loads are missing."""
     model = sim_model(robot, PlausibilityConfig(sim_dt=sim_dt))
     data = mujoco.MjData(model)
-    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    dof = joint_dofs(model, robot)
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     tau = np.zeros((len(q), len(dof)))
@@ -253,7 +258,7 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     height = max(0.3, float(data.subtree_com[root][2]))
     edges = friction_edges(cfg.friction)
     force, torque = np.zeros(T), np.zeros(T)
-    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    dof = joint_dofs(model, robot)
     joint_tau = np.zeros((T, len(dof)))
     for t in inverse_frames(model, data, q, float(motion.fps)):
         joint_tau[t] = data.qfrc_inverse[dof]
@@ -275,8 +280,8 @@ def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 
     the reference has on it (the friction pyramid's edges, non-negative), the pushes that
     best supply the root wrench the inverse dynamics asks for, spread as evenly as they can
     be (``spread``: a small ridge on their size, so two planted feet share the weight rather
-    than one corner taking it), and those forces come off every joint through the corners'
-    Jacobians. A foot in the air carries only its own limb; what the floor cannot supply
+    than one corner taking it), and those forces come off every joint (``mj_applyFT``: through the
+    corners' Jacobians). A foot in the air carries only its own limb; what the floor cannot supply
     (a jump, a lean past the soles) stays on the root, the policy's to handle: second, that
     unsupported force per frame [T] over the body weight."""
     cfg = PlausibilityConfig(sim_dt=sim_dt)
@@ -284,12 +289,13 @@ def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 
     down = reference_figures(robot, motion, model, cfg)["down"]
     data = mujoco.MjData(model)
     root = model.body(robot.root_body).id
-    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    dof = joint_dofs(model, robot)
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     edges = friction_edges(cfg.friction)
     weight = float(model.body_subtreemass[root]) * GRAVITY
-    jacp = np.zeros((3, model.nv))
+    floor = np.zeros(model.nv)
+    no_torque = np.zeros(3)
     tau = np.zeros((len(q), len(dof)))
     unsupported = np.zeros(len(q))
     for t in inverse_frames(model, data, q, float(motion.fps)):
@@ -303,9 +309,10 @@ def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 
                         np.concatenate([wrench, np.zeros(m)]))
             wrench = wrench - A @ x
             push = (x.reshape(len(pts), len(edges))[:, :, None] * edges[None]).sum(axis=1)
+            floor[:] = 0.0
             for p, b, f in zip(pts, bodies, push, strict=True):
-                mujoco.mj_jac(model, data, jacp, None, p, int(b))
-                qfrc -= jacp.T @ f
+                mujoco.mj_applyFT(model, data, f, no_torque, p, int(b), floor)
+            qfrc -= floor
         tau[t] = qfrc[dof]
         unsupported[t] = float(np.linalg.norm(wrench[:3])) / weight
     return tau, unsupported
@@ -362,7 +369,7 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
     kdr = min(2.0 * cfg.damping_ratio * np.sqrt(kr * mass * height ** 2 / 3.0),
               0.5 * float(model.body_inertia[root].min()) / cfg.sim_dt)
     jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
-    dof = np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
+    dof = joint_dofs(model, robot)
     data.qvel[:3] = motion.root_lin_vel[0]
     data.qvel[dof] = motion.joint_vel[0]
     lin_ref = motion.root_lin_vel.astype(float)
