@@ -4,9 +4,10 @@ A retargeted motion can look right and still be impossible: feet that slide whil
 weight, a body held in the air, a centre of mass far outside the feet. A floating-base policy
 trained on it falls, and training is the expensive place to find out. This check simulates the
 robot in MuJoCo tracking the motion with its own PD servos (the gains and effort limits of the
-training environment, as ``skills.env.backend.build_model`` sets them) while a weak virtual
-spring-damper on the root body (``xfrc_applied``) holds it near the reference, and measures per
-frame:
+training environment, as ``skills.env.backend.build_model`` sets them, their targets led as
+training leads them: by the reference's velocity and by the stance torques, the joints' share
+of moving the body with the soles on the floor carrying it) while a weak virtual spring-damper
+on the root body (``xfrc_applied``) holds it near the reference, and measures per frame:
 
 * the help the root needs: the spring's force relative to the robot's weight (a motion the
   robot can do needs little; a root lifted into the air needs the whole weight);
@@ -19,8 +20,8 @@ frame:
   pyramid at the corners of their soles, by non-negative least squares) is help no controller
   can supply. The PD tracking's help also counts servos that cannot follow (a fast or deep
   move at the robot's gains); this one is the motion's physics alone;
-* from the same inverse dynamics, the joint torques the motion needs against the motors'
-  effort limits: a release faster than the robot's waist and shoulder can move is a frame no
+* from the same inverse dynamics, with the floor's push on the stance soles, the joint
+  torques the motion needs against the motors' effort limits: a release faster than the robot's waist and shoulder can move is a frame no
   policy follows, whatever its base; the sentence names the joints and suggests slowing
   those frames down (Mend: *Retime range*).
 
@@ -73,6 +74,10 @@ class PlausibilityConfig:
     com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
     foot_half_width_m: float = FOOT_HALF_WIDTH_M  # the support polygon: soles this wide
     friction: float = 0.8  # the feet's friction pyramid for the external-force figure
+    # the servos also lead by the stance torques / kp (the training env's torque_feedforward
+    # on a floating base): a soft knee under the body's weight holds where a policy trained
+    # with that lead would hold it, and the root's help is what the floor cannot give
+    torque_lead: bool = True
 
 
 def _smooth(x: np.ndarray, n: int) -> np.ndarray:
@@ -239,13 +244,29 @@ def _root_wrench(data: mujoco.MjData, root: int) -> np.ndarray:
     return np.concatenate([data.qfrc_inverse[0:3], R @ data.qfrc_inverse[3:6]])
 
 
-def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
-                   cfg: PlausibilityConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame, the root wrench of the reference's inverse dynamics that the feet ``down``
-    [T, F] cannot supply: its force / the body weight and its torque / (weight x COM height)
-    (see the module doc). The soles push at their corners on the floor (z = 0). Third, from
-    the same inverse dynamics, the joint torques [T, J] (contacts off: the stance legs' share
-    of the weight is the root's)."""
+@dataclass
+class FloorDynamics:
+    """The reference's inverse dynamics with the floor's push at the soles it has down, per
+    frame (see ``floor_dynamics``)."""
+
+    external_force: np.ndarray  # [T] root force the feet cannot push / body weight
+    external_torque: np.ndarray  # [T] ... its torque / (weight x COM height)
+    free_torques: np.ndarray  # [T, J] joint torques with contacts off (the root carries all)
+    stance_torques: np.ndarray  # [T, J] ... with the floor's push on the soles (Nm)
+    unsupported: np.ndarray  # [T] the root force left after the evenly spread push / weight
+
+
+def floor_dynamics(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np.ndarray,
+                   cfg: PlausibilityConfig, spread: float = 0.05) -> FloorDynamics:
+    """One pass of MuJoCo's inverse dynamics over the reference (contacts off), and per frame
+    the floor's pushes at the corners of the soles ``down`` [T, F] (on the floor, z = 0,
+    non-negative along the friction pyramid's edges). Twice: the pushes that best supply the
+    root wrench (non-negative least squares), whose remainder is the external help the motion
+    needs, robot aside (see the module doc); and the same spread as evenly as they can be
+    (``spread``: a small ridge on their size, so two planted feet share the weight rather
+    than one corner taking it), which come off every joint (``mj_applyFT``: through the
+    corners' Jacobians) as the stance legs' load. A foot in the air carries only its own limb;
+    what the floor cannot supply (a jump, a lean past the soles) stays on the root."""
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     T, nq = q.shape
@@ -257,65 +278,47 @@ def external_force(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     mujoco.mj_comPos(model, data)
     height = max(0.3, float(data.subtree_com[root][2]))
     edges = friction_edges(cfg.friction)
-    force, torque = np.zeros(T), np.zeros(T)
     dof = joint_dofs(model, robot)
-    joint_tau = np.zeros((T, len(dof)))
-    for t in inverse_frames(model, data, q, float(motion.fps)):
-        joint_tau[t] = data.qfrc_inverse[dof]
-        wrench = _root_wrench(data, root)
-        A, _, _ = floor_push_basis(data, model, robot, down[t], edges, cfg.foot_half_width_m,
-                                   root)
-        if A.shape[1]:
-            x, _ = nnls(A, wrench)
-            wrench = wrench - A @ x
-        force[t] = float(np.linalg.norm(wrench[:3])) / weight
-        torque[t] = float(np.linalg.norm(wrench[3:])) / (weight * height)
-    return force, torque, joint_tau
-
-
-def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 0.05
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """[T, J] the joint torques that move a floating-base robot as ``motion`` does, the
-    stance legs' load included (Nm): per frame the floor pushes at the corners of the soles
-    the reference has on it (the friction pyramid's edges, non-negative), the pushes that
-    best supply the root wrench the inverse dynamics asks for, spread as evenly as they can
-    be (``spread``: a small ridge on their size, so two planted feet share the weight rather
-    than one corner taking it), and those forces come off every joint (``mj_applyFT``: through the
-    corners' Jacobians). A foot in the air carries only its own limb; what the floor cannot supply
-    (a jump, a lean past the soles) stays on the root, the policy's to handle: second, that
-    unsupported force per frame [T] over the body weight."""
-    cfg = PlausibilityConfig(sim_dt=sim_dt)
-    model = sim_model(robot, cfg)
-    down = reference_figures(robot, motion, model, cfg)["down"]
-    data = mujoco.MjData(model)
-    root = model.body(robot.root_body).id
-    dof = joint_dofs(model, robot)
-    q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
-                        motion.joint_pos.astype(float))
-    edges = friction_edges(cfg.friction)
-    weight = float(model.body_subtreemass[root]) * GRAVITY
+    out = FloorDynamics(np.zeros(T), np.zeros(T), np.zeros((T, len(dof))),
+                        np.zeros((T, len(dof))), np.zeros(T))
     floor = np.zeros(model.nv)
     no_torque = np.zeros(3)
-    tau = np.zeros((len(q), len(dof)))
-    unsupported = np.zeros(len(q))
     for t in inverse_frames(model, data, q, float(motion.fps)):
         qfrc = data.qfrc_inverse.copy()
+        out.free_torques[t] = qfrc[dof]
         wrench = _root_wrench(data, root)
+        rest, left = wrench, wrench
         A, pts, bodies = floor_push_basis(data, model, robot, down[t], edges,
                                           cfg.foot_half_width_m, root)
         if A.shape[1]:
+            x, _ = nnls(A, wrench)
+            rest = wrench - A @ x
             m = A.shape[1]
-            x, _ = nnls(np.vstack([A, spread * np.eye(m)]),
-                        np.concatenate([wrench, np.zeros(m)]))
-            wrench = wrench - A @ x
+            x, _ = nnls(np.vstack([A, spread * np.eye(m)]), np.concatenate([wrench, np.zeros(m)]))
+            left = wrench - A @ x
             push = (x.reshape(len(pts), len(edges))[:, :, None] * edges[None]).sum(axis=1)
             floor[:] = 0.0
             for p, b, f in zip(pts, bodies, push, strict=True):
                 mujoco.mj_applyFT(model, data, f, no_torque, p, int(b), floor)
             qfrc -= floor
-        tau[t] = qfrc[dof]
-        unsupported[t] = float(np.linalg.norm(wrench[:3])) / weight
-    return tau, unsupported
+        out.stance_torques[t] = qfrc[dof]
+        out.external_force[t] = float(np.linalg.norm(rest[:3])) / weight
+        out.external_torque[t] = float(np.linalg.norm(rest[3:])) / (weight * height)
+        out.unsupported[t] = float(np.linalg.norm(left[:3])) / weight
+    return out
+
+
+def stance_torques(robot: Robot, motion: Motion, sim_dt: float, spread: float = 0.05
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """[T, J] the joint torques that move a floating-base robot as ``motion`` does, the
+    stance legs' load included (Nm; ``floor_dynamics`` on the training scene, the soles the
+    reference has within ``contact_height_m`` of the floor carrying it), and the root force
+    the floor cannot supply per frame [T] over the body weight (the policy's to handle)."""
+    cfg = PlausibilityConfig(sim_dt=sim_dt)
+    model = sim_model(robot, cfg)
+    down = reference_figures(robot, motion, model, cfg)["down"]
+    dyn = floor_dynamics(robot, motion, model, down, cfg, spread)
+    return dyn.stance_torques, dyn.unsupported
 
 
 def _sim_model(robot: Robot, dt: float) -> mujoco.MjModel:
@@ -337,13 +340,16 @@ def sim_model(robot: Robot, cfg: PlausibilityConfig) -> mujoco.MjModel:
     return _sim_models[key]
 
 
-def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
+def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig,
+                  lead_torques: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray, float]:
     """Track ``motion`` with the PD servos and the root spring; per frame the spring's mean
     force over the frame / the body weight, and its torque / (weight x COM height). Returns
     those and the robot's mass. The servos' targets are the reference, led by kd / kp times
     its velocity as in training, plus a slow, capped integral of the joint error
-    (``integral_s``): the corrections a tracking policy learns.
+    (``integral_s``): the corrections a tracking policy learns. ``lead_torques`` [T, J] (Nm,
+    the stance torques of ``floor_dynamics``): added as torque / kp, capped at the effort
+    limit, as the training env's torque lead adds them.
 
     The spring is a force on the root body (``xfrc_applied``): full body weight at
     ``spring_support_m`` from the reference, critically damped for the whole robot's mass;
@@ -386,6 +392,9 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
     # reference's velocity too, not damping toward rest
     lead = np.asarray(robot.kd, float) / np.asarray(robot.kp, float)
     qd_ref = motion.joint_vel.astype(float)
+    effort = np.asarray(robot.effort_limit, float)
+    tau_lead = (np.zeros((T, len(jq))) if lead_torques is None
+                else np.clip(lead_torques, -effort, effort) / np.asarray(robot.kp, float))
     for t in range(T):
         nxt = q_ref[min(t + 1, T - 1)]
         f_sum, tau_sum = 0.0, 0.0
@@ -393,8 +402,9 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig
             a = k / sub
             target = (1 - a) * q_ref[t, jq] + a * nxt[jq]
             qd = (1 - a) * qd_ref[t] + a * qd_ref[min(t + 1, T - 1)]
-            bias = np.clip(bias + gain * (target - data.qpos[jq]), -cap, cap)
-            data.ctrl[:] = target + bias + lead * qd
+            ff = (1 - a) * tau_lead[t] + a * tau_lead[min(t + 1, T - 1)]
+            bias = np.clip(bias + gain * (target - data.qpos[jq]), -cap - ff, cap - ff)
+            data.ctrl[:] = target + bias + lead * qd + ff
             p_ref = (1 - a) * q_ref[t, :3] + a * nxt[:3]
             f = kp * (p_ref - data.qpos[:3]) + kd * (lin_ref[t] - data.qvel[:3])
             mujoco.mju_subQuat(err, q_ref[t, 3:7], data.qpos[3:7])  # in the root's frame
@@ -422,9 +432,13 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     t0 = time.perf_counter()
     model = sim_model(robot, cfg)
     ref = reference_figures(robot, motion, model, cfg)
-    force, torque, mass = simulate_help(robot, motion, cfg)
-    ext_f, ext_t, joint_tau = external_force(robot, motion, model, ref["down"], cfg)
-    effort = np.abs(joint_tau) / np.maximum(np.asarray(robot.effort_limit, float), 1e-9)
+    dyn = floor_dynamics(robot, motion, model, ref["down"], cfg)
+    force, torque, mass = simulate_help(robot, motion, cfg,
+                                        dyn.stance_torques if cfg.torque_lead else None)
+    ext_f, ext_t = dyn.external_force, dyn.external_torque
+    # what the motors must give on a floating base: the stance legs carry the body
+    effort = (np.abs(dyn.stance_torques)
+              / np.maximum(np.asarray(robot.effort_limit, float), 1e-9))
     fps = float(motion.fps)
     n_smooth = max(1, int(round(cfg.smooth_s * fps)))
     external = np.maximum(_smooth(ext_f, n_smooth), _smooth(ext_t, n_smooth))

@@ -12,7 +12,7 @@ import pytest
 from skills.examples.library import get_example
 from skills.kinematics import motion_from_qpos
 from skills.motion import MotionError
-from skills.plausibility import check_motion
+from skills.plausibility import PlausibilityConfig, check_motion
 from skills.robots import get_robot
 
 
@@ -70,7 +70,8 @@ def test_a_swing_faster_than_the_motors_is_named(forehand):
 
     robot, motion = forehand
     plain = check_motion(robot, motion)
-    assert plain["torque_over_effort_max"] < 0.7 and plain["frames_over_effort"] == 0
+    # the stance legs carry the body (up to 0.84x at the knee): inside the limits
+    assert plain["torque_over_effort_max"] < 0.9 and plain["frames_over_effort"] == 0
     fast = mend.retime(motion, robot, 43, 73, 0.5)
     r = check_motion(robot, fast)
     assert r["verdict"] in ("doubtful", "no")
@@ -78,6 +79,20 @@ def test_a_swing_faster_than_the_motors_is_named(forehand):
     said = [s for s in r["reasons"] if "effort limits" in s]
     assert len(said) == 1 and "waist_yaw" in said[0] and "Retime range" in said[0], r["reasons"]
     assert any(a <= 46 <= b for a, b in r["frames_failing"])
+
+
+def test_the_servos_led_by_the_stance_torques_need_less_help(forehand):
+    """As the training env's torque lead does, the check's servos add the torque the stance
+    legs need to carry the body: a standing swing and a kick on one foot then need less of the
+    root's help (the forehand's peak 17 -> 10 % of body weight, the kick's 25 -> 17 %)."""
+    ex = get_example("example-kick")
+    for robot, m in (forehand, (get_robot(ex.robot), ex.motion())):
+        led = check_motion(robot, m)
+        plain = check_motion(robot, m, PlausibilityConfig(torque_lead=False))
+        assert led["root_help_mean"] < 0.8 * plain["root_help_mean"], (led, plain)
+        assert led["root_help_max"] < plain["root_help_max"] - 0.05
+        # the motion's own physics does not depend on the servos
+        assert led["external_force_max"] == plain["external_force_max"]
 
 
 def test_refusals(forehand):
