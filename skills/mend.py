@@ -281,6 +281,112 @@ def replant(motion: Motion, robot: Robot, first: int, last: int, root: np.ndarra
     return q_new[:, :3], q_new[:, 3:7], q_new[:, jq]
 
 
+PLANT_ITERATIONS = 12
+PLANT_BLEND_S = 0.2  # a planted range fades in and out over this long (the pelvis may move)
+PLANT_PELVIS_COST = (5.0, 20.0)  # position, orientation: the feet's are 100, 20
+
+
+def _yaw_of(R: np.ndarray, rest: np.ndarray) -> float:
+    """The heading of a foot site of orientation ``R`` whose flat orientation is ``rest``."""
+    fwd = R @ rest.T @ np.array([1.0, 0.0, 0.0])
+    return float(np.arctan2(fwd[1], fwd[0]))
+
+
+def _flat(yaw: float, rest: np.ndarray) -> np.ndarray:
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ rest
+
+
+def plant(motion: Motion, robot: Robot, first: int, last: int, foot: str) -> Motion:
+    """``foot`` (left, right, both) put flat on the floor on ``first..last`` and held there:
+    where its site stands on average over the range, with its mean heading, the sole at
+    the floor's height; the legs re-solved by IK around the motion's pose (the root keeps
+    its path, the other foot its pose), faded in and out over ``PLANT_BLEND_S`` either side. Mark
+    planted for a motion without a keypoint track (a recording, a keyframed clip): a foot
+    that hovers a centimetre above the floor for seconds leaves a floating-base policy to
+    balance on the other leg."""
+    from skills.retarget import floor_model, lowest_point, soles_by_site
+
+    check_range(motion, first, last)
+    if foot not in FEET:
+        raise MendError("foot", f"foot must be left, right or both, got {foot!r}")
+    sites = [robot.foot_sites[i] for i in FEET[foot] if i < len(robot.foot_sites)]
+    if not sites:
+        raise MendError("foot", f"robot {robot.name!r} has no {foot} foot")
+    model = floor_model(robot)
+    data = mujoco.MjData(model)
+    soles = soles_by_site(model, robot)
+    if any(not soles[s] for s in sites):
+        raise MendError("foot", f"robot {robot.name!r} has no sole geometry on its {foot} foot")
+    T, fps = motion.num_frames, float(motion.fps)
+    jq = joint_qpos_indices(model, robot.joint_names)
+    q_old = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
+                            np.asarray(motion.root_quat, np.float64),
+                            np.asarray(motion.joint_pos, np.float64))
+    rest_q = model.qpos0.copy()
+    rest_q[2] = robot.default_root_height
+    rest_q[jq] = robot.default_joint_pos
+    data.qpos[:] = rest_q
+    mujoco.mj_kinematics(model, data)
+    rest = {s: data.site_xmat[model.site(s).id].reshape(3, 3).copy() for s in robot.foot_sites}
+    height = {s: float(data.site_xpos[model.site(s).id][2]) - lowest_point(model, data, soles[s])
+              for s in sites}
+    pose = np.zeros((T, len(robot.foot_sites), 4, 4))  # each foot site's pose per frame
+    for t in range(T):
+        data.qpos[:] = q_old[t]
+        mujoco.mj_kinematics(model, data)
+        for i, s in enumerate(robot.foot_sites):
+            sid = model.site(s).id
+            pose[t, i, :3, :3] = data.site_xmat[sid].reshape(3, 3)
+            pose[t, i, :3, 3] = data.site_xpos[sid]
+    pad = max(1, int(round(PLANT_BLEND_S * fps)))
+    lo, hi = max(0, first - pad), min(T - 1, last + pad)
+    i = np.arange(lo, hi + 1)
+    w = np.clip(np.minimum((i - (first - pad - 1)) / (pad + 1), (last + pad + 1 - i) / (pad + 1)),
+                0.0, 1.0)
+    w = 0.5 - 0.5 * np.cos(np.pi * w)
+    w[(i >= first) & (i <= last)] = 1.0
+    held: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for s in sites:
+        k = robot.foot_sites.index(s)
+        yaws = [_yaw_of(pose[t, k, :3, :3], rest[s]) for t in range(first, last + 1)]
+        yaw = float(np.arctan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws))))
+        pos = pose[first:last + 1, k, :3, 3].mean(axis=0)
+        pos[2] = height[s]
+        held[s] = (pos, _flat(yaw, rest[s]))
+    config = mink.Configuration(model)
+    tasks_of = {s: mink.FrameTask(s, "site", position_cost=100.0, orientation_cost=20.0)
+                for s in robot.foot_sites}
+    # the pelvis gives way where a straight leg cannot reach the floor (a foot that hovers
+    # because the root is a centimetre high); the feet, held, outweigh it
+    pelvis = mink.FrameTask(robot.root_body, "body", position_cost=PLANT_PELVIS_COST[0],
+                            orientation_cost=PLANT_PELVIS_COST[1])
+    posture = mink.PostureTask(model, cost=1.0)
+    limits = [mink.ConfigurationLimit(model)]
+    q_new = q_old.copy()
+    for j, t in enumerate(range(lo, hi + 1)):
+        config.update(q_old[t])
+        pelvis.set_target(config.get_transform_frame_to_world(robot.root_body, "body"))
+        posture.set_target(q_old[t])
+        tasks = [pelvis, posture]
+        for k, s in enumerate(robot.foot_sites):
+            R, p = pose[t, k, :3, :3], pose[t, k, :3, 3]
+            if s in held:
+                a = Rotation.from_matrix(R)
+                b = Rotation.from_matrix(held[s][1])
+                R = (a * Rotation.from_rotvec((a.inv() * b).as_rotvec() * w[j])).as_matrix()
+                p = (1.0 - w[j]) * p + w[j] * held[s][0]
+            tasks_of[s].set_target(mink.SE3.from_rotation_and_translation(
+                mink.SO3.from_matrix(R), p))
+            tasks.append(tasks_of[s])
+        for _ in range(PLANT_ITERATIONS):
+            vel = mink.solve_ik(config, tasks, 1.0 / fps, "daqp", damping=1e-3, limits=limits)
+            config.integrate_inplace(vel, 1.0 / fps)
+        q_new[t] = config.q
+    return _splice(motion, robot, lo, hi, q_new[:, :3], q_new[:, 3:7], q_new[:, jq],
+                   dict(motion.meta))
+
+
 def override_mask(num_frames: int, marks: list[dict[str, Any]]) -> np.ndarray:
     """[num_frames, 2] contact override (skills.contacts) from marks {first, last, foot,
     state} in track frames; later marks win."""
@@ -506,7 +612,8 @@ def usable_track(motion: Motion, track: KeypointTrack | None) -> KeypointTrack |
 
 def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
           track: KeypointTrack | None = None, before: dict[str, Any] | None = None) -> Mended:
-    """One edit ({op: trim|smooth|resolve|retime, first, last, ...}) and the reports around it.
+    """One edit ({op: trim|smooth|resolve|retime|plant, first, last, ...}) and the reports
+    around it.
     The new motion's meta keeps the old one's and appends the edit to ``edits``. ``before``:
     the source's report if already known (``report_before``: a motion never changes)."""
     if motion.robot != robot.name:
@@ -523,15 +630,20 @@ def apply(motion: Motion, robot: Robot, edit: dict[str, Any],
     elif op == "resolve":
         if track is None:
             raise MendError("op", "the motion has no keypoint track (it was not reconstructed "
-                                  "from a video): it cannot be re-solved")
+                                  "from a video): it cannot be re-solved (op plant puts a "
+                                  "foot on the floor without one)")
         new = resolve(motion, robot, track, first, last, edit.get("contacts") or [])
     elif op == "retime":
         if edit.get("factor") is None:
             raise MendError("factor", "retime needs a factor (how many times as long the "
                                       "range lasts)")
         new = retime(motion, robot, first, last, float(edit["factor"]))
+    elif op == "plant":
+        if edit.get("foot") is None:
+            raise MendError("foot", "plant needs a foot (left, right or both)")
+        new = plant(motion, robot, first, last, str(edit["foot"]))
     else:
-        raise MendError("op", f"op must be trim, smooth, resolve or retime, got {op!r}")
+        raise MendError("op", f"op must be trim, smooth, resolve, retime or plant, got {op!r}")
     if before is None:
         before = report_before(motion, robot, track)
     after = plain(report(robot, new, usable_track(new, track)))

@@ -21,9 +21,9 @@ on the root body (``xfrc_applied``) holds it near the reference, and measures pe
   can supply. The PD tracking's help also counts servos that cannot follow (a fast or deep
   move at the robot's gains); this one is the motion's physics alone;
 * from the same inverse dynamics, with the floor's push on the stance soles, the joint
-  torques the motion needs against the motors' effort limits: a release faster than the robot's waist and shoulder can move is a frame no
-  policy follows, whatever its base; the sentence names the joints and suggests slowing
-  those frames down (Mend: *Retime range*).
+  torques the motion needs against the motors' effort limits: a release faster than the
+  robot's waist and shoulder can move is a frame no policy follows, whatever its base; the
+  sentence names the joints and suggests slowing those frames down (Mend: *Retime range*).
 
 The verdict is "yes", "doubtful" or "no" with sentences saying which frames fail and why.
 """

@@ -352,3 +352,80 @@ def test_retime_refusals(robot, walked):
         with pytest.raises(mend.MendError) as err:
             mend.apply(motion, robot, {"op": "retime", "first": 30, "last": 60, **edit})
         assert err.value.field == field, edit
+
+
+def _hovering(robot, lift: float = 0.015):
+    """The bundled kick with its whole body lifted ``lift`` m off the floor on frames 12-34
+    of its double stance (faded in and out over 6 frames): both feet hover, as a recording
+    with a root a centimetre high does; no keypoint track."""
+    from skills.examples.library import get_example
+
+    motion = get_example("example-kick").motion()
+    T = motion.num_frames
+    t = np.arange(T)
+    up = np.clip(np.minimum(t - 6, 40 - t) / 6.0, 0.0, 1.0) * lift
+    root = np.array(motion.root_pos, np.float64)
+    root[:, 2] += up
+    return motion, motion_from_qpos(robot, motion.fps, root, motion.root_quat,
+                                    motion.joint_pos, meta=dict(motion.meta))
+
+
+def test_plant_puts_hovering_feet_flat_on_the_floor_and_holds_them(robot):
+    """Mark planted on a motion without a keypoint track: on the marked frames both soles are
+    on the floor (within 2 mm) and hold still (no skating), flat; the pelvis gives way where
+    the legs cannot reach (it comes down to them); frames outside the range and its blend are
+    unchanged bit for bit."""
+    from skills.grounding import sole_heights
+
+    _, up = _hovering(robot)
+    before = sole_heights(robot, up.root_pos.astype(float), up.root_quat.astype(float),
+                          up.joint_pos.astype(float))
+    assert before[18:31].min() > 0.01  # both feet 1.5 cm up
+    out = mend.apply(up, robot, {"op": "plant", "first": 18, "last": 30, "foot": "both"})
+    new = out.motion
+    h = sole_heights(robot, new.root_pos.astype(float), new.root_quat.astype(float),
+                     new.joint_pos.astype(float))
+    assert np.abs(h[18:31]).max() < 0.002, h[18:31]
+    q = qpos_trajectory(robot, new.root_pos.astype(float), new.root_quat.astype(float),
+                        new.joint_pos.astype(float))
+    feet = site_positions(robot, q, list(robot.foot_sites))
+    assert np.abs(np.diff(feet[18:31, :, :2], axis=0)).max() < 1e-3  # held where they stand
+    assert (new.root_pos[18:31, 2] < up.root_pos[18:31, 2] - 0.01).all()  # the pelvis came down
+    pad = int(round(mend.PLANT_BLEND_S * up.fps))
+    for name in ("root_pos", "root_quat", "joint_pos"):
+        a, b = getattr(up, name), getattr(new, name)
+        assert np.array_equal(a[:18 - pad], b[:18 - pad]), name
+        assert np.array_equal(a[31 + pad:], b[31 + pad:]), name
+    assert out.edit == {"op": "plant", "first": 18, "last": 30, "foot": "both"}
+    assert out.motion.meta["edits"][-1]["foot"] == "both"
+    # the blend is smooth: no frame-to-frame jump of the root larger than the motion's own
+    step = np.linalg.norm(np.diff(new.root_pos, axis=0), axis=1)
+    assert step.max() < np.linalg.norm(np.diff(up.root_pos, axis=0), axis=1).max() + 0.004
+
+
+def test_plant_one_foot_leaves_the_other_where_it_was(robot):
+    _, up = _hovering(robot)
+    new = mend.plant(up, robot, 18, 30, "left")
+    q_old = qpos_trajectory(robot, up.root_pos.astype(float), up.root_quat.astype(float),
+                            up.joint_pos.astype(float))
+    q_new = qpos_trajectory(robot, new.root_pos.astype(float), new.root_quat.astype(float),
+                            new.joint_pos.astype(float))
+    left, right = robot.foot_sites
+    from skills.grounding import sole_heights
+
+    h = sole_heights(robot, new.root_pos.astype(float), new.root_quat.astype(float),
+                     new.joint_pos.astype(float))
+    assert np.abs(h[18:31, 0]).max() < 0.002
+    other_old = site_positions(robot, q_old, [right])[18:31, 0]
+    other_new = site_positions(robot, q_new, [right])[18:31, 0]
+    assert np.abs(other_new - other_old).max() < 0.003  # the right foot keeps its pose
+
+
+def test_plant_refusals(robot):
+    _, up = _hovering(robot)
+    for edit, field in (({}, "foot"), ({"foot": "middle"}, "foot"),
+                        ({"foot": "left", "last": 10}, "last"),
+                        ({"foot": "left", "first": -1}, "first")):
+        with pytest.raises(mend.MendError) as err:
+            mend.apply(up, robot, {"op": "plant", "first": 20, "last": 40, **edit})
+        assert err.value.field == field, edit

@@ -121,6 +121,15 @@ def test_mend_chain_over_rest(server: StudioServer, clip: dict) -> None:
         assert "no keypoint track" in p["detail"]
         assert c.post(f"motions/{imported}/mend",
                       json={"op": "smooth", "first": 0, "last": 30}).status_code == 201
+        # ... and a foot put on the floor by hand (Mark planted without a track)
+        r = c.post(f"motions/{imported}/mend",
+                   json={"op": "plant", "first": 10, "last": 30, "foot": "left"})
+        assert r.status_code == 201, r.text
+        planted = r.json()
+        assert planted["name"].endswith("(planted left 10-30)"), planted["name"]
+        assert planted["meta"]["edits"][-1] == {"op": "plant", "first": 10, "last": 30,
+                                                "foot": "left"}
+        assert "foot_skating_mm_per_frame" in planted["report"]
 
         url = f"motions/{src['id']}/mend"
         for body, field in (
@@ -141,7 +150,10 @@ def test_mend_chain_over_rest(server: StudioServer, clip: dict) -> None:
                 ({"op": "resolve", "first": 10, "last": 20, "contacts": [
                     {"first": 0, "last": 5, "foot": "left", "state": "planted"}]}, "contacts"),
                 ({"op": "resolve", "first": 0, "last": 20, "contacts": [
-                    {"first": 0, "last": 5, "foot": "middle", "state": "planted"}]}, "foot")):
+                    {"first": 0, "last": 5, "foot": "middle", "state": "planted"}]}, "foot"),
+                ({"op": "plant", "first": 0, "last": 20}, "foot"),
+                ({"op": "plant", "first": 0, "last": 20, "foot": "middle"}, "foot"),
+                ({"op": "trim", "first": 0, "last": 20, "foot": "left"}, "foot")):
             p = problem(c.post(url, json=body), 422)
             assert field in p["detail"], (body, p["detail"])
         problem(c.post("motions/999999/mend", json={"op": "trim", "first": 0, "last": 5}), 404)

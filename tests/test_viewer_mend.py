@@ -1,7 +1,7 @@
 """The Scrub panel's Mend folder: its range defaults to the frames the plausibility check
 failed, "Trim to range" stores a new motion through the mend service, opens it and shows the
 report before and after; bad ranges and a re-solve without a keypoint track are refused with
-the service's reason.
+the service's reason, and Mark planted on such a motion puts the foot on the floor.
 
 An in-process studio (SQLite, no worker) driven by a plain websocket client that speaks
 viser's protocol, as a browser tab does.
@@ -104,6 +104,19 @@ def test_trim_through_the_mend_folder(env):  # noqa: F811
         assert rows[-1][1] == "swing (trimmed 10-20) (retimed 2-8)" and rows[-1][2] > 11, rows
         assert json.loads(rows[-1][3])["edits"][-1] == {"op": "retime", "first": 2, "last": 8,
                                                         "factor": 2.0}
+
+        # a motion without a keypoint track: Mark planted puts the foot on the floor
+        tab.set_value("Mend foot", "left")
+        tab.set_value("Mend first frame", 2)
+        tab.set_value("Mend last frame", 8)
+        time.sleep(0.3)
+        seen = len(tab.notifications())
+        tab.click("Mark planted")
+        tab.wait_notification("Motion mended", 60, after=seen)
+        tab.wait_markdown(r"\(planted left 2-8\)\*\* \(from #3\)", 30)
+        rows = _motions(env)
+        assert json.loads(rows[-1][3])["edits"][-1] == {"op": "plant", "first": 2, "last": 8,
+                                                        "foot": "left"}, rows[-1]
     finally:
         tab.close()
 

@@ -463,9 +463,11 @@ class MendIn(Strict):
     ``trim`` keeps those frames; ``smooth`` smooths joints and root there over ``window_s``
     (default 0.2 s); ``resolve`` solves them again from the keypoint track, with ``contacts``
     marked by hand replacing the foot-contact detector; ``retime`` plays them ``factor`` times
-    as slowly (below 1: faster), e.g. a release that needs more torque than the robot has."""
+    as slowly (below 1: faster), e.g. a release that needs more torque than the robot has;
+    ``plant`` puts ``foot`` flat on the floor there and holds it (any motion, with or without
+    a keypoint track: a recorded foot that hovers a centimetre above the floor)."""
 
-    op: Literal["trim", "smooth", "resolve", "retime"]
+    op: Literal["trim", "smooth", "resolve", "retime", "plant"]
     first: FrameIndex
     last: FrameIndex
     window_s: FiniteFloat | None = Field(None, gt=0, le=2.0, description="smooth only (s)")
@@ -473,6 +475,7 @@ class MendIn(Strict):
                                                description="resolve only")
     factor: FiniteFloat | None = Field(None, ge=0.25, le=4.0,
                                        description="retime only: how many times as long")
+    foot: Literal["left", "right", "both"] | None = Field(None, description="plant only")
 
 
 class MendOut(MotionOut):

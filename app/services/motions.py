@@ -75,7 +75,7 @@ def motion_to_dict(row: Motion) -> dict[str, Any]:
 
 
 MEND_LABELS = {"trim": "trimmed", "smooth": "smoothed", "resolve": "re-solved",
-               "retime": "retimed"}
+               "retime": "retimed", "plant": "planted"}
 
 
 def motion_track(session: Session, blobs: BlobStore, row: Motion) -> KeypointTrack | None:
@@ -122,6 +122,9 @@ def mend_source(session: Session, blobs: BlobStore, motion_id: int, edit: dict[s
                             f"(op is {op!r})")
     if edit.get("factor") is not None and op != "retime":
         raise Unprocessable(f"factor: only the retime op takes a factor (op is {op!r})")
+    if edit.get("foot") is not None and op != "plant":
+        raise Unprocessable(f"foot: only the plant op takes a foot (op is {op!r}; resolve "
+                            "takes feet in contacts)")
     try:
         motion = MotionData.load(blobs.path(row.blob_sha))
         robot = get_robot(row.robot)
@@ -187,7 +190,8 @@ def store_mend(session: Session, blobs: BlobStore, src: MendSource, mended: Any,
     new = mended.motion
     new.meta = {**new.meta, "mended_from": src.id}
     base = src.name or f"motion {src.id}"
-    name = f"{base} ({MEND_LABELS[edit['op']]} {edit['first']}-{edit['last']})"
+    foot = f" {edit['foot']}" if edit.get("foot") else ""
+    name = f"{base} ({MEND_LABELS[edit['op']]}{foot} {edit['first']}-{edit['last']})"
     if len(name) > 200:
         name = name[:100] + "…" + name[-99:]
     new_row = add_motion(session, blobs, new, name=name, job_id=src.job_id, report=mended.after)

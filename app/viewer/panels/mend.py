@@ -2,10 +2,11 @@
 
 The coach picks a frame range (by default the frames the plausibility check failed, else the
 current frame +- 10) and trims the motion to it, smooths it, marks a foot planted or airborne
-there (overruling the contact detector) or re-solves it from the keypoint track. Each edit goes
-through the same service as ``POST /motions/{id}/mend`` (a new motion; the old one is kept),
-runs in a background thread (a re-solve takes seconds; viser's event loop must not wait), opens
-the new motion and shows the report before and after.
+there (overruling the contact detector; a motion without a keypoint track, such as a
+recording, gets its foot put flat on the floor) or re-solves it from the keypoint track. Each
+edit goes through the same service as ``POST /motions/{id}/mend`` (a new motion; the old one
+is kept), runs in a background thread (a re-solve takes seconds; viser's event loop must not
+wait), opens the new motion and shows the report before and after.
 """
 
 from __future__ import annotations
@@ -134,10 +135,15 @@ class MendSection:
         return int(self.first.value), int(self.last.value)
 
     def _start_marked(self, state: str) -> None:
-        """A re-solve of the range (with a margin for the blend) with the foot marked."""
+        """A re-solve of the range (with a margin for the blend) with the foot marked; a motion
+        not retargeted from a video has no keypoint track to re-solve from: a planted foot
+        is put on the floor by the plant op instead."""
         self.view.authorize("mending a motion")
         first, last = self._range()
         v = self.view
+        if state == "planted" and v.motion.meta.get("source") != "retarget":
+            self._start({"op": "plant", "foot": str(self.foot.value)})
+            return
         pad = max(1, int(round(BLEND_S * v.motion.fps))) + 1
         self._start({"op": "resolve", "first": max(0, first - pad),
                      "last": min(v.motion.num_frames - 1, last + pad),
