@@ -64,11 +64,31 @@ TASKS = {
 }
 
 
-def g1_throw_skill(csv: str, retime: list[float] | None = None):
+FEET = {"l": "left", "r": "right", "b": "both"}
+
+
+def plant_spec(text: str) -> str:
+    """``left:60-102`` (a foot and a frame range) as the compact ``l60-102`` of file names."""
+    try:
+        foot, frames = text.split(":")
+        first, last = (int(x) for x in frames.split("-"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--plant takes FOOT:FIRST-LAST (left:60-102), got "
+                                         f"{text!r}") from exc
+    if foot not in FEET.values() or not 0 <= first <= last:
+        raise argparse.ArgumentTypeError(f"--plant: a foot left, right or both and frames "
+                                         f"0 <= FIRST <= LAST, got {text!r}")
+    return f"{foot[0]}{first}-{last}"
+
+
+def g1_throw_skill(csv: str, retime: list[float] | None = None,
+                   plant: list[str] | None = None):
     """The shared G1 recording of a throw, imported as a coach imports it (``g1_csv``), the
     right hand marked at the release (its fastest frame), a window of 0.1 s either side.
     ``retime`` (first, last, factor): those frames played ``factor`` times as slowly first,
-    as a coach does with *Retime range* (``skills.mend.retime``)."""
+    as a coach does with *Retime range* (``skills.mend.retime``); then ``plant`` (compact
+    ``plant_spec`` strings): a foot put on the floor on a frame range, as *Mark planted*
+    does (``skills.mend.plant``)."""
     import numpy as np
 
     from skills.importers import import_motion_file
@@ -82,6 +102,11 @@ def g1_throw_skill(csv: str, retime: list[float] | None = None):
         from skills.mend import retime as retime_range
 
         motion = retime_range(motion, robot, int(retime[0]), int(retime[1]), float(retime[2]))
+    for spec in plant or []:
+        from skills.mend import plant as plant_range
+
+        first, last = (int(x) for x in spec[1:].split("-"))
+        motion = plant_range(motion, robot, first, last, FEET[spec[0]])
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     hand = site_positions(robot, q, [robot.interaction_links["right_hand"]])[:, 0]
@@ -158,9 +183,11 @@ def ballplay_skill(clip: str, success: str):
     return robot, skill, motion
 
 
-def task_library(task: dict[str, Any], retime: list[float] | None = None):
+def task_library(task: dict[str, Any], retime: list[float] | None = None,
+                 plant: list[str] | None = None):
     """(robot, skills, motions) of a ``TASKS`` entry: one skill, or several bundled examples
-    trained as one policy (``examples``); ``retime`` for the G1 throw (``g1_throw_skill``)."""
+    trained as one policy (``examples``); ``retime`` and ``plant`` for the G1 throw
+    (``g1_throw_skill``)."""
     from skills.examples.library import get_example
     from skills.robots import get_robot
 
@@ -169,7 +196,7 @@ def task_library(task: dict[str, Any], retime: list[float] | None = None):
     elif "video" in task:
         robot, skill, motion = video_skill(task["video"])
     elif "g1_csv" in task:
-        robot, skill, motion = g1_throw_skill(task["g1_csv"], retime)
+        robot, skill, motion = g1_throw_skill(task["g1_csv"], retime, plant)
     else:
         exs = [get_example(name) for name in task.get("examples", [task.get("example")])]
         motions = [ex.motion() for ex in exs]
@@ -215,7 +242,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
     "torque_feedforward": ("tff", False), "retime": ("rt", None),
-    "target_feedforward": ("tgt", False),
+    "target_feedforward": ("tgt", False), "plant": ("pl", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -445,6 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar=("FIRST", "LAST", "FACTOR"),
                    help="G1 throw: play frames FIRST..LAST FACTOR times as slowly before "
                         "marking the release (skills.mend.retime; e.g. 108 122 2.5)")
+    p.add_argument("--plant", type=plant_spec, action="append", default=None,
+                   metavar="FOOT:FIRST-LAST",
+                   help="G1 throw: put a foot flat on the floor on those frames (after any "
+                        "--retime) as Mark planted does (skills.mend.plant; repeatable, e.g. "
+                        "right:0-29 left:60-102)")
     p.add_argument("--tag", default="", help="an extra suffix of the output file names")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     return p
@@ -488,9 +520,9 @@ def main(argv: list[str] | None = None) -> int:
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
-    if args.retime is not None and "g1_csv" not in task:
-        raise SystemExit("--retime applies to the G1 throw tasks only")
-    robot, skills, motions = task_library(task, args.retime)
+    if (args.retime is not None or args.plant) and "g1_csv" not in task:
+        raise SystemExit("--retime and --plant apply to the G1 throw tasks only")
+    robot, skills, motions = task_library(task, args.retime, args.plant)
     skill = skills[0]  # the first skill: the object, the plot's title
     for sk, mo in zip(skills, motions, strict=True):
         if args.reward_window is not None:

@@ -40,8 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_learning import TASKS, git_commit, task_library  # noqa: E402
-from bench_tracking import add_retime_and_out  # noqa: E402
+from bench_learning import TASKS, git_commit  # noqa: E402
+from bench_tracking import add_retime_and_out, mend_tag, mended_library  # noqa: E402
 
 IK_STEPS = 40
 POSTURE_COST = 1e-2
@@ -147,7 +147,7 @@ def reach(task_name: str, args: argparse.Namespace) -> list[dict[str, Any]]:
     from skills.evaluate import EvalConfig, _start_step, run_targets
 
     task = TASKS[task_name]
-    robot, skills, motions = task_library(task, args.retime if "g1_csv" in task else None)
+    robot, skills, motions = mended_library(task, args)
     skill, motion = skills[0], motions[0]
     ev = EvalConfig(episodes=args.episodes)
     rng = np.random.default_rng(ev.seed)
@@ -230,11 +230,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for name in args.tasks for r in reach(name, args)]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = ("-tff" if args.torque_feedforward else "") + (
-        "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else "")
+    tag = ("-tff" if args.torque_feedforward else "") + mend_tag(args)
     path = out / f"reach-{commit}{'-dirty' if dirty else ''}{tag}.json"
     path.write_text(json.dumps({"commit": commit, "dirty": dirty, "tasks": args.tasks,
                                 "episodes": args.episodes, "retime": args.retime,
+                                "plant": args.plant,
                                 "torque_feedforward": args.torque_feedforward,
                                 "rows": rows}, indent=1))
     print(f"result: {path}")

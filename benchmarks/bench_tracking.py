@@ -33,18 +33,35 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_learning import TASKS, git_commit, task_library  # noqa: E402
+from bench_learning import TASKS, git_commit, plant_spec, task_library  # noqa: E402
 
 DEFAULT_TASKS = ("forehand", "backhand", "kick", "pickup", "g1-throw", "g1-throw-floating")
 
 
 def add_retime_and_out(p: argparse.ArgumentParser) -> None:
-    """The G1 throw's ``--retime`` and the ``--out`` folder, as the servo benchmarks take
-    them."""
+    """The G1 throw's ``--retime`` and ``--plant`` and the ``--out`` folder, as the servo
+    benchmarks take them."""
     p.add_argument("--retime", type=float, nargs=3, default=None,
                    metavar=("FIRST", "LAST", "FACTOR"),
                    help="the G1 throw with frames FIRST..LAST played FACTOR times as slowly")
+    p.add_argument("--plant", type=plant_spec, action="append", default=None,
+                   metavar="FOOT:FIRST-LAST",
+                   help="the G1 throw with a foot put on the floor on those frames (after "
+                        "--retime; skills.mend.plant; repeatable)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+
+
+def mended_library(task: dict[str, Any], args: argparse.Namespace):
+    """``task_library`` with the G1 throw's ``--retime`` and ``--plant`` (ignored elsewhere)."""
+    if "g1_csv" not in task:
+        return task_library(task)
+    return task_library(task, args.retime, args.plant)
+
+
+def mend_tag(args: argparse.Namespace) -> str:
+    """The result file's suffix for ``--retime`` / ``--plant``."""
+    rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""
+    return rt + ("-pl" + "x".join(args.plant) if args.plant else "")
 
 
 def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: bool,
@@ -73,12 +90,16 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
         one = lambda v: np.asarray(v, dtype=np.float64)[None]  # noqa: E731
         targets = GoalTargets(position=one(nom.position), direction=one(nom.direction),
                               axis=one(nom.axis), time_offset=np.zeros(1))
-        aimed = run_targets(env, zero, 0, targets, lead_s)[0]
-        whole = run_targets(env, zero, 0, targets, 1e6)[0]  # from frame 0
+        aimed = run_targets(env, zero, 0, targets, lead_s, record=True)[0]
+        whole = run_targets(env, zero, 0, targets, 1e6, record=True)[0]  # from frame 0
+        step_dt = env.step_dt
     finally:
         env.close()
     return {"closest_m": aimed["min_dist_m"], "contact_error_m": aimed["contact_error_m"],
             "fallen": aimed["fallen"], "fallen_from_start": whole["fallen"],
+            # how long the episodes lasted (s): the fall's time where they fell
+            "aimed_s": len(aimed.get("frames", [])) * step_dt,
+            "from_start_s": len(whole.get("frames", [])) * step_dt,
             "motion_s": motion.num_frames / float(motion.fps)}
 
 
@@ -139,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in args.tasks:
         task = TASKS[name]
-        robot, skills, motions = task_library(task, args.retime if "g1_csv" in task else None)
+        robot, skills, motions = mended_library(task, args)
         settings = [(False, False), (True, False), (True, True)]
         for ff, torque in settings:
             t0 = time.perf_counter()
@@ -153,17 +174,17 @@ def main(argv: list[str] | None = None) -> int:
             lead = "lead+torque" if torque else ("lead" if ff else "none")
             print(f"{name:18s} {lead:11s} closest {cm(r['closest_m']):>5} cm  "
                   f"at contact {cm(r['contact_error_m']):>5} cm  fell {r['fallen']!s:5}  "
-                  f"fell from frame 0 {r['fallen_from_start']!s:5}  needed residual p95 "
+                  f"fell from frame 0 {r['fallen_from_start']!s:5} (after "
+                  f"{r['from_start_s']:.2f} s)  needed residual p95 "
                   f"{r['needed_residual_p95_rad']:.3f} rad "
                   f"({r['needed_residual_p95_rad'] / args.residual_scale:.2f} units)  torque "
                   f"up to {r['torque_over_effort_max']:.2f}x the effort limit "
                   f"({r['frames_over_effort']} frames over)", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""
-    path = out / f"tracking-{commit}{'-dirty' if dirty else ''}{rt}.json"
+    path = out / f"tracking-{commit}{'-dirty' if dirty else ''}{mend_tag(args)}.json"
     path.write_text(json.dumps({"commit": commit, "dirty": dirty, "lead_s": args.lead,
-                                "retime": args.retime,
+                                "retime": args.retime, "plant": args.plant,
                                 "residual_scale": args.residual_scale, "rows": rows},
                                indent=1))
     print(f"result: {path}")
