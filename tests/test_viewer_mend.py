@@ -45,6 +45,17 @@ def _motions(env) -> list[tuple]:  # noqa: F811
         con.close()
 
 
+def _mend_on_2_8(tab: RawTab, button: str, result: str, values: dict) -> None:
+    """Frames 2-8 (and ``values``) set, ``button`` clicked, the mended motion's report shown."""
+    for label, value in {"Mend first frame": 2, "Mend last frame": 8, **values}.items():
+        tab.set_value(label, value)
+    time.sleep(0.3)
+    seen = len(tab.notifications())
+    tab.click(button)
+    tab.wait_notification("Motion mended", 60, after=seen)
+    tab.wait_markdown(result, 30)
+
+
 def test_trim_through_the_mend_folder(env):  # noqa: F811
     motion = swing_motion()
     motion.meta = {**motion.meta, "plausibility": NO}
@@ -92,28 +103,16 @@ def test_trim_through_the_mend_folder(env):  # noqa: F811
         assert len(_motions(env)) == 2, note
 
         # the range played twice as slowly: a longer motion, opened
-        tab.set_value("Mend first frame", 2)
-        tab.set_value("Mend last frame", 8)
-        tab.set_value("Retime factor", 2.0)
-        time.sleep(0.3)
-        seen = len(tab.notifications())
-        tab.click("Retime range")
-        tab.wait_notification("Motion mended", 60, after=seen)
-        tab.wait_markdown(r"\(retimed 2-8\)\*\* \(from #2\)", 30)
+        _mend_on_2_8(tab, "Retime range", r"\(retimed 2-8\)\*\* \(from #2\)",
+                     {"Retime factor": 2.0})
         rows = _motions(env)
         assert rows[-1][1] == "swing (trimmed 10-20) (retimed 2-8)" and rows[-1][2] > 11, rows
         assert json.loads(rows[-1][3])["edits"][-1] == {"op": "retime", "first": 2, "last": 8,
                                                         "factor": 2.0}
 
         # a motion without a keypoint track: Mark planted puts the foot on the floor
-        tab.set_value("Mend foot", "left")
-        tab.set_value("Mend first frame", 2)
-        tab.set_value("Mend last frame", 8)
-        time.sleep(0.3)
-        seen = len(tab.notifications())
-        tab.click("Mark planted")
-        tab.wait_notification("Motion mended", 60, after=seen)
-        tab.wait_markdown(r"\(planted left 2-8\)\*\* \(from #3\)", 30)
+        _mend_on_2_8(tab, "Mark planted", r"\(planted left 2-8\)\*\* \(from #3\)",
+                     {"Mend foot": "left"})
         rows = _motions(env)
         assert json.loads(rows[-1][3])["edits"][-1] == {"op": "plant", "first": 2, "last": 8,
                                                         "foot": "left"}, rows[-1]
