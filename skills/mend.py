@@ -34,6 +34,7 @@ from skills.kinematics import (
     robot_model,
 )
 from skills.motion import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, Motion, MotionError
+from skills.plain import plain
 from skills.retarget import RetargetConfig, solve, trajectory_report
 from skills.robots.base import Robot
 
@@ -552,18 +553,6 @@ def retimed_frame(motion: Motion, first: int, last: int, factor: float, frame: i
     return int(np.argmin(np.abs(s - frame)))
 
 
-def plausibility_summary(robot: Robot, motion: Motion) -> dict[str, Any]:
-    """The plausibility check's verdict and figures (its config left out); a motion it
-    cannot judge gets the verdict ``unknown`` with the reason."""
-    from skills.plausibility import check_motion
-
-    try:
-        result = check_motion(robot, motion)
-    except (ValueError, RuntimeError) as exc:
-        return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
-    return {k: v for k, v in result.items() if k != "config"}
-
-
 def report(robot: Robot, motion: Motion, track: KeypointTrack | None = None,
            plausibility: bool = True) -> dict[str, Any]:
     """The retargeting figures the robot motion shows (with the keypoint error and the
@@ -581,22 +570,10 @@ def report(robot: Robot, motion: Motion, track: KeypointTrack | None = None,
     except KeypointError:  # a track without usable hips: what the robot motion alone shows
         out = trajectory_report(robot, qpos)
     if plausibility:
-        out["plausibility"] = plausibility_summary(robot, motion)
+        from skills.plausibility import summary
+
+        out["plausibility"] = summary(robot, motion)
     return out
-
-
-def plain(value: Any) -> Any:
-    """``value`` as plain JSON types (numpy scalars and arrays become numbers and lists), so
-    that reports can go into a motion's meta and a database row."""
-    if isinstance(value, dict):
-        return {str(k): plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def usable_track(motion: Motion, track: KeypointTrack | None) -> KeypointTrack | None:

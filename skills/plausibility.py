@@ -42,6 +42,7 @@ from scipy.optimize import nnls
 from skills.contacts import runs
 from skills.kinematics import qpos_trajectory
 from skills.motion import Motion, MotionError
+from skills.plain import plain
 from skills.retarget import soles_by_site
 from skills.robots.base import Robot
 from skills.robots.scene import FLOOR_GEOM, add_pd_servos, build_scene_spec
@@ -74,6 +75,10 @@ class PlausibilityConfig:
     com_min_s: float = 0.3  # ... for this long (walking passes the COM between the feet)
     foot_half_width_m: float = FOOT_HALF_WIDTH_M  # the support polygon: soles this wide
     friction: float = 0.8  # the feet's friction pyramid for the external-force figure
+    hover_max_m: float = 0.04  # a sole above the floor by contact_height_m to this ...
+    hover_min_s: float = 0.3  # ... this long while another foot stands: hovering (a hint)
+    hover_speed_mps: float = 0.2  # ... moving slower than this on average over hover_min_s
+    # (not a step skimming the floor)
     # the servos also lead by the stance torques / kp (the training env's torque_feedforward
     # on a floating base): a soft knee under the body's weight holds where a policy trained
     # with that lead would hold it, and the root's help is what the floor cannot give
@@ -104,8 +109,9 @@ def ranges_text(rs: list[tuple[int, int]]) -> str:
 
 def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
                       cfg: PlausibilityConfig) -> dict[str, np.ndarray]:
-    """Per frame of the reference: feet on the floor [T, F], foot speeds [T, F] (m/s),
-    centre of mass outside the support polygon (m, NaN with no foot down)."""
+    """Per frame of the reference: feet on the floor [T, F], their soles' height [T, F] (m),
+    their horizontal speed [T, F] (m/s) and that of the standing ones (``slip``), centre of
+    mass outside the support polygon (m, NaN with no foot down)."""
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     data = mujoco.MjData(model)
@@ -113,6 +119,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     floor = model.geom(FLOOR_GEOM).id
     T, F = len(q), len(robot.foot_sites)
     down = np.zeros((T, F), bool)
+    height = np.zeros((T, F))
     xy = np.zeros((T, F, 2))
     com_out = np.full(T, np.nan)
     root = model.body(robot.root_body).id
@@ -126,6 +133,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
             low = min((mujoco.mj_geomDistance(model, data, g, floor, 1.0, None)
                        for g in feet[s]), default=1.0)
             down[t, i] = low < cfg.contact_height_m
+            height[t, i] = low
             xy[t, i] = data.site_xpos[model.site(s).id][:2]
             if down[t, i]:
                 corners.append(footprint(data, model, s, cfg.foot_half_width_m))
@@ -134,6 +142,8 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
     speed = np.zeros((T, F))
     if T > 1:
         speed[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=-1) * motion.fps
+    moving = speed.copy()
+    if T > 1:
         # a standing foot: on the floor for ``stand_frames`` frames in a row (a swinging foot
         # that skims the floor as it lands or lifts off is not standing on it)
         n = max(2, cfg.stand_frames)
@@ -143,7 +153,7 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
                 if b - a + 1 >= n:
                     standing[a + 1:b + 1] = True
             speed[:, i] *= standing
-    return {"down": down, "slip": speed, "com_out": com_out}
+    return {"down": down, "height": height, "speed": moving, "slip": speed, "com_out": com_out}
 
 
 def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
@@ -421,6 +431,59 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig,
     return force, torque, mass
 
 
+def hover_hints(robot: Robot, ref: dict[str, np.ndarray], fps: float,
+                cfg: PlausibilityConfig) -> list[str]:
+    """Sentences naming the frames on which a sole hovers just above the floor (from
+    ``contact_height_m`` to ``hover_max_m``), nearly still (``hover_speed_mps``), for
+    ``hover_min_s`` or more while another foot stands (``reference_figures``' ``down``,
+    ``height``, ``speed``): a recording whose root is a centimetre high, or a foot the
+    retargeting lifted.
+    Not a reason against the motion (a foot may really be held up), but the stance torques
+    then put all the weight on the other leg: if it stands there, Mend's *Mark planted*
+    puts it down."""
+    out = []
+    down, height = ref["down"], ref["height"]
+    n = max(1, int(round(cfg.hover_min_s * fps)))
+    for i, site in enumerate(robot.foot_sites):
+        others = np.delete(down, i, axis=1).any(axis=1)
+        still = _smooth(ref["speed"][:, i], n) < cfg.hover_speed_mps  # over hover_min_s
+        hover = (height[:, i] >= cfg.contact_height_m) & (height[:, i] < cfg.hover_max_m)
+        # a run of frames near the floor and nearly still, touching it now and then: one
+        # stand to plant, if it hovers on hover_min_s of them while the other foot stands
+        near = (height[:, i] < cfg.hover_max_m) & still & (others | down[:, i])
+        rs = []
+        for a, b in runs(near):
+            up = np.flatnonzero(hover[a:b + 1] & others[a:b + 1])
+            if len(up) >= n:  # from the first frame it hovers on to the last
+                rs.append((a + int(up[0]), a + int(up[-1])))
+        if rs:
+            h = np.concatenate([height[a:b + 1, i][hover[a:b + 1]] for a, b in rs])
+            out.append(f"the {site.replace('_', ' ')} hovers {100 * h.min():.1f}-"
+                       f"{100 * h.max():.1f} cm above the floor on frames {ranges_text(rs)} "
+                       "while the other foot carries the body: if it stands there, put it "
+                       "down (Mend: Mark planted)")
+    return out
+
+
+MAX_CHECK_S = 120.0  # longer motions are not checked where they are stored (trim them first)
+
+
+def summary(robot: Robot, motion: Motion) -> dict[str, Any]:
+    """The check as stored with a motion (``meta["plausibility"]``, its report's
+    ``plausibility``): the verdict, reasons, hints and figures, its config left out, as plain
+    JSON. A motion it cannot judge gets the verdict ``unknown`` and the reason, never an
+    error: the check is advice, the motion is kept."""
+    if motion.duration_s > MAX_CHECK_S:
+        return {"verdict": "unknown", "reasons": [
+            f"not checked: {motion.duration_s:.0f} s is longer than the {MAX_CHECK_S:.0f} s "
+            "the check runs on where a motion is stored (trim it)"], "frames_failing": []}
+    try:
+        result = check_motion(robot, motion)
+    except Exception as exc:  # noqa: BLE001  advice on any motion, never a failed import
+        return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
+    return plain({k: v for k, v in result.items() if k != "config"})
+
+
 def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None = None
                  ) -> dict[str, Any]:
     """The plausibility verdict of ``motion`` on ``robot`` (see the module doc)."""
@@ -499,6 +562,7 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
     if air and hard:
         reasons.append(f"no foot touches the floor on frames {ranges_text(air)}")
     merged: list[list[int]] = []
+    hints = hover_hints(robot, ref, fps, cfg)
     for a, b in sorted(failing):
         if merged and a <= merged[-1][1] + 1:
             merged[-1][1] = max(merged[-1][1], b)
@@ -508,6 +572,7 @@ def check_motion(robot: Robot, motion: Motion, config: PlausibilityConfig | None
         "verdict": verdict,
         "reasons": reasons,
         "frames_failing": merged,
+        "hints": hints,
         "root_help_max": peak,
         "root_help_mean": float(help_.mean()),
         "root_help_p95": float(np.percentile(help_, 95)),

@@ -92,6 +92,11 @@ def test_g1_csv_import(server: StudioServer) -> None:
         assert demo["robot"] == "g1" and demo["frame_count"] == 175
         m = c.get(f"motions/{demo['motion_id']}").json()
         assert m["robot"] == "g1" and m["fps"] == 30.0
+        # checked for a floating base as a video's motion is, stored with the motion
+        check = m["meta"]["plausibility"]
+        assert check["verdict"] == "no" and check["frames_failing"], check
+        assert any("hovers" in h and "Mark planted" in h for h in check["hints"]), check
+        assert m["report"]["plausibility"]["verdict"] == "no"
         robots = c.get("robots").json()["items"]
         assert {"humanoid", "g1"} <= {x["name"] for x in robots}
 

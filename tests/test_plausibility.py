@@ -4,6 +4,7 @@ a retargeted video motion gets a verdict within the time budget."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -93,6 +94,38 @@ def test_the_servos_led_by_the_stance_torques_need_less_help(forehand):
         assert led["root_help_max"] < plain["root_help_max"] - 0.05
         # the motion's own physics does not depend on the servos
         assert led["external_force_max"] == plain["external_force_max"]
+
+
+def test_hovering_feet_of_a_recording_are_hinted_and_planting_them_helps():
+    """The shared G1 throw (a real recording, imported as a coach imports it) keeps a sole
+    1-3 cm above the floor for seconds while the other foot carries the body: the check says
+    where, as a hint that names Mark planted, and not as a reason (a foot may be held up).
+    Planting those frames (skills.mend.plant) leaves no hint and brings the centre of mass
+    back over the feet on most frames the recording has it outside them."""
+    from skills import mend
+    from skills.importers import import_motion_file
+    from skills.robots import list_robots
+    from tests.helpers import require_or_skip, shared_file
+
+    g1 = next(r for r in list_robots() if r["name"] == "g1")
+    require_or_skip(g1["available"], f"G1 MJCF unavailable: {g1['reason']}")
+    robot = get_robot("g1")
+    motion = import_motion_file(shared_file("g1/throw_g1_30fps.csv"), "g1_csv", "g1",
+                                30.0).motion
+    r = check_motion(robot, motion)
+    hints = {h.split()[1]: h for h in r["hints"]}
+    assert set(hints) == {"left", "right"}, r["hints"]
+    assert "Mark planted" in hints["left"] and not any("hovers" in s for s in r["reasons"])
+    # the right sole 1.0-1.3 cm up over its first second; the left while it stands forward
+    assert "frames 12-25" in hints["right"], hints["right"]
+    planted = motion
+    for foot, text in hints.items():
+        for a, b in re.findall(r"(\d+)-(\d+)", text.split("on frames")[1].split("while")[0]):
+            planted = mend.plant(planted, robot, int(a), int(b), foot)
+    after = check_motion(robot, planted)
+    assert after["hints"] == [], after["hints"]
+    assert after["com_outside_frames"] < 0.6 * r["com_outside_frames"], (after, r)
+    assert after["root_help_max"] < r["root_help_max"]
 
 
 def test_refusals(forehand):

@@ -150,3 +150,28 @@ def test_a_trimmed_motion_scrubs_the_track_frames_it_was_cut_from():
     assert view.track_frame(view.motion.num_frames - 1) == 59
     inside = [view.track_frame(t) for t in range(28, 34)]
     assert len(set(inside)) < len(inside)  # two motion frames per track frame in the middle
+
+
+def test_mark_planted_on_a_video_motion_re_solves_it(env):  # noqa: F811
+    """A motion reconstructed from a video is re-solved from its keypoint track when a foot is
+    marked planted (the plant op is for motions without one): without the track in the store
+    the service says so, and nothing is stored."""
+    motion = swing_motion()
+    motion.meta = {**motion.meta, "source": "video"}
+    motion_id = add_motion(env, motion, "filmed")
+    env.studio.refresh()
+    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
+                 env.base)
+    try:
+        tab.show()
+        tab.set_value("Motion", f"#{motion_id} filmed (humanoid)")
+        time.sleep(0.3)
+        tab.click("Open motion")
+        tab.wait_markdown(rf"\*\*Motion:\*\* #{motion_id} filmed", 30)
+        n = len(_motions(env))
+        seen = len(tab.notifications())
+        tab.click("Mark planted")
+        note = tab.wait_notification("no keypoint track", 30, after=seen)
+        assert len(_motions(env)) == n, note
+    finally:
+        tab.close()

@@ -27,6 +27,11 @@ def test_verdict_text_and_failing_frames():
     assert "(failing frames: 10-20)" in text
     assert verdict_text({"verdict": "yes", "reasons": [], "frames_failing": []}) == (
         "Trackable with a floating base: **yes**.")
+    hinted = verdict_text({"verdict": "yes", "reasons": [], "frames_failing": [],
+                           "hints": ["the left foot hovers 1.0-2.0 cm above the floor on "
+                                     "frames 3-30"]})
+    assert hinted == ("Trackable with a floating base: **yes**. *Hint:* the left foot hovers "
+                      "1.0-2.0 cm above the floor on frames 3-30.")
     assert fails_at(NO, 10) and fails_at(NO, 20) and not fails_at(NO, 21)
     assert not fails_at(None, 10)
 

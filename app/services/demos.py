@@ -66,7 +66,7 @@ def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None,
             if not robot:
                 raise Unprocessable(f"format {fmt} needs the form field 'robot'")
             res = import_motion_file(path, fmt, robot, fps)
-            return ImportedMotion(res.motion, dict(res.report or {}))
+            return checked(ImportedMotion(res.motion, dict(res.report or {})))
         if fmt != "npz":
             raise Unprocessable(f"format {fmt} needs skills.importers, not in this build")
         motion = MotionData.load(path)
@@ -75,7 +75,24 @@ def import_motion(path: Path, fmt: str, robot: str | None, fps: float | None,
                             ) from exc
     if robot and motion.robot != robot:
         raise Unprocessable(f"the motion is for robot {motion.robot!r}, not {robot!r}")
-    return ImportedMotion(motion, {})
+    return checked(ImportedMotion(motion, {}))
+
+
+def checked(imported: ImportedMotion) -> ImportedMotion:
+    """The floating-base plausibility check (``skills.plausibility.summary``) of an imported
+    motion in its meta and its report, as the reconstruct job stores it for a video: a
+    recording or a mocap clip may be no more trackable than a video's motion."""
+    try:
+        from skills.plausibility import summary
+        from skills.robots import get_robot
+
+        robot = get_robot(imported.motion.robot)
+    except (ImportError, ValueError, KeyError):  # a build or robot the check cannot run on
+        return imported
+    verdict = summary(robot, imported.motion)
+    imported.motion.meta = {**(imported.motion.meta or {}), "plausibility": verdict}
+    imported.report = {**imported.report, "plausibility": verdict}
+    return imported
 
 
 def probe_and_cache_frames(path: Path, frames_root: Path, max_video_s: float,

@@ -1,9 +1,10 @@
 """The floating-base plausibility verdict of a motion, as the studio shows it.
 
-The reconstruct job stores the check (skills/plausibility.py) in the motion's
-``meta["plausibility"]``: a verdict (yes / doubtful / no / unknown), the reasons as sentences
-and the failing frame ranges. Scrub and Mark show it, the failing frames are marked while
-scrubbing, and Train warns before a floating-base job is launched on a motion marked "no".
+The reconstruct job, an import and each mend store the check (skills/plausibility.py) in the
+motion's ``meta["plausibility"]``: a verdict (yes / doubtful / no / unknown), the reasons as
+sentences, the failing frame ranges and hints. Scrub and Mark show it, the failing frames are
+marked while scrubbing, and Train warns before a floating-base job is launched on a motion
+marked "no".
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ def plausibility_of(meta: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def verdict_text(p: dict[str, Any] | None) -> str:
-    """One markdown paragraph: the verdict, why, and which frames fail."""
+    """One markdown paragraph: the verdict, why, which frames fail, and the check's hints (a
+    foot hovering just above the floor: Mark planted)."""
     if p is None:
         return ""
     word = VERDICT_WORDS.get(p["verdict"], p["verdict"])
@@ -33,7 +35,11 @@ def verdict_text(p: dict[str, Any] | None) -> str:
     ranges = failing_ranges(p)
     if ranges:
         text += f" (failing frames: {ranges_text(ranges)})"
-    return text + "."
+    text += "."
+    hints = [str(h) for h in p.get("hints") or []]
+    if hints:
+        text += " *Hint:* " + "; ".join(hints) + "."
+    return text
 
 
 def failing_ranges(p: dict[str, Any] | None) -> list[tuple[int, int]]:

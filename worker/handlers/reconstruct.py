@@ -100,7 +100,9 @@ def run(ctx) -> dict:
         balance = bool(cfg.get("balance", True))
         rt = retarget(track, robot, RetargetConfig(balance=balance), progress=retarget_progress)
         ctx.progress(POSE_SHARE + RETARGET_SHARE, "checking physical plausibility")
-        plausibility = _plausibility(robot, rt.motion)
+        from skills.plausibility import summary
+
+        plausibility = summary(robot, rt.motion)
     except _Stopped:
         return {"cancelled": True}
     except (PoseError, VideoError, RobotError, MotionError, ValueError) as exc:
@@ -125,15 +127,6 @@ def run(ctx) -> dict:
             "retarget": report}
 
 
-def _plausibility(robot, motion) -> dict:
-    """The check's summary (its config left out); a motion it cannot judge says why."""
-    from skills.plausibility import check_motion
-
-    try:
-        result = check_motion(robot, motion)
-    except (ValueError, RuntimeError) as exc:  # advisory: the motion is kept, the reason said
-        return {"verdict": "unknown", "reasons": [f"not checked: {exc}"], "frames_failing": []}
-    return _jsonable({k: v for k, v in result.items() if k != "config"})
 
 
 def _multiview(ctx, views: list[dict], pose_cfg, progress):

@@ -136,12 +136,13 @@ class MendSection:
 
     def _start_marked(self, state: str) -> None:
         """A re-solve of the range (with a margin for the blend) with the foot marked; a motion
-        not retargeted from a video has no keypoint track to re-solve from: a planted foot
-        is put on the floor by the plant op instead."""
+        not reconstructed from a video (the reconstruct job's ``meta["source"]``, kept by
+        mends) has no keypoint track to re-solve from: a planted foot is put on the floor by
+        the plant op instead."""
         self.view.authorize("mending a motion")
         first, last = self._range()
         v = self.view
-        if state == "planted" and v.motion.meta.get("source") != "retarget":
+        if state == "planted" and v.motion.meta.get("source") != "video":
             self._start({"op": "plant", "foot": str(self.foot.value)})
             return
         pad = max(1, int(round(BLEND_S * v.motion.fps))) + 1
