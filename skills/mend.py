@@ -298,14 +298,39 @@ def _flat(yaw: float, rest: np.ndarray) -> np.ndarray:
     return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ rest
 
 
+def _site_poses(model: mujoco.MjModel, q: np.ndarray, sites: list[str]) -> np.ndarray:
+    """[T, S, 4, 4] each site's world pose per qpos row."""
+    data = mujoco.MjData(model)
+    out = np.zeros((len(q), len(sites), 4, 4))
+    ids = [model.site(s).id for s in sites]
+    for t, qt in enumerate(q):
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(model, data)
+        for i, sid in enumerate(ids):
+            out[t, i, :3, :3] = data.site_xmat[sid].reshape(3, 3)
+            out[t, i, :3, 3] = data.site_xpos[sid]
+    return out
+
+
+def _fade(lo: int, hi: int, first: int, last: int, pad: int) -> np.ndarray:
+    """[hi-lo+1] weights of frames lo..hi: 1 on first..last, a raised cosine down to 0 over
+    ``pad`` frames either side."""
+    i = np.arange(lo, hi + 1)
+    x = np.clip(np.minimum((i - (first - pad - 1)) / (pad + 1), (last + pad + 1 - i) / (pad + 1)),
+                0.0, 1.0)
+    w = 0.5 - 0.5 * np.cos(np.pi * x)
+    w[(i >= first) & (i <= last)] = 1.0
+    return w
+
+
 def plant(motion: Motion, robot: Robot, first: int, last: int, foot: str) -> Motion:
     """``foot`` (left, right, both) put flat on the floor on ``first..last`` and held there:
     where its site stands on average over the range, with its mean heading, the sole at
-    the floor's height; the legs re-solved by IK around the motion's pose (the root keeps
-    its path, the other foot its pose), faded in and out over ``PLANT_BLEND_S`` either side. Mark
-    planted for a motion without a keypoint track (a recording, a keyframed clip): a foot
-    that hovers a centimetre above the floor for seconds leaves a floating-base policy to
-    balance on the other leg."""
+    the floor's height; the legs re-solved by IK around the motion's pose (the other foot
+    keeps its pose, the pelvis its path where the legs reach), faded in and out over
+    ``PLANT_BLEND_S`` either side. Mark planted for a motion without a keypoint track (a
+    recording, a keyframed clip): a foot that hovers a centimetre above the floor for
+    seconds leaves a floating-base policy to balance on the other leg."""
     from skills.retarget import floor_model, lowest_point, soles_by_site
 
     check_range(motion, first, last)
@@ -315,7 +340,6 @@ def plant(motion: Motion, robot: Robot, first: int, last: int, foot: str) -> Mot
     if not sites:
         raise MendError("foot", f"robot {robot.name!r} has no {foot} foot")
     model = floor_model(robot)
-    data = mujoco.MjData(model)
     soles = soles_by_site(model, robot)
     if any(not soles[s] for s in sites):
         raise MendError("foot", f"robot {robot.name!r} has no sole geometry on its {foot} foot")
@@ -324,29 +348,20 @@ def plant(motion: Motion, robot: Robot, first: int, last: int, foot: str) -> Mot
     q_old = qpos_trajectory(robot, np.asarray(motion.root_pos, np.float64),
                             np.asarray(motion.root_quat, np.float64),
                             np.asarray(motion.joint_pos, np.float64))
+    # standing flat at the default pose: each site's orientation, its height over its sole
     rest_q = model.qpos0.copy()
     rest_q[2] = robot.default_root_height
     rest_q[jq] = robot.default_joint_pos
+    data = mujoco.MjData(model)
     data.qpos[:] = rest_q
     mujoco.mj_kinematics(model, data)
     rest = {s: data.site_xmat[model.site(s).id].reshape(3, 3).copy() for s in robot.foot_sites}
     height = {s: float(data.site_xpos[model.site(s).id][2]) - lowest_point(model, data, soles[s])
               for s in sites}
-    pose = np.zeros((T, len(robot.foot_sites), 4, 4))  # each foot site's pose per frame
-    for t in range(T):
-        data.qpos[:] = q_old[t]
-        mujoco.mj_kinematics(model, data)
-        for i, s in enumerate(robot.foot_sites):
-            sid = model.site(s).id
-            pose[t, i, :3, :3] = data.site_xmat[sid].reshape(3, 3)
-            pose[t, i, :3, 3] = data.site_xpos[sid]
+    pose = _site_poses(model, q_old, list(robot.foot_sites))
     pad = max(1, int(round(PLANT_BLEND_S * fps)))
     lo, hi = max(0, first - pad), min(T - 1, last + pad)
-    i = np.arange(lo, hi + 1)
-    w = np.clip(np.minimum((i - (first - pad - 1)) / (pad + 1), (last + pad + 1 - i) / (pad + 1)),
-                0.0, 1.0)
-    w = 0.5 - 0.5 * np.cos(np.pi * w)
-    w[(i >= first) & (i <= last)] = 1.0
+    w = _fade(lo, hi, first, last, pad)
     held: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for s in sites:
         k = robot.foot_sites.index(s)
