@@ -45,6 +45,18 @@ def _motions(env) -> list[tuple]:  # noqa: F811
         con.close()
 
 
+def _opened(env, motion_id: int, name: str) -> RawTab:  # noqa: F811
+    """A signed-in studio tab with the humanoid motion ``#motion_id name`` opened."""
+    env.studio.refresh()
+    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
+                 env.base)
+    tab.show()
+    tab.set_value("Motion", f"#{motion_id} {name} (humanoid)")
+    time.sleep(0.3)
+    tab.click("Open motion")
+    return tab
+
+
 def _mend_on_2_8(tab: RawTab, button: str, result: str, values: dict) -> None:
     """Frames 2-8 (and ``values``) set, ``button`` clicked, the mended motion's report shown."""
     for label, value in {"Mend first frame": 2, "Mend last frame": 8, **values}.items():
@@ -60,14 +72,8 @@ def test_trim_through_the_mend_folder(env):  # noqa: F811
     motion = swing_motion()
     motion.meta = {**motion.meta, "plausibility": NO}
     motion_id = add_motion(env, motion, "swing")
-    env.studio.refresh()
-    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
-                 env.base)
+    tab = _opened(env, motion_id, "swing")
     try:
-        tab.show()
-        tab.set_value("Motion", f"#{motion_id} swing (humanoid)")
-        time.sleep(0.3)
-        tab.click("Open motion")
         tab.wait_markdown(r"Trackable with a floating base: \*\*no\*\*", 30)
         deadline = time.monotonic() + 10
         while (tab.control("Mend first frame")["props"]["value"],
@@ -159,14 +165,8 @@ def test_mark_planted_on_a_video_motion_re_solves_it(env):  # noqa: F811
     motion = swing_motion()
     motion.meta = {**motion.meta, "source": "video"}
     motion_id = add_motion(env, motion, "filmed")
-    env.studio.refresh()
-    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
-                 env.base)
+    tab = _opened(env, motion_id, "filmed")
     try:
-        tab.show()
-        tab.set_value("Motion", f"#{motion_id} filmed (humanoid)")
-        time.sleep(0.3)
-        tab.click("Open motion")
         tab.wait_markdown(rf"\*\*Motion:\*\* #{motion_id} filmed", 30)
         n = len(_motions(env))
         seen = len(tab.notifications())
