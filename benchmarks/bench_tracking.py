@@ -113,11 +113,10 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     and maximum over frames and joints."""
     import numpy as np
 
-    from skills.kinematics import qpos_trajectory
+    from skills.kinematics import joint_dof_indices, qpos_trajectory
     from skills.plausibility import (
         PlausibilityConfig,
         finite_qvel_qacc,
-        joint_dofs,
         reference_torques,
         sim_model,
         stance_torques,
@@ -133,7 +132,7 @@ def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = F
     model = sim_model(robot, PlausibilityConfig(sim_dt=1.0 / float(motion.fps)))
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
-    dof = joint_dofs(model, robot)
+    dof = joint_dof_indices(model, robot.joint_names)
     qd = finite_qvel_qacc(model, q, float(motion.fps))[0][:, dof]
     kp, kd = np.asarray(robot.kp, float), np.asarray(robot.kd, float)
     lead = 0.0 if feedforward else kd * qd

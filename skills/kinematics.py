@@ -41,6 +41,14 @@ def joint_dof_indices(model: mujoco.MjModel, names: list[str]) -> np.ndarray:
     return np.array([model.jnt_dofadr[model.joint(n).id] for n in names], dtype=int)
 
 
+def default_qpos(model: mujoco.MjModel, robot: Robot) -> np.ndarray:
+    """[nq] the robot standing in its default pose (upright, at its default root height)."""
+    q = model.qpos0.copy()
+    q[2] = robot.default_root_height
+    q[joint_qpos_indices(model, robot.joint_names)] = robot.default_joint_pos
+    return q
+
+
 def qpos_trajectory(robot: Robot, root_pos: np.ndarray, root_quat: np.ndarray,
                     joint_pos: np.ndarray) -> np.ndarray:
     """[T, nq] qpos of the robot model (free joint first, then the named joints)."""

@@ -28,6 +28,7 @@ from skills.contacts import AIRBORNE, AUTO, PLANTED, runs
 from skills.grounding import sole_heights
 from skills.keypoints import KeypointError, KeypointTrack
 from skills.kinematics import (
+    default_qpos,
     joint_qpos_indices,
     motion_from_qpos,
     qpos_trajectory,
@@ -349,11 +350,8 @@ def plant(motion: Motion, robot: Robot, first: int, last: int, foot: str) -> Mot
                             np.asarray(motion.root_quat, np.float64),
                             np.asarray(motion.joint_pos, np.float64))
     # standing flat at the default pose: each site's orientation, its height over its sole
-    rest_q = model.qpos0.copy()
-    rest_q[2] = robot.default_root_height
-    rest_q[jq] = robot.default_joint_pos
     data = mujoco.MjData(model)
-    data.qpos[:] = rest_q
+    data.qpos[:] = default_qpos(model, robot)
     mujoco.mj_kinematics(model, data)
     rest = {s: data.site_xmat[model.site(s).id].reshape(3, 3).copy() for s in robot.foot_sites}
     height = {s: float(data.site_xpos[model.site(s).id][2]) - lowest_point(model, data, soles[s])

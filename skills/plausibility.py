@@ -40,7 +40,7 @@ import numpy as np
 from scipy.optimize import nnls
 
 from skills.contacts import runs
-from skills.kinematics import qpos_trajectory
+from skills.kinematics import joint_dof_indices, qpos_trajectory
 from skills.motion import Motion, MotionError
 from skills.plain import plain
 from skills.retarget import soles_by_site
@@ -140,10 +140,9 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
         if corners:
             com_out[t] = outside(data.subtree_com[root][:2], np.concatenate(corners))
     speed = np.zeros((T, F))
+    slip = np.zeros((T, F))
     if T > 1:
         speed[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=-1) * motion.fps
-    moving = speed.copy()
-    if T > 1:
         # a standing foot: on the floor for ``stand_frames`` frames in a row (a swinging foot
         # that skims the floor as it lands or lifts off is not standing on it)
         n = max(2, cfg.stand_frames)
@@ -152,8 +151,8 @@ def reference_figures(robot: Robot, motion: Motion, model: mujoco.MjModel,
             for a, b in runs(down[:, i]):
                 if b - a + 1 >= n:
                     standing[a + 1:b + 1] = True
-            speed[:, i] *= standing
-    return {"down": down, "height": height, "speed": moving, "slip": speed, "com_out": com_out}
+            slip[:, i] = speed[:, i] * standing
+    return {"down": down, "height": height, "speed": speed, "slip": slip, "com_out": com_out}
 
 
 def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
@@ -173,10 +172,6 @@ def finite_qvel_qacc(model: mujoco.MjModel, q: np.ndarray, fps: float
             qacc[t] = (qvel[b] - qvel[a]) / ((b - a) * dt)
     return qvel, qacc
 
-
-def joint_dofs(model: mujoco.MjModel, robot: Robot) -> np.ndarray:
-    """[J] each of the robot's joints' dof index in ``model`` (qvel, qfrc)."""
-    return np.array([model.jnt_dofadr[model.joint(n).id] for n in robot.joint_names])
 
 
 def inverse_frames(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, fps: float,
@@ -209,7 +204,7 @@ def reference_torques(robot: Robot, motion: Motion, sim_dt: float, root_still: b
     loads are missing."""
     model = sim_model(robot, PlausibilityConfig(sim_dt=sim_dt))
     data = mujoco.MjData(model)
-    dof = joint_dofs(model, robot)
+    dof = joint_dof_indices(model, robot.joint_names)
     q = qpos_trajectory(robot, motion.root_pos.astype(float), motion.root_quat.astype(float),
                         motion.joint_pos.astype(float))
     tau = np.zeros((len(q), len(dof)))
@@ -261,8 +256,7 @@ class FloorDynamics:
 
     external_force: np.ndarray  # [T] root force the feet cannot push / body weight
     external_torque: np.ndarray  # [T] ... its torque / (weight x COM height)
-    free_torques: np.ndarray  # [T, J] joint torques with contacts off (the root carries all)
-    stance_torques: np.ndarray  # [T, J] ... with the floor's push on the soles (Nm)
+    stance_torques: np.ndarray  # [T, J] joint torques with the floor's push on the soles (Nm)
     unsupported: np.ndarray  # [T] the root force left after the evenly spread push / weight
 
 
@@ -288,14 +282,12 @@ def floor_dynamics(robot: Robot, motion: Motion, model: mujoco.MjModel, down: np
     mujoco.mj_comPos(model, data)
     height = max(0.3, float(data.subtree_com[root][2]))
     edges = friction_edges(cfg.friction)
-    dof = joint_dofs(model, robot)
-    out = FloorDynamics(np.zeros(T), np.zeros(T), np.zeros((T, len(dof))),
-                        np.zeros((T, len(dof))), np.zeros(T))
+    dof = joint_dof_indices(model, robot.joint_names)
+    out = FloorDynamics(np.zeros(T), np.zeros(T), np.zeros((T, len(dof))), np.zeros(T))
     floor = np.zeros(model.nv)
     no_torque = np.zeros(3)
     for t in inverse_frames(model, data, q, float(motion.fps)):
         qfrc = data.qfrc_inverse.copy()
-        out.free_torques[t] = qfrc[dof]
         wrench = _root_wrench(data, root)
         rest, left = wrench, wrench
         A, pts, bodies = floor_push_basis(data, model, robot, down[t], edges,
@@ -385,7 +377,7 @@ def simulate_help(robot: Robot, motion: Motion, cfg: PlausibilityConfig,
     kdr = min(2.0 * cfg.damping_ratio * np.sqrt(kr * mass * height ** 2 / 3.0),
               0.5 * float(model.body_inertia[root].min()) / cfg.sim_dt)
     jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
-    dof = joint_dofs(model, robot)
+    dof = joint_dof_indices(model, robot.joint_names)
     data.qvel[:3] = motion.root_lin_vel[0]
     data.qvel[dof] = motion.joint_vel[0]
     lin_ref = motion.root_lin_vel.astype(float)

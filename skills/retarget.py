@@ -55,7 +55,7 @@ from skills.ik_tasks import (
     pair_list,
 )
 from skills.keypoints import KeypointError, KeypointTrack
-from skills.kinematics import motion_from_qpos, robot_model
+from skills.kinematics import default_qpos, motion_from_qpos, robot_model
 from skills.motion import Motion, MotionError
 from skills.robots.base import Robot
 from skills.robots.scene import FLOOR_GEOM
@@ -293,10 +293,7 @@ def default_pose_points(robot: Robot, names: list[str]) -> dict[str, np.ndarray]
     """Robot points of keypoints at the default pose (for scale and floor clearances)."""
     model = robot_model(robot)
     data = mujoco.MjData(model)
-    data.qpos[:] = model.qpos0
-    data.qpos[2] = robot.default_root_height
-    for n, v in zip(robot.joint_names, robot.default_joint_pos, strict=True):
-        data.qpos[model.jnt_qposadr[model.joint(n).id]] = v
+    data.qpos[:] = default_qpos(model, robot)
     mujoco.mj_kinematics(model, data)
     kmap = robot_keypoint_map(robot)
     out = {k: _point(data, model, kmap[k]) for k in names if k in kmap}
@@ -710,10 +707,7 @@ def solve_pass(track: KeypointTrack, robot: Robot, config: RetargetConfig | None
     torso_task = mink.FrameTask(robot.anchor_body, "body", position_cost=0.0,
                                 orientation_cost=cfg.torso_orientation_cost, lm_damping=lm)
     posture = mink.PostureTask(model, cost=cfg.posture_cost)
-    q_default = model.qpos0.copy()
-    q_default[2] = robot.default_root_height
-    jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
-    q_default[jq] = robot.default_joint_pos
+    q_default = default_qpos(model, robot)
     posture.set_target(q_default)
     conf_limit = mink.ConfigurationLimit(model)
     vel_limit = mink.VelocityLimit(model, {n: cfg.max_joint_vel for n in robot.joint_names})
