@@ -243,6 +243,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
     "torque_feedforward": ("tff", False), "retime": ("rt", None),
     "target_feedforward": ("tgt", False), "plant": ("pl", None),
+    "entropy_coef": ("ent", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -433,6 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EnvConfig.residual_action_scale (rad per unit action)")
     p.add_argument("--compile", action="store_true", help="EnvConfig.compile (torch.compile)")
     p.add_argument("--desired-kl", type=float, default=None, help="PPOConfig.desired_kl")
+    p.add_argument("--entropy-coef", type=float, default=None,
+                   help="PPOConfig.entropy_coef (the bonus that widens the action noise)")
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
@@ -552,6 +555,8 @@ def main(argv: list[str] | None = None) -> int:
     ppo = PPOConfig(num_steps_per_env=args.steps_per_env, init_noise_std=args.init_std)
     if args.desired_kl is not None:
         ppo.desired_kl = args.desired_kl
+    if args.entropy_coef is not None:
+        ppo.entropy_coef = args.entropy_coef
     if args.hidden:
         ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
