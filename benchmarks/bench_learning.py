@@ -205,6 +205,26 @@ def task_library(task: dict[str, Any], retime: list[float] | None = None,
     return robot, [skill], [motion]
 
 
+def evaluate_checkpoint(path: Path, robot, skills, motions, episodes: int
+                        ) -> tuple[dict[str, Any], float]:
+    """(evaluation report, survival from frame 0) of a saved policy: deterministic, no
+    randomisation, the benchmark's fixed targets (seed 123)."""
+    from skills.env.task import TaskEnv
+    from skills.evaluate import EvalConfig, evaluate
+    from skills.train.checkpoint import load_policy
+
+    policy, env_cfg = load_policy(path)
+    env_cfg.num_envs = 32
+    env_cfg.randomization.disable()
+    env = TaskEnv(robot, skills, motions, env_cfg)
+    try:
+        report = evaluate(env, policy, skills, EvalConfig(episodes=episodes, num_envs=32,
+                                                          seed=123))
+        return report, survival(env, policy, 64)
+    finally:
+        env.close()
+
+
 def survival(env, policy, episodes: int) -> float:
     """Mean fraction of the motion survived from frame 0 with the deterministic policy."""
     import torch
@@ -515,11 +535,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from skills.env.config import EnvConfig, apply_reward_overrides, with_object
-    from skills.evaluate import EvalConfig, evaluate
     from skills.goals import InteractionWindow
-    from skills.train.checkpoint import load_policy
     from skills.train.config import PPOConfig
     from skills.train.probe import Probe
+    from skills.train.ranking import probe_rank
     from skills.train.runner import Trainer
 
     task = TASKS[args.task]
@@ -569,10 +588,15 @@ def main(argv: list[str] | None = None) -> int:
     max_iterations = args.iterations if args.iterations is not None else float("inf")
     probe = (Probe(robot, skills, motions, cfg, args.probe_episodes)
              if args.probe_every > 0 else None)
+    best: tuple[Any, int, Path] | None = None  # (probe rank, iteration, its checkpoint)
     while time.perf_counter() - t0 < budget and trainer.iteration < max_iterations:
         m = trainer.iterate()
         if probe is not None and trainer.iteration % args.probe_every == 0:
             m.update(trainer.probe(probe))  # its seconds count in the wall clock
+            rank = probe_rank(m, trainer.iteration)
+            if rank is not None and (best is None or rank > best[0]):
+                # the policy a coach's Best checkpoint would pick (the studio ranks the same)
+                best = (rank, trainer.iteration, trainer.save(out / f"{stem}-best.pt"))
         m["wall_s"] = time.perf_counter() - t0
         m["iteration"] = trainer.iteration
         history.append(m)
@@ -588,16 +612,18 @@ def main(argv: list[str] | None = None) -> int:
         probe.close()
 
     # deterministic evaluation of the final policy (no randomisation)
-    policy, env_cfg = load_policy(ckpt)
-    env_cfg.num_envs = 32
-    env_cfg.randomization.disable()
-    from skills.env.task import TaskEnv
-
-    env = TaskEnv(robot, skills, motions, env_cfg)
-    report = evaluate(env, policy, skills, EvalConfig(episodes=args.eval_episodes,
-                                                       num_envs=32, seed=123))
-    surv = survival(env, policy, 64)
-    env.close()
+    report, surv = evaluate_checkpoint(ckpt, robot, skills, motions, args.eval_episodes)
+    best_probe = None
+    if best is not None:  # the best probe's policy, on the final evaluation's own targets
+        b_report, b_surv = ((report, surv) if best[1] == trainer.iteration else
+                            evaluate_checkpoint(best[2], robot, skills, motions,
+                                                args.eval_episodes))
+        best_probe = {"iteration": best[1], "eval_sr": b_report["sr"],
+                      "eval_gsr": b_report["gsr"],
+                      "eval_target_error_mean_m": b_report["target_error_mean_m"],
+                      "eval_target_error_p90_m": b_report["target_error_p90_m"],
+                      "eval_fall_rate": b_report["fall_rate"], "survival_fraction": b_surv,
+                      "eval_object_success_rate": b_report.get("object_success_rate")}
     summary = {
         "task": args.task, "commit": commit, **({"dirty": True} if dirty else {}),
         "seed": args.seed, "settings": settings, "slug": settings_slug(settings),
@@ -632,6 +658,9 @@ def main(argv: list[str] | None = None) -> int:
         "solver": [cfg.solver_iterations, cfg.solver_ls_iterations],
         "torque_feedforward": cfg.torque_feedforward,
         "target_feedforward": cfg.target_feedforward,
+        "entropy_coef": ppo.entropy_coef,
+        # the checkpoint of the best probe (skills.train.ranking), evaluated as the last is
+        **({"best_probe": best_probe} if best_probe is not None else {}),
     }
     result = out / f"{stem}.json"
     result.write_text(json.dumps({"summary": summary, "history": thin_history(history),

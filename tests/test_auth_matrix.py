@@ -62,6 +62,7 @@ WHO: dict[tuple[str, str], set[str]] = {
     ("GET", "/jobs/{job_id}/events"): READ,
     ("GET", "/jobs/{job_id}/artifacts"): READ,
     ("GET", "/jobs/{job_id}/checkpoints"): READ,
+    ("GET", "/jobs/{job_id}/checkpoints/best"): READ,
     ("GET", "/workers"): COACH,
     ("GET", "/tokens"): ADMIN,
     ("POST", "/tokens"): ADMIN,

@@ -219,3 +219,26 @@ def test_the_sample_efficiency_table_and_figure_count_only_probed_runs(tmp_path:
     assert len(tables.render("sample-efficiency", rows).splitlines()) == 2 + 3
     png = tables.write_figure(rows, tmp_path / "fig" / "sample-efficiency.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+
+
+def test_the_best_probe_s_checkpoint_is_kept_and_evaluated(tmp_path: Path):
+    """A run keeps the policy of its best probe (the rule of the studio's Best checkpoint)
+    and evaluates it as it evaluates the last: a policy's quality swings while PPO goes on."""
+    from skills.train.ranking import probe_rank
+
+    argv = ["--task", "forehand", "--iterations", "3", "--num-envs", "8", "--init-std", "0.3",
+            "--eval-episodes", "4", "--probe-every", "1", "--probe-episodes", "4",
+            "--out", str(tmp_path)]
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_learning.py"),
+                           *argv], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (result,) = tmp_path.glob("forehand-*-seed0.json")
+    data = json.loads(result.read_text())
+    probes = [h for h in data["history"] if "eval/success_rate" in h]
+    assert [h["iteration"] for h in probes] == [1, 2, 3]
+    want = max(probes, key=lambda h: probe_rank(h, h["iteration"]))["iteration"]
+    best = data["summary"]["best_probe"]
+    assert best["iteration"] == want
+    assert 0.0 <= best["eval_sr"] <= 1.0 and 0.0 <= best["eval_fall_rate"] <= 1.0
+    assert best["survival_fraction"] is not None
+    assert (tmp_path / (result.stem + "-best.pt")).stat().st_size > 0

@@ -3,6 +3,8 @@ state machine, ownership, and bad input (each refused with problem+json, nothing
 
 from __future__ import annotations
 
+import json
+
 import httpx
 
 from tests.helpers import StudioServer, problem
@@ -160,3 +162,39 @@ def test_lease_expiry_requeues_or_cancels(server: StudioServer) -> None:
         w.post(f"worker/jobs/{kept['id']}/finish", json={"worker_id": wid,
                                                           "status": "succeeded"})
         c.post(f"jobs/{dropped['id']}/cancel")
+
+
+def test_best_checkpoint_by_its_probe(server: StudioServer) -> None:
+    """GET /jobs/{id}/checkpoints/best: the checkpoint whose stored probe is best (the
+    object rule first, then SR, fewer falls), not the last one; 404 while none was
+    evaluated and for an unknown job."""
+    with server.client("worker") as w, server.client(server.new_token("viewer")) as v:
+        wid = _register(w, "best")
+        job = _claim_own(server, w, wid, "test_files")
+
+        def upload(job_id: int, it: int, **probe: float) -> int:
+            meta = {"iteration": it, **{f"eval/{k}": x for k, x in probe.items()}}
+            r = w.post(f"worker/jobs/{job_id}/artifacts",
+                       files={"file": (f"checkpoint_{it}.pt", b"policy %d" % it)},
+                       data={"worker_id": str(wid), "kind": "checkpoint",
+                             "meta": json.dumps(meta)})
+            assert r.status_code == 201, r.text
+            return r.json()["id"]
+
+        upload(job['id'], 10)  # no probe on this one
+        p = problem(v.get(f"jobs/{job['id']}/checkpoints/best"), 404)
+        assert "no evaluated checkpoint" in p["detail"]
+        upload(job['id'], 100, success_rate=0.94, object_success_rate=0.59, fall_rate=0.03)
+        lifted = upload(job['id'], 200, success_rate=0.81, object_success_rate=0.91, fall_rate=0.06)
+        # the last checkpoint, as the pickup's ended
+        upload(job['id'], 300, success_rate=0.02, object_success_rate=0.02, fall_rate=0.98)
+        best = v.get(f"jobs/{job['id']}/checkpoints/best")
+        assert best.status_code == 200, best.text
+        assert best.json()["id"] == lifted and best.json()["iteration"] == 200
+        # without an object rule: SR, then fewer falls
+        job2 = _claim_own(server, w, wid, "test_files")
+        upload(job2['id'], 1, success_rate=0.9, fall_rate=0.2)
+        steady = upload(job2['id'], 2, success_rate=0.9, fall_rate=0.05)
+        upload(job2['id'], 3, success_rate=0.5, fall_rate=0.0)
+        assert v.get(f"jobs/{job2['id']}/checkpoints/best").json()["id"] == steady
+        problem(v.get("jobs/987654/checkpoints/best"), 404)

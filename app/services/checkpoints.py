@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.api.schemas import ArtifactOut, CheckpointOut
 from app.errors import NotFound, Unprocessable
+from skills.train.ranking import probe_rank
 from storage.blobs import BlobStore
 from storage.models import Artifact, Checkpoint, Job
 
@@ -48,6 +49,20 @@ def latest_checkpoint(session: Session, job_id: int) -> Checkpoint | None:
     return session.execute(select(Checkpoint).where(Checkpoint.job_id == job_id)
                            .order_by(Checkpoint.iteration.desc(), Checkpoint.id.desc())
                            .limit(1)).scalar_one_or_none()
+
+
+def best_checkpoint(session: Session, job_id: int) -> Checkpoint:
+    """The job's checkpoint with the best probe (``probe_rank``); NotFound for an unknown job
+    or one none of whose checkpoints was evaluated yet."""
+    if session.get(Job, job_id) is None:
+        raise NotFound(f"job {job_id} not found")
+    rows = session.execute(select(Checkpoint).where(Checkpoint.job_id == job_id)).scalars()
+    ranked = [(r, probe_rank(r.meta, r.iteration)) for r in rows]
+    ranked = [(r, k) for r, k in ranked if k is not None]
+    if not ranked:
+        raise NotFound(f"job {job_id} has no evaluated checkpoint yet: its probe "
+                       "(eval/success_rate) runs every eval_interval iterations")
+    return max(ranked, key=lambda rk: rk[1])[0]
 
 
 def checkpoint_to_dict(row: Checkpoint) -> dict[str, Any]:

@@ -21,7 +21,8 @@ KIND = "train"
 TB_KIND = "tensorboard"
 # what a checkpoint's meta and the job's final result carry: training and evaluation figures
 SUMMARY_METRICS = ("success_rate", "target_error_m", "reward/total", "episode_return",
-                   "eval/success_rate", "eval/target_error_m", "eval/fall_rate")
+                   "eval/success_rate", "eval/target_error_m", "eval/fall_rate",
+                   "eval/object_success_rate")
 
 
 def _fetch(ctx, skill_ids: list[int]) -> tuple[list, list]:

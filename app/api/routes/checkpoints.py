@@ -23,6 +23,14 @@ def job_checkpoints(job_id: IdPath, session: SessionDep, _: ReaderDep, limit: Li
     return {"items": [checkpoints.checkpoint_to_dict(r) for r in rows], "next": nxt}
 
 
+@router.get("/jobs/{job_id}/checkpoints/best", response_model=CheckpointOut,
+            responses=problems(404))
+def best_checkpoint(job_id: IdPath, session: SessionDep, _: ReaderDep) -> dict[str, Any]:
+    """The job's checkpoint with the best deterministic probe: the object rule's rate where
+    the skills have one, then SR, fewer falls, a smaller target error, the later iteration."""
+    return checkpoints.checkpoint_to_dict(checkpoints.best_checkpoint(session, job_id))
+
+
 @router.get("/checkpoints/{checkpoint_id}", response_model=CheckpointOut,
             responses=problems(404))
 def get_checkpoint(checkpoint_id: IdPath, session: SessionDep, _: ReaderDep) -> dict[str, Any]:

@@ -22,11 +22,30 @@ from app.viewer.objects import ObjectNode, meta_object, object_shape
 from app.viewer.panels.sweep import SweepSection, job_progress, queue_evaluation
 from app.viewer.panels.throw import ThrowSection
 from app.viewer.scene import MotionPlayer, RobotScene
+from skills.train.ranking import probe_rank
 
 NONE = "(none)"
 GHOST_COLOR = (120, 200, 255)
 GHOST_OPACITY = 0.3
 SIM_OBJECT_COLOR = (235, 120, 30)
+
+
+def probe_text(ck: dict[str, Any] | None, best: bool) -> str:
+    """One line on a checkpoint's deterministic probe, as training stored it."""
+    if ck is None:
+        return ""
+    meta = ck.get("meta") or {}
+    if probe_rank(meta) is None:
+        return "*Not evaluated during training.*"
+    parts = [f"SR **{float(meta['eval/success_rate']):.2f}**"]
+    if isinstance(meta.get("eval/object_success_rate"), int | float):
+        parts.append(f"object rule {float(meta['eval/object_success_rate']):.2f}")
+    if isinstance(meta.get("eval/fall_rate"), int | float):
+        parts.append(f"falls {100 * float(meta['eval/fall_rate']):.0f} %")
+    if isinstance(meta.get("eval/target_error_m"), int | float):
+        parts.append(f"{100 * float(meta['eval/target_error_m']):.1f} cm")
+    tail = " · **the job's best**" if best else ""
+    return f"Evaluated in training: {' · '.join(parts)}{tail}"
 
 
 class ReplayPanel:
@@ -36,6 +55,8 @@ class ReplayPanel:
         g = view.guard
         self.job = gui.add_dropdown("Training job", options=(NONE,))
         self.checkpoint = gui.add_dropdown("Checkpoint", options=(NONE,))
+        self.best = gui.add_button("Best checkpoint")
+        self.ck_md = gui.add_markdown("")
         self.export = gui.add_button("Export ONNX")
         self.export_md = gui.add_markdown("")
         self.skill = gui.add_dropdown("Replay skill", options=(NONE,))
@@ -61,6 +82,7 @@ class ReplayPanel:
         self.replay_stored.on_click(g(self._replay_stored))
         self.evaluate.on_click(g(self._evaluate))
         self.export.on_click(g(self._export))
+        self.best.on_click(g(lambda _e: self._select_best()))
         self._jobs: dict[str, dict[str, Any]] = {}
         self._cks: dict[str, dict[str, Any]] = {}
         self._skills: dict[str, dict[str, Any]] = {}
@@ -101,6 +123,7 @@ class ReplayPanel:
         self.throws.on_snapshot(snap)
 
     def _checkpoint_changed(self) -> None:
+        self._show_probe()
         self._fill_stored()
         self.sweep.on_snapshot(self.view.studio.snapshot)
         self.throws.on_snapshot(self.view.studio.snapshot)
@@ -113,7 +136,31 @@ class ReplayPanel:
         self.checkpoint.options = tuple(self._cks) or (NONE,)
         if cur in self._cks:
             self.checkpoint.value = cur
+        self._show_probe()
         self._fill_stored()
+
+    def best_label(self) -> str | None:
+        """The dropdown label of the job's checkpoint with the best probe (the rule of
+        GET /jobs/{id}/checkpoints/best), None where none was evaluated."""
+        ranked = [(probe_rank(c.get("meta"), int(c["iteration"])), lbl)
+                  for lbl, c in self._cks.items()]
+        ranked = [(k, lbl) for k, lbl in ranked if k is not None]
+        return max(ranked)[1] if ranked else None
+
+    def _select_best(self) -> None:
+        lbl = self.best_label()
+        if lbl is None:
+            raise ValueError("no checkpoint of this job has been evaluated yet: the probe runs "
+                             "every eval_interval iterations of training")
+        self.checkpoint.value = lbl
+        self._checkpoint_changed()
+
+    def _show_probe(self) -> None:
+        """The selected checkpoint's probe figures, and whether it is the job's best: a
+        policy's quality swings while PPO goes on, so the last checkpoint need not be it."""
+        ck = self.current_checkpoint()
+        self.ck_md.content = probe_text(ck, ck is not None
+                                        and self.checkpoint.value == self.best_label())
 
     def _fill_stored(self) -> None:
         """The selected checkpoint's stored rollouts (anyone's), newest first: what a viewer
