@@ -6,7 +6,6 @@ control rate, skills and goal encoding). A tiny real PPO run on CPU: about 10 s.
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -185,20 +184,12 @@ def test_onnx_over_rest_and_cli(run, sqlite_server, tmp_path, capsys) -> None:  
     assert not (tmp_path / "x.onnx").exists()
 
 
-def _wait_option(tab, label: str, option: str, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while option not in tab.control(label)["props"].get("options", ()):
-        assert time.monotonic() < deadline, tab.control(label)
-        time.sleep(0.1)
-
-
 def test_replay_panel_offers_the_onnx_file(run, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The studio in-process, a tab over a plain websocket: Export ONNX sends the file."""
     from app.services.checkpoints import add_checkpoint
     from storage.blobs import BlobStore
     from storage.models import Job
-    from tests.studio_ws import RawTab
-    from tests.viewer_env import make_env, sign_in
+    from tests.viewer_env import make_env, replay_tab, wait_option
 
     _, path, _ = run
     gen = make_env(tmp_path, monkeypatch)
@@ -211,14 +202,9 @@ def test_replay_panel_offers_the_onnx_file(run, tmp_path, monkeypatch) -> None: 
             s.flush()
             job_id = job.id
             cid = add_checkpoint(s, job_id, 2, sha, size, "policy.pt").id
-        env.studio.refresh()
-        tab = RawTab(env.base.replace("http://", "ws://") + "/studio",
-                     sign_in(env.url, env.token), env.base)
+        tab = replay_tab(env, job_id)
         try:
-            tab.show()
-            _wait_option(tab, "Training job", f"#{job_id} succeeded")
-            tab.set_value("Training job", f"#{job_id} succeeded")
-            _wait_option(tab, "Checkpoint", f"#{cid} iteration 2")
+            wait_option(tab, "Checkpoint", f"#{cid} iteration 2")
             tab.set_value("Checkpoint", f"#{cid} iteration 2")
             tab.click("Export ONNX")
             tab.wait_markdown(rf"Exported checkpoint #{cid}: policy-c{cid}-it2\.onnx", 60)

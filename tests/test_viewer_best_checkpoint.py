@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 
-from tests.test_export import _wait_option
+from tests.viewer_env import make_env, replay_tab, wait_option
 
 
 def _value(tab, label: str, want: str, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
@@ -20,9 +20,6 @@ def test_best_checkpoint_selects_the_best_probe(tmp_path, monkeypatch) -> None: 
     from app.services.checkpoints import add_checkpoint
     from storage.blobs import BlobStore
     from storage.models import Job
-    from tests.studio_ws import RawTab
-    from tests.viewer_env import make_env, sign_in
-
     gen = make_env(tmp_path, monkeypatch)
     env = next(gen)
     try:
@@ -43,15 +40,10 @@ def test_best_checkpoint_selects_the_best_probe(tmp_path, monkeypatch) -> None: 
             bare = add_checkpoint(s, job_id, 50, sha, size, "c50.pt", {"iteration": 50}).id
             ids = {it: add_checkpoint(s, job_id, it, sha, size, f"c{it}.pt",
                                       {"iteration": it, **m}).id for it, m in probes.items()}
-        env.studio.refresh()
-        tab = RawTab(env.base.replace("http://", "ws://") + "/studio",
-                     sign_in(env.url, env.token), env.base)
+        tab = replay_tab(env, job_id)
         try:
-            tab.show()
-            _wait_option(tab, "Training job", f"#{job_id} succeeded")
-            tab.set_value("Training job", f"#{job_id} succeeded")
             last = f"#{ids[300]} iteration 300"
-            _wait_option(tab, "Checkpoint", last)
+            wait_option(tab, "Checkpoint", last)
             tab.set_value("Checkpoint", last)
             tab.wait_markdown(r"Evaluated in training: SR \*\*0\.02\*\* · object rule 0\.02 · "
                               r"falls 98 % · 20\.0 cm$")

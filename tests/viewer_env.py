@@ -10,6 +10,7 @@ the browser reaches the studio as a user does: through ``/studio/`` and a token
 from __future__ import annotations
 
 import socket
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -298,3 +299,25 @@ def wait_job(served: ServedStudio, job_id: int, timeout_s: float) -> dict[str, A
             return job
         assert time.monotonic() < deadline, f"job {job_id} still {job['status']}"
         time.sleep(0.5)
+
+
+def wait_option(tab: Any, label: str, option: str, timeout_s: float = 20.0) -> None:
+    """Wait until the dropdown ``label`` of a RawTab offers ``option``."""
+    deadline = time.monotonic() + timeout_s
+    while option not in tab.control(label)["props"].get("options", ()):
+        assert time.monotonic() < deadline, tab.control(label)
+        time.sleep(0.1)
+
+
+def replay_tab(env: StudioEnv, job_id: int) -> Any:
+    """A signed-in RawTab on the studio, its Replay panel on the succeeded job ``job_id``
+    (the caller closes it)."""
+    from tests.studio_ws import RawTab
+
+    env.studio.refresh()
+    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
+                 env.base)
+    tab.show()
+    wait_option(tab, "Training job", f"#{job_id} succeeded")
+    tab.set_value("Training job", f"#{job_id} succeeded")
+    return tab
