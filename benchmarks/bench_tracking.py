@@ -100,7 +100,10 @@ def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: 
             # how long the episodes lasted (s): the fall's time where they fell
             "aimed_s": len(aimed.get("frames", [])) * step_dt,
             "from_start_s": len(whole.get("frames", [])) * step_dt,
-            "motion_s": motion.num_frames / float(motion.fps)}
+            "motion_s": motion.num_frames / float(motion.fps),
+            # an object skill's success rule (the pickup: the ball above 1 m at the end)
+            "rule_success": aimed.get("rule_success"),
+            "rule_success_from_start": whole.get("rule_success")}
 
 
 def needed_residual(robot: Any, motion: Any, feedforward: bool, torque: bool = False,
@@ -178,7 +181,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['needed_residual_p95_rad']:.3f} rad "
                   f"({r['needed_residual_p95_rad'] / args.residual_scale:.2f} units)  torque "
                   f"up to {r['torque_over_effort_max']:.2f}x the effort limit "
-                  f"({r['frames_over_effort']} frames over)", flush=True)
+                  f"({r['frames_over_effort']} frames over)"
+                  + ("" if r["rule_success"] is None else
+                     f"  rule {r['rule_success']!s} / from frame 0 "
+                     f"{r['rule_success_from_start']!s}"), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"tracking-{commit}{'-dirty' if dirty else ''}{mend_tag(args)}.json"

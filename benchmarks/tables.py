@@ -177,14 +177,36 @@ def _lr_floor(r: dict[str, Any]) -> str:
     return "-" if share is None else f"{share:.0%}"
 
 
+def _rule(r: dict[str, Any]) -> str:
+    """An object skill's success rule and its rate in the final evaluation ("-" without)."""
+    s = r["summary"]
+    rate, rule = s.get("eval_object_success_rate"), s.get("object_rule")
+    return "-" if rate is None or rule in (None, "none") else f"{rule} {float(rate):.2f}"
+
+
+def _best(r: dict[str, Any]) -> str:
+    """The best probe's policy (bench_learning keeps it) on the final evaluation's targets:
+    its iteration, SR (or the object rule) and falls; "-" where the file has none."""
+    b = r["summary"].get("best_probe")
+    if not b:
+        return "-"
+    rule = b.get("eval_object_success_rate")
+    lead = f"rule {float(rule):.2f}" if rule is not None else f"SR {float(b['eval_sr']):.2f}"
+    err = b.get("eval_target_error_mean_m")
+    return (f"it {b['iteration']}: {lead}, {_cm(err)} cm, "
+            f"falls {float(b['eval_fall_rate']):.2f}")
+
+
 def columns(name: str) -> list[Column]:
     """The table's columns (header, cell of a result)."""
     if name == "learning":
         head, tail = _base(None)
         survival: Column = ("survival", lambda r: _f(r["summary"].get("survival_fraction"),
                                                      ".2f"))
-        return head + tail + [FALLS, survival, ("LR at floor", _lr_floor),
-                              ("to SR 0.8 (env-steps / wall)", _to_sr08)]
+        return head + tail + [FALLS, survival, ("object rule", _rule),
+                              ("LR at floor", _lr_floor),
+                              ("to SR 0.8 (env-steps / wall)", _to_sr08),
+                              ("best probe's policy", _best)]
     if name == "window-ablation":
         head, tail = _base("reward_window")
         return head + [("window (frames)", _width)] + tail + CONTACT + [FALLS]

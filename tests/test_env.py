@@ -531,6 +531,13 @@ def test_the_velocity_lead_makes_the_servos_follow_a_moving_reference(forehand):
     holds = servo_tracking(get_robot(ex.robot), sk, m, "floating", feedforward=True)
     assert sinks["fallen_from_start"] and not holds["fallen_from_start"], (sinks, holds)
     assert holds["closest_m"] < 0.07
+    # with the stance torques in the targets too, the reference alone lifts the ball above
+    # 1 m from 1 s before the window (what a policy starts from); without the leads it does
+    # not from either start
+    both = servo_tracking(get_robot(ex.robot), sk, m, "floating", feedforward=True,
+                          torque=True)
+    assert both["rule_success"] and both["rule_success_from_start"], both
+    assert not sinks["rule_success"] and not sinks["rule_success_from_start"], sinks
 
 
 def test_a_train_config_turns_the_velocity_lead_off():
