@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.api.schemas import ArtifactOut, CheckpointOut
 from app.errors import NotFound, Unprocessable
-from skills.train.ranking import probe_rank
+from skills.train.ranking import best_by_probe
 from storage.blobs import BlobStore
 from storage.models import Artifact, Checkpoint, Job
 
@@ -52,17 +52,16 @@ def latest_checkpoint(session: Session, job_id: int) -> Checkpoint | None:
 
 
 def best_checkpoint(session: Session, job_id: int) -> Checkpoint:
-    """The job's checkpoint with the best probe (``probe_rank``); NotFound for an unknown job
-    or one none of whose checkpoints was evaluated yet."""
+    """The job's checkpoint with the best probe (``skills.train.ranking``); NotFound for an
+    unknown job or one none of whose checkpoints was evaluated yet."""
     if session.get(Job, job_id) is None:
         raise NotFound(f"job {job_id} not found")
     rows = session.execute(select(Checkpoint).where(Checkpoint.job_id == job_id)).scalars()
-    ranked = [(r, probe_rank(r.meta, r.iteration)) for r in rows]
-    ranked = [(r, k) for r, k in ranked if k is not None]
-    if not ranked:
+    best = best_by_probe((r.meta, r.iteration, r) for r in rows)
+    if best is None:
         raise NotFound(f"job {job_id} has no evaluated checkpoint yet: its probe "
                        "(eval/success_rate) runs every eval_interval iterations")
-    return max(ranked, key=lambda rk: rk[1])[0]
+    return best
 
 
 def checkpoint_to_dict(row: Checkpoint) -> dict[str, Any]:

@@ -5,7 +5,10 @@ Torch-free, so the API's services rank checkpoints without loading the training 
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 def probe_rank(meta: dict[str, Any] | None, iteration: int = 0
@@ -27,3 +30,11 @@ def probe_rank(meta: dict[str, Any] | None, iteration: int = 0
 
     return (num("eval/object_success_rate", float(sr)), float(sr),
             -num("eval/fall_rate", 0.0), -num("eval/target_error_m", 0.0), int(iteration))
+
+
+def best_by_probe(items: Iterable[tuple[dict[str, Any] | None, int, T]]) -> T | None:
+    """The item of the best ``probe_rank`` among ``(meta, iteration, item)``; None where none
+    was evaluated."""
+    ranked = [(k, i, item) for i, (meta, it, item) in enumerate(items)
+              if (k := probe_rank(meta, it)) is not None]
+    return max(ranked, key=lambda r: (r[0], r[1]))[2] if ranked else None

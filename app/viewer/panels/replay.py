@@ -22,7 +22,7 @@ from app.viewer.objects import ObjectNode, meta_object, object_shape
 from app.viewer.panels.sweep import SweepSection, job_progress, queue_evaluation
 from app.viewer.panels.throw import ThrowSection
 from app.viewer.scene import MotionPlayer, RobotScene
-from skills.train.ranking import probe_rank
+from skills.train.ranking import best_by_probe, probe_rank
 
 NONE = "(none)"
 GHOST_COLOR = (120, 200, 255)
@@ -142,18 +142,16 @@ class ReplayPanel:
     def best_label(self) -> str | None:
         """The dropdown label of the job's checkpoint with the best probe (the rule of
         GET /jobs/{id}/checkpoints/best), None where none was evaluated."""
-        ranked = [(probe_rank(c.get("meta"), int(c["iteration"])), lbl)
-                  for lbl, c in self._cks.items()]
-        ranked = [(k, lbl) for k, lbl in ranked if k is not None]
-        return max(ranked)[1] if ranked else None
+        return best_by_probe((c.get("meta"), int(c["iteration"]), lbl)
+                             for lbl, c in self._cks.items())
 
     def _select_best(self) -> None:
         lbl = self.best_label()
         if lbl is None:
             raise ValueError("no checkpoint of this job has been evaluated yet: the probe runs "
                              "every eval_interval iterations of training")
-        self.checkpoint.value = lbl
-        self._checkpoint_changed()
+        self.checkpoint.value = lbl  # a change runs _checkpoint_changed (viser's callback)
+        self._show_probe()  # unchanged: the callback does not run, the text is still due
 
     def _show_probe(self) -> None:
         """The selected checkpoint's probe figures, and whether it is the job's best: a
