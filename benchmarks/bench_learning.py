@@ -263,7 +263,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
     "torque_feedforward": ("tff", False), "retime": ("rt", None),
     "target_feedforward": ("tgt", False), "plant": ("pl", None),
-    "entropy_coef": ("ent", None),
+    "entropy_coef": ("ent", None), "entropy_anneal": ("ea", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
 # the per-frame target terms (TaskNPoint's form): the weights and stds the closest-approach
@@ -456,6 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--desired-kl", type=float, default=None, help="PPOConfig.desired_kl")
     p.add_argument("--entropy-coef", type=float, default=None,
                    help="PPOConfig.entropy_coef (the bonus that widens the action noise)")
+    p.add_argument("--entropy-anneal", type=float, nargs=2, default=None,
+                   metavar=("FINAL", "ITERATIONS"),
+                   help="anneal that bonus linearly to FINAL over the first ITERATIONS")
     p.add_argument("--solver", type=int, nargs=2, default=None, metavar=("ITER", "LS_ITER"),
                    help="EnvConfig.solver_iterations / solver_ls_iterations")
     p.add_argument("--eval-episodes", type=int, default=128)
@@ -576,6 +579,9 @@ def main(argv: list[str] | None = None) -> int:
         ppo.desired_kl = args.desired_kl
     if args.entropy_coef is not None:
         ppo.entropy_coef = args.entropy_coef
+    if args.entropy_anneal is not None:
+        ppo.entropy_coef_final = args.entropy_anneal[0]
+        ppo.entropy_anneal_iterations = int(args.entropy_anneal[1])
     if args.hidden:
         ppo.actor_hidden_dims, ppo.critic_hidden_dims = list(args.hidden), list(args.hidden)
     out = Path(args.out)
@@ -659,6 +665,8 @@ def main(argv: list[str] | None = None) -> int:
         "torque_feedforward": cfg.torque_feedforward,
         "target_feedforward": cfg.target_feedforward,
         "entropy_coef": ppo.entropy_coef,
+        "entropy_anneal": (None if ppo.entropy_coef_final is None
+                           else [ppo.entropy_coef_final, ppo.entropy_anneal_iterations]),
         # the checkpoint of the best probe (skills.train.ranking), evaluated as the last is
         **({"best_probe": best_probe} if best_probe is not None else {}),
     }

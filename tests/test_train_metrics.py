@@ -184,3 +184,36 @@ def test_bad_probe_settings_are_refused_naming_the_field(sqlite_server, field, v
                                  "config": {**QUICK, field: value}})
     p = problem(r, 422)
     assert field in p["detail"] and says in p["detail"], p
+
+
+def test_entropy_bonus_anneals_over_the_iterations_asked(library, tmp_path) -> None:
+    """The bonus each update used: linear from entropy_coef to entropy_coef_final over the
+    first entropy_anneal_iterations, then held (what a job's ``ppo`` settings ask for)."""
+    skills, motions = library
+    seen: dict[int, dict[str, float]] = {}
+    ppo = {**QUICK["ppo"], "entropy_coef": 0.01, "entropy_coef_final": 0.0,
+           "entropy_anneal_iterations": 2}
+    run_training(skills, motions, {**QUICK, "iterations": 4, "eval_interval": 0, "ppo": ppo},
+                 tmp_path, lambda it, m: seen.__setitem__(it, m) is None,
+                 lambda p, it, m: None)
+    assert [seen[it]["entropy_coef"] for it in sorted(seen)] == pytest.approx(
+        [0.01, 0.005, 0.0, 0.0])
+    run_training(skills, motions, {**QUICK, "iterations": 2, "eval_interval": 0},
+                 tmp_path / "constant", lambda it, m: seen.__setitem__(it, m) is None,
+                 lambda p, it, m: None)
+    assert [seen[it]["entropy_coef"] for it in (1, 2)] == pytest.approx([0.005, 0.005])
+
+
+@pytest.mark.parametrize(("field", "value", "says"), [
+    ("entropy_coef_final", -0.1, "greater than or equal to 0"),
+    ("entropy_coef_final", 2.0, "less than or equal to 1"),
+    ("entropy_anneal_iterations", -5, "greater than or equal to 0"),
+])
+def test_bad_entropy_anneal_is_refused_naming_the_field(sqlite_server, field, value, says
+                                                        ) -> None:  # type: ignore[no-untyped-def]
+    sid = forehand_skill(sqlite_server, "anneal-forehand")
+    with sqlite_server.client("coach") as c:
+        r = c.post("jobs", json={"kind": "train", "skill_ids": [sid],
+                                 "config": {**QUICK, "ppo": {**QUICK["ppo"], field: value}}})
+    p = problem(r, 422)
+    assert field in p["detail"] and says in p["detail"], p

@@ -241,6 +241,10 @@ def test_every_preset_says_what_to_expect():
     whole = preset_text("CPU 60 min, whole body (floating base)")
     assert "SR 0.78" in whole and "6.5 cm" in whole and "9 % falls" in whole
     assert PRESETS["CPU 60 min, whole body (floating base)"]["target_feedforward"] is True
+    ball = preset_text("CPU 30 min, ball skill (floating base)")
+    assert "pickup rule 0.56" in ball and "25 % falls" in ball and "Best checkpoint" in ball
+    assert PRESETS["CPU 30 min, ball skill (floating base)"]["ppo"]["entropy_coef"] == 0.0
+    assert PRESETS["CPU 30 min, ball skill (floating base)"]["torque_feedforward"] is True
     assert "minute" in preset_text("quick CPU preview")
     assert "learns nothing useful" in preset_text("quick CPU preview").lower()
     assert "GPU" in preset_text("full")

@@ -35,6 +35,10 @@ class PPOSettings(BaseModel):
     gamma: float = Field(0.99, ge=0.0, le=1.0, **_num)
     lam: float = Field(0.95, ge=0.0, le=1.0, **_num)
     entropy_coef: float = Field(0.005, ge=0.0, le=1.0, **_num)
+    entropy_coef_final: float | None = Field(
+        None, ge=0.0, le=1.0, description="anneal entropy_coef linearly to this over the first "
+        "entropy_anneal_iterations (none: constant)", **_num)
+    entropy_anneal_iterations: int = Field(0, ge=0, le=100_000)
     desired_kl: float = Field(0.01, gt=0.0, le=1.0, **_num)
     max_grad_norm: float = Field(1.0, gt=0.0, le=100.0, **_num)
     value_loss_coef: float = Field(1.0, ge=0.0, le=100.0, **_num)

@@ -22,6 +22,11 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     entropy_coef: float = 0.005
+    # the bonus annealed linearly to ``entropy_coef_final`` over the first
+    # ``entropy_anneal_iterations`` (None or 0: constant): wide noise early teaches a floating
+    # base to hold its stance, no bonus late lets the noise shrink so the aim sharpens
+    entropy_coef_final: float | None = None
+    entropy_anneal_iterations: int = 0
     desired_kl: float = 0.01
     max_grad_norm: float = 1.0
     value_loss_coef: float = 1.0
@@ -30,6 +35,14 @@ class PPOConfig:
     actor_hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])
     critic_hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])
     activation: str = "elu"
+
+
+def entropy_at(ppo: PPOConfig, iteration: int) -> float:
+    """The entropy bonus of update ``iteration`` (0-based) under the linear anneal."""
+    if ppo.entropy_coef_final is None or ppo.entropy_anneal_iterations <= 0:
+        return ppo.entropy_coef
+    f = min(1.0, max(0.0, iteration / ppo.entropy_anneal_iterations))
+    return ppo.entropy_coef + f * (ppo.entropy_coef_final - ppo.entropy_coef)
 
 
 def runner_cfg(ppo: PPOConfig, seed: int) -> dict[str, Any]:

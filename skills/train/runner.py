@@ -30,7 +30,7 @@ from skills.motion import Motion
 from skills.robots.base import Robot
 from skills.skill import Skill
 from skills.train.checkpoint import build_checkpoint, load_checkpoint
-from skills.train.config import PPOConfig, ppo_to_dict, runner_cfg
+from skills.train.config import PPOConfig, entropy_at, ppo_to_dict, runner_cfg
 from skills.train.export import deployment_data
 from skills.train.grow import check_compatible, grow_state, plan
 from skills.train.probe import Probe
@@ -139,6 +139,7 @@ class Trainer:
             collect = time.perf_counter() - t0
             alg.compute_returns(obs)
         self._obs = obs
+        alg.entropy_coef = entropy_at(self.ppo, self.iteration)
         losses = alg.update()
         self.iteration += 1
         elapsed = time.perf_counter() - t0
@@ -184,6 +185,7 @@ class Trainer:
         metrics["iteration_s"] = elapsed
         metrics["action_std"] = float(alg.get_policy().output_std.detach().mean())
         metrics["learning_rate"] = float(alg.learning_rate)
+        metrics["entropy_coef"] = float(alg.entropy_coef)
         for k, v in losses.items():
             metrics[f"loss/{k}"] = float(v)
         if self.distributed:  # 0.0: PPO's all-reduce kept the ranks' actors identical

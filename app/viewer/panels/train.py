@@ -84,6 +84,21 @@ PRESET_LIST: tuple[Preset, ...] = (
            "kick (1 seed, bab7282, 4336 iterations): 100 % of the motion survived, from 1 s "
            "before the window SR 0.78, target error 6.5 cm, 9 % falls (without the target "
            "lead: SR 0.39, 11.5 cm)."),
+    # the settings of the bundled pickup's learning benchmark (benchmarks/RESULTS-train.md,
+    # "The pickup: the entropy bonus widened the noise until the policy forgot")
+    Preset("CPU 30 min, ball skill (floating base)",
+           {"iterations": 100_000, "max_minutes": 30.0, "num_envs": 128, "root": "floating",
+            "reward_mode": "additive", "action_mode": "residual",
+            "residual_action_scale": 0.2, "compile": True, "torque_feedforward": True,
+            "target_feedforward": True, "checkpoint_interval": 100,
+            "ppo": {"init_noise_std": 0.3, "desired_kl": 0.05, "entropy_coef": 0.0,
+                    "actor_hidden_dims": [256, 128, 64], "critic_hidden_dims": [256, 128, 64]}},
+           "30 min on 2 CPU cores (the time budget; about 1000 iterations), for a skill with "
+           "a ball: whole body on a floating base, the PD targets carry the reference's "
+           "torque and lead to the target (torque and target leads), no entropy bonus (the "
+           "action noise shrinks, so the policy keeps what it learned). Measured on the "
+           "bundled pickup (1 seed, 1061bb2): pickup rule 0.56, SR 0.72, target error 5.7 "
+           "cm, 25 % falls. Pick the job's Best checkpoint to replay or evaluate."),
     Preset("full",
            {"iterations": 3000, "num_envs": 64, "action_mode": "default",
             "checkpoint_interval": 100},
