@@ -1,6 +1,7 @@
 """The floating-base plausibility verdict in the studio: Scrub and Mark show it with the
 failing frames, and Train warns before a floating-base job is launched on a motion marked
-"no" (a second click launches anyway; a pinned pelvis is not warned about).
+"no" (a second click launches anyway; a pinned pelvis is not warned about), and before a
+long run on a skill with an object that lacks the ball-skill preset's settings.
 
 An in-process studio (SQLite, no worker) driven by a plain websocket client that speaks
 viser's protocol, as a browser tab does.
@@ -11,6 +12,7 @@ from __future__ import annotations
 import sqlite3
 import time
 
+from app.viewer.panels.train import BALL_PRESET, PRESETS, object_preset_warning
 from app.viewer.plausibility import fails_at, floating_warning, verdict_text
 from tests.browser import wait_until
 from tests.studio_ws import RawTab
@@ -93,5 +95,59 @@ def test_scrub_mark_and_train_show_the_verdict(env):  # noqa: F811
         tab.click("Launch training")
         tab.wait_notification("Training queued", after=seen)
         wait_until(lambda: len(jobs(env)) == 1, 10, "the job after the second click")
+    finally:
+        tab.close()
+
+
+BALL = {"kind": "ball", "radius": 0.12, "mass": 0.6, "restitution": 0.8, "success": "pickup"}
+
+
+def test_object_warning_names_what_the_run_lacks_of_the_ball_preset():
+    skills = [{"name": "pickup", "object": BALL}, {"name": "swing", "object": None}]
+    whole = object_preset_warning(PRESETS["CPU 60 min, whole body (floating base)"], skills)
+    assert whole is not None and whole.startswith("pickup (ball): skills with an object")
+    assert "lacks the torque lead and pays an entropy bonus of 0.005" in whole
+    assert "swing" not in whole
+    pinned = object_preset_warning(PRESETS["CPU 15 min, upper body (pinned pelvis)"], skills)
+    assert "lacks a floating base, the torque lead, the target lead" in pinned
+    assert object_preset_warning(PRESETS[BALL_PRESET], skills) is None
+    assert object_preset_warning(PRESETS["quick CPU preview"], skills) is None  # a path check
+    assert object_preset_warning(PRESETS["CPU 60 min, whole body (floating base)"],
+                                 skills[1:]) is None  # no object: nothing to warn
+    # a long run by its budget alone, the train config's defaults (entropy 0.005, no leads)
+    assert "the torque lead, the target lead" in object_preset_warning(
+        {"max_minutes": 30.0}, skills)
+
+
+def test_train_warns_before_a_long_run_on_a_ball_skill_without_the_ball_preset(env):  # noqa: F811
+    from app.services import skills as skills_service
+
+    motion_id = add_motion(env, swing_motion(), "reach for a ball")
+    with env.db.session() as s:
+        sk = skills_service.create_skill(s, {
+            "name": "ball reach", "motion_id": motion_id,
+            "object": {**BALL, "position": [0.4, -0.3, 1.0]},  # placed at the contact frame
+            "interaction": {"link": "right_hand", "contact_frame": 30, "window": [25, 35]}})
+    env.studio.refresh()
+    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
+                 env.base)
+    try:
+        tab.show()
+        tab.set_value(f"#{sk['id']} ball reach", True)
+        tab.set_value("Preset", "CPU 60 min, whole body (floating base)")
+        time.sleep(0.3)
+        seen = len(tab.notifications())
+        tab.click("Launch training")
+        note = tab.wait_notification("Launch again to train anyway", after=seen)
+        assert "ball reach (ball): skills with an object learned with the preset" in note, note
+        assert "lacks the torque lead" in note, note
+        time.sleep(0.5)
+        assert jobs(env) == []  # warned, nothing queued
+        tab.set_value("Preset", BALL_PRESET)
+        time.sleep(0.3)
+        tab.click("Launch training")  # the ball preset: queued at the first click
+        tab.wait_notification("Training queued", after=seen)
+        wait_until(lambda: len(jobs(env)) == 1, 10, "the ball preset's job")
+        assert '"entropy_coef": 0.0' in jobs(env)[0][1]
     finally:
         tab.close()

@@ -38,6 +38,7 @@ class Preset:
     hint: str
 
 
+BALL_PRESET = "CPU 30 min, ball skill (floating base)"
 PRESET_LIST: tuple[Preset, ...] = (
     Preset("quick CPU preview",
            {"iterations": 3, "num_envs": 8, "action_mode": "residual", "checkpoint_interval": 1,
@@ -86,7 +87,7 @@ PRESET_LIST: tuple[Preset, ...] = (
            "lead: SR 0.39, 11.5 cm)."),
     # the settings of the bundled pickup's learning benchmark (benchmarks/RESULTS-train.md,
     # "The pickup: the entropy bonus widened the noise until the policy forgot")
-    Preset("CPU 30 min, ball skill (floating base)",
+    Preset(BALL_PRESET,
            {"iterations": 100_000, "max_minutes": 30.0, "num_envs": 128, "root": "floating",
             "reward_mode": "additive", "action_mode": "residual",
             "residual_action_scale": 0.2, "compile": True, "torque_feedforward": True,
@@ -105,6 +106,39 @@ PRESET_LIST: tuple[Preset, ...] = (
            "The paper's run (3000 iterations, whole body): sized for a GPU, far too long for "
            "a CPU."),
 )
+# what that preset sets that a skill with an object measurably needed (RESULTS-train.md: a
+# pinned pelvis lifts the ball faster than the palms hold it, the leads put the hands on the
+# ball from the first iteration, the entropy bonus made the pickup forget)
+BALL_NEEDS = {"root": ("floating", "a floating base"),
+              "torque_feedforward": (True, "the torque lead"),
+              "target_feedforward": (True, "the target lead")}
+LONG_RUN_ITERATIONS = 500  # shorter runs (the quick preview) check the path: not warned
+
+
+def object_preset_warning(config: dict[str, Any], skills: list[dict[str, Any]]) -> str | None:
+    """Why a long run of ``config`` on skills with an object may be wasted, or None: it lacks
+    settings the ball-skill preset has (defaults as the train config's)."""
+    if int(config.get("iterations", 100)) < LONG_RUN_ITERATIONS and "max_minutes" not in config:
+        return None
+    named = [f"{sk['name']} ({(sk.get('object') or {}).get('kind', 'object')})"
+             for sk in skills if sk.get("object")]
+    if not named:
+        return None
+    have = {"root": config.get("root", "floating"),
+            "torque_feedforward": bool(config.get("torque_feedforward", False)),
+            "target_feedforward": bool(config.get("target_feedforward", False))}
+    lacks = [text for key, (want, text) in BALL_NEEDS.items() if have[key] != want]
+    differs = ["lacks " + ", ".join(lacks)] if lacks else []
+    entropy = float((config.get("ppo") or {}).get("entropy_coef", 0.005))
+    if entropy > 0:
+        differs.append(f"pays an entropy bonus of {entropy:g}")
+    if not differs:
+        return None
+    return (", ".join(named) + f": skills with an object learned with the preset '{BALL_PRESET}'"
+            " (the bundled pickup: rule 0.56 in 30 min); this one " + " and ".join(differs)
+            + ". Choose that preset, or launch again to train anyway")
+
+
 PRESETS: dict[str, dict[str, Any]] = {p.name: p.config for p in PRESET_LIST}
 PRESET_HINTS: dict[str, str] = {p.name: p.hint for p in PRESET_LIST}
 NONE = "(none)"
@@ -514,7 +548,10 @@ class TrainPanel:
         config = launch_config(self.preset.value, robots.pop() if robots else None,
                                float(self.budget.value), self._starts.get(self.start_from.value))
         motions = {m["id"]: m for m in v.studio.snapshot.motions}
-        warning = floating_warning(config, [skills[i] for i in ids if i in skills], motions)
+        chosen = [skills[i] for i in ids if i in skills]
+        warnings = [w for w in (floating_warning(config, chosen, motions),
+                                object_preset_warning(config, chosen)) if w]
+        warning = ". Also: ".join(warnings) if warnings else None
         key = (tuple(ids), self.preset.value)
         if warning and self._warned != key:  # a second click launches anyway
             self._warned = key
