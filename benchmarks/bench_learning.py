@@ -159,9 +159,11 @@ def video_skill(video: str):
     return robot, skill, motion
 
 
-def ballplay_skill(clip: str, success: str):
+def ballplay_skill(clip: str, success: str, trim: list[int] | None = None):
     """A BallPlay-M clip of the shared data imported onto the humanoid as a coach would:
-    the importer's motion, its ball, and the window around the first hand-ball contact."""
+    the importer's motion, its ball, and the window around the first hand-ball contact;
+    ``trim`` (first, last): only those frames, as a coach keeps them with *Trim to range*
+    (``skills.mend.trim``: a walk-in the plausibility check fails cut away)."""
 
     import numpy as np
 
@@ -171,6 +173,10 @@ def ballplay_skill(clip: str, success: str):
 
     motion = import_motion_file(shared_data() / "ballplay" / clip, "ballplay_pt",
                                 "humanoid").motion
+    if trim:
+        from skills.mend import trim as trim_range
+
+        motion = trim_range(motion, int(trim[0]), int(trim[1]))
     on = np.flatnonzero(motion.contact[:, 0] > 0.5)
     first = int(on[0]) if len(on) else motion.num_frames // 2
     half = max(2, int(round(0.1 * motion.fps)))
@@ -184,7 +190,7 @@ def ballplay_skill(clip: str, success: str):
 
 
 def task_library(task: dict[str, Any], retime: list[float] | None = None,
-                 plant: list[str] | None = None):
+                 plant: list[str] | None = None, trim: list[int] | None = None):
     """(robot, skills, motions) of a ``TASKS`` entry: one skill, or several bundled examples
     trained as one policy (``examples``); ``retime`` and ``plant`` for the G1 throw
     (``g1_throw_skill``)."""
@@ -192,7 +198,7 @@ def task_library(task: dict[str, Any], retime: list[float] | None = None,
     from skills.robots import get_robot
 
     if "clip" in task:
-        robot, skill, motion = ballplay_skill(task["clip"], task["success"])
+        robot, skill, motion = ballplay_skill(task["clip"], task["success"], trim)
     elif "video" in task:
         robot, skill, motion = video_skill(task["video"])
     elif "g1_csv" in task:
@@ -262,7 +268,7 @@ SETTINGS: dict[str, tuple[str, Any]] = {
     "goal_std": ("g", None), "time_jitter": ("tj", None),
     "probe_every": ("pe", 100), "probe_episodes": ("pep", 32), "reward": ("r", None),
     "torque_feedforward": ("tff", False), "retime": ("rt", None),
-    "target_feedforward": ("tgt", False), "plant": ("pl", None),
+    "target_feedforward": ("tgt", False), "plant": ("pl", None), "trim": ("tr", None),
     "entropy_coef": ("ent", None), "entropy_anneal": ("ea", None),
 }
 DEFAULT_MINUTES = SETTINGS["minutes"][1]  # the budget without --minutes or --iterations
@@ -498,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar=("FIRST", "LAST", "FACTOR"),
                    help="G1 throw: play frames FIRST..LAST FACTOR times as slowly before "
                         "marking the release (skills.mend.retime; e.g. 108 122 2.5)")
+    p.add_argument("--trim", type=int, nargs=2, default=None, metavar=("FIRST", "LAST"),
+                   help="BallPlay clip: keep frames FIRST..LAST only, as Trim to range does "
+                        "(skills.mend.trim; e.g. 140 280 cuts the pickup's walk-in)")
     p.add_argument("--plant", type=plant_spec, action="append", default=None,
                    metavar="FOOT:FIRST-LAST",
                    help="G1 throw: put a foot flat on the floor on those frames (after any "
@@ -547,7 +556,10 @@ def main(argv: list[str] | None = None) -> int:
     task = TASKS[args.task]
     if (args.retime is not None or args.plant) and "g1_csv" not in task:
         raise SystemExit("--retime and --plant apply to the G1 throw tasks only")
-    robot, skills, motions = task_library(task, args.retime, args.plant)
+    if args.trim and "clip" not in task:
+        raise SystemExit("--trim: only a BallPlay clip's task is trimmed (ballplay-pickup, "
+                         "ballplay-layup)")
+    robot, skills, motions = task_library(task, args.retime, args.plant, args.trim)
     skill = skills[0]  # the first skill: the object, the plot's title
     for sk, mo in zip(skills, motions, strict=True):
         if args.reward_window is not None:
