@@ -60,19 +60,26 @@ def jobs(env) -> list[tuple]:  # noqa: F811
         con.close()
 
 
-def test_scrub_mark_and_train_show_the_verdict(env):  # noqa: F811
+def reach_skill_tab(env, motion, motion_name: str, skill_name: str,  # noqa: F811
+                    obj: dict | None = None) -> tuple[int, dict, RawTab]:
+    """(motion id, skill, a signed-in tab) for a right-hand reach skill on ``motion``."""
     from app.services import skills as skills_service
 
-    motion = swing_motion()
-    motion.meta = {**motion.meta, "plausibility": NO}
-    motion_id = add_motion(env, motion, "sinking squat")
+    motion_id = add_motion(env, motion, motion_name)
     with env.db.session() as s:
         sk = skills_service.create_skill(s, {
-            "name": "squat reach", "motion_id": motion_id,
+            "name": skill_name, "motion_id": motion_id, "object": obj,
             "interaction": {"link": "right_hand", "contact_frame": 30, "window": [25, 35]}})
     env.studio.refresh()
     tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
                  env.base)
+    return motion_id, sk, tab
+
+
+def test_scrub_mark_and_train_show_the_verdict(env):  # noqa: F811
+    motion = swing_motion()
+    motion.meta = {**motion.meta, "plausibility": NO}
+    motion_id, sk, tab = reach_skill_tab(env, motion, "sinking squat", "squat reach")
     try:
         tab.show()
         tab.set_value("Motion", f"#{motion_id} sinking squat (humanoid)")
@@ -120,17 +127,8 @@ def test_object_warning_names_what_the_run_lacks_of_the_ball_preset():
 
 
 def test_train_warns_before_a_long_run_on_a_ball_skill_without_the_ball_preset(env):  # noqa: F811
-    from app.services import skills as skills_service
-
-    motion_id = add_motion(env, swing_motion(), "reach for a ball")
-    with env.db.session() as s:
-        sk = skills_service.create_skill(s, {
-            "name": "ball reach", "motion_id": motion_id,
-            "object": {**BALL, "position": [0.4, -0.3, 1.0]},  # placed at the contact frame
-            "interaction": {"link": "right_hand", "contact_frame": 30, "window": [25, 35]}})
-    env.studio.refresh()
-    tab = RawTab(env.base.replace("http://", "ws://") + "/studio", sign_in(env.url, env.token),
-                 env.base)
+    _, sk, tab = reach_skill_tab(env, swing_motion(), "reach for a ball", "ball reach",
+                                 {**BALL, "position": [0.4, -0.3, 1.0]})  # at the contact
     try:
         tab.show()
         tab.set_value(f"#{sk['id']} ball reach", True)
