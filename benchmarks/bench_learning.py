@@ -52,8 +52,10 @@ TASKS = {
     "pickup": {"example": "example-ball-pickup", "root": "floating"},
     "ballplay-pickup": {"clip": "001_007pickle_pick_000.pt", "root": "floating",
                         "success": "pickup"},
+    # the layup's window: the release (the last hand-ball contact), not the first (frame 0:
+    # the player runs in holding the ball)
     "ballplay-layup": {"clip": "031_015pickle_layup_001_001.pt", "root": "floating",
-                       "success": "layup"},
+                       "success": "layup", "contact": "last"},
     # a whole-body skill from a phone video (target: survives >= 80 % of its motion with
     # <= 10 % falls and SR >= 0.5 within 60 min on 2 cores)
     "dancer": {"video": "dancer_600x600_20fps.mp4", "root": "floating"},
@@ -159,9 +161,11 @@ def video_skill(video: str):
     return robot, skill, motion
 
 
-def ballplay_skill(clip: str, success: str, trim: list[int] | None = None):
+def ballplay_skill(clip: str, success: str, trim: list[int] | None = None,
+                   contact: str = "first"):
     """A BallPlay-M clip of the shared data imported onto the humanoid as a coach would:
-    the importer's motion, its ball, and the window around the first hand-ball contact;
+    the importer's motion, its ball, and the window around the hand-ball contact that decides
+    the outcome (``contact``: the first, a grab, or the last, a release);
     ``trim`` (first, last): only those frames, as a coach keeps them with *Trim to range*
     (``skills.mend.trim``: a walk-in the plausibility check fails cut away)."""
 
@@ -178,13 +182,13 @@ def ballplay_skill(clip: str, success: str, trim: list[int] | None = None):
 
         motion = trim_range(motion, int(trim[0]), int(trim[1]))
     on = np.flatnonzero(motion.contact[:, 0] > 0.5)
-    first = int(on[0]) if len(on) else motion.num_frames // 2
+    frame = int(on[0 if contact == "first" else -1]) if len(on) else motion.num_frames // 2
     half = max(2, int(round(0.1 * motion.fps)))
-    window = [max(0, first - half), min(motion.num_frames - 1, first + half)]
+    window = [max(0, frame - half), min(motion.num_frames - 1, frame + half)]
     robot = get_robot("humanoid")
     obj = {**motion.meta["object"], "success": success}
     skill = build_skill(f"ballplay-{clip.split('_')[2]}", robot, motion,
-                        {"link": "right_hand", "contact_frame": first, "window": window},
+                        {"link": "right_hand", "contact_frame": frame, "window": window},
                         obj=obj)
     return robot, skill, motion
 
@@ -198,7 +202,8 @@ def task_library(task: dict[str, Any], retime: list[float] | None = None,
     from skills.robots import get_robot
 
     if "clip" in task:
-        robot, skill, motion = ballplay_skill(task["clip"], task["success"], trim)
+        robot, skill, motion = ballplay_skill(task["clip"], task["success"], trim,
+                                              task.get("contact", "first"))
     elif "video" in task:
         robot, skill, motion = video_skill(task["video"])
     elif "g1_csv" in task:
