@@ -59,6 +59,9 @@ TASKS = {
     # a whole-body skill from a phone video (target: survives >= 80 % of its motion with
     # <= 10 % falls and SR >= 0.5 within 60 min on 2 cores)
     "dancer": {"video": "dancer_600x600_20fps.mp4", "root": "floating"},
+    # the same video onto the G1 (its plausibility check reads "doubtful" where the humanoid's
+    # reads "no": the README's targets not yet met)
+    "g1-dancer": {"video": "dancer_600x600_20fps.mp4", "robot": "g1", "root": "floating"},
     # the G1 (targets: fixed root SR >= 0.9, GSR >= 0.7, < 3 cm within 20 min; floating
     # SR >= 0.6 with <= 10 % falls within 60 min)
     "g1-throw": {"g1_csv": "throw_g1_30fps.csv", "root": "fixed"},
@@ -127,8 +130,8 @@ def shared_data() -> Path:
     return Path(os.environ.get("STUDIO_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
-def video_skill(video: str):
-    """A video of the shared data reconstructed onto the humanoid as the reconstruct job does
+def video_skill(video: str, robot_name: str = "humanoid"):
+    """A video of the shared data reconstructed onto a robot as the reconstruct job does
     (MediaPipe pose, retargeting), marked as a coach marks a leg kick of a dance: the foot
     that rises highest, its highest frame the contact, a window of 0.1 s either side."""
     import mujoco
@@ -140,7 +143,7 @@ def video_skill(video: str):
     from skills.robots import get_robot
     from skills.skill import build_skill
 
-    robot = get_robot("humanoid")
+    robot = get_robot(robot_name)
     track, _ = reconstruct_track(shared_data() / "video" / video)
     motion = retarget(track, robot, RetargetConfig(balance=True)).motion  # the job's default
     model = robot_model(robot)
@@ -205,7 +208,7 @@ def task_library(task: dict[str, Any], retime: list[float] | None = None,
         robot, skill, motion = ballplay_skill(task["clip"], task["success"], trim,
                                               task.get("contact", "first"))
     elif "video" in task:
-        robot, skill, motion = video_skill(task["video"])
+        robot, skill, motion = video_skill(task["video"], task.get("robot", "humanoid"))
     elif "g1_csv" in task:
         robot, skill, motion = g1_throw_skill(task["g1_csv"], retime, plant)
     else:
