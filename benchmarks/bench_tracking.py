@@ -48,20 +48,26 @@ def add_retime_and_out(p: argparse.ArgumentParser) -> None:
                    metavar="FOOT:FIRST-LAST",
                    help="the G1 throw with a foot put on the floor on those frames (after "
                         "--retime; skills.mend.plant; repeatable)")
+    p.add_argument("--trim", type=int, nargs=2, default=None, metavar=("FIRST", "LAST"),
+                   help="a BallPlay clip with only frames FIRST..LAST kept (skills.mend.trim)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
 
 
 def mended_library(task: dict[str, Any], args: argparse.Namespace):
-    """``task_library`` with the G1 throw's ``--retime`` and ``--plant`` (ignored elsewhere)."""
+    """``task_library`` with the G1 throw's ``--retime`` and ``--plant`` and a BallPlay clip's
+    ``--trim`` (each ignored elsewhere)."""
+    if "clip" in task:
+        return task_library(task, trim=getattr(args, "trim", None))
     if "g1_csv" not in task:
         return task_library(task)
     return task_library(task, args.retime, args.plant)
 
 
 def mend_tag(args: argparse.Namespace) -> str:
-    """The result file's suffix for ``--retime`` / ``--plant``."""
+    """The result file's suffix for ``--retime`` / ``--plant`` / ``--trim``."""
     rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""
-    return rt + ("-pl" + "x".join(args.plant) if args.plant else "")
+    tr = "-tr" + "x".join(str(v) for v in args.trim) if getattr(args, "trim", None) else ""
+    return rt + ("-pl" + "x".join(args.plant) if args.plant else "") + tr
 
 
 def servo_tracking(robot: Any, skill: Any, motion: Any, root: str, feedforward: bool,
