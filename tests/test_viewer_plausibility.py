@@ -110,11 +110,12 @@ BALL = {"kind": "ball", "radius": 0.12, "mass": 0.6, "restitution": 0.8, "succes
 
 
 def test_object_warning_names_what_the_run_lacks_of_the_ball_preset():
-    skills = [{"name": "pickup", "object": BALL}, {"name": "swing", "object": None}]
+    skills = [{"name": "pickup", "object": BALL}, {"name": "swing", "object": {"kind": "none"}},
+              {"name": "older", "object": None}]
     whole = object_preset_warning(PRESETS["CPU 60 min, whole body (floating base)"], skills)
     assert whole is not None and whole.startswith("pickup (ball): skills with an object")
     assert "lacks the torque lead and pays an entropy bonus of 0.005" in whole
-    assert "swing" not in whole
+    assert "swing" not in whole and "older" not in whole  # no object, as stored or absent
     pinned = object_preset_warning(PRESETS["CPU 15 min, upper body (pinned pelvis)"], skills)
     assert "lacks a floating base, the torque lead, the target lead" in pinned
     assert object_preset_warning(PRESETS[BALL_PRESET], skills) is None

@@ -120,8 +120,8 @@ def object_preset_warning(config: dict[str, Any], skills: list[dict[str, Any]]) 
     settings the ball-skill preset has (defaults as the train config's)."""
     if int(config.get("iterations", 100)) < LONG_RUN_ITERATIONS and "max_minutes" not in config:
         return None
-    named = [f"{sk['name']} ({(sk.get('object') or {}).get('kind', 'object')})"
-             for sk in skills if sk.get("object")]
+    kinds = [(sk["name"], (sk.get("object") or {}).get("kind", "none")) for sk in skills]
+    named = [f"{name} ({kind})" for name, kind in kinds if kind != "none"]  # stored: "none"
     if not named:
         return None
     have = {"root": config.get("root", "floating"),
