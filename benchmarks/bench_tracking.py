@@ -57,7 +57,7 @@ def mended_library(task: dict[str, Any], args: argparse.Namespace):
     """``task_library`` with the G1 throw's ``--retime`` and ``--plant`` and a BallPlay clip's
     ``--trim`` (each ignored elsewhere)."""
     if "clip" in task:
-        return task_library(task, trim=getattr(args, "trim", None))
+        return task_library(task, trim=args.trim)
     if "g1_csv" not in task:
         return task_library(task)
     return task_library(task, args.retime, args.plant)
@@ -66,7 +66,7 @@ def mended_library(task: dict[str, Any], args: argparse.Namespace):
 def mend_tag(args: argparse.Namespace) -> str:
     """The result file's suffix for ``--retime`` / ``--plant`` / ``--trim``."""
     rt = "-rt" + "x".join(f"{v:g}" for v in args.retime) if args.retime else ""
-    tr = "-tr" + "x".join(str(v) for v in args.trim) if getattr(args, "trim", None) else ""
+    tr = "-tr" + "x".join(str(v) for v in args.trim) if args.trim else ""
     return rt + ("-pl" + "x".join(args.plant) if args.plant else "") + tr
 
 

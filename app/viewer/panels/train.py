@@ -109,28 +109,29 @@ PRESET_LIST: tuple[Preset, ...] = (
 # what that preset sets that a skill with an object measurably needed (RESULTS-train.md: a
 # pinned pelvis lifts the ball faster than the palms hold it, the leads put the hands on the
 # ball from the first iteration, the entropy bonus made the pickup forget)
-BALL_NEEDS = {"root": ("floating", "a floating base"),
-              "torque_feedforward": (True, "the torque lead"),
-              "target_feedforward": (True, "the target lead")}
+BALL_NEEDS = {"root": "a floating base", "torque_feedforward": "the torque lead",
+              "target_feedforward": "the target lead"}
 LONG_RUN_ITERATIONS = 500  # shorter runs (the quick preview) check the path: not warned
 
 
 def object_preset_warning(config: dict[str, Any], skills: list[dict[str, Any]]) -> str | None:
     """Why a long run of ``config`` on skills with an object may be wasted, or None: it lacks
-    settings the ball-skill preset has (defaults as the train config's)."""
+    settings the ball-skill preset has (a setting left out has the train config's default)."""
+    from app.jobkinds.train import Config, PPOSettings
+
     if int(config.get("iterations", 100)) < LONG_RUN_ITERATIONS and "max_minutes" not in config:
         return None
     kinds = [(sk["name"], (sk.get("object") or {}).get("kind", "none")) for sk in skills]
     named = [f"{name} ({kind})" for name, kind in kinds if kind != "none"]  # stored: "none"
     if not named:
         return None
-    have = {"root": config.get("root", "floating"),
-            "torque_feedforward": bool(config.get("torque_feedforward", False)),
-            "target_feedforward": bool(config.get("target_feedforward", False))}
-    lacks = [text for key, (want, text) in BALL_NEEDS.items() if have[key] != want]
+    ball = next(p.config for p in PRESET_LIST if p.name == BALL_PRESET)
+    lacks = [text for key, text in BALL_NEEDS.items()
+             if config.get(key, Config.model_fields[key].default) != ball[key]]
     differs = ["lacks " + ", ".join(lacks)] if lacks else []
-    entropy = float((config.get("ppo") or {}).get("entropy_coef", 0.005))
-    if entropy > 0:
+    entropy = float((config.get("ppo") or {}).get(
+        "entropy_coef", PPOSettings.model_fields["entropy_coef"].default))
+    if entropy != ball["ppo"]["entropy_coef"]:
         differs.append(f"pays an entropy bonus of {entropy:g}")
     if not differs:
         return None
